@@ -1,0 +1,31 @@
+"""The paper's adaptive neural controller as a pure library (numpy/scipy and the standard library).
+
+B-spline networks compute each channel's PID gains on-line; a linear extended state observer
+estimates and cancels the lumped disturbance (Yañez-Badillo, Tapia-Olvera, Beltran-Carbajal,
+"Adaptive Neural Motion Control of a Quadrotor UAV", Vehicles 2020, 2, 468–490; CONTROL.md fills
+what the stored text leaves out). The only non-numpy import is the pure frame math of
+:mod:`mavlink_bridge.frames` and the schema of :mod:`mavlink_bridge.schema` (both stdlib only).
+
+Frames: NED world, FRD body, Hamilton scalar-first quaternions ``q_nb`` (body → NED).
+"""
+from .config import (BsnnConfig, ChannelConfig, ControllerConfig, LimitsConfig, ModelConfig,
+                     CONTROLLER_KINDS)
+from .controller import (ControllerStatus, PaperController, Reference, ThrustAttitudeController,
+                         ThrustAttitudeSetpoint, TorqueCommand, VehicleState, hover_reference)
+
+__all__ = ["BsnnConfig", "ChannelConfig", "ControllerConfig", "LimitsConfig", "ModelConfig",
+           "CONTROLLER_KINDS", "ControllerStatus", "PaperController", "Reference",
+           "ThrustAttitudeController", "ThrustAttitudeSetpoint", "TorqueCommand", "VehicleState",
+           "hover_reference"]
+
+
+def controller_for_mass(mass_kg: float, kind: str = "bsnn", dt: float = 0.01) -> ThrustAttitudeController:
+    """A thrust-and-attitude controller from the defaults with only the vehicle mass changed."""
+    import dataclasses
+
+    cfg = ControllerConfig(kind=kind)
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, mass_kg=mass_kg))
+    return ThrustAttitudeController(cfg, dt)
+
+
+__all__.append("controller_for_mass")

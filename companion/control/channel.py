@@ -1,0 +1,182 @@
+"""The adaptive PID law of one channel (paper eq. 8, 12; CONTROL.md §5).
+
+.. math::
+
+    v_γ = \\ddot γ^* − k_d(t)(\\dot γ − \\dot γ^*) − k_p(t)(γ − γ^*) − k_i(t)\\int (γ − γ^*)\\,dt − \\hat ξ_γ
+
+``v_γ`` is the commanded second derivative of γ (m/s² or rad/s²). The feedback ``γ, γ̇`` is the
+measured one by default, or the observer's ``ẑ1, ẑ2`` (``feedback = "observer"``). ``ξ̂`` comes from
+the channel's :class:`~companion.control.leso.Leso`; the gains are nominal, or scheduled by
+:class:`~companion.control.bsnn.GainNetworks`.
+
+Anti-windup: the integral is clamped to ``±integral_limit`` and frozen while the output saturated at
+the previous step — its own ``accel_limit``, or a limit downstream (thrust, tilt, rotors) reported
+through :meth:`AdaptivePidChannel.apply`. Adaptation is gated off while disarmed, landed, saturated,
+or when ``dt`` is out of range.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mavlink_bridge.frames import wrap_pi
+
+from .bsnn import GainNetworks
+from .config import BsnnConfig, ChannelConfig
+from .leso import Leso
+
+__all__ = ["AdaptivePidChannel", "ChannelStatus"]
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelStatus:
+    """What one channel did in its last step (units of the channel: m or rad, per s, per s²)."""
+
+    error: float
+    error_rate: float
+    integral: float
+    kp: float
+    kd: float
+    ki: float
+    position_estimate: float
+    rate_estimate: float
+    disturbance_estimate: float
+    command: float
+    saturated: bool
+    adapting: bool
+
+
+class AdaptivePidChannel:
+    """One disturbed double-integrator channel ``γ̈ = v + ξ`` under the adaptive PID law.
+
+    Parameters
+    ----------
+    config : ChannelConfig
+        Nominal gains (pole placement), observer bandwidth, limits.
+    bsnn : BsnnConfig or None
+        Gain networks; ``None`` keeps the nominal gains fixed (``pid``, ``ladrc``).
+    use_observer : bool
+        Run the LESO (needed for ``ξ̂`` or observer feedback).
+    compensate : bool
+        Subtract ``ξ̂`` in the law (``ladrc``, ``bsnn``).
+    feedback_observer : bool
+        Feed back ``ẑ1, ẑ2`` instead of the measurement.
+    extension : int
+        LESO extension order, 1 or 2.
+    dt : float
+        Nominal sample period, s.
+    wrap : bool
+        Wrap the error to [−π, π) (the yaw channel).
+    """
+
+    __slots__ = ("cfg", "nominal", "networks", "observer", "compensate", "feedback_observer", "wrap",
+                 "integral", "v_applied", "saturated", "_limit", "_ilimit", "_escale", "_omega_c",
+                 "_last")
+
+    def __init__(self, config: ChannelConfig, bsnn: BsnnConfig | None, *, use_observer: bool,
+                 compensate: bool, feedback_observer: bool, extension: int, dt: float,
+                 wrap: bool = False) -> None:
+        self.cfg = config
+        self.nominal = config.gains
+        self.networks = GainNetworks(bsnn, self.nominal) if bsnn is not None else None
+        self.observer = Leso(extension, config.omega_o_rad_s, dt) if use_observer else None
+        self.compensate = compensate and use_observer
+        self.feedback_observer = feedback_observer and use_observer
+        self.wrap = wrap
+        self.integral = 0.0
+        self.v_applied = 0.0
+        self.saturated = False
+        self._limit = config.accel_limit
+        self._ilimit = config.integral_limit
+        self._escale = config.error_scale
+        self._omega_c = config.omega_c_rad_s
+        self._last: tuple = (0.0,) * 10 + (False, False)
+
+    def reset(self, measured: float, measured_rate: float) -> None:
+        """Restart from the measurement: observer at ``(γ, γ̇, 0)``, zero integral and input."""
+        if self.observer is not None:
+            self.observer.reset(measured, measured_rate)
+        self.integral = 0.0
+        self.v_applied = 0.0
+        self.saturated = False
+
+    def update(self, measured: float, measured_rate: float, ref: float, ref_rate: float,
+               ref_accel: float, dt: float, adapt: bool) -> float:
+        """One step of the law; returns ``v_γ`` clipped to ``±accel_limit``.
+
+        Parameters
+        ----------
+        measured, measured_rate : float
+            γ and γ̇ as measured (m, m/s or rad, rad/s). For yaw, γ must be continuous (unwrapped).
+        ref, ref_rate, ref_accel : float
+            γ*, γ̇*, γ̈*.
+        dt : float
+            Time since the last step, s (already clamped by the caller).
+        adapt : bool
+            The caller's gate: armed, in the air, dt in range.
+        """
+        obs = self.observer
+        if obs is not None:
+            obs.step(measured, self.v_applied, dt)
+            z = obs.z
+            xi_hat = z[2]
+            if self.feedback_observer:
+                measured, measured_rate = z[0], z[1]
+            pos_est, rate_est = z[0], z[1]
+        else:
+            xi_hat = 0.0
+            pos_est, rate_est = measured, measured_rate
+        e = measured - ref
+        if self.wrap:
+            e = wrap_pi(e)
+        de = measured_rate - ref_rate
+        if not self.saturated:
+            integral = self.integral + e * dt
+            lim = self._ilimit
+            self.integral = lim if integral > lim else (-lim if integral < -lim else integral)
+        nets = self.networks
+        if nets is not None:
+            sc = self._escale
+            sigma = e / sc
+            sigma = 1.0 if sigma > 1.0 else (-1.0 if sigma < -1.0 else sigma)
+            kp, kd, ki = nets.gains(sigma)
+        else:
+            kp, kd, ki = self.nominal
+        v = ref_accel - kd * de - kp * e - ki * self.integral
+        if self.compensate:
+            v -= xi_hat
+        lim = self._limit
+        sat = False
+        if v > lim:
+            v, sat = lim, True
+        elif v < -lim:
+            v, sat = -lim, True
+        adapting = nets is not None and adapt and not sat and not self.saturated
+        if adapting:
+            wc = self._omega_c
+            sig_de = de / (wc * sc)
+            sig_i = wc * self.integral / sc
+            r = nets.rule.signal(e, de, sc, wc)
+            nets.learn(r, sigma, 1.0 if sig_de > 1.0 else (-1.0 if sig_de < -1.0 else sig_de),
+                       1.0 if sig_i > 1.0 else (-1.0 if sig_i < -1.0 else sig_i), dt)
+        self.saturated = sat
+        self.v_applied = v
+        self._last = (e, de, self.integral, kp, kd, ki, pos_est, rate_est, xi_hat, v, sat, adapting)
+        return v
+
+    @property
+    def status(self) -> ChannelStatus:
+        """The record of the last step (built on demand; the step itself keeps a tuple)."""
+        return ChannelStatus(*self._last)
+
+    def apply(self, v_applied: float) -> None:
+        """Report the input actually applied after downstream limits (thrust, tilt, rotors).
+
+        The observer predicts with it at the next step, and a difference from the commanded value
+        marks the channel saturated (integral and learning frozen for the next step).
+        """
+        if not math.isfinite(v_applied):
+            return
+        if abs(v_applied - self.v_applied) > 1e-6 * (1.0 + abs(self.v_applied)):
+            self.saturated = True
+        self.v_applied = v_applied

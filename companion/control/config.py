@@ -1,0 +1,179 @@
+"""Configuration of the control core: frozen dataclasses, validated when built.
+
+Every field carries a unit and bounds (see :func:`mavlink_bridge.schema.param`). The three
+controllers of the comparison (CONTROL.md §7) are *the same blocks* configured three ways:
+
+======== ============== =========== ======================================
+kind     gains           observer    what it is
+======== ============== =========== ======================================
+``pid``  fixed nominal   none        PID with feed-forward, ξ̂ = 0
+``ladrc`` fixed nominal  LESO        linear ADRC (paper ref. [25])
+``bsnn`` B-spline nets   LESO        the paper's adaptive neural scheme
+======== ============== =========== ======================================
+
+Nominal model parameters live here, apart from the vehicle's truth (which the companion never reads):
+a wrong mass or inertia here is a real model error that the observer has to absorb.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from mavlink_bridge.schema import ConfigError, param
+
+CONTROLLER_KINDS = ("pid", "ladrc", "bsnn")
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelConfig:
+    """One second-order channel γ̈ = v + ξ (paper eq. 12): nominal gains, observer, limits.
+
+    Nominal gains place the closed-loop poles of ``s³ + k_d s² + k_p s + k_i`` at
+    ``(s + p)(s² + 2 ζ ω_c s + ω_c²)`` (CONTROL.md §5), with ``p = pole_ratio · ω_c``.
+    """
+
+    omega_c_rad_s: float = param(2.5, unit="rad/s", gt=0.0, max=200.0, doc="closed-loop natural frequency")
+    zeta: float = param(0.8, gt=0.0, max=3.0, doc="closed-loop damping ratio")
+    pole_ratio: float = param(0.5, gt=0.0, max=5.0, doc="real pole p as a multiple of omega_c")
+    omega_o_rad_s: float = param(15.0, unit="rad/s", gt=0.0, max=2000.0, doc="observer bandwidth")
+    error_scale: float = param(0.2, unit="m or rad", gt=0.0, doc="error that saturates the BsNN input")
+    accel_limit: float = param(6.0, unit="m/s^2 or rad/s^2", gt=0.0, doc="|v| limit of the channel output")
+    integral_limit: float = param(1.0, unit="m s or rad s", min=0.0, doc="|∫e dt| clamp (anti-windup)")
+
+    @property
+    def gains(self) -> tuple[float, float, float]:
+        """Nominal ``(k_p, k_d, k_i)`` from the pole placement; units 1/s², 1/s, 1/s³."""
+        w, z = self.omega_c_rad_s, self.zeta
+        p = self.pole_ratio * w
+        return w * w + 2.0 * z * w * p, 2.0 * z * w + p, p * w * w
+
+
+@dataclass(frozen=True, slots=True)
+class BsnnConfig:
+    """B-spline networks that schedule each channel's gains on-line (CONTROL.md §6)."""
+
+    order: int = param(3, min=2, max=4, doc="B-spline order (2 linear, 3 quadratic, 4 cubic)")
+    basis_count: int = param(7, min=2, max=64, doc="number of basis functions on [-1, 1]")
+    learning_rate_per_s: float = param(2.0, unit="1/s", min=0.0, max=1000.0, doc="eta")
+    leakage_per_s: float = param(0.7, unit="1/s", min=0.0, max=100.0, doc="lambda, pull toward nominal")
+    kp_bounds: tuple[float, float] = param((0.8, 1.25), gt=0.0, doc="k_p box, multiples of nominal")
+    kd_bounds: tuple[float, float] = param((0.8, 1.25), gt=0.0, doc="k_d box, multiples of nominal")
+    ki_bounds: tuple[float, float] = param((0.5, 1.25), gt=0.0, doc="k_i box, multiples of nominal")
+    rule: str = param("filtered_error", choices=("filtered_error", "error_gradient"),
+                      doc="learning signal: s = e + ė/ω_c (default), or the plain e-gradient (ablation)")
+    projection: str = param("box", choices=("box", "none"), doc="clip weights to the gain box (none: ablation)")
+
+    def check(self) -> None:
+        if self.basis_count < self.order:
+            raise ConfigError("basis_count", f"must be >= order ({self.order}), got {self.basis_count}")
+        for name in ("kp_bounds", "kd_bounds", "ki_bounds"):
+            lo, hi = getattr(self, name)
+            if not lo <= 1.0 <= hi:
+                raise ConfigError(name, f"must contain 1 (the nominal gain), got [{lo}, {hi}]")
+
+
+@dataclass(frozen=True, slots=True)
+class ModelConfig:
+    """Nominal model of the vehicle, as the controller believes it (paper eq. 7, 11)."""
+
+    mass_kg: float = param(0.65, unit="kg", gt=0.0, max=100.0)
+    inertia_kg_m2: tuple[float, float, float] = param((7.5e-3, 7.5e-3, 1.3e-2), unit="kg m^2", gt=0.0,
+                                                       doc="Jx, Jy, Jz about FRD axes")
+    rotor_inertia_kg_m2: float = param(6.0e-5, unit="kg m^2", min=0.0, doc="Jr, gyroscopic term")
+    gravity_m_s2: float = param(9.81, unit="m/s^2", gt=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class LimitsConfig:
+    """Output limits and the guards of CONTROL.md §3 and of the loop's dt."""
+
+    tilt_max_deg: float = param(35.0, unit="deg", gt=0.0, max=80.0, doc="|roll|, |pitch| reference limit")
+    thrust_min_n: float = param(0.5, unit="N", min=0.0)
+    thrust_max_n: float = param(18.0, unit="N", gt=0.0)
+    vertical_accel_margin_m_s2: float = param(2.0, unit="m/s^2", gt=0.0,
+                                              doc="g - v_z is kept >= this (no inverted thrust demand)")
+    dt_min_s: float = param(5e-4, unit="s", gt=0.0, doc="smallest accepted step")
+    dt_max_s: float = param(0.1, unit="s", gt=0.0, doc="largest accepted step; longer steps freeze learning")
+    reference_rate_tau_s: float = param(0.02, unit="s", min=0.0,
+                                        doc="time constant of the attitude-reference differentiator")
+
+    def check(self) -> None:
+        if self.thrust_max_n <= self.thrust_min_n:
+            raise ConfigError("thrust_max_n", f"must exceed thrust_min_n ({self.thrust_min_n} N)")
+        if self.dt_max_s <= self.dt_min_s:
+            raise ConfigError("dt_max_s", f"must exceed dt_min_s ({self.dt_min_s} s)")
+
+
+def _position_xy() -> ChannelConfig:
+    return ChannelConfig(2.5, 0.8, 0.5, 15.0, 0.2, 6.0, 1.0)
+
+
+def _position_z() -> ChannelConfig:
+    return ChannelConfig(3.0, 0.8, 0.5, 18.0, 0.2, 6.0, 1.0)
+
+
+def _attitude_rp() -> ChannelConfig:
+    return ChannelConfig(14.0, 0.8, 0.5, 70.0, 0.15, 120.0, 0.3)
+
+
+def _attitude_yaw() -> ChannelConfig:
+    return ChannelConfig(6.0, 0.9, 0.5, 30.0, 0.3, 30.0, 0.5)
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerConfig:
+    """Everything the controller needs; ``kind`` picks which blocks are active (module docstring)."""
+
+    kind: str = param("bsnn", choices=CONTROLLER_KINDS, doc="pid | ladrc | bsnn")
+    feedback: str = param("measured", choices=("measured", "observer"),
+                          doc="feed back measured γ, γ̇ (default) or the observer's ẑ1, ẑ2")
+    observer_extension: int = param(1, min=1, max=2, doc="LESO extension order: 1 (ξ) or 2 (ξ, ξ̇)")
+    model: ModelConfig = param(default_factory=ModelConfig)
+    limits: LimitsConfig = param(default_factory=LimitsConfig)
+    position_xy: ChannelConfig = param(default_factory=_position_xy)
+    position_z: ChannelConfig = param(default_factory=_position_z)
+    attitude_rp: ChannelConfig = param(default_factory=_attitude_rp)
+    attitude_yaw: ChannelConfig = param(default_factory=_attitude_yaw)
+    bsnn: BsnnConfig = param(default_factory=BsnnConfig)
+
+    @property
+    def use_observer(self) -> bool:
+        """Whether the LESO runs and ξ̂ is cancelled (``ladrc``, ``bsnn``, or observer feedback)."""
+        return self.kind != "pid" or self.feedback == "observer"
+
+    @property
+    def compensate_disturbance(self) -> bool:
+        """Whether ξ̂ is subtracted from the channel law (not for ``pid``)."""
+        return self.kind != "pid"
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the B-spline networks schedule the gains (``bsnn`` only)."""
+        return self.kind == "bsnn"
+
+    @property
+    def tilt_max_rad(self) -> float:
+        return math.radians(self.limits.tilt_max_deg)
+
+    def check(self) -> None:
+        """Refuse a gain box with any corner whose cubic is not Hurwitz (CONTROL.md §6)."""
+        if self.kind == "pid" and self.feedback == "observer":
+            raise ConfigError("feedback", "pid has no observer; use feedback = \"measured\"")
+        b = self.bsnn
+        for name in ("position_xy", "position_z", "attitude_rp", "attitude_yaw"):
+            kp, kd, ki = getattr(self, name).gains
+            worst = (b.kd_bounds[0] * kd) * (b.kp_bounds[0] * kp) - b.ki_bounds[1] * ki
+            if not worst > 0.0:
+                raise ConfigError(
+                    name, f"gain box corner k_d*k_p <= k_i (not Hurwitz): {worst:.3g}; "
+                    "narrow bsnn bounds or change pole_ratio")
+
+    def with_kind(self, kind: str) -> "ControllerConfig":
+        """The same configuration with another controller kind (same gains, same observer)."""
+        if kind not in CONTROLLER_KINDS:
+            raise ConfigError("kind", f"must be one of {', '.join(CONTROLLER_KINDS)}; got {kind!r}")
+        feedback = "measured" if kind == "pid" else self.feedback
+        cfg = dataclasses.replace(self, kind=kind, feedback=feedback)
+        cfg.check()
+        return cfg

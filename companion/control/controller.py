@@ -1,0 +1,297 @@
+"""The controller's public API: thrust-and-attitude (split over MAVLink) and the full six-channel scheme.
+
+:class:`ThrustAttitudeController` runs the x, y, z channels (position stage, eqs. 9–11) and returns
+collective thrust (N), the attitude setpoint ``q_nb`` and a body-rate feed-forward: what a companion
+sends over MAVLink while the vehicle's own inner loop tracks the attitude. :class:`PaperController`
+adds the φ, θ, ψ channels and the torque law of eq. 11: the paper's whole scheme, for the offline
+simulator against the bundled plant.
+
+Both take ``update(t, state, reference, dt)`` with NED position and velocity, ``q_nb`` and FRD body
+rates. A step with non-finite inputs or a non-positive/non-finite ``dt`` changes nothing and returns
+the last safe output; so does a step whose output would be non-finite. Each is counted in the status.
+``dt`` is clamped to ``[dt_min, dt_max]``; learning and integrators freeze when it was out of range,
+while disarmed, and while landed.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mavlink_bridge.frames import (Quaternion, Vector3, body_rates_to_euler_rates, euler_from_quat,
+                                   euler_rates_to_body_rates, quat_from_euler, wrap_pi)
+
+from .attitude import AttitudeStage
+from .channel import ChannelStatus
+from .config import ControllerConfig
+from .position import PositionStage
+
+__all__ = ["VehicleState", "Reference", "ThrustAttitudeSetpoint", "TorqueCommand", "ControllerStatus",
+           "ThrustAttitudeController", "PaperController", "hover_reference"]
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """What the controller measures: NED position (m), NED velocity (m/s), ``q_nb``, FRD rates (rad/s)."""
+
+    position_ned_m: Vector3
+    velocity_ned_m_s: Vector3
+    q_nb: Quaternion
+    angular_velocity_frd_rad_s: Vector3 = (0.0, 0.0, 0.0)
+    armed: bool = True
+    landed: bool = False
+    rotor_speed_sum_rad_s: float = 0.0  # Ω = ω1 − ω2 + ω3 − ω4, if the rotor speeds are known
+
+
+@dataclass(frozen=True, slots=True)
+class Reference:
+    """Trajectory reference: NED position (m), velocity (m/s), acceleration (m/s²), yaw (rad), yaw rate (rad/s)."""
+
+    position_ned_m: Vector3
+    velocity_ned_m_s: Vector3 = (0.0, 0.0, 0.0)
+    acceleration_ned_m_s2: Vector3 = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+
+
+def hover_reference(north_m: float, east_m: float, altitude_m: float, yaw_rad: float = 0.0) -> Reference:
+    """A hover reference at an altitude (m above the NED origin, i.e. ``z_ned = −altitude``)."""
+    return Reference((north_m, east_m, -altitude_m), yaw_rad=yaw_rad)
+
+
+@dataclass(frozen=True, slots=True)
+class ThrustAttitudeSetpoint:
+    """Output of the position stage: what goes into SET_ATTITUDE_TARGET (before thrust normalisation)."""
+
+    thrust_n: float
+    q_nb: Quaternion
+    body_rate_ff_frd_rad_s: Vector3
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    held: bool  # True when this is the last safe output repeated (invalid input or output)
+
+
+@dataclass(frozen=True, slots=True)
+class TorqueCommand:
+    """Output of the six-channel scheme: collective thrust (N) and FRD body torques (N·m)."""
+
+    thrust_n: float
+    torque_frd_n_m: Vector3
+    setpoint: ThrustAttitudeSetpoint
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerStatus:
+    """The controller's internals after its last step."""
+
+    t_s: float
+    channels: dict[str, ChannelStatus]
+    thrust_saturated: bool
+    tilt_saturated: bool
+    invalid_input_events: int
+    nonfinite_output_events: int
+    dt_out_of_range_events: int
+
+
+class _RateOf:
+    """First-order filtered derivative of a signal: ``ẏ ≈ (y_k − y_{k−1})/dt`` through ``1/(τs + 1)``."""
+
+    __slots__ = ("tau", "prev", "rate", "wrap")
+
+    def __init__(self, tau: float, wrap: bool = False) -> None:
+        self.tau = tau
+        self.prev: float | None = None
+        self.rate = 0.0
+        self.wrap = wrap
+
+    def update(self, y: float, dt: float) -> float:
+        if self.prev is not None:
+            dy = y - self.prev
+            if self.wrap:
+                dy = wrap_pi(dy)
+            self.rate += (dt / (self.tau + dt)) * (dy / dt - self.rate)
+        self.prev = y
+        return self.rate
+
+
+class ThrustAttitudeController:
+    """x, y, z channels → thrust (N), attitude setpoint ``q_nb`` and body-rate feed-forward.
+
+    Parameters
+    ----------
+    config : ControllerConfig
+        Kind (``pid | ladrc | bsnn``), gains, observer, networks, nominal model, limits.
+    dt : float
+        Nominal loop period, s (the observers are discretised for it; another dt recomputes them).
+
+    Examples
+    --------
+    >>> ctl = ThrustAttitudeController(ControllerConfig(kind="bsnn"), dt=0.01)
+    >>> sp = ctl.update(0.0, VehicleState((0, 0, -1), (0, 0, 0), (1, 0, 0, 0)),
+    ...                 hover_reference(0, 0, 1.0), 0.01)
+    >>> round(sp.thrust_n, 2)  # m g at hover with the default 0.65 kg
+    6.38
+    """
+
+    def __init__(self, config: ControllerConfig, dt: float) -> None:
+        config.check()
+        self.config = config
+        self.dt_nominal = dt
+        self.position = PositionStage(config, dt)
+        lim = config.limits
+        self._dt_min, self._dt_max = lim.dt_min_s, lim.dt_max_s
+        self._roll_rate = _RateOf(lim.reference_rate_tau_s)
+        self._pitch_rate = _RateOf(lim.reference_rate_tau_s)
+        self._t = 0.0
+        self.invalid_input_events = 0
+        self.nonfinite_output_events = 0
+        self.dt_out_of_range_events = 0
+        m, g = config.model.mass_kg, config.model.gravity_m_s2
+        self._last = ThrustAttitudeSetpoint(min(max(m * g, lim.thrust_min_n), lim.thrust_max_n),
+                                            (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0, 0.0, True)
+        self._started = False
+
+    def reset(self, state: VehicleState) -> None:
+        """Restart every channel from the measured state (observers at the measurement, ξ̂ = 0)."""
+        roll, pitch, yaw = euler_from_quat(state.q_nb)
+        for axis, ch in enumerate((self.position.x, self.position.y, self.position.z)):
+            ch.reset(state.position_ned_m[axis], state.velocity_ned_m_s[axis])
+        self._started = True
+
+    def _check_dt(self, dt: float) -> tuple[float, bool]:
+        if dt < self._dt_min or dt > self._dt_max:
+            self.dt_out_of_range_events += 1
+            return (self._dt_min if dt < self._dt_min else self._dt_max), False
+        return dt, True
+
+    @staticmethod
+    def _finite_inputs(state: VehicleState, ref: Reference, dt: float) -> bool:
+        p, v, q, w = state.position_ned_m, state.velocity_ned_m_s, state.q_nb, state.angular_velocity_frd_rad_s
+        rp, rv, ra = ref.position_ned_m, ref.velocity_ned_m_s, ref.acceleration_ned_m_s2
+        total = (p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + q[0] + q[1] + q[2] + q[3] + w[0] + w[1] + w[2]
+                 + rp[0] + rp[1] + rp[2] + rv[0] + rv[1] + rv[2] + ra[0] + ra[1] + ra[2]
+                 + ref.yaw_rad + ref.yaw_rate_rad_s + state.rotor_speed_sum_rad_s + dt)
+        qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+        return math.isfinite(total) and dt > 0.0 and qn > 1e-6
+
+    def _position_step(self, t: float, state: VehicleState, ref: Reference, dt: float,
+                       roll: float, pitch: float) -> ThrustAttitudeSetpoint | None:
+        """The position stage proper; ``None`` when its output was not finite."""
+        dt, dt_ok = self._check_dt(dt)
+        adapt = dt_ok and state.armed and not state.landed
+        yaw_ref = ref.yaw_rad
+        u, roll_ref, pitch_ref = self.position.update(
+            state.position_ned_m, state.velocity_ned_m_s, roll, pitch, ref.position_ned_m,
+            ref.velocity_ned_m_s, ref.acceleration_ned_m_s2, yaw_ref, dt, adapt)
+        droll = self._roll_rate.update(roll_ref, dt)
+        dpitch = self._pitch_rate.update(pitch_ref, dt)
+        if not math.isfinite(u + roll_ref + pitch_ref + droll + dpitch):
+            self.nonfinite_output_events += 1
+            return None
+        ff = euler_rates_to_body_rates(roll_ref, pitch_ref, droll, dpitch, ref.yaw_rate_rad_s)
+        self._t = t
+        return ThrustAttitudeSetpoint(u, quat_from_euler(roll_ref, pitch_ref, yaw_ref), ff,
+                                      roll_ref, pitch_ref, yaw_ref, False)
+
+    def update(self, t: float, state: VehicleState, reference: Reference, dt: float) -> ThrustAttitudeSetpoint:
+        """One control step at time ``t`` (s) after ``dt`` (s); see the module docstring for the guards."""
+        if not self._finite_inputs(state, reference, dt):
+            self.invalid_input_events += 1
+            return self._held()
+        if not self._started:
+            self.reset(state)
+        roll, pitch, _ = euler_from_quat(state.q_nb)
+        sp = self._position_step(t, state, reference, dt, roll, pitch)
+        if sp is None:
+            return self._held()
+        self._last = sp
+        return sp
+
+    def _held(self) -> ThrustAttitudeSetpoint:
+        last = self._last
+        return ThrustAttitudeSetpoint(last.thrust_n, last.q_nb, (0.0, 0.0, 0.0), last.roll_rad,
+                                      last.pitch_rad, last.yaw_rad, True)
+
+    def _channels(self) -> dict[str, ChannelStatus]:
+        pos = self.position
+        return {"x": pos.x.status, "y": pos.y.status, "z": pos.z.status}
+
+    def status(self) -> ControllerStatus:
+        """The status record of the last step (built on demand)."""
+        pos = self.position
+        return ControllerStatus(self._t, self._channels(), pos.thrust_saturated, pos.tilt_saturated,
+                                self.invalid_input_events, self.nonfinite_output_events,
+                                self.dt_out_of_range_events)
+
+
+class PaperController(ThrustAttitudeController):
+    """The paper's full scheme: the position stage plus φ, θ, ψ channels and the torque law of eq. 11.
+
+    ``update`` returns a :class:`TorqueCommand` (thrust in N, FRD torques in N·m). Report what the
+    mixer could produce with :meth:`apply_actuation` so that observers and integrators see the truth.
+    """
+
+    def __init__(self, config: ControllerConfig, dt: float) -> None:
+        super().__init__(config, dt)
+        self.attitude = AttitudeStage(config, dt)
+        self._yaw_rate_ref = _RateOf(config.limits.reference_rate_tau_s, wrap=True)
+        self._yaw_unwrapped: float | None = None
+        self._last_cmd = TorqueCommand(self._last.thrust_n, (0.0, 0.0, 0.0), self._last)
+
+    def reset(self, state: VehicleState) -> None:
+        super().reset(state)
+        roll, pitch, yaw = euler_from_quat(state.q_nb)
+        p, q, r = state.angular_velocity_frd_rad_s
+        rates = body_rates_to_euler_rates(roll, pitch, p, q, r)
+        self._yaw_unwrapped = yaw
+        for ch, angle, rate in zip((self.attitude.roll, self.attitude.pitch, self.attitude.yaw),
+                                   (roll, pitch, yaw), rates):
+            ch.reset(angle, rate)
+
+    def update(self, t: float, state: VehicleState, reference: Reference, dt: float) -> TorqueCommand:  # type: ignore[override]
+        """One six-channel step; returns thrust and torques (the last safe ones on invalid input)."""
+        if not self._finite_inputs(state, reference, dt):
+            self.invalid_input_events += 1
+            return self._held_cmd()
+        if not self._started:
+            self.reset(state)
+        roll, pitch, yaw = euler_from_quat(state.q_nb)
+        sp = self._position_step(t, state, reference, dt, roll, pitch)
+        if sp is None:
+            return self._held_cmd()
+        dt_c = min(max(dt, self._dt_min), self._dt_max)
+        adapt = self._dt_min <= dt <= self._dt_max and state.armed and not state.landed
+        yaw_c = self._yaw_unwrapped + wrap_pi(yaw - self._yaw_unwrapped)  # type: ignore[operator]
+        self._yaw_unwrapped = yaw_c
+        p, q, r = state.angular_velocity_frd_rad_s
+        rates = body_rates_to_euler_rates(roll, pitch, p, q, r)
+        ref_rates = (self._roll_rate.rate, self._pitch_rate.rate, reference.yaw_rate_rad_s)
+        tau = self.attitude.update((roll, pitch, yaw_c), rates, (sp.roll_rad, sp.pitch_rad, sp.yaw_rad),
+                                   ref_rates, state.rotor_speed_sum_rad_s, dt_c, adapt)
+        if not math.isfinite(tau[0] + tau[1] + tau[2]):
+            self.nonfinite_output_events += 1
+            return self._held_cmd()
+        self._last = sp
+        cmd = TorqueCommand(sp.thrust_n, tau, sp)
+        self._last_cmd = cmd
+        return cmd
+
+    def apply_actuation(self, thrust_n: float, torque_frd_n_m: Vector3, roll_rad: float, pitch_rad: float) -> None:
+        """Report the thrust (N) and torques (N·m) the rotors actually produce after their limits."""
+        cmd = self._last_cmd
+        if abs(thrust_n - cmd.thrust_n) > 1e-6 * (1.0 + cmd.thrust_n):
+            pos = self.position
+            pos.thrust_saturated = True
+            ctilt = max(math.cos(roll_rad) * math.cos(pitch_rad), 0.3)
+            pos.z.apply(pos.g - thrust_n * ctilt / pos.mass)
+        self.attitude.apply(torque_frd_n_m)
+
+    def _held_cmd(self) -> TorqueCommand:
+        last = self._last_cmd
+        return TorqueCommand(last.thrust_n, (0.0, 0.0, 0.0), self._held())
+
+    def _channels(self) -> dict[str, ChannelStatus]:
+        ch = super()._channels()
+        att = self.attitude
+        ch.update(roll=att.roll.status, pitch=att.pitch.status, yaw=att.yaw.status)
+        return ch
