@@ -114,7 +114,7 @@ def _position_z() -> ChannelConfig:
 
 
 def _attitude_rp() -> ChannelConfig:
-    return ChannelConfig(14.0, 0.8, 0.5, 70.0, 0.15, 120.0, 0.3)
+    return ChannelConfig(8.0, 0.8, 0.5, 60.0, 0.15, 120.0, 0.3)
 
 
 def _attitude_yaw() -> ChannelConfig:

@@ -1,0 +1,213 @@
+"""Offline closed-loop simulator: the paper's full six-channel scheme against the bundled plant.
+
+No sockets, no clocks: ``simulate`` is a pure function of its configs (time is simulated, randomness
+comes from the scenario's seed). Per control period ``dt_c = 1/controller_rate_hz``:
+
+1. measure the true state (plus the scenario's sensor noise) → :class:`VehicleState`;
+2. :class:`~companion.control.PaperController` → thrust and torques (eqs. 8–12);
+3. the plus-frame mixer (eq. 1) → rotor speed commands, saturating honestly; what the rotors can
+   really produce is reported back to the controller;
+4. ``physics_rate/controller_rate`` RK4 steps of the plant (eq. 7 or eqs. 3–4) under the
+   scenario's disturbances.
+
+The simulator knows what the controller cannot, and logs it for evaluation: the applied external
+wrench and the *lumped* disturbance of each channel, ``ξ_γ = γ̈_true − v_γ`` (mean over the control
+period), which is what the LESO is meant to estimate (it includes mass and inertia errors, payload,
+attitude lag, and the external wrench).
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from mavlink_bridge.frames import body_rates_to_euler_rates, quat_from_euler, wrap_pi
+from sitl.disturbance import Disturbances, SensorNoise
+from sitl.mixer import Mixer
+from sitl.plant import Plant
+from sitl.scenario import ScenarioConfig
+from sitl.vehicle import VehicleConfig
+
+from .control import ControllerConfig, PaperController, VehicleState
+from .trajectory import Trajectory, TrajectoryConfig
+
+__all__ = ["SimResult", "simulate", "CHANNELS", "compute_metrics"]
+
+CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
+
+
+@dataclass
+class SimResult:
+    """Logs (arrays over control steps, SI units, NED/FRD) and the metrics of one run."""
+
+    log: dict[str, np.ndarray]
+    metrics: dict = field(default_factory=dict)
+
+
+def _settle_time(t: np.ndarray, err: np.ndarray, t_step: float | None, band_m: float) -> tuple[float | None, bool]:
+    """Time after ``t_step`` from which ``err`` stays below ``band_m`` to the end; (None, True) without a step."""
+    if t_step is None:
+        return None, True
+    after = t >= t_step
+    if not after.any():
+        return None, True
+    e, ta = err[after], t[after]
+    outside = np.nonzero(e > band_m)[0]
+    if len(outside) == 0:
+        return 0.0, True
+    last = outside[-1]
+    if last == len(e) - 1:
+        return float(ta[-1] - t_step), False
+    return float(ta[last + 1] - t_step), True
+
+
+def compute_metrics(log: dict[str, np.ndarray], *, t_step: float | None, settle_band_m: float = 0.1) -> dict:
+    """The metrics of a run from its log (the schema shared with the MAVLink flight report)."""
+    t = log["t_s"]
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    e = log["position_ned_m"] - log["reference_ned_m"]
+    en = np.linalg.norm(e, axis=1)
+    yaw_err = np.array([wrap_pi(a) for a in (log["euler_rad"][:, 2] - log["reference_euler_rad"][:, 2])])
+    settle, settled = _settle_time(t, en, t_step, settle_band_m)
+    m: dict = {
+        "rmse_position_m": float(np.sqrt(np.mean(en ** 2))),
+        "max_error_position_m": float(en.max()),
+        "rmse_position_axis_m": {a: float(np.sqrt(np.mean(e[:, i] ** 2))) for i, a in enumerate("xyz")},
+        "rmse_yaw_rad": float(np.sqrt(np.mean(yaw_err ** 2))),
+        "settle_time_after_disturbance_s": settle,
+        "settled_after_disturbance": settled,
+        "settle_band_m": settle_band_m,
+        "control_effort_n2s": float(np.sum(log["thrust_n"] ** 2) * dt),
+        "rotor_saturation_fraction": float(np.mean(log["mixer_saturated"])),
+    }
+    if "xi_hat" in log:
+        xi_hat, xi_true, xi_ext = log["xi_hat"], log["xi_lumped"], log["xi_external"]
+        ok = np.isfinite(xi_true).all(axis=1)
+        m["disturbance_estimate_rmse"] = {
+            c: float(np.sqrt(np.mean((xi_hat[ok, i] - xi_true[ok, i]) ** 2))) for i, c in enumerate(CHANNELS)}
+        m["external_disturbance_estimate_rmse"] = {
+            c: float(np.sqrt(np.mean((xi_hat[ok, i] - xi_ext[ok, i]) ** 2))) for i, c in enumerate(CHANNELS)}
+        m["disturbance_estimate_units"] = "m/s^2 (x, y, z), rad/s^2 (roll, pitch, yaw)"
+    if "gains_rel" in log:
+        g = log["gains_rel"]
+        m["gain_range_rel"] = {c: [float(g[:, i, :].min()), float(g[:, i, :].max())] for i, c in enumerate(CHANNELS)}
+    return m
+
+
+def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: ScenarioConfig,
+             trajectory: TrajectoryConfig, *, duration_s: float | None = None,
+             progress: Callable[[float], None] | None = None) -> SimResult:
+    """Fly ``trajectory`` with ``controller`` on ``vehicle`` under ``scenario``; returns logs and metrics.
+
+    ``progress`` (optional) is called with the completed fraction in [0, 1] about a hundred times.
+    """
+    wall0 = time.perf_counter()
+    rate_c = scenario.controller_rate_hz
+    rate_p = vehicle.physics_rate_hz
+    n_sub = max(1, int(round(rate_p / rate_c)))
+    dt_c = 1.0 / rate_c
+    dt_p = dt_c / n_sub
+    duration = scenario.duration_s if duration_s is None else duration_s
+    n = int(round(duration * rate_c))
+
+    rng = np.random.default_rng(scenario.seed)
+    dist = Disturbances(scenario.disturbance, scenario.payload, rng)
+    noise = SensorNoise(scenario.sensor_noise, rng)
+    traj = Trajectory(trajectory)
+    ref0 = traj.sample(0.0)
+    plant = Plant(vehicle, ref0.position_ned_m, ref0.yaw_rad, ground=True)
+    mixer = Mixer(vehicle)
+    ctl = PaperController(controller, dt_c)
+    m0 = vehicle.mass_kg
+    jx, jy, jz = vehicle.inertia_kg_m2
+
+    log = {
+        "t_s": np.zeros(n), "position_ned_m": np.zeros((n, 3)), "velocity_ned_m_s": np.zeros((n, 3)),
+        "reference_ned_m": np.zeros((n, 3)), "euler_rad": np.zeros((n, 3)),
+        "reference_euler_rad": np.zeros((n, 3)), "thrust_n": np.zeros(n), "thrust_cmd_n": np.zeros(n),
+        "torque_frd_n_m": np.zeros((n, 3)), "rotor_speed_cmd_rad_s": np.zeros((n, 4)),
+        "mixer_saturated": np.zeros(n, dtype=bool), "xi_hat": np.zeros((n, 6)),
+        "xi_lumped": np.full((n, 6), np.nan), "xi_external": np.zeros((n, 6)),
+        "gains_rel": np.ones((n, 6, 3)), "v_applied": np.zeros((n, 6)),
+        "wrench_applied": np.zeros((n, 6)),
+    }
+    chans = (ctl.position.x, ctl.position.y, ctl.position.z, ctl.attitude.roll, ctl.attitude.pitch,
+             ctl.attitude.yaw)
+    nominal = [ch.nominal for ch in chans]
+    prev_rates: tuple[float, ...] | None = None
+    tick = max(1, n // 100)
+    for k in range(n):
+        t = k * dt_c
+        q, euler, rates_b = plant.attitude()
+        x = plant.x
+        pos, vel = (x[0], x[1], x[2]), (x[3], x[4], x[5])
+        eul_rates = body_rates_to_euler_rates(euler[0], euler[1], *rates_b)
+        if prev_rates is not None:  # lumped disturbance over the last period, ξ = mean γ̈ − v_applied
+            now = vel + eul_rates
+            log["xi_lumped"][k - 1] = [(now[i] - prev_rates[i]) / dt_c - log["v_applied"][k - 1, i] for i in range(6)]
+        prev_rates = vel + eul_rates
+        if noise.enabled:
+            nz = noise.draw()
+            pos_m = (pos[0] + nz[0], pos[1] + nz[1], pos[2] + nz[2])
+            vel_m = (vel[0] + nz[3], vel[1] + nz[4], vel[2] + nz[5])
+            q_m = quat_from_euler(euler[0] + nz[6], euler[1] + nz[7], euler[2] + nz[8])
+            rates_m = (rates_b[0] + nz[9], rates_b[1] + nz[10], rates_b[2] + nz[11])
+        else:
+            pos_m, vel_m, q_m, rates_m = pos, vel, q, rates_b
+        om = plant.rotors[0] - plant.rotors[1] + plant.rotors[2] - plant.rotors[3]
+        state = VehicleState(pos_m, vel_m, q_m, rates_m, True, False, om)
+        ref = traj.sample(t)
+        cmd = ctl.update(t, state, ref, dt_c)
+        mix = mixer.mix(cmd.thrust_n, cmd.torque_frd_n_m)
+        ctl.apply_actuation(mix.thrust_n, mix.torque_frd_n_m, euler[0], euler[1])
+        wsum = [0.0] * 6
+        for j in range(n_sub):
+            tp = t + j * dt_p
+            plant.mass_kg = m0 + dist.extra_mass_kg(tp)
+            w = dist.sample(tp + 0.5 * dt_p)
+            plant.step(dt_p, mix.rotor_speed_rad_s, w)
+            for i in range(6):
+                wsum[i] += w[i]
+        m_now = plant.mass_kg
+        log["t_s"][k] = t
+        log["position_ned_m"][k] = pos
+        log["velocity_ned_m_s"][k] = vel
+        log["reference_ned_m"][k] = ref.position_ned_m
+        log["euler_rad"][k] = euler
+        sp = cmd.setpoint
+        log["reference_euler_rad"][k] = (sp.roll_rad, sp.pitch_rad, ref.yaw_rad)
+        log["thrust_n"][k] = mix.thrust_n
+        log["thrust_cmd_n"][k] = cmd.thrust_n
+        log["torque_frd_n_m"][k] = mix.torque_frd_n_m
+        log["rotor_speed_cmd_rad_s"][k] = mix.rotor_speed_rad_s
+        log["mixer_saturated"][k] = mix.saturated
+        log["wrench_applied"][k] = [s / n_sub for s in wsum]
+        ext = log["wrench_applied"][k]
+        log["xi_external"][k] = (ext[0] / m_now, ext[1] / m_now, ext[2] / m_now, ext[3] / jx, ext[4] / jy, ext[5] / jz)
+        for i, ch in enumerate(chans):
+            st = ch._last
+            log["xi_hat"][k, i] = st[8]
+            log["v_applied"][k, i] = ch.v_applied
+            nom = nominal[i]
+            log["gains_rel"][k, i] = (st[3] / nom[0], st[4] / nom[1], st[5] / nom[2])
+        if progress is not None and k % tick == 0:
+            progress(k / n)
+    if progress is not None:
+        progress(1.0)
+    wall = time.perf_counter() - wall0
+    metrics = compute_metrics(log, t_step=dist.step_time_s)
+    metrics.update({
+        "controller": controller.kind,
+        "duration_s": duration,
+        "controller_rate_hz": rate_c,
+        "physics_rate_hz": rate_p,
+        "plant_model": vehicle.model,
+        "nan_events": ctl.invalid_input_events + ctl.nonfinite_output_events,
+        "dt_out_of_range_events": ctl.dt_out_of_range_events,
+        "wall_time_s": wall,
+        "sim_speed_x": duration / wall if wall > 0 else None,
+    })
+    return SimResult(log, metrics)
