@@ -124,31 +124,21 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
     m0 = vehicle.mass_kg
     jx, jy, jz = vehicle.inertia_kg_m2
 
-    log = {
-        "t_s": np.zeros(n), "position_ned_m": np.zeros((n, 3)), "velocity_ned_m_s": np.zeros((n, 3)),
-        "reference_ned_m": np.zeros((n, 3)), "euler_rad": np.zeros((n, 3)),
-        "reference_euler_rad": np.zeros((n, 3)), "thrust_n": np.zeros(n), "thrust_cmd_n": np.zeros(n),
-        "torque_frd_n_m": np.zeros((n, 3)), "rotor_speed_cmd_rad_s": np.zeros((n, 4)),
-        "mixer_saturated": np.zeros(n, dtype=bool), "xi_hat": np.zeros((n, 6)),
-        "xi_lumped": np.full((n, 6), np.nan), "xi_external": np.zeros((n, 6)),
-        "gains_rel": np.ones((n, 6, 3)), "v_applied": np.zeros((n, 6)),
-        "wrench_applied": np.zeros((n, 6)),
-    }
+    rows: dict[str, list] = {k: [] for k in (
+        "t_s", "position_ned_m", "velocity_ned_m_s", "reference_ned_m", "euler_rad", "reference_euler_rad",
+        "thrust_n", "thrust_cmd_n", "torque_frd_n_m", "rotor_speed_cmd_rad_s", "mixer_saturated",
+        "channel_status", "v_applied", "wrench_applied", "xi_external", "euler_rates_rad_s")}
     chans = (ctl.position.x, ctl.position.y, ctl.position.z, ctl.attitude.roll, ctl.attitude.pitch,
              ctl.attitude.yaw)
     nominal = [ch.nominal for ch in chans]
-    prev_rates: tuple[float, ...] | None = None
     tick = max(1, n // 100)
+    inv_sub = 1.0 / n_sub
+    append = {k: v.append for k, v in rows.items()}
     for k in range(n):
         t = k * dt_c
         q, euler, rates_b = plant.attitude()
         x = plant.x
         pos, vel = (x[0], x[1], x[2]), (x[3], x[4], x[5])
-        eul_rates = body_rates_to_euler_rates(euler[0], euler[1], *rates_b)
-        if prev_rates is not None:  # lumped disturbance over the last period, ξ = mean γ̈ − v_applied
-            now = vel + eul_rates
-            log["xi_lumped"][k - 1] = [(now[i] - prev_rates[i]) / dt_c - log["v_applied"][k - 1, i] for i in range(6)]
-        prev_rates = vel + eul_rates
         if noise.enabled:
             nz = noise.draw()
             pos_m = (pos[0] + nz[0], pos[1] + nz[1], pos[2] + nz[2])
@@ -157,46 +147,52 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
             rates_m = (rates_b[0] + nz[9], rates_b[1] + nz[10], rates_b[2] + nz[11])
         else:
             pos_m, vel_m, q_m, rates_m = pos, vel, q, rates_b
-        om = plant.rotors[0] - plant.rotors[1] + plant.rotors[2] - plant.rotors[3]
-        state = VehicleState(pos_m, vel_m, q_m, rates_m, True, False, om)
+        rot = plant.rotors
+        state = VehicleState(pos_m, vel_m, q_m, rates_m, True, False, rot[0] - rot[1] + rot[2] - rot[3])
         ref = traj.sample(t)
         cmd = ctl.update(t, state, ref, dt_c)
         mix = mixer.mix(cmd.thrust_n, cmd.torque_frd_n_m)
         ctl.apply_actuation(mix.thrust_n, mix.torque_frd_n_m, euler[0], euler[1])
-        wsum = [0.0] * 6
+        w0 = w1 = w2 = w3 = w4 = w5 = 0.0
         for j in range(n_sub):
             tp = t + j * dt_p
             plant.mass_kg = m0 + dist.extra_mass_kg(tp)
             w = dist.sample(tp + 0.5 * dt_p)
             plant.step(dt_p, mix.rotor_speed_rad_s, w)
-            for i in range(6):
-                wsum[i] += w[i]
+            w0 += w[0]; w1 += w[1]; w2 += w[2]; w3 += w[3]; w4 += w[4]; w5 += w[5]  # noqa: E702
         m_now = plant.mass_kg
-        log["t_s"][k] = t
-        log["position_ned_m"][k] = pos
-        log["velocity_ned_m_s"][k] = vel
-        log["reference_ned_m"][k] = ref.position_ned_m
-        log["euler_rad"][k] = euler
         sp = cmd.setpoint
-        log["reference_euler_rad"][k] = (sp.roll_rad, sp.pitch_rad, ref.yaw_rad)
-        log["thrust_n"][k] = mix.thrust_n
-        log["thrust_cmd_n"][k] = cmd.thrust_n
-        log["torque_frd_n_m"][k] = mix.torque_frd_n_m
-        log["rotor_speed_cmd_rad_s"][k] = mix.rotor_speed_rad_s
-        log["mixer_saturated"][k] = mix.saturated
-        log["wrench_applied"][k] = [s / n_sub for s in wsum]
-        ext = log["wrench_applied"][k]
-        log["xi_external"][k] = (ext[0] / m_now, ext[1] / m_now, ext[2] / m_now, ext[3] / jx, ext[4] / jy, ext[5] / jz)
-        for i, ch in enumerate(chans):
-            st = ch._last
-            log["xi_hat"][k, i] = st[8]
-            log["v_applied"][k, i] = ch.v_applied
-            nom = nominal[i]
-            log["gains_rel"][k, i] = (st[3] / nom[0], st[4] / nom[1], st[5] / nom[2])
+        append["t_s"](t)
+        append["position_ned_m"](pos)
+        append["velocity_ned_m_s"](vel)
+        append["euler_rad"](euler)
+        append["euler_rates_rad_s"](body_rates_to_euler_rates(euler[0], euler[1], *rates_b))
+        append["reference_ned_m"](ref.position_ned_m)
+        append["reference_euler_rad"]((sp.roll_rad, sp.pitch_rad, ref.yaw_rad))
+        append["thrust_n"](mix.thrust_n)
+        append["thrust_cmd_n"](cmd.thrust_n)
+        append["torque_frd_n_m"](mix.torque_frd_n_m)
+        append["rotor_speed_cmd_rad_s"](mix.rotor_speed_rad_s)
+        append["mixer_saturated"](mix.saturated)
+        w0 *= inv_sub; w1 *= inv_sub; w2 *= inv_sub; w3 *= inv_sub; w4 *= inv_sub; w5 *= inv_sub  # noqa: E702
+        append["wrench_applied"]((w0, w1, w2, w3, w4, w5))
+        append["xi_external"]((w0 / m_now, w1 / m_now, w2 / m_now, w3 / jx, w4 / jy, w5 / jz))
+        append["channel_status"]([ch._last for ch in chans])  # unpacked with numpy after the loop
+        append["v_applied"]([ch.v_applied for ch in chans])
         if progress is not None and k % tick == 0:
             progress(k / n)
     if progress is not None:
         progress(1.0)
+    status = np.asarray(rows.pop("channel_status"), dtype=float)  # (n, 6, 12): ChannelStatus fields
+    log = {k: np.asarray(v, dtype=bool if k == "mixer_saturated" else float) for k, v in rows.items()}
+    log["xi_hat"] = status[:, :, 8]
+    log["gains_rel"] = status[:, :, 3:6] / np.asarray(nominal)[None, :, :]
+    # lumped disturbance over each period: ξ = mean γ̈_true − v_applied (the last period has no successor)
+    gamma_dot = np.hstack([log["velocity_ned_m_s"], log["euler_rates_rad_s"]])
+    lumped = np.full((n, 6), np.nan)
+    if n > 1:
+        lumped[:-1] = np.diff(gamma_dot, axis=0) / dt_c - log["v_applied"][:-1]
+    log["xi_lumped"] = lumped
     wall = time.perf_counter() - wall0
     metrics = compute_metrics(log, t_step=dist.step_time_s)
     metrics.update({

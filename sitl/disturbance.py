@@ -111,14 +111,23 @@ class Disturbances:
                  rng: np.random.Generator) -> None:
         self.entries = entries
         self.payload = payload
-        self._static: list[tuple[int, DisturbanceConfig]] = []
+        # flattened for the per-physics-step evaluation: (axis, value, t0), (axis, a, 2πf, phase, t0), ...
+        self._levels: list[tuple[int, float, float]] = []
+        self._sines: list[tuple[int, float, float, float, float]] = []
+        self._gusts: list[tuple[int, float, float, float]] = []
         self._turb: list[tuple[int, _Turbulence, float]] = []
         for d in entries:
             axis = AXES.index(d.axis)
             if d.kind == "turbulence":
                 self._turb.append((axis, _Turbulence(d.value, d.tau_s, rng), d.t0_s))
+            elif d.kind in ("constant", "step"):
+                self._levels.append((axis, d.value, d.t0_s))
+            elif d.kind == "sinusoids":
+                phases = d.phases_deg or (0.0,) * len(d.amplitudes)
+                for a, f, ph in zip(d.amplitudes, d.frequencies_hz, phases):
+                    self._sines.append((axis, a, 2.0 * math.pi * f, math.radians(ph), d.t0_s))
             else:
-                self._static.append((axis, d))
+                self._gusts.append((axis, d.value, d.t0_s, d.duration_s))
         self._last_t = 0.0
 
     @property
@@ -136,19 +145,16 @@ class Disturbances:
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
         """The wrench at ``t`` (s): NED force (N) and torque (N·m). Advances the turbulence to ``t``."""
         w = [0.0] * 6
-        for axis, d in self._static:
-            if t < d.t0_s:
-                continue
-            kind = d.kind
-            if kind in ("constant", "step"):
-                w[axis] += d.value
-            elif kind == "sinusoids":
-                phases = d.phases_deg or (0.0,) * len(d.amplitudes)
-                tt = t - d.t0_s
-                for a, f, ph in zip(d.amplitudes, d.frequencies_hz, phases):
-                    w[axis] += a * math.sin(2.0 * math.pi * f * tt + math.radians(ph))
-            elif t <= d.t0_s + d.duration_s:  # gust
-                w[axis] += 0.5 * d.value * (1.0 - math.cos(2.0 * math.pi * (t - d.t0_s) / d.duration_s))
+        for axis, value, t0 in self._levels:
+            if t >= t0:
+                w[axis] += value
+        sin = math.sin
+        for axis, a, omega, ph, t0 in self._sines:
+            if t >= t0:
+                w[axis] += a * sin(omega * (t - t0) + ph)
+        for axis, value, t0, dur in self._gusts:
+            if t0 <= t <= t0 + dur:
+                w[axis] += 0.5 * value * (1.0 - math.cos(2.0 * math.pi * (t - t0) / dur))
         if self._turb:
             dt = t - self._last_t
             for axis, turb, t0 in self._turb:

@@ -15,15 +15,14 @@ clips the forces; it reports that it saturated and what wrench the clipped rotor
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from .vehicle import VehicleConfig
 
 __all__ = ["Mixer", "MixerOutput"]
 
 
-@dataclass(frozen=True, slots=True)
-class MixerOutput:
+class MixerOutput(NamedTuple):
     """Rotor speed commands (rad/s) and the wrench they produce: thrust (N), FRD torques (N·m)."""
 
     rotor_speed_rad_s: tuple[float, float, float, float]

@@ -108,11 +108,11 @@ class Plant:
 
     # -- dynamics --------------------------------------------------------------------------------
 
-    def _deriv_paper(self, s: list[float], u: float, tp: float, tq: float, tr: float, om: float,
-                     dist: Wrench) -> list[float]:
+    def _deriv_paper(self, s: tuple[float, ...], u: float, tp: float, tq: float, tr: float, om: float,
+                     dist: Wrench) -> tuple[float, ...]:
         """Eq. 7 (z down, heading-rotated), module docstring."""
         m = self.mass_kg
-        phi, th, psi, dphi, dth, dpsi = s[6], s[7], s[8], s[9], s[10], s[11]
+        _, _, _, vn, ve, vd, phi, th, psi, dphi, dth, dpsi = s
         sphi, cphi = math.sin(phi), math.cos(phi)
         sth, cth = math.sin(th), math.cos(th)
         spsi, cpsi = math.sin(psi), math.cos(psi)
@@ -121,37 +121,128 @@ class Plant:
         a_r = um * cth * sphi
         k = self.drag / m
         jx, jy, jz, jr = self.jx, self.jy, self.jz, self.jr
-        return [s[3], s[4], s[5],
-                cpsi * a_f - spsi * a_r + dist[0] / m - k * s[3],
-                spsi * a_f + cpsi * a_r + dist[1] / m - k * s[4],
-                self.g - um * cth * cphi + dist[2] / m - k * s[5],
+        return (vn, ve, vd,
+                cpsi * a_f - spsi * a_r + dist[0] / m - k * vn,
+                spsi * a_f + cpsi * a_r + dist[1] / m - k * ve,
+                self.g - um * cth * cphi + dist[2] / m - k * vd,
                 dphi, dth, dpsi,
                 ((jy - jz) * dth * dpsi - jr * om * dth + tp + dist[3]) / jx,
                 ((jz - jx) * dphi * dpsi + jr * om * dphi + tq + dist[4]) / jy,
-                ((jx - jy) * dphi * dth + tr + dist[5]) / jz]
+                ((jx - jy) * dphi * dth + tr + dist[5]) / jz)
 
-    def _deriv_rigid(self, s: list[float], u: float, tp: float, tq: float, tr: float, om: float,
-                     dist: Wrench) -> list[float]:
+    def _deriv_rigid(self, s: tuple[float, ...], u: float, tp: float, tq: float, tr: float, om: float,
+                     dist: Wrench) -> tuple[float, ...]:
         """Eqs. 3–4 with a unit quaternion, module docstring."""
         m = self.mass_kg
-        qw, qx, qy, qz, p, q, r = s[6], s[7], s[8], s[9], s[10], s[11], s[12]
+        _, _, _, vn, ve, vd, qw, qx, qy, qz, p, q, r = s
         um = u / m
         k = self.drag / m
-        bx = 2.0 * (qx * qz + qw * qy)  # body z axis in NED, third column of R(q)
-        by = 2.0 * (qy * qz - qw * qx)
-        bz = 1.0 - 2.0 * (qx * qx + qy * qy)
         jx, jy, jz, jr = self.jx, self.jy, self.jz, self.jr
-        return [s[3], s[4], s[5],
-                -um * bx + dist[0] / m - k * s[3],
-                -um * by + dist[1] / m - k * s[4],
-                -um * bz + self.g + dist[2] / m - k * s[5],
+        return (vn, ve, vd,
+                -um * 2.0 * (qx * qz + qw * qy) + dist[0] / m - k * vn,  # −(u/m) × body z axis in NED
+                -um * 2.0 * (qy * qz - qw * qx) + dist[1] / m - k * ve,
+                -um * (1.0 - 2.0 * (qx * qx + qy * qy)) + self.g + dist[2] / m - k * vd,
                 -0.5 * (qx * p + qy * q + qz * r),
                 0.5 * (qw * p + qy * r - qz * q),
                 0.5 * (qw * q + qz * p - qx * r),
                 0.5 * (qw * r + qx * q - qy * p),
                 ((jy - jz) * q * r - jr * om * q + tp + dist[3]) / jx,
                 ((jz - jx) * p * r + jr * om * p + tq + dist[4]) / jy,
-                ((jx - jy) * p * q + tr + dist[5]) / jz]
+                ((jx - jy) * p * q + tr + dist[5]) / jz)
+
+    def _rk4_rigid(self, x: list[float], u: float, tp: float, tq: float, tr: float, om: float,
+                   dist: Wrench, dt: float) -> list[float]:
+        """RK4 of eqs. 3–4 written out on scalars (the default model's hot path; same math as
+        :meth:`_deriv_rigid`, which the tests hold it to). Positions feed no derivative, so they are
+        integrated from the four stage velocities."""
+        m = self.mass_kg
+        um = u / m
+        kd = self.drag / m
+        g = self.g
+        fx, fy, fz = dist[0] / m, dist[1] / m, g + dist[2] / m
+        jx, jy, jz, jr = self.jx, self.jy, self.jz, self.jr
+        cx, cy, cz = (jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz
+        gx, gy = jr * om / jx, jr * om / jy
+        ax, ay, az = (tp + dist[3]) / jx, (tq + dist[4]) / jy, (tr + dist[5]) / jz
+        h2, h6 = 0.5 * dt, dt / 6.0
+        _, _, _, vn, ve, vd, qw, qx, qy, qz, p, q, r = x
+        # stage 1
+        an1 = -um * 2.0 * (qx * qz + qw * qy) + fx - kd * vn
+        ae1 = -um * 2.0 * (qy * qz - qw * qx) + fy - kd * ve
+        ad1 = -um * (1.0 - 2.0 * (qx * qx + qy * qy)) + fz - kd * vd
+        dw1 = -0.5 * (qx * p + qy * q + qz * r)
+        dx1 = 0.5 * (qw * p + qy * r - qz * q)
+        dy1 = 0.5 * (qw * q + qz * p - qx * r)
+        dz1 = 0.5 * (qw * r + qx * q - qy * p)
+        dp1 = cx * q * r - gx * q + ax
+        dq1 = cy * p * r + gy * p + ay
+        dr1 = cz * p * q + az
+        # stage 2
+        vn2, ve2, vd2 = vn + h2 * an1, ve + h2 * ae1, vd + h2 * ad1
+        w2, x2, y2, z2 = qw + h2 * dw1, qx + h2 * dx1, qy + h2 * dy1, qz + h2 * dz1
+        p2, q2, r2 = p + h2 * dp1, q + h2 * dq1, r + h2 * dr1
+        an2 = -um * 2.0 * (x2 * z2 + w2 * y2) + fx - kd * vn2
+        ae2 = -um * 2.0 * (y2 * z2 - w2 * x2) + fy - kd * ve2
+        ad2 = -um * (1.0 - 2.0 * (x2 * x2 + y2 * y2)) + fz - kd * vd2
+        dw2 = -0.5 * (x2 * p2 + y2 * q2 + z2 * r2)
+        dx2 = 0.5 * (w2 * p2 + y2 * r2 - z2 * q2)
+        dy2 = 0.5 * (w2 * q2 + z2 * p2 - x2 * r2)
+        dz2 = 0.5 * (w2 * r2 + x2 * q2 - y2 * p2)
+        dp2 = cx * q2 * r2 - gx * q2 + ax
+        dq2 = cy * p2 * r2 + gy * p2 + ay
+        dr2 = cz * p2 * q2 + az
+        # stage 3
+        vn3, ve3, vd3 = vn + h2 * an2, ve + h2 * ae2, vd + h2 * ad2
+        w3, x3, y3, z3 = qw + h2 * dw2, qx + h2 * dx2, qy + h2 * dy2, qz + h2 * dz2
+        p3, q3, r3 = p + h2 * dp2, q + h2 * dq2, r + h2 * dr2
+        an3 = -um * 2.0 * (x3 * z3 + w3 * y3) + fx - kd * vn3
+        ae3 = -um * 2.0 * (y3 * z3 - w3 * x3) + fy - kd * ve3
+        ad3 = -um * (1.0 - 2.0 * (x3 * x3 + y3 * y3)) + fz - kd * vd3
+        dw3 = -0.5 * (x3 * p3 + y3 * q3 + z3 * r3)
+        dx3 = 0.5 * (w3 * p3 + y3 * r3 - z3 * q3)
+        dy3 = 0.5 * (w3 * q3 + z3 * p3 - x3 * r3)
+        dz3 = 0.5 * (w3 * r3 + x3 * q3 - y3 * p3)
+        dp3 = cx * q3 * r3 - gx * q3 + ax
+        dq3 = cy * p3 * r3 + gy * p3 + ay
+        dr3 = cz * p3 * q3 + az
+        # stage 4
+        vn4, ve4, vd4 = vn + dt * an3, ve + dt * ae3, vd + dt * ad3
+        w4, x4, y4, z4 = qw + dt * dw3, qx + dt * dx3, qy + dt * dy3, qz + dt * dz3
+        p4, q4, r4 = p + dt * dp3, q + dt * dq3, r + dt * dr3
+        an4 = -um * 2.0 * (x4 * z4 + w4 * y4) + fx - kd * vn4
+        ae4 = -um * 2.0 * (y4 * z4 - w4 * x4) + fy - kd * ve4
+        ad4 = -um * (1.0 - 2.0 * (x4 * x4 + y4 * y4)) + fz - kd * vd4
+        dw4 = -0.5 * (x4 * p4 + y4 * q4 + z4 * r4)
+        dx4 = 0.5 * (w4 * p4 + y4 * r4 - z4 * q4)
+        dy4 = 0.5 * (w4 * q4 + z4 * p4 - x4 * r4)
+        dz4 = 0.5 * (w4 * r4 + x4 * q4 - y4 * p4)
+        dp4 = cx * q4 * r4 - gx * q4 + ax
+        dq4 = cy * p4 * r4 + gy * p4 + ay
+        dr4 = cz * p4 * q4 + az
+        self.accel = (an1, ae1, ad1)
+        return [x[0] + h6 * (vn + 2.0 * (vn2 + vn3) + vn4),
+                x[1] + h6 * (ve + 2.0 * (ve2 + ve3) + ve4),
+                x[2] + h6 * (vd + 2.0 * (vd2 + vd3) + vd4),
+                vn + h6 * (an1 + 2.0 * (an2 + an3) + an4),
+                ve + h6 * (ae1 + 2.0 * (ae2 + ae3) + ae4),
+                vd + h6 * (ad1 + 2.0 * (ad2 + ad3) + ad4),
+                qw + h6 * (dw1 + 2.0 * (dw2 + dw3) + dw4),
+                qx + h6 * (dx1 + 2.0 * (dx2 + dx3) + dx4),
+                qy + h6 * (dy1 + 2.0 * (dy2 + dy3) + dy4),
+                qz + h6 * (dz1 + 2.0 * (dz2 + dz3) + dz4),
+                p + h6 * (dp1 + 2.0 * (dp2 + dp3) + dp4),
+                q + h6 * (dq1 + 2.0 * (dq2 + dq3) + dq4),
+                r + h6 * (dr1 + 2.0 * (dr2 + dr3) + dr4)]
+
+    @staticmethod
+    def _rk4(x: list[float], k1: tuple[float, ...], deriv, args: tuple, dt: float) -> list[float]:
+        """Classic RK4 from ``x`` with first slope ``k1`` (stage sums written out: no per-stage zip)."""
+        h2 = 0.5 * dt
+        k2 = deriv(tuple([a + h2 * b for a, b in zip(x, k1)]), *args)
+        k3 = deriv(tuple([a + h2 * b for a, b in zip(x, k2)]), *args)
+        k4 = deriv(tuple([a + dt * b for a, b in zip(x, k3)]), *args)
+        h6 = dt / 6.0
+        return [a + h6 * (b + c + c + d + d + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
 
     def step(self, dt: float, rotor_cmd_rad_s: tuple[float, float, float, float],
              disturbance: Wrench = NO_WRENCH) -> None:
@@ -177,17 +268,13 @@ class Plant:
         tp, tq, tr = (f2 - f4) * l, (f3 - f1) * l, kappa * (f1 - f2 + f3 - f4)
         om = wa[0] - wa[1] + wa[2] - wa[3]
         self.thrust_n, self.torque, self.disturbance = u, (tp, tq, tr), disturbance
-        deriv = self._deriv_paper if self.paper else self._deriv_rigid
-        x = self.x
-        h2 = 0.5 * dt
-        k1 = deriv(x, u, tp, tq, tr, om, disturbance)
-        k2 = deriv([a + h2 * b for a, b in zip(x, k1)], u, tp, tq, tr, om, disturbance)
-        k3 = deriv([a + h2 * b for a, b in zip(x, k2)], u, tp, tq, tr, om, disturbance)
-        k4 = deriv([a + dt * b for a, b in zip(x, k3)], u, tp, tq, tr, om, disturbance)
-        h6 = dt / 6.0
-        x = [a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
-        self.accel = (k1[3], k1[4], k1[5])
-        if not self.paper:
+        if self.paper:
+            args = (u, tp, tq, tr, om, disturbance)
+            k1 = self._deriv_paper(self.x, *args)
+            x = self._rk4(self.x, k1, self._deriv_paper, args, dt)
+            self.accel = (k1[3], k1[4], k1[5])
+        else:
+            x = self._rk4_rigid(self.x, u, tp, tq, tr, om, disturbance, dt)
             qn = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
             x[6] /= qn
             x[7] /= qn

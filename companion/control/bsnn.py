@@ -111,12 +111,12 @@ class GainNetworks:
         c, vals = self.basis.active(sigma)
         self._active = (c, vals)
         w0, w1, w2 = self.weights
-        stamp, now, lam = self._stamp, self._clock, self.lam
+        stamp, now = self._stamp, self._clock
         kp = kd = ki = 0.0
-        for i, n_i in enumerate(vals):
-            j = c + i
-            if stamp[j] != now:
-                f = math.exp(-lam * (now - stamp[j]))
+        j = c
+        for n_i in vals:
+            if stamp[j] != now:  # lazy, exact leakage: ρ − 1 decays by e^{−λ Δt} since last touched
+                f = math.exp(-self.lam * (now - stamp[j]))
                 w0[j] = 1.0 + (w0[j] - 1.0) * f
                 w1[j] = 1.0 + (w1[j] - 1.0) * f
                 w2[j] = 1.0 + (w2[j] - 1.0) * f
@@ -124,6 +124,7 @@ class GainNetworks:
             kp += w0[j] * n_i
             kd += w1[j] * n_i
             ki += w2[j] * n_i
+            j += 1
         nom = self.nominal
         return kp * nom[0], kd * nom[1], ki * nom[2]
 
@@ -145,21 +146,26 @@ class GainNetworks:
         for n_i in vals:
             norm += n_i * n_i
         step = self.eta * r * dt / norm
-        sig = (sig_e, sig_de, sig_i)
-        lo, hi, project = self._lo, self._hi, self._project
+        a0, a1, a2 = step * sig_e, step * sig_de, step * sig_i
+        w0, w1, w2 = self.weights
         stamp = self._stamp
-        for g in range(3):
-            w = self.weights[g]
-            inc = step * sig[g]
-            lo_g, hi_g = lo[g], hi[g]
-            for i, n_i in enumerate(vals):
-                j = c + i
-                rho = 1.0 + (w[j] - 1.0) * f + inc * n_i
-                if project:
-                    rho = lo_g if rho < lo_g else (hi_g if rho > hi_g else rho)
-                w[j] = rho
-        for i in range(len(vals)):
-            stamp[c + i] = now
+        project = self._project
+        lo0, lo1, lo2 = self._lo
+        hi0, hi1, hi2 = self._hi
+        j = c
+        for n_i in vals:
+            r0 = 1.0 + (w0[j] - 1.0) * f + a0 * n_i
+            r1 = 1.0 + (w1[j] - 1.0) * f + a1 * n_i
+            r2 = 1.0 + (w2[j] - 1.0) * f + a2 * n_i
+            if project:  # clip to the gain box: the whole projection (module docstring)
+                r0 = lo0 if r0 < lo0 else (hi0 if r0 > hi0 else r0)
+                r1 = lo1 if r1 < lo1 else (hi1 if r1 > hi1 else r1)
+                r2 = lo2 if r2 < lo2 else (hi2 if r2 > hi2 else r2)
+            w0[j] = r0
+            w1[j] = r1
+            w2[j] = r2
+            stamp[j] = now
+            j += 1
 
     def snapshot(self) -> list[list[float]]:
         """A copy of the weights ρ (3 × count), brought up to date with leakage."""

@@ -61,7 +61,16 @@ class UniformBSplineBasis:
 
     def active(self, sigma: float) -> tuple[int, tuple[float, ...]]:
         """The non-zero basis values at ``σ``: first index ``c`` and ``order`` values ``N_c … N_{c+k−1}``."""
-        c, u = self.locate(sigma)
+        if sigma <= -1.0:
+            c, u = 0, 0.0
+        elif sigma >= 1.0:
+            c, u = self.intervals - 1, 1.0
+        else:  # locate() inlined: this is the hot path
+            x = (sigma + 1.0) * self._inv_h
+            c = int(x)
+            u = x - c
+            if c >= self.intervals:
+                c, u = self.intervals - 1, 1.0
         k = self.order
         if k == 3:
             v = 1.0 - u

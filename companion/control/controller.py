@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from mavlink_bridge.frames import (Quaternion, Vector3, body_rates_to_euler_rates, euler_from_quat,
                                    euler_rates_to_body_rates, quat_from_euler, wrap_pi)
@@ -29,8 +30,7 @@ __all__ = ["VehicleState", "Reference", "ThrustAttitudeSetpoint", "TorqueCommand
            "ThrustAttitudeController", "PaperController", "hover_reference"]
 
 
-@dataclass(frozen=True, slots=True)
-class VehicleState:
+class VehicleState(NamedTuple):
     """What the controller measures: NED position (m), NED velocity (m/s), ``q_nb``, FRD rates (rad/s)."""
 
     position_ned_m: Vector3
@@ -42,8 +42,7 @@ class VehicleState:
     rotor_speed_sum_rad_s: float = 0.0  # Ω = ω1 − ω2 + ω3 − ω4, if the rotor speeds are known
 
 
-@dataclass(frozen=True, slots=True)
-class Reference:
+class Reference(NamedTuple):
     """Trajectory reference: NED position (m), velocity (m/s), acceleration (m/s²), yaw (rad), yaw rate (rad/s)."""
 
     position_ned_m: Vector3
@@ -58,8 +57,7 @@ def hover_reference(north_m: float, east_m: float, altitude_m: float, yaw_rad: f
     return Reference((north_m, east_m, -altitude_m), yaw_rad=yaw_rad)
 
 
-@dataclass(frozen=True, slots=True)
-class ThrustAttitudeSetpoint:
+class ThrustAttitudeSetpoint(NamedTuple):
     """Output of the position stage: what goes into SET_ATTITUDE_TARGET (before thrust normalisation)."""
 
     thrust_n: float
@@ -71,8 +69,7 @@ class ThrustAttitudeSetpoint:
     held: bool  # True when this is the last safe output repeated (invalid input or output)
 
 
-@dataclass(frozen=True, slots=True)
-class TorqueCommand:
+class TorqueCommand(NamedTuple):
     """Output of the six-channel scheme: collective thrust (N) and FRD body torques (N·m)."""
 
     thrust_n: float
