@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .config import CONFIG_DIR, load_companion, load_scenario_with_reference, load_vehicle
 from .control import CONTROLLER_KINDS, ControllerConfig, PaperController, ThrustAttitudeController, VehicleState
-from mavlink_bridge.frames import euler_rates_to_body_rates, quat_from_euler
+from mavlink_bridge.frames import quat_from_euler
 
 from .control.bspline import UniformBSplineBasis
 from .control.controller import Reference
@@ -53,9 +53,9 @@ def _recorded_flight(base: ControllerConfig, vehicle_path: Path, seconds: float 
     log = simulate(load_vehicle(vehicle_path), base, scenario, reference).log
     traj = Trajectory(reference)
     # .tolist(): plain floats, as a vehicle's telemetry gives them (numpy scalars are ~10x slower)
-    states = [VehicleState(tuple(p), tuple(v), quat_from_euler(*e), euler_rates_to_body_rates(e[0], e[1], *de))
-              for p, v, e, de in zip(log["position_ned_m"].tolist(), log["velocity_ned_m_s"].tolist(),
-                                     log["euler_rad"].tolist(), log["euler_rates_rad_s"].tolist())]
+    states = [VehicleState(tuple(p), tuple(v), quat_from_euler(*e), tuple(w))
+              for p, v, e, w in zip(log["position_ned_m"].tolist(), log["velocity_ned_m_s"].tolist(),
+                                    log["euler_rad"].tolist(), log["rates_frd_rad_s"].tolist())]
     refs = [traj.sample(t) for t in log["t_s"].tolist()]
     return states, refs, 1.0 / scenario.controller_rate_hz
 

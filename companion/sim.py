@@ -12,7 +12,8 @@ comes from the scenario's seed). Per control period ``dt_c = 1/controller_rate_h
 
 The simulator knows what the controller cannot, and logs it for evaluation: the applied external
 wrench and the *lumped* disturbance of each channel, ``ξ_γ = γ̈_true − v_γ`` (mean over the control
-period), which is what the LESO is meant to estimate (it includes mass and inertia errors, payload,
+period; for the attitude channels γ̇ is the body rate, as the controller assumes), which is what the
+LESO is meant to estimate (it includes mass and inertia errors, payload,
 attitude lag, and the external wrench).
 """
 from __future__ import annotations
@@ -24,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from mavlink_bridge.frames import body_rates_to_euler_rates, quat_from_euler, wrap_pi
+from mavlink_bridge.frames import quat_from_euler, wrap_pi
 from sitl.disturbance import Disturbances, SensorNoise
 from sitl.mixer import Mixer
 from sitl.plant import Plant
@@ -127,7 +128,7 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
     rows: dict[str, list] = {k: [] for k in (
         "t_s", "position_ned_m", "velocity_ned_m_s", "reference_ned_m", "euler_rad", "reference_euler_rad",
         "thrust_n", "thrust_cmd_n", "torque_frd_n_m", "rotor_speed_cmd_rad_s", "mixer_saturated",
-        "channel_status", "v_applied", "wrench_applied", "xi_external", "euler_rates_rad_s")}
+        "channel_status", "v_applied", "wrench_applied", "xi_external", "rates_frd_rad_s")}
     chans = (ctl.position.x, ctl.position.y, ctl.position.z, ctl.attitude.roll, ctl.attitude.pitch,
              ctl.attitude.yaw)
     nominal = [ch.nominal for ch in chans]
@@ -166,7 +167,7 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
         append["position_ned_m"](pos)
         append["velocity_ned_m_s"](vel)
         append["euler_rad"](euler)
-        append["euler_rates_rad_s"](body_rates_to_euler_rates(euler[0], euler[1], *rates_b))
+        append["rates_frd_rad_s"](rates_b)
         append["reference_ned_m"](ref.position_ned_m)
         append["reference_euler_rad"]((sp.roll_rad, sp.pitch_rad, ref.yaw_rad))
         append["thrust_n"](mix.thrust_n)
@@ -188,7 +189,7 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
     log["xi_hat"] = status[:, :, 8]
     log["gains_rel"] = status[:, :, 3:6] / np.asarray(nominal)[None, :, :]
     # lumped disturbance over each period: ξ = mean γ̈_true − v_applied (the last period has no successor)
-    gamma_dot = np.hstack([log["velocity_ned_m_s"], log["euler_rates_rad_s"]])
+    gamma_dot = np.hstack([log["velocity_ned_m_s"], log["rates_frd_rad_s"]])  # what the channels see
     lumped = np.full((n, 6), np.nan)
     if n > 1:
         lumped[:-1] = np.diff(gamma_dot, axis=0) / dt_c - log["v_applied"][:-1]

@@ -92,7 +92,7 @@ def _check_number(value: float, meta: dict[str, Any], key: str) -> None:
         raise ConfigError(key, f"must be < {lt}{unit}, got {value!r}")
 
 
-def _convert(tp: Any, value: Any, meta: dict[str, Any], key: str) -> Any:
+def _convert(tp: Any, value: Any, meta: dict[str, Any], key: str, base: Any = None) -> Any:
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -102,7 +102,7 @@ def _convert(tp: Any, value: Any, meta: dict[str, Any], key: str) -> Any:
     if _is_dataclass_type(tp):
         if not isinstance(value, dict):
             raise ConfigError(key, f"must be a table, got {type(value).__name__}")
-        return build(tp, value, prefix=key)
+        return build(tp, value, prefix=key, base=base)
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list):
@@ -139,8 +139,12 @@ def _convert(tp: Any, value: Any, meta: dict[str, Any], key: str) -> Any:
     raise TypeError(f"unsupported field type {tp!r} at {key}")
 
 
-def build(cls: type[T], table: dict[str, Any], prefix: str = "") -> T:
+def build(cls: type[T], table: dict[str, Any], prefix: str = "", base: T | None = None) -> T:
     """Build the frozen dataclass ``cls`` from a parsed TOML table, validating every key.
+
+    Keys the table leaves out take the value of ``base`` when given, else the field's default. A
+    nested table is built over its field's default *instance*, so a partial ``[controller.attitude_rp]``
+    keeps the attitude defaults for the keys it does not name (not the generic class defaults).
 
     Raises
     ------
@@ -157,8 +161,15 @@ def build(cls: type[T], table: dict[str, Any], prefix: str = "") -> T:
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         key = _join(prefix, name)
+        inherited = getattr(base, name) if base is not None else None
         if name in table:
-            kwargs[name] = _convert(hints[name], table[name], dict(f.metadata), key)
+            nested_base = inherited
+            if nested_base is None and f.default_factory is not dataclasses.MISSING:
+                nested_base = f.default_factory()
+            kwargs[name] = _convert(hints[name], table[name], dict(f.metadata), key,
+                                    nested_base if _is_dataclass_type(hints[name]) else None)
+        elif base is not None:
+            kwargs[name] = inherited
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
             raise ConfigError(key, "is required")
     try:

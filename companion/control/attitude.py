@@ -11,8 +11,9 @@
 The stored text of eq. 7 prints ``(J_x − J_z)`` in the θ row while eq. 11 compensates
 ``(J_z − J_x)``; Euler's rigid-body equations give ``(J_z − J_x)``, used here and in the plant.
 ``Ω = ω_1 − ω_2 + ω_3 − ω_4`` (rad/s) is the signed rotor-speed sum of the gyroscopic term: 0 when
-the rotor speeds are not known (it is 0 at hover anyway). Euler rates come from the measured body
-rates through ``W_η⁻¹`` (eq. 5–6), not the small-angle approximation.
+the rotor speeds are not known (it is 0 at hover anyway). The angle rates are the measured FRD body
+rates, as the paper assumes before eq. 7 (``φ̇ ≈ ω_x, θ̇ ≈ ω_y, ψ̇ ≈ ω_z``); the exact map ``W_η⁻¹``
+(eq. 5–6) was tried and put roll/pitch activity into the yaw channel's disturbance.
 """
 from __future__ import annotations
 
@@ -37,16 +38,17 @@ class AttitudeStage:
 
     def update(self, euler: tuple[float, float, float], euler_rates: tuple[float, float, float],
                ref: tuple[float, float, float], ref_rates: tuple[float, float, float],
-               rotor_speed_sum_rad_s: float, dt: float, adapt: bool) -> tuple[float, float, float]:
+               ref_accels: tuple[float, float, float], rotor_speed_sum_rad_s: float, dt: float,
+               adapt: bool) -> tuple[float, float, float]:
         """One step; returns FRD torques ``(τ_φ, τ_θ, τ_ψ)`` in N·m.
 
         ``euler`` = measured (φ, θ, ψ) in rad with ψ continuous (unwrapped); ``euler_rates`` their
-        rates (rad/s); ``ref``, ``ref_rates`` the references and their rates.
+        rates (rad/s); ``ref``, ``ref_rates``, ``ref_accels`` the references and their derivatives.
         """
         droll, dpitch, dyaw = euler_rates
-        v_r = self.roll.update(euler[0], droll, ref[0], ref_rates[0], 0.0, dt, adapt)
-        v_p = self.pitch.update(euler[1], dpitch, ref[1], ref_rates[1], 0.0, dt, adapt)
-        v_y = self.yaw.update(euler[2], dyaw, ref[2], ref_rates[2], 0.0, dt, adapt)
+        v_r = self.roll.update(euler[0], droll, ref[0], ref_rates[0], ref_accels[0], dt, adapt)
+        v_p = self.pitch.update(euler[1], dpitch, ref[1], ref_rates[1], ref_accels[1], dt, adapt)
+        v_y = self.yaw.update(euler[2], dyaw, ref[2], ref_rates[2], ref_accels[2], dt, adapt)
         jx, jy, jz, jr = self.jx, self.jy, self.jz, self.jr
         om = rotor_speed_sum_rad_s
         c_r = -(jy - jz) * dpitch * dyaw + jr * dpitch * om

@@ -9,10 +9,11 @@ measured one by default, or the observer's ``ẑ1, ẑ2`` (``feedback = "observe
 the channel's :class:`~companion.control.leso.Leso`; the gains are nominal, or scheduled by
 :class:`~companion.control.bsnn.GainNetworks`.
 
-Anti-windup: the integral is clamped to ``±integral_limit`` and frozen while the output saturated at
-the previous step — its own ``accel_limit``, or a limit downstream (thrust, tilt, rotors) reported
-through :meth:`AdaptivePidChannel.apply`. Adaptation is gated off while disarmed, landed, saturated,
-or when ``dt`` is out of range.
+Anti-windup: the integral is clamped to ``±integral_limit``; it does not integrate in a step whose
+output saturates at the channel's ``accel_limit`` with the error pushing further into the limit
+(conditional integration), nor after a step limited downstream (thrust, tilt, rotors, reported through
+:meth:`AdaptivePidChannel.apply`). The integral and the adaptation both freeze when the caller's gate
+is closed: disarmed, landed, or ``dt`` out of range.
 """
 from __future__ import annotations
 
@@ -63,6 +64,9 @@ class AdaptivePidChannel:
         Feed back ``ẑ1, ẑ2`` instead of the measurement.
     extension : int
         LESO extension order, 1 or 2.
+    observer_output : str
+        ``"velocity"`` (the LESO measures γ̇) or ``"position"`` (it measures γ); observer feedback
+        needs the position form.
     dt : float
         Nominal sample period, s.
     wrap : bool
@@ -70,16 +74,19 @@ class AdaptivePidChannel:
     """
 
     __slots__ = ("cfg", "nominal", "networks", "observer", "compensate", "feedback_observer", "wrap",
-                 "integral", "v_applied", "saturated", "_limit", "_ilimit", "_escale", "_omega_c",
+                 "integral", "v_applied", "saturated", "_velocity_output", "_limit", "_ilimit", "_escale", "_omega_c",
                  "_last")
 
     def __init__(self, config: ChannelConfig, bsnn: BsnnConfig | None, *, use_observer: bool,
                  compensate: bool, feedback_observer: bool, extension: int, dt: float,
-                 wrap: bool = False) -> None:
+                 wrap: bool = False, observer_output: str = "position") -> None:
         self.cfg = config
         self.nominal = config.gains
         self.networks = GainNetworks(bsnn, self.nominal) if bsnn is not None else None
-        self.observer = Leso(extension, config.omega_o_rad_s, dt) if use_observer else None
+        self.observer = Leso(extension, config.omega_o_rad_s, dt, observer_output) if use_observer else None
+        self._velocity_output = observer_output == "velocity"
+        if feedback_observer and self._velocity_output:
+            raise ValueError("observer feedback needs the position-output observer")
         self.compensate = compensate and use_observer
         self.feedback_observer = feedback_observer and use_observer
         self.wrap = wrap
@@ -113,16 +120,21 @@ class AdaptivePidChannel:
         dt : float
             Time since the last step, s (already clamped by the caller).
         adapt : bool
-            The caller's gate: armed, in the air, dt in range.
+            The caller's gate: armed, in the air, dt in range. Closed, it freezes the integral and
+            the gain networks.
         """
         obs = self.observer
         if obs is not None:
-            obs.step(measured, self.v_applied, dt)
+            obs.step(measured, self.v_applied, dt, measured_rate)
             z = obs.z
-            xi_hat = z[2]
-            if self.feedback_observer:
-                measured, measured_rate = z[0], z[1]
-            pos_est, rate_est = z[0], z[1]
+            if self._velocity_output:
+                xi_hat = z[1]
+                pos_est, rate_est = measured, z[0]
+            else:
+                xi_hat = z[2]
+                if self.feedback_observer:
+                    measured, measured_rate = z[0], z[1]
+                pos_est, rate_est = z[0], z[1]
         else:
             xi_hat = 0.0
             pos_est, rate_est = measured, measured_rate
@@ -130,8 +142,9 @@ class AdaptivePidChannel:
         if self.wrap:
             e = wrap_pi(e)
         de = measured_rate - ref_rate
-        if not self.saturated:
-            integral = self.integral + e * dt
+        integral_prev = self.integral
+        if adapt and not self.saturated:  # frozen while landed/disarmed and after a downstream limit
+            integral = integral_prev + e * dt
             lim = self._ilimit
             self.integral = lim if integral > lim else (-lim if integral < -lim else integral)
         nets = self.networks
@@ -151,6 +164,10 @@ class AdaptivePidChannel:
             v, sat = lim, True
         elif v < -lim:
             v, sat = -lim, True
+        if sat and (e > 0.0) == (v < 0.0):
+            # conditional integration: the error pushes further into the limit, so undo this step's
+            # integration (and its contribution, already clipped away with v)
+            self.integral = integral_prev
         adapting = nets is not None and adapt and not sat and not self.saturated
         if adapting:
             wc = self._omega_c

@@ -95,8 +95,9 @@ class LimitsConfig:
                                               doc="g - v_z is kept >= this (no inverted thrust demand)")
     dt_min_s: float = param(5e-4, unit="s", gt=0.0, doc="smallest accepted step")
     dt_max_s: float = param(0.1, unit="s", gt=0.0, doc="largest accepted step; longer steps freeze learning")
-    reference_rate_tau_s: float = param(0.02, unit="s", min=0.0,
-                                        doc="time constant of the attitude-reference differentiator")
+    attitude_reference_rad_s: float = param(20.0, unit="rad/s", gt=0.0, max=500.0,
+                                            doc="bandwidth of the critically damped model that shapes "
+                                                "roll/pitch references into angle, rate, acceleration")
 
     def check(self) -> None:
         if self.thrust_max_n <= self.thrust_min_n:
@@ -129,6 +130,8 @@ class ControllerConfig:
     feedback: str = param("measured", choices=("measured", "observer"),
                           doc="feed back measured γ, γ̇ (default) or the observer's ẑ1, ẑ2")
     observer_extension: int = param(1, min=1, max=2, doc="LESO extension order: 1 (ξ) or 2 (ξ, ξ̇)")
+    observer_output: str = param("velocity", choices=("velocity", "position"),
+                                 doc="what the LESO measures: γ̇ (less noise in ξ̂) or γ")
     model: ModelConfig = param(default_factory=ModelConfig)
     limits: LimitsConfig = param(default_factory=LimitsConfig)
     position_xy: ChannelConfig = param(default_factory=_position_xy)
@@ -160,6 +163,9 @@ class ControllerConfig:
         """Refuse a gain box with any corner whose cubic is not Hurwitz (CONTROL.md §6)."""
         if self.kind == "pid" and self.feedback == "observer":
             raise ConfigError("feedback", "pid has no observer; use feedback = \"measured\"")
+        if self.feedback == "observer" and self.observer_output != "position":
+            raise ConfigError("feedback", "observer feedback needs observer_output = \"position\" "
+                              "(the velocity-output observer does not estimate γ)")
         b = self.bsnn
         for name in ("position_xy", "position_z", "attitude_rp", "attitude_yaw"):
             kp, kd, ki = getattr(self, name).gains

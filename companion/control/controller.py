@@ -2,7 +2,10 @@
 
 :class:`ThrustAttitudeController` runs the x, y, z channels (position stage, eqs. 9–11) and returns
 collective thrust (N), the attitude setpoint ``q_nb`` and a body-rate feed-forward: what a companion
-sends over MAVLink while the vehicle's own inner loop tracks the attitude. :class:`PaperController`
+sends over MAVLink while the vehicle's own inner loop tracks the attitude. The roll and pitch
+references pass through a :class:`ReferenceModel` (bandwidth ``limits.attitude_reference_rad_s``),
+so the setpoint, its rate feed-forward and the attitude channels' references are smooth and
+consistent with each other. :class:`PaperController`
 adds the φ, θ, ψ channels and the torque law of eq. 11: the paper's whole scheme, for the offline
 simulator against the bundled plant.
 
@@ -18,15 +21,15 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from mavlink_bridge.frames import (Quaternion, Vector3, body_rates_to_euler_rates, euler_from_quat,
-                                   euler_rates_to_body_rates, quat_from_euler, wrap_pi)
+from mavlink_bridge.frames import (Quaternion, Vector3, euler_from_quat, euler_rates_to_body_rates,
+                                   quat_from_euler, wrap_pi)
 
 from .attitude import AttitudeStage
 from .channel import ChannelStatus
 from .config import ControllerConfig
 from .position import PositionStage
 
-__all__ = ["VehicleState", "Reference", "ThrustAttitudeSetpoint", "TorqueCommand", "ControllerStatus",
+__all__ = ["ReferenceModel", "VehicleState", "Reference", "ThrustAttitudeSetpoint", "TorqueCommand", "ControllerStatus",
            "ThrustAttitudeController", "PaperController", "hover_reference"]
 
 
@@ -90,25 +93,46 @@ class ControllerStatus:
     dt_out_of_range_events: int
 
 
-class _RateOf:
-    """First-order filtered derivative of a signal: ``ẏ ≈ (y_k − y_{k−1})/dt`` through ``1/(τs + 1)``."""
+class ReferenceModel:
+    """Critically damped second-order reference model (the tracking differentiator of ADRC).
 
-    __slots__ = ("tau", "prev", "rate", "wrap")
+    .. math::
 
-    def __init__(self, tau: float, wrap: bool = False) -> None:
-        self.tau = tau
-        self.prev: float | None = None
-        self.rate = 0.0
-        self.wrap = wrap
+        \ddot x = ω_r^2 (r − x) − 2 ω_r \dot x
 
-    def update(self, y: float, dt: float) -> float:
-        if self.prev is not None:
-            dy = y - self.prev
-            if self.wrap:
-                dy = wrap_pi(dy)
-            self.rate += (dt / (self.tau + dt)) * (dy / dt - self.rate)
-        self.prev = y
-        return self.rate
+    discretised exactly with a zero-order hold on ``r``, ``e^{A t} = e^{−ω t}[[1 + ωt, t],
+    [−ω² t, 1 − ωt]]``. It turns the position stage's attitude references (rough whenever ξ̂ is)
+    into a smooth angle, rate and acceleration for the attitude channels and the rate feed-forward:
+    a differentiated raw reference made the D-term jump, and every jump put the rotors' lag into the
+    attitude observers' ξ̂ (a limit cycle under turbulence).
+    """
+
+    __slots__ = ("omega", "x", "v", "_dt", "_m")
+
+    def __init__(self, omega_rad_s: float) -> None:
+        self.omega = omega_rad_s
+        self.x = 0.0
+        self.v = 0.0
+        self._dt = -1.0
+        self._m = (1.0, 0.0, 0.0, 1.0, 0.0, 0.0)
+
+    def reset(self, x: float, v: float = 0.0) -> None:
+        self.x, self.v = x, v
+
+    def update(self, r: float, dt: float) -> tuple[float, float, float]:
+        """Advance ``dt`` s toward ``r``; returns the shaped value, its rate and its acceleration."""
+        if dt != self._dt:
+            w = self.omega
+            e = math.exp(-w * dt)
+            self._m = (e * (1.0 + w * dt), e * dt, -e * w * w * dt, e * (1.0 - w * dt),
+                       1.0 - e * (1.0 + w * dt), w * w * dt * e)
+            self._dt = dt
+        m00, m01, m10, m11, g0, g1 = self._m
+        x, v = self.x, self.v
+        self.x = m00 * x + m01 * v + g0 * r
+        self.v = m10 * x + m11 * v + g1 * r
+        w = self.omega
+        return self.x, self.v, w * w * (r - self.x) - 2.0 * w * self.v
 
 
 class ThrustAttitudeController:
@@ -137,8 +161,9 @@ class ThrustAttitudeController:
         self.position = PositionStage(config, dt)
         lim = config.limits
         self._dt_min, self._dt_max = lim.dt_min_s, lim.dt_max_s
-        self._roll_rate = _RateOf(lim.reference_rate_tau_s)
-        self._pitch_rate = _RateOf(lim.reference_rate_tau_s)
+        self._roll_ref = ReferenceModel(lim.attitude_reference_rad_s)
+        self._pitch_ref = ReferenceModel(lim.attitude_reference_rad_s)
+        self._ref_accel = (0.0, 0.0)
         self._t = 0.0
         self.invalid_input_events = 0
         self.nonfinite_output_events = 0
@@ -150,9 +175,11 @@ class ThrustAttitudeController:
 
     def reset(self, state: VehicleState) -> None:
         """Restart every channel from the measured state (observers at the measurement, ξ̂ = 0)."""
-        roll, pitch, yaw = euler_from_quat(state.q_nb)
+        roll, pitch, _ = euler_from_quat(state.q_nb)
         for axis, ch in enumerate((self.position.x, self.position.y, self.position.z)):
             ch.reset(state.position_ned_m[axis], state.velocity_ned_m_s[axis])
+        self._roll_ref.reset(roll)
+        self._pitch_ref.reset(pitch)
         self._started = True
 
     def _check_dt(self, dt: float) -> tuple[float, bool]:
@@ -180,15 +207,16 @@ class ThrustAttitudeController:
         u, roll_ref, pitch_ref = self.position.update(
             state.position_ned_m, state.velocity_ned_m_s, roll, pitch, ref.position_ned_m,
             ref.velocity_ned_m_s, ref.acceleration_ned_m_s2, yaw_ref, dt, adapt)
-        droll = self._roll_rate.update(roll_ref, dt)
-        dpitch = self._pitch_rate.update(pitch_ref, dt)
-        if not math.isfinite(u + roll_ref + pitch_ref + droll + dpitch):
+        roll_r, droll, ddroll = self._roll_ref.update(roll_ref, dt)
+        pitch_r, dpitch, ddpitch = self._pitch_ref.update(pitch_ref, dt)
+        if not math.isfinite(u + roll_r + pitch_r + droll + dpitch + ddroll + ddpitch):
             self.nonfinite_output_events += 1
             return None
-        ff = euler_rates_to_body_rates(roll_ref, pitch_ref, droll, dpitch, ref.yaw_rate_rad_s)
+        self._ref_accel = (ddroll, ddpitch)
+        ff = euler_rates_to_body_rates(roll_r, pitch_r, droll, dpitch, ref.yaw_rate_rad_s)
         self._t = t
-        return ThrustAttitudeSetpoint(u, quat_from_euler(roll_ref, pitch_ref, yaw_ref), ff,
-                                      roll_ref, pitch_ref, yaw_ref, False)
+        return ThrustAttitudeSetpoint(u, quat_from_euler(roll_r, pitch_r, yaw_ref), ff,
+                                      roll_r, pitch_r, yaw_ref, False)
 
     def update(self, t: float, state: VehicleState, reference: Reference, dt: float) -> ThrustAttitudeSetpoint:
         """One control step at time ``t`` (s) after ``dt`` (s); see the module docstring for the guards."""
@@ -231,15 +259,13 @@ class PaperController(ThrustAttitudeController):
     def __init__(self, config: ControllerConfig, dt: float) -> None:
         super().__init__(config, dt)
         self.attitude = AttitudeStage(config, dt)
-        self._yaw_rate_ref = _RateOf(config.limits.reference_rate_tau_s, wrap=True)
         self._yaw_unwrapped: float | None = None
         self._last_cmd = TorqueCommand(self._last.thrust_n, (0.0, 0.0, 0.0), self._last)
 
     def reset(self, state: VehicleState) -> None:
         super().reset(state)
         roll, pitch, yaw = euler_from_quat(state.q_nb)
-        p, q, r = state.angular_velocity_frd_rad_s
-        rates = body_rates_to_euler_rates(roll, pitch, p, q, r)
+        rates = state.angular_velocity_frd_rad_s  # φ̇ ≈ ω_x, θ̇ ≈ ω_y, ψ̇ ≈ ω_z (paper, before eq. 7)
         self._yaw_unwrapped = yaw
         for ch, angle, rate in zip((self.attitude.roll, self.attitude.pitch, self.attitude.yaw),
                                    (roll, pitch, yaw), rates):
@@ -260,11 +286,14 @@ class PaperController(ThrustAttitudeController):
         adapt = self._dt_min <= dt <= self._dt_max and state.armed and not state.landed
         yaw_c = self._yaw_unwrapped + wrap_pi(yaw - self._yaw_unwrapped)  # type: ignore[operator]
         self._yaw_unwrapped = yaw_c
-        p, q, r = state.angular_velocity_frd_rad_s
-        rates = body_rates_to_euler_rates(roll, pitch, p, q, r)
-        ref_rates = (self._roll_rate.rate, self._pitch_rate.rate, reference.yaw_rate_rad_s)
+        # The paper's assumption before eq. 7: φ̇ ≈ ω_x, θ̇ ≈ ω_y, ψ̇ ≈ ω_z. Exact Euler rates (W_η⁻¹ ω)
+        # put roll/pitch activity into the yaw channel's "acceleration" (q̇ sin φ, ...), which its
+        # observer then cancelled with more yaw torque than the rotors have (30 % saturation in turbulence).
+        rates = state.angular_velocity_frd_rad_s
+        ref_rates = (self._roll_ref.v, self._pitch_ref.v, reference.yaw_rate_rad_s)
+        ref_accels = (self._ref_accel[0], self._ref_accel[1], 0.0)
         tau = self.attitude.update((roll, pitch, yaw_c), rates, (sp.roll_rad, sp.pitch_rad, sp.yaw_rad),
-                                   ref_rates, state.rotor_speed_sum_rad_s, dt_c, adapt)
+                                   ref_rates, ref_accels, state.rotor_speed_sum_rad_s, dt_c, adapt)
         if not math.isfinite(tau[0] + tau[1] + tau[2]):
             self.nonfinite_output_events += 1
             return self._held_cmd()

@@ -31,7 +31,7 @@ def make_channel(config: ControllerConfig, name: str, dt: float, wrap: bool = Fa
         getattr(config, name), config.bsnn if config.adaptive else None,
         use_observer=config.use_observer, compensate=config.compensate_disturbance,
         feedback_observer=config.feedback == "observer", extension=config.observer_extension,
-        dt=dt, wrap=wrap)
+        dt=dt, wrap=wrap, observer_output=config.observer_output)
 
 
 class PositionStage:

@@ -1,0 +1,124 @@
+"""The controller's public API: hover equilibrium, yaw handling, guards against non-finite input."""
+import dataclasses
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.control import (CONTROLLER_KINDS, ControllerConfig, PaperController, Reference,
+                               ThrustAttitudeController, VehicleState, controller_for_mass, hover_reference)
+from mavlink_bridge.frames import euler_from_quat, quat_from_euler
+
+LEVEL = (1.0, 0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("kind", CONTROLLER_KINDS)
+@pytest.mark.parametrize("cls", [ThrustAttitudeController, PaperController])
+def test_hover_equilibrium_gives_weight_and_level(kind, cls):
+    cfg = ControllerConfig(kind=kind)
+    ctl = cls(cfg, 0.01)
+    state = VehicleState((1.0, 2.0, -3.0), (0.0, 0.0, 0.0), LEVEL)
+    for k in range(100):
+        out = ctl.update(k * 0.01, state, hover_reference(1.0, 2.0, 3.0), 0.01)
+    sp = out if cls is ThrustAttitudeController else out.setpoint
+    assert sp.thrust_n == pytest.approx(cfg.model.mass_kg * cfg.model.gravity_m_s2, rel=1e-9)
+    assert sp.q_nb == pytest.approx(LEVEL, abs=1e-9)
+    if cls is PaperController:
+        assert out.torque_frd_n_m == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+
+
+def test_contract_every_kind_returns_finite_typed_output():
+    state = VehicleState((0.3, -0.2, -1.8), (0.1, 0.0, 0.2), quat_from_euler(0.05, -0.03, 0.4), (0.1, 0.0, -0.1))
+    ref = Reference((0.0, 0.0, -2.0), (0.5, 0.0, 0.0), (0.0, 0.2, 0.0), 0.5, 0.1)
+    for kind in CONTROLLER_KINDS:
+        out = PaperController(ControllerConfig(kind=kind), 0.004).update(0.0, state, ref, 0.004)
+        values = (out.thrust_n, *out.torque_frd_n_m, *out.setpoint.q_nb, *out.setpoint.body_rate_ff_frd_rad_s)
+        assert all(isinstance(v, float) and math.isfinite(v) for v in values)
+        assert sum(q * q for q in out.setpoint.q_nb) == pytest.approx(1.0)
+
+
+def test_horizontal_command_is_rotated_by_the_reference_yaw():
+    """Facing east (ψ* = 90°) and 1 m south of the reference: go north = to the left = roll left."""
+    ctl = ThrustAttitudeController(ControllerConfig(kind="pid"), 0.01)
+    yaw = math.pi / 2
+    state = VehicleState((-1.0, 0.0, -2.0), (0.0, 0.0, 0.0), quat_from_euler(0.0, 0.0, yaw))
+    sp = ctl.update(0.0, state, hover_reference(0.0, 0.0, 2.0, yaw), 0.01)
+    roll, pitch, yaw_sp = euler_from_quat(sp.q_nb)
+    assert roll < -0.05 and abs(pitch) < 1e-9 and yaw_sp == pytest.approx(yaw)
+    # at ψ* = 0 the same error pitches the nose down (θ* < 0 accelerates north, eq. 7)
+    ctl0 = ThrustAttitudeController(ControllerConfig(kind="pid"), 0.01)
+    sp0 = ctl0.update(0.0, VehicleState((-1.0, 0.0, -2.0), (0.0, 0.0, 0.0), LEVEL), hover_reference(0, 0, 2.0), 0.01)
+    assert sp0.pitch_rad < -0.05 and abs(sp0.roll_rad) < 1e-9
+
+
+def test_tilt_and_thrust_limits_hold_and_integrators_freeze():
+    cfg = dataclasses.replace(ControllerConfig(kind="ladrc"),
+                              limits=dataclasses.replace(ControllerConfig().limits, tilt_max_deg=10.0))
+    ctl = ThrustAttitudeController(cfg, 0.01)
+    far = VehicleState((-50.0, 40.0, -2.0), (0.0, 0.0, 0.0), LEVEL)  # 64 m off at the right altitude
+    for k in range(200):
+        sp = ctl.update(k * 0.01, far, hover_reference(0, 0, 2.0), 0.01)
+    assert abs(sp.roll_rad) == pytest.approx(cfg.tilt_max_rad) and abs(sp.pitch_rad) == pytest.approx(cfg.tilt_max_rad)
+    assert cfg.limits.thrust_min_n <= sp.thrust_n <= cfg.limits.thrust_max_n
+    st_ = ctl.status()
+    assert st_.tilt_saturated and st_.channels["x"].saturated
+    # saturated from the first step: the integrals never moved (conditional integration)
+    assert st_.channels["x"].integral == 0.0 and st_.channels["y"].integral == 0.0
+
+
+def test_thrust_limit_holds_far_below_the_reference():
+    cfg = ControllerConfig(kind="pid")
+    ctl = ThrustAttitudeController(cfg, 0.01)
+    for k in range(50):
+        sp = ctl.update(k * 0.01, VehicleState((0.0, 0.0, 40.0), (0.0, 0.0, 3.0), LEVEL), hover_reference(0, 0, 2.0), 0.01)
+    assert sp.thrust_n <= cfg.limits.thrust_max_n
+    assert sp.thrust_n == pytest.approx(cfg.model.mass_kg * (cfg.model.gravity_m_s2 + cfg.position_z.accel_limit))
+
+
+def test_integrator_and_learning_freeze_while_landed():
+    ctl = ThrustAttitudeController(ControllerConfig(kind="bsnn"), 0.01)
+    state = VehicleState((0.2, 0.0, 0.0), (0.0, 0.0, 0.0), LEVEL, landed=True)
+    for k in range(100):
+        ctl.update(k * 0.01, state, hover_reference(0, 0, 0.0), 0.01)
+    ch = ctl.status().channels["x"]
+    assert ch.integral == 0.0 and not ch.adapting
+
+
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+weird = st.one_of(finite, st.just(math.nan), st.just(math.inf), st.just(-math.inf))
+
+
+@given(st.lists(st.tuples(st.tuples(weird, weird, weird), st.tuples(weird, weird, weird),
+                          st.tuples(weird, weird, weird, weird), weird), min_size=1, max_size=30),
+       st.sampled_from(CONTROLLER_KINDS))
+@settings(max_examples=80, deadline=None)
+def test_non_finite_measurements_or_dt_never_produce_non_finite_commands(steps, kind):
+    ctl = PaperController(ControllerConfig(kind=kind), 0.01)
+    bad = 0
+    for k, (pos, vel, q, dt) in enumerate(steps):
+        state = VehicleState(pos, vel, q, (0.0, 0.0, 0.0))
+        out = ctl.update(k * 0.01, state, hover_reference(0, 0, 2.0), dt)
+        values = (out.thrust_n, *out.torque_frd_n_m, *out.setpoint.q_nb, *out.setpoint.body_rate_ff_frd_rad_s)
+        assert all(math.isfinite(v) for v in values)
+        numbers = (*pos, *vel, *q, dt)
+        if not all(math.isfinite(v) for v in numbers) or not dt > 0 or sum(x * x for x in q) <= 1e-6:
+            bad += 1
+            assert out.setpoint.held
+    s = ctl.status()
+    assert s.invalid_input_events + s.nonfinite_output_events >= bad
+
+
+def test_dt_out_of_range_is_clamped_and_counted():
+    ctl = ThrustAttitudeController(ControllerConfig(kind="bsnn"), 0.01)
+    state = VehicleState((0.1, 0.0, -2.0), (0.0, 0.0, 0.0), LEVEL)
+    ctl.update(0.0, state, hover_reference(0, 0, 2.0), 0.01)
+    ctl.update(5.0, state, hover_reference(0, 0, 2.0), 5.0)  # a 5 s gap
+    st_ = ctl.status()
+    assert st_.dt_out_of_range_events == 1 and not st_.channels["x"].adapting
+
+
+def test_controller_for_mass_builds_from_defaults():
+    ctl = controller_for_mass(1.2, "ladrc", 0.01)
+    sp = ctl.update(0.0, VehicleState((0, 0, -1), (0, 0, 0), LEVEL), hover_reference(0, 0, 1.0), 0.01)
+    assert sp.thrust_n == pytest.approx(1.2 * 9.81)
