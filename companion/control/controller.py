@@ -94,7 +94,7 @@ class ControllerStatus:
 
 
 class ReferenceModel:
-    """Critically damped second-order reference model (the tracking differentiator of ADRC).
+    r"""Critically damped second-order reference model (the tracking differentiator of ADRC).
 
     .. math::
 

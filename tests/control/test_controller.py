@@ -38,18 +38,37 @@ def test_contract_every_kind_returns_finite_typed_output():
         assert sum(q * q for q in out.setpoint.q_nb) == pytest.approx(1.0)
 
 
+def _settle(ctl, state, ref, steps=50, dt=0.01):
+    for k in range(steps):  # the setpoint passes a 20 rad/s reference model: give it 0.5 s
+        sp = ctl.update(k * dt, state, ref, dt)
+    return sp
+
+
 def test_horizontal_command_is_rotated_by_the_reference_yaw():
     """Facing east (ψ* = 90°) and 1 m south of the reference: go north = to the left = roll left."""
-    ctl = ThrustAttitudeController(ControllerConfig(kind="pid"), 0.01)
     yaw = math.pi / 2
-    state = VehicleState((-1.0, 0.0, -2.0), (0.0, 0.0, 0.0), quat_from_euler(0.0, 0.0, yaw))
-    sp = ctl.update(0.0, state, hover_reference(0.0, 0.0, 2.0, yaw), 0.01)
+    sp = _settle(ThrustAttitudeController(ControllerConfig(kind="pid"), 0.01),
+                 VehicleState((-1.0, 0.0, -2.0), (0.0, 0.0, 0.0), quat_from_euler(0.0, 0.0, yaw)),
+                 hover_reference(0.0, 0.0, 2.0, yaw))
     roll, pitch, yaw_sp = euler_from_quat(sp.q_nb)
-    assert roll < -0.05 and abs(pitch) < 1e-9 and yaw_sp == pytest.approx(yaw)
+    assert roll < -0.05 and abs(pitch) < 1e-6 and yaw_sp == pytest.approx(yaw)
     # at ψ* = 0 the same error pitches the nose down (θ* < 0 accelerates north, eq. 7)
-    ctl0 = ThrustAttitudeController(ControllerConfig(kind="pid"), 0.01)
-    sp0 = ctl0.update(0.0, VehicleState((-1.0, 0.0, -2.0), (0.0, 0.0, 0.0), LEVEL), hover_reference(0, 0, 2.0), 0.01)
-    assert sp0.pitch_rad < -0.05 and abs(sp0.roll_rad) < 1e-9
+    sp0 = _settle(ThrustAttitudeController(ControllerConfig(kind="pid"), 0.01),
+                  VehicleState((-1.0, 0.0, -2.0), (0.0, 0.0, 0.0), LEVEL), hover_reference(0, 0, 2.0))
+    assert sp0.pitch_rad < -0.05 and abs(sp0.roll_rad) < 1e-6
+
+
+def test_attitude_setpoint_is_shaped_with_a_consistent_rate_feed_forward():
+    ctl = ThrustAttitudeController(ControllerConfig(kind="pid"), 0.01)
+    state = VehicleState((-1.0, 0.0, -2.0), (0.0, 0.0, 0.0), LEVEL)
+    prev = None
+    for k in range(30):
+        sp = ctl.update(k * 0.01, state, hover_reference(0, 0, 2.0), 0.01)
+        if prev is not None and k > 2:
+            # the pitch-rate feed-forward is the derivative of the pitch setpoint (within a step)
+            fd = (sp.pitch_rad - prev.pitch_rad) / 0.01
+            assert sp.body_rate_ff_frd_rad_s[1] == pytest.approx(fd, abs=0.1 * abs(fd) + 0.02)
+        prev = sp
 
 
 def test_tilt_and_thrust_limits_hold_and_integrators_freeze():
