@@ -107,7 +107,7 @@ class LimitsConfig:
 
 
 def _position_xy() -> ChannelConfig:
-    return ChannelConfig(2.5, 0.8, 0.5, 15.0, 0.2, 6.0, 1.0)
+    return ChannelConfig(2.5, 0.8, 0.5, 20.0, 0.2, 6.0, 1.0)
 
 
 def _position_z() -> ChannelConfig:
