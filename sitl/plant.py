@@ -246,7 +246,8 @@ class Plant:
 
     def step(self, dt: float, rotor_cmd_rad_s: tuple[float, float, float, float],
              disturbance: Wrench = NO_WRENCH) -> None:
-        """Advance ``dt`` seconds under rotor speed commands (rad/s, clipped to the rotor limits)."""
+        """Advance ``dt`` seconds under rotor speed commands (rad/s, clipped to the rotor limits; a
+        command of exactly 0 stops that motor, as when disarmed)."""
         if dt != self._decay_dt:
             self._decay_dt = dt
             self._decay = math.exp(-dt / self.tau_m)
@@ -257,7 +258,8 @@ class Plant:
         wa = [0.0, 0.0, 0.0, 0.0]
         for i in range(4):
             c = rotor_cmd_rad_s[i]
-            c = w_lo if not c > w_lo else (w_hi if c > w_hi else c)  # NaN → idle
+            if c != 0.0:  # exactly 0 stops the motor (disarmed); anything else is clipped, NaN → idle
+                c = w_lo if not c > w_lo else (w_hi if c > w_hi else c)
             w0 = rot[i]
             wa[i] = c + (w0 - c) * avg
             rot[i] = c + (w0 - c) * f

@@ -1,0 +1,480 @@
+"""The autopilot core of the SITL vehicle: modes, arming, the offboard protocol, failsafe, landing, and
+its own controllers. Pure: state and time in, commands and events out (no sockets, no clocks).
+
+Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wire.md):
+
+- setpoints (SET_ATTITUDE_TARGET) are accepted and buffered in every mode;
+- OFFBOARD is granted only while setpoints arrive faster than ``offboard_min_rate_hz`` (2 Hz) — at
+  least two in the last ``1/min_rate`` s and the newest younger than that;
+- in OFFBOARD, a setpoint older than ``offboard_loss_timeout_s`` (1 s) fails safe to LAND (or HOLD);
+- LAND descends at ``land_speed_m_s``, detects touchdown, and disarms ``disarm_after_land_s`` later;
+- arming is refused with a reason: not on the ground, not level, in failsafe, OFFBOARD with no
+  setpoint stream, or (ArduCopter personality) during the IMU warm-up after boot.
+
+Inner loop in PX4's style (Brescianini et al. 2013 as in PX4's AttitudeControl): attitude error
+quaternion → body-rate setpoint (P) → rate PID → angular acceleration × J → torques; collective thrust
+from the normalised thrust. HOLD, TAKEOFF and LAND use a position P → velocity PI → acceleration →
+tilt and thrust cascade (PX4's PositionControl in miniature).
+
+The ArduCopter personality (``personality = "ardupilot"``) changes the wire only: mode numbers, the
+PARAM set (GUID_OPTIONS), GUIDED_NOGPS where the setpoint's thrust is a climb-rate demand (0.5 = hold)
+unless GUID_OPTIONS bit 3 makes it raw throttle, and a pre-arm IMU warm-up.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+from mavlink_bridge.frames import (quat_conjugate, quat_from_euler, quat_multiply, quat_normalize,
+                                   euler_from_quat)
+from mavlink_bridge.modes import CopterMode, Px4AutoSub, Px4Main, px4_custom_mode
+from mavlink_bridge.schema import param
+
+from .vehicle import VehicleConfig
+
+__all__ = ["AutopilotConfig", "Autopilot", "Mode", "LandedState", "Estimate", "CommandResult", "MavResult",
+           "MavCmd"]
+
+
+class MavResult:
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+class MavCmd:
+    NAV_LAND = 21
+    NAV_TAKEOFF = 22
+    DO_SET_MODE = 176
+    COMPONENT_ARM_DISARM = 400
+    SET_MESSAGE_INTERVAL = 511
+    REQUEST_MESSAGE = 512
+    REQUEST_AUTOPILOT_CAPABILITIES = 520
+
+
+class Mode(Enum):
+    HOLD = "HOLD"
+    POSCTL = "POSCTL"
+    OFFBOARD = "OFFBOARD"
+    LAND = "LAND"
+    TAKEOFF = "TAKEOFF"
+    STABILIZE = "STABILIZE"
+    ALT_HOLD = "ALT_HOLD"
+
+
+class LandedState:
+    """MAV_LANDED_STATE."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotConfig:
+    """The autopilot's parameters (the SITL's own; PX4 names in the docs where one exists)."""
+
+    personality: str = param("px4", choices=("px4", "ardupilot"))
+    offboard_loss_timeout_s: float = param(1.0, unit="s", gt=0.0, max=60.0, doc="COM_OF_LOSS_T")
+    offboard_loss_action: str = param("land", choices=("land", "hold"), doc="COM_OBL_RC_ACT")
+    offboard_min_rate_hz: float = param(2.0, unit="Hz", gt=0.0, max=100.0)
+    land_speed_m_s: float = param(0.7, unit="m/s", gt=0.0, max=5.0, doc="MPC_LAND_SPEED")
+    takeoff_speed_m_s: float = param(1.0, unit="m/s", gt=0.0, max=5.0, doc="MPC_TKO_SPEED")
+    takeoff_altitude_m: float = param(2.5, unit="m", gt=0.0, max=100.0, doc="MIS_TAKEOFF_ALT")
+    disarm_after_land_s: float = param(2.0, unit="s", min=0.0, max=60.0, doc="COM_DISARM_LAND")
+    arm_tilt_max_deg: float = param(15.0, unit="deg", gt=0.0, max=90.0)
+    imu_warmup_s: float = param(20.0, unit="s", min=0.0, max=600.0, doc="ArduCopter: pre-arm IMU warm-up")
+    climb_rate_max_m_s: float = param(2.5, unit="m/s", gt=0.0, doc="ArduCopter GUIDED_NOGPS thrust 1.0")
+    attitude_p: tuple[float, float, float] = param((6.5, 6.5, 2.8), unit="1/s", gt=0.0, doc="MC_*_P")
+    rate_p: tuple[float, float, float] = param((25.0, 25.0, 10.0), unit="1/s", gt=0.0)
+    rate_i: tuple[float, float, float] = param((15.0, 15.0, 5.0), unit="1/s^2", min=0.0)
+    rate_max_rad_s: tuple[float, float, float] = param((3.8, 3.8, 1.6), unit="rad/s", gt=0.0)
+    position_p: float = param(1.0, unit="1/s", gt=0.0, doc="MPC_XY_P / MPC_Z_P")
+    velocity_p: float = param(3.0, unit="1/s", gt=0.0)
+    velocity_i: float = param(1.0, unit="1/s^2", min=0.0)
+    speed_max_m_s: float = param(3.0, unit="m/s", gt=0.0)
+    tilt_max_deg: float = param(35.0, unit="deg", gt=0.0, max=80.0)
+    home_lat_deg: float = param(47.397742, unit="deg", min=-90.0, max=90.0, doc="PX4 SITL's default home")
+    home_lon_deg: float = param(8.545594, unit="deg", min=-180.0, max=180.0)
+    home_alt_m: float = param(488.0, unit="m AMSL", min=-500.0, max=9000.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """What the autopilot knows of the vehicle: NED position (m), velocity (m/s), ``q_nb``, FRD rates (rad/s)."""
+
+    position_ned_m: tuple[float, float, float]
+    velocity_ned_m_s: tuple[float, float, float]
+    q_nb: tuple[float, float, float, float]
+    rates_frd_rad_s: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class CommandResult:
+    """The answer to a command: a MAV_RESULT and, where useful, a STATUSTEXT."""
+
+    result: int
+    text: str = ""
+
+
+@dataclass
+class _Setpoint:
+    q_nb: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    thrust: float = 0.0
+    rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    type_mask: int = 7
+    times: list[float] = field(default_factory=list)  # arrival times (s) of the last few
+
+
+class Autopilot:
+    """The mode logic and controllers of the SITL vehicle (module docstring).
+
+    Parameters
+    ----------
+    vehicle : VehicleConfig
+        The vehicle's truth (its own autopilot is tuned for it: mass, inertia, thrust limits).
+    config : AutopilotConfig
+    """
+
+    def __init__(self, vehicle: VehicleConfig, config: AutopilotConfig) -> None:
+        self.vehicle = vehicle
+        self.config = config
+        self.px4 = config.personality == "px4"
+        self.armed = False
+        self.mode = Mode.HOLD if self.px4 else Mode.STABILIZE
+        self.failsafe = False
+        self.landed = True
+        self.landed_state = LandedState.ON_GROUND
+        self.setpoint = _Setpoint()
+        self.events: list[tuple[int, str]] = []  # (MAV_SEVERITY, text) to be sent as STATUSTEXT
+        self.params: dict[str, float] = ({"COM_OF_LOSS_T": config.offboard_loss_timeout_s,
+                                          "MPC_LAND_SPEED": config.land_speed_m_s,
+                                          "MIS_TAKEOFF_ALT": config.takeoff_altitude_m,
+                                          "MPC_THR_HOVER": self.hover_thrust} if self.px4 else
+                                         {"GUID_OPTIONS": 0.0, "MOT_THST_HOVER": self.hover_thrust,
+                                          "WPNAV_SPEED_UP": config.climb_rate_max_m_s * 100.0,
+                                          "LAND_SPEED": config.land_speed_m_s * 100.0})
+        self._hold = (0.0, 0.0, 0.0)
+        self._hold_yaw = 0.0
+        self._takeoff_alt = config.takeoff_altitude_m
+        self._vel_int = [0.0, 0.0, 0.0]
+        self._rate_int = [0.0, 0.0, 0.0]
+        self._touchdown_since: float | None = None
+        self._last_estimate: Estimate | None = None
+        self._ground_since: float | None = -math.inf  # on the ground since boot
+        self.attitude_target: tuple[tuple[float, float, float, float], float] = ((1.0, 0.0, 0.0, 0.0), 0.0)
+
+    # -- facts ------------------------------------------------------------------------------------
+
+    @property
+    def hover_thrust(self) -> float:
+        """Normalised thrust that holds the vehicle's weight (PX4's MPC_THR_HOVER)."""
+        v = self.vehicle
+        return v.mass_kg * v.gravity_m_s2 / v.max_thrust_n
+
+    def custom_mode(self) -> int:
+        """The HEARTBEAT ``custom_mode`` of the current mode in this personality."""
+        if self.px4:
+            return {Mode.HOLD: px4_custom_mode(Px4Main.AUTO, Px4AutoSub.LOITER),
+                    Mode.POSCTL: px4_custom_mode(Px4Main.POSCTL),
+                    Mode.OFFBOARD: px4_custom_mode(Px4Main.OFFBOARD),
+                    Mode.LAND: px4_custom_mode(Px4Main.AUTO, Px4AutoSub.LAND),
+                    Mode.TAKEOFF: px4_custom_mode(Px4Main.AUTO, Px4AutoSub.TAKEOFF),
+                    Mode.STABILIZE: px4_custom_mode(Px4Main.STABILIZED),
+                    Mode.ALT_HOLD: px4_custom_mode(Px4Main.ALTCTL)}[self.mode]
+        return {Mode.HOLD: CopterMode.LOITER, Mode.POSCTL: CopterMode.LOITER, Mode.OFFBOARD: CopterMode.GUIDED_NOGPS,
+                Mode.LAND: CopterMode.LAND, Mode.TAKEOFF: CopterMode.GUIDED, Mode.STABILIZE: CopterMode.STABILIZE,
+                Mode.ALT_HOLD: CopterMode.ALT_HOLD}[self.mode].value
+
+    def _say(self, severity: int, text: str) -> None:
+        self.events.append((severity, text))
+
+    def offboard_stream_ok(self, now: float) -> bool:
+        """Setpoints arriving faster than the minimum rate (module docstring)."""
+        window = 1.0 / self.config.offboard_min_rate_hz
+        times = [t for t in self.setpoint.times if now - t <= window]
+        return len(times) >= 2
+
+    def setpoint_age(self, now: float) -> float:
+        times = self.setpoint.times
+        return now - times[-1] if times else math.inf
+
+    # -- inputs -----------------------------------------------------------------------------------
+
+    def on_setpoint(self, now: float, q_nb: tuple[float, float, float, float], thrust: float,
+                    rates: tuple[float, float, float], type_mask: int) -> bool:
+        """Buffer a SET_ATTITUDE_TARGET (any mode). Returns False when it was refused (non-finite,
+        zero quaternion); a thrust outside [0, 1] is clamped."""
+        if not all(math.isfinite(x) for x in (*q_nb, thrust, *rates)):
+            return False
+        try:
+            q = quat_normalize(q_nb)
+        except ValueError:
+            return False
+        sp = self.setpoint
+        sp.q_nb, sp.thrust, sp.rates, sp.type_mask = q, min(max(thrust, 0.0), 1.0), rates, type_mask
+        sp.times.append(now)
+        if len(sp.times) > 8:
+            del sp.times[0]
+        return True
+
+    def command(self, now: float, command: int, params: tuple[float, ...]) -> CommandResult:
+        """Handle a COMMAND_LONG/COMMAND_INT of the flight (the shell answers the message requests)."""
+        p = list(params) + [math.nan] * (7 - len(params))
+        if command == MavCmd.COMPONENT_ARM_DISARM:
+            if p[0] == 1.0:
+                return self._arm(now, force=p[1] == 21196.0)
+            if p[0] == 0.0:
+                return self._disarm(force=p[1] == 21196.0)
+            return CommandResult(MavResult.DENIED, "arm: param1 must be 0 or 1")
+        if command == MavCmd.DO_SET_MODE:
+            return self._set_mode_cmd(now, p)
+        if command == MavCmd.NAV_LAND:
+            if not self.armed or self.landed:
+                return CommandResult(MavResult.DENIED, "Land denied: not flying")
+            self._enter(Mode.LAND, now)
+            return CommandResult(MavResult.ACCEPTED)
+        if command == MavCmd.NAV_TAKEOFF:
+            if not self.armed:
+                return CommandResult(MavResult.DENIED, "Takeoff denied: disarmed")
+            alt = p[6] if math.isfinite(p[6]) and p[6] > 0 else self.config.takeoff_altitude_m
+            est = self._last_estimate
+            ground = -est.position_ned_m[2] if est else 0.0
+            self._takeoff_alt = ground + alt if not self.px4 else alt
+            self._enter(Mode.TAKEOFF, now)
+            return CommandResult(MavResult.ACCEPTED)
+        return CommandResult(MavResult.UNSUPPORTED)
+
+    def _set_mode_cmd(self, now: float, p: list[float]) -> CommandResult:
+        if not (math.isfinite(p[0]) and int(p[0]) & 1):
+            return CommandResult(MavResult.UNSUPPORTED, "only custom modes are supported")
+        main = int(p[1]) if math.isfinite(p[1]) else -1
+        if self.px4:
+            sub = int(p[2]) if math.isfinite(p[2]) else 0
+            table = {(Px4Main.OFFBOARD, None): Mode.OFFBOARD, (Px4Main.POSCTL, None): Mode.POSCTL,
+                     (Px4Main.AUTO, Px4AutoSub.LOITER): Mode.HOLD, (Px4Main.AUTO, Px4AutoSub.LAND): Mode.LAND,
+                     (Px4Main.AUTO, Px4AutoSub.TAKEOFF): Mode.TAKEOFF, (Px4Main.STABILIZED, None): Mode.STABILIZE,
+                     (Px4Main.ALTCTL, None): Mode.ALT_HOLD}
+            mode = table.get((main, None)) or table.get((main, sub))
+        else:
+            mode = {CopterMode.STABILIZE: Mode.STABILIZE, CopterMode.ALT_HOLD: Mode.ALT_HOLD,
+                    CopterMode.GUIDED: Mode.HOLD, CopterMode.LOITER: Mode.HOLD, CopterMode.LAND: Mode.LAND,
+                    CopterMode.GUIDED_NOGPS: Mode.OFFBOARD}.get(main)
+        if mode is None:
+            return CommandResult(MavResult.UNSUPPORTED, f"mode {main}/{p[2]} not supported")
+        if mode is Mode.OFFBOARD and not self.offboard_stream_ok(now):
+            return CommandResult(MavResult.TEMPORARILY_REJECTED,
+                                 "Switching to Offboard rejected: no setpoint stream")
+        if mode is Mode.LAND and (not self.armed or self.landed):
+            return CommandResult(MavResult.DENIED, "Land denied: not flying")
+        if mode is Mode.TAKEOFF and not self.armed:
+            return CommandResult(MavResult.DENIED, "Takeoff denied: disarmed")
+        self._enter(mode, now)
+        if mode is Mode.OFFBOARD:
+            self.failsafe = False
+        return CommandResult(MavResult.ACCEPTED)
+
+    def _arm(self, now: float, force: bool) -> CommandResult:
+        if self.armed:
+            return CommandResult(MavResult.ACCEPTED)
+        reason = None if force else self._prearm_failure(now)
+        if reason is not None:
+            prefix = "Arming denied: " if self.px4 else "PreArm: "
+            result = MavResult.DENIED if self.px4 else MavResult.FAILED
+            return CommandResult(result, prefix + reason)
+        self.armed = True
+        self._vel_int = [0.0, 0.0, 0.0]
+        self._rate_int = [0.0, 0.0, 0.0]
+        if self._last_estimate is not None:
+            self._set_hold(self._last_estimate)
+        self._say(6, "Armed")
+        return CommandResult(MavResult.ACCEPTED)
+
+    def _prearm_failure(self, now: float) -> str | None:
+        c = self.config
+        if not self.px4 and now < c.imu_warmup_s:
+            return f"waiting for IMU warm-up ({c.imu_warmup_s - now:.0f} s)"
+        if not self.landed:
+            return "not landed"
+        if self.failsafe:
+            return "in failsafe"
+        est = self._last_estimate
+        if est is not None:
+            roll, pitch, _ = euler_from_quat(est.q_nb)
+            if max(abs(roll), abs(pitch)) > math.radians(c.arm_tilt_max_deg):
+                return "vehicle not level"
+        if self.mode is Mode.OFFBOARD and not self.offboard_stream_ok(now):
+            return "no offboard setpoint stream"
+        return None
+
+    def _disarm(self, force: bool) -> CommandResult:
+        if not self.armed:
+            return CommandResult(MavResult.ACCEPTED)
+        if not self.landed and not force:
+            return CommandResult(MavResult.DENIED, "Disarming denied: not landed")
+        self.armed = False
+        self.failsafe = False
+        self._say(6, "Disarmed")
+        return CommandResult(MavResult.ACCEPTED)
+
+    def _enter(self, mode: Mode, now: float) -> None:
+        if mode is self.mode:
+            return
+        if self._last_estimate is not None and mode in (Mode.HOLD, Mode.POSCTL, Mode.LAND, Mode.ALT_HOLD):
+            self._set_hold(self._last_estimate)
+        self.mode = mode
+        self._say(6, f"Mode {mode.value}")
+
+    def _set_hold(self, est: Estimate) -> None:
+        self._hold = est.position_ned_m
+        self._hold_yaw = euler_from_quat(est.q_nb)[2]
+
+    def set_param(self, name: str, value: float) -> bool:
+        """PARAM_SET: only known parameters; returns whether it was taken."""
+        if name not in self.params or not math.isfinite(value):
+            return False
+        self.params[name] = float(int(value)) if name == "GUID_OPTIONS" else float(value)
+        return True
+
+    # -- the loop ---------------------------------------------------------------------------------
+
+    def step(self, now: float, dt: float, est: Estimate) -> tuple[float, tuple[float, float, float]]:
+        """One control step: returns collective thrust (N) and FRD torques (N·m); (0, 0) when disarmed."""
+        self._last_estimate = est
+        self._update_landed(now, est)
+        self._failsafes(now)
+        if not self.armed:
+            return 0.0, (0.0, 0.0, 0.0)
+        q_sp, thrust_norm, rates_ff = self._attitude_thrust_setpoint(now, dt, est)
+        self.attitude_target = (q_sp, thrust_norm)
+        return thrust_norm * self.vehicle.max_thrust_n, self._attitude_control(est, q_sp, rates_ff, dt)
+
+    def _update_landed(self, now: float, est: Estimate) -> None:
+        alt = -est.position_ned_m[2]
+        speed = math.sqrt(sum(v * v for v in est.velocity_ned_m_s))
+        on_ground = alt <= 0.03 and speed < 0.15
+        if on_ground:
+            if self._ground_since is None:
+                self._ground_since = now
+        else:
+            self._ground_since = None
+        was = self.landed
+        self.landed = self._ground_since is not None and now - self._ground_since >= 0.3
+        if self.landed and not was:
+            self._touchdown_since = now
+            self._say(6, "Landing detected")
+        if not self.landed:
+            self._touchdown_since = None
+        if self.landed:
+            self.landed_state = LandedState.ON_GROUND
+        elif self.mode is Mode.LAND:
+            self.landed_state = LandedState.LANDING
+        elif self.mode is Mode.TAKEOFF:
+            self.landed_state = LandedState.TAKEOFF
+        else:
+            self.landed_state = LandedState.IN_AIR
+        if (self.armed and self.landed and self._touchdown_since is not None
+                and self.mode in (Mode.LAND, Mode.HOLD, Mode.TAKEOFF)
+                and now - self._touchdown_since >= self.config.disarm_after_land_s):
+            self.armed = False
+            self.failsafe = False
+            self._say(6, "Disarmed after landing")
+
+    def _failsafes(self, now: float) -> None:
+        if self.mode is Mode.OFFBOARD and self.setpoint_age(now) > self.config.offboard_loss_timeout_s:
+            self.failsafe = True
+            action = Mode.LAND if self.config.offboard_loss_action == "land" and not self.landed else Mode.HOLD
+            self._say(4, f"Failsafe: offboard setpoints lost, switching to {action.value}")
+            self._enter(action, now)
+
+    def _attitude_thrust_setpoint(self, now: float, dt: float, est: Estimate):
+        mode = self.mode
+        if mode is Mode.OFFBOARD:
+            sp = self.setpoint
+            rates = tuple(0.0 if sp.type_mask & (1 << i) else sp.rates[i] for i in range(3))
+            thrust = sp.thrust
+            if not self.px4 and not int(self.params.get("GUID_OPTIONS", 0)) & 8:
+                # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude
+                climb = (thrust - 0.5) * 2.0 * self.config.climb_rate_max_m_s
+                _, thrust = self._velocity_control((0.0, 0.0, -climb), est, dt, vertical_only=True, q_sp=sp.q_nb)
+            return sp.q_nb, thrust, rates
+        if mode is Mode.TAKEOFF:
+            alt = -est.position_ned_m[2]
+            target = (self._hold[0], self._hold[1], -self._takeoff_alt)
+            if alt >= self._takeoff_alt - 0.1:
+                self._enter(Mode.HOLD, now)
+                self._hold = target
+            vz = -min(self.config.takeoff_speed_m_s, max(0.2, 1.5 * (self._takeoff_alt - alt)))
+            vel = self._position_velocity(target, est)
+            q, thr = self._velocity_control((vel[0], vel[1], vz), est, dt)
+            return q, thr, (0.0, 0.0, 0.0)
+        if mode is Mode.LAND:
+            vel = self._position_velocity(self._hold, est)
+            q, thr = self._velocity_control((vel[0], vel[1], self.config.land_speed_m_s), est, dt)
+            if self.landed:
+                thr = 0.0
+            return q, thr, (0.0, 0.0, 0.0)
+        if self.landed and self._hold[2] >= -0.05:  # sitting on the ground in a hold mode: idle
+            return quat_from_euler(0.0, 0.0, self._hold_yaw), 0.0, (0.0, 0.0, 0.0)
+        q, thr = self._velocity_control(self._position_velocity(self._hold, est), est, dt)
+        return q, thr, (0.0, 0.0, 0.0)
+
+    def _position_velocity(self, target: tuple[float, float, float], est: Estimate) -> tuple[float, float, float]:
+        kp, vmax = self.config.position_p, self.config.speed_max_m_s
+        v = [kp * (t - p) for t, p in zip(target, est.position_ned_m)]
+        n = math.sqrt(sum(x * x for x in v))
+        if n > vmax:
+            v = [x * vmax / n for x in v]
+        return v[0], v[1], v[2]
+
+    def _velocity_control(self, vel_sp, est: Estimate, dt: float, vertical_only: bool = False, q_sp=None):
+        """Velocity PI → NED acceleration → (attitude, normalised thrust), PX4 PositionControl style."""
+        c, veh = self.config, self.vehicle
+        acc = [0.0, 0.0, 0.0]
+        for i in range(3):
+            err = vel_sp[i] - est.velocity_ned_m_s[i]
+            self._vel_int[i] = min(max(self._vel_int[i] + err * dt, -2.0), 2.0)
+            acc[i] = c.velocity_p * err + c.velocity_i * self._vel_int[i]
+        g = veh.gravity_m_s2
+        if vertical_only:
+            roll, pitch, _ = euler_from_quat(q_sp)
+            tilt = max(math.cos(roll) * math.cos(pitch), 0.3)
+            thrust_n = veh.mass_kg * (g - acc[2]) / tilt
+            return q_sp, min(max(thrust_n / veh.max_thrust_n, 0.0), 1.0)
+        # thrust vector (NED, N) = m (a − g e3); attitude points body −z along it
+        f = (veh.mass_kg * acc[0], veh.mass_kg * acc[1], veh.mass_kg * (acc[2] - g))
+        fz = min(f[2], -0.1 * veh.mass_kg * g)
+        tmax = math.tan(math.radians(c.tilt_max_deg))
+        fh = math.hypot(f[0], f[1])
+        scale = min(1.0, tmax * -fz / fh) if fh > 1e-9 else 1.0
+        fx, fy = f[0] * scale, f[1] * scale
+        yaw = self._hold_yaw
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        ff, fr = cy * fx + sy * fy, -sy * fx + cy * fy  # heading frame
+        # body −z in NED is (−cos φ sin θ, sin φ, −cos φ cos θ): forward force needs θ < 0
+        pitch = math.atan2(-ff, -fz)
+        roll = math.atan2(fr, math.hypot(ff, fz))
+        thrust_n = math.sqrt(fx * fx + fy * fy + fz * fz)
+        return quat_from_euler(roll, pitch, yaw), min(max(thrust_n / veh.max_thrust_n, 0.0), 1.0)
+
+    def _attitude_control(self, est: Estimate, q_sp, rates_ff, dt: float) -> tuple[float, float, float]:
+        """Attitude-error quaternion → rate setpoint → rate PI → torques (N·m)."""
+        c, veh = self.config, self.vehicle
+        qe = quat_multiply(quat_conjugate(est.q_nb), q_sp)  # rotation from the body to the setpoint
+        sgn = 1.0 if qe[0] >= 0.0 else -1.0
+        torques = []
+        for i in range(3):
+            rate_sp = 2.0 * sgn * qe[i + 1] * c.attitude_p[i] + rates_ff[i]
+            lim = c.rate_max_rad_s[i]
+            rate_sp = min(max(rate_sp, -lim), lim)
+            err = rate_sp - est.rates_frd_rad_s[i]
+            if not self.landed:
+                self._rate_int[i] = min(max(self._rate_int[i] + err * dt, -0.5), 0.5)
+            acc = c.rate_p[i] * err + c.rate_i[i] * self._rate_int[i]
+            torques.append(veh.inertia_kg_m2[i] * acc)
+        return torques[0], torques[1], torques[2]

@@ -1,0 +1,145 @@
+"""``sitl``: run the simulated PX4-style (or ArduCopter-style) vehicle (the only sitl module reading argv).
+
+``sitl run`` alone starts a PX4-style vehicle that a standard client finds on the usual ports: like
+PX4's SITL it sends to 127.0.0.1:14540 (offboard APIs such as MAVSDK) and 127.0.0.1:14550 (ground
+stations), and answers whoever talks to it. Ctrl-C (SIGINT) or SIGTERM stops it cleanly.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import signal
+import sys
+from pathlib import Path
+
+from mavlink_bridge.configfile import load
+from mavlink_bridge.connection import parse_connection
+from mavlink_bridge.schema import ConfigError, build
+from mavlink_bridge.wire import UdpEndpoint
+
+from .autopilot import AutopilotConfig
+from .scenario import ScenarioConfig, load_scenario
+from .shell import LOCKSTEP, MavlinkShell
+from .simulation import SimulatedVehicle
+from .vehicle import VehicleConfig
+
+DEFAULT_LINKS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+
+
+def _speed(text: str) -> float | str:
+    if text == LOCKSTEP:
+        return LOCKSTEP
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speed must be a number or 'lockstep', got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"--speed must be > 0, got {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sitl", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run the vehicle")
+    r.add_argument("--vehicle", help="vehicle truth TOML (default: configs/vehicles/os4_plus.toml)")
+    r.add_argument("--scenario", help="scenario TOML: disturbances and sensor noise (default: calm)")
+    r.add_argument("--autopilot", help="autopilot TOML (AutopilotConfig keys; default: built-in)")
+    r.add_argument("--personality", choices=("px4", "ardupilot"), help="wire personality (default px4)")
+    r.add_argument("--mavlink", action="append", metavar="CONN",
+                   help=f"udpin:HOST:PORT or udpout:HOST:PORT, repeatable (default: {' '.join(DEFAULT_LINKS)})")
+    r.add_argument("--speed", type=_speed, default=1.0, help="1 (real time), N (N x), or lockstep")
+    r.add_argument("--lockstep-period", type=float, default=0.01, help="simulated s per setpoint in lockstep")
+    r.add_argument("--sysid", type=int, default=1, help="MAVLink system id (1-255)")
+    r.add_argument("--signing-key", help="64 hex digits: sign and require signatures")
+    r.add_argument("--offboard-loss-timeout", type=float, help="s without setpoints before the failsafe")
+    r.add_argument("--imu-warmup", type=float, help="ArduCopter personality: pre-arm warm-up, s")
+    r.add_argument("--start-ned", help="initial N,E,D in m (default 0,0,0: on the ground)")
+    r.add_argument("--duration", type=float, default=float("inf"), help="stop after this many wall seconds")
+    r.add_argument("--log-level", default="INFO")
+    return p
+
+
+def _autopilot_config(args) -> AutopilotConfig:
+    cfg = load(AutopilotConfig, args.autopilot) if args.autopilot else build(AutopilotConfig, {})
+    changes = {}
+    if args.personality:
+        changes["personality"] = args.personality
+    if args.offboard_loss_timeout is not None:
+        changes["offboard_loss_timeout_s"] = args.offboard_loss_timeout
+    if args.imu_warmup is not None:
+        changes["imu_warmup_s"] = args.imu_warmup
+    if changes:
+        table = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+        table.update(changes)
+        table = {k: list(v) if isinstance(v, tuple) else v for k, v in table.items()}
+        try:
+            cfg = build(AutopilotConfig, table)
+        except ConfigError as exc:
+            raise ConfigError("--" + exc.key.replace("_s", "").replace("_", "-"), exc.reason) from None
+    return cfg
+
+
+def cmd_run(args) -> int:
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s sitl %(levelname)s %(message)s")
+    vehicle_path = args.vehicle or CONFIG_DIR / "vehicles" / "os4_plus.toml"
+    vehicle = load(VehicleConfig, vehicle_path) if Path(vehicle_path).exists() or args.vehicle else build(VehicleConfig, {})
+    scenario = load_scenario(args.scenario)[0] if args.scenario else build(ScenarioConfig, {})
+    ap = _autopilot_config(args)
+    if not 1 <= args.sysid <= 255:
+        raise ConfigError("--sysid", f"must be 1-255, got {args.sysid}")
+    if not args.lockstep_period > 0:
+        raise ConfigError("--lockstep-period", f"must be > 0 s, got {args.lockstep_period}")
+    key = None
+    if args.signing_key:
+        try:
+            key = bytes.fromhex(args.signing_key)
+        except ValueError:
+            raise ConfigError("--signing-key", "must be 64 hex digits") from None
+        if len(key) != 32:
+            raise ConfigError("--signing-key", f"must be 64 hex digits (32 bytes), got {len(key)} bytes")
+    start = (0.0, 0.0, 0.0)
+    if args.start_ned:
+        try:
+            start = tuple(float(x) for x in args.start_ned.split(","))
+            assert len(start) == 3
+        except (ValueError, AssertionError):
+            raise ConfigError("--start-ned", f"must be N,E,D in metres, got {args.start_ned!r}") from None
+    endpoints = []
+    try:
+        for text in args.mavlink or DEFAULT_LINKS:
+            try:
+                spec = parse_connection(text)
+                endpoints.append(UdpEndpoint(spec))
+            except (ValueError, OSError) as exc:
+                raise ConfigError("--mavlink", str(exc)) from None
+        sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start)  # type: ignore[arg-type]
+        shell = MavlinkShell(sim, endpoints, args.sysid, args.speed, args.lockstep_period, signing_key=key)
+        stopping = []
+        signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
+        logging.getLogger("sitl").info("%s vehicle %s, sysid %d, speed %s, links %s", ap.personality,
+                                       vehicle.name, args.sysid, args.speed,
+                                       ", ".join(str(e.spec) for e in endpoints))
+        try:
+            shell.run(stop=lambda: bool(stopping), wall_timeout_s=args.duration)
+        except KeyboardInterrupt:
+            pass
+    finally:
+        for ep in endpoints:
+            ep.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return cmd_run(args)
+    except ConfigError as exc:
+        print(f"sitl: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

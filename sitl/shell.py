@@ -1,0 +1,336 @@
+"""The SITL vehicle's MAVLink shell: sockets, telemetry streams, commands, pacing. The thin part.
+
+Speaks like a PX4 autopilot (component 1) to any number of UDP endpoints at once; every COMMAND_LONG
+and COMMAND_INT gets a COMMAND_ACK with an honest result; SET_ATTITUDE_TARGET is buffered in every
+mode; telemetry rates follow SET_MESSAGE_INTERVAL. Malformed frames, bad CRCs, unknown ids, frames for
+another system and non-finite setpoints are counted and dropped (:class:`ShellStats`).
+
+Pacing (``speed``): ``1.0`` real time, ``N`` N× real time, or ``lockstep``: simulated time advances one
+``lockstep_period_s`` per received setpoint (deterministic, as fast as the client answers) and falls
+back to real time when setpoints stop for ``lockstep_fallback_s`` of wall time, so heartbeats and the
+offboard-loss failsafe still run. Every timestamp on the wire is simulated time.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import select
+import time
+from dataclasses import dataclass, field
+
+from mavlink_bridge.frames import euler_from_quat
+from mavlink_bridge.messages import heading_cdeg, ned_to_geodetic, sensor_bits
+from mavlink_bridge.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED
+from mavlink_bridge.wire import Codec, UdpEndpoint, mavlink
+
+from .autopilot import MavCmd, MavResult
+from .simulation import SimulatedVehicle
+
+__all__ = ["MavlinkShell", "ShellStats", "DEFAULT_RATES_HZ", "LOCKSTEP"]
+
+log = logging.getLogger("sitl")
+LOCKSTEP = "lockstep"
+M = mavlink
+
+DEFAULT_RATES_HZ = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+}
+
+
+@dataclass
+class ShellStats:
+    """What the shell dropped and why, beside the codec's frame-level counters."""
+
+    foreign_target: int = 0
+    bad_setpoints: int = 0
+    setpoints: int = 0
+    commands: int = 0
+    lockstep_steps: int = 0
+    realtime_fallbacks: int = 0
+    by_type: dict[str, int] = field(default_factory=dict)
+
+
+class MavlinkShell:
+    """The MAVLink face of a :class:`SimulatedVehicle` (module docstring).
+
+    Parameters
+    ----------
+    sim : SimulatedVehicle
+    endpoints : list of UdpEndpoint
+    system_id : int
+    speed : float or "lockstep"
+    lockstep_period_s : float
+        Simulated time per received setpoint in lockstep.
+    signing_key : bytes or None
+        With a key, unsigned or wrongly signed frames are dropped and counted.
+    """
+
+    def __init__(self, sim: SimulatedVehicle, endpoints: list[UdpEndpoint], system_id: int = 1,
+                 speed: float | str = 1.0, lockstep_period_s: float = 0.01, lockstep_fallback_s: float = 0.2,
+                 signing_key: bytes | None = None, stats_period_s: float = 10.0) -> None:
+        self.sim = sim
+        self.endpoints = endpoints
+        self.sysid = system_id
+        self.codec = Codec(system_id, 1, signing_key)
+        self.stats = ShellStats()
+        self.speed = speed
+        self.lockstep = speed == LOCKSTEP
+        self.lockstep_period_s = lockstep_period_s
+        self.lockstep_fallback_s = lockstep_fallback_s
+        self.intervals = {mid: 1.0 / hz for mid, hz in DEFAULT_RATES_HZ.items()}
+        self._next_due = {mid: 0.0 for mid in self.intervals}
+        self._wall0 = time.monotonic()
+        self._sim0 = 0.0
+        self._last_setpoint_wall = -math.inf
+        self._stats_period = stats_period_s
+        self._stats_next = time.monotonic() + stats_period_s
+        self._last_dropped = 0
+        self._mode_seen = (sim.autopilot.armed, sim.autopilot.mode)
+
+    # -- sending ----------------------------------------------------------------------------------
+
+    def _time_boot_ms(self) -> int:
+        return int(self.sim.t * 1000.0)
+
+    def send(self, msg, endpoint: UdpEndpoint | None = None) -> None:
+        data = self.codec.encode(msg)
+        for ep in ([endpoint] if endpoint is not None else self.endpoints):
+            ep.send(data, self.codec.stats)
+
+    def _build(self, mid: int):
+        sim, ap, mav = self.sim, self.sim.autopilot, self.codec.mav
+        tb = self._time_boot_ms()
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+            autopilot = M.MAV_AUTOPILOT_PX4 if ap.px4 else M.MAV_AUTOPILOT_ARDUPILOTMEGA
+            status = M.MAV_STATE_CRITICAL if ap.failsafe else (M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY)
+            return mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, autopilot, base, ap.custom_mode(), status)
+        pos, vel, q, rates = sim.measured()
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            r, p, y = euler_from_quat(q)
+            return mav.attitude_encode(tb, r, p, y, *rates)
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return mav.attitude_quaternion_encode(tb, *q, *rates)
+        if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return mav.local_position_ned_encode(tb, *pos, *vel)
+        c = ap.config
+        if mid == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = ned_to_geodetic(c.home_lat_deg, c.home_lon_deg, c.home_alt_m, pos)
+            return mav.global_position_int_encode(tb, int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
+                                                  int(-pos[2] * 1000), int(vel[0] * 100), int(vel[1] * 100),
+                                                  int(vel[2] * 100), heading_cdeg(q))
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return mav.home_position_encode(int(c.home_lat_deg * 1e7), int(c.home_lon_deg * 1e7),
+                                            int(c.home_alt_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                            0.0, 0.0, 0.0, int(sim.t * 1e6))
+        if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            present, enabled, health = sensor_bits(ap._prearm_failure(sim.t) is None or ap.armed)
+            drops = min(self.codec.stats.dropped + self.stats.foreign_target + self.stats.bad_setpoints, 65535)
+            return mav.sys_status_encode(present, enabled, health, 500, 16200, -1, 90, 0, drops, 0, 0, 0, 0)
+        if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, ap.landed_state)
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            q_sp, thrust = ap.attitude_target
+            return mav.attitude_target_encode(tb, 7, list(q_sp), 0.0, 0.0, 0.0, thrust)
+        if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500,
+                                             [4050] * 4 + [65535] * 6, -1, -1, -1, 90)
+        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | \
+                M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            return mav.autopilot_version_encode(caps, 0x010E0000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1)
+        return None
+
+    def send_due(self) -> None:
+        """Send every stream whose interval has elapsed in simulated time."""
+        t = self.sim.t
+        for mid, interval in self.intervals.items():
+            if interval <= 0.0 or t + 1e-9 < self._next_due[mid]:
+                continue
+            nxt = self._next_due[mid] + interval
+            self._next_due[mid] = nxt if nxt > t else t + interval
+            msg = self._build(mid)
+            if msg is not None:
+                self.send(msg)
+
+    def _flush_events(self) -> None:
+        ap = self.sim.autopilot
+        for severity, text in ap.events:
+            log.info("%s", text)
+            self.send(self.codec.mav.statustext_encode(severity, text[:50].encode()))
+        ap.events.clear()
+
+    # -- receiving --------------------------------------------------------------------------------
+
+    def _for_us(self, msg) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        if ts not in (0, self.sysid) or tc not in (0, 1):
+            self.stats.foreign_target += 1
+            return False
+        return True
+
+    def handle(self, msg, endpoint: UdpEndpoint, addr) -> None:
+        """Dispatch one received message."""
+        kind = msg.get_type()
+        by = self.stats.by_type
+        by[kind] = by.get(kind, 0) + 1
+        mav = self.codec.mav
+        if kind == "SET_ATTITUDE_TARGET":
+            if not self._for_us(msg):
+                return
+            ok = self.sim.autopilot.on_setpoint(self.sim.t, tuple(msg.q), msg.thrust,
+                                                (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+                                                msg.type_mask)
+            if not ok:
+                self.stats.bad_setpoints += 1
+                return
+            self.stats.setpoints += 1
+            if self.lockstep:
+                self._last_setpoint_wall = time.monotonic()
+                self.sim.advance(self.lockstep_period_s)
+                self.stats.lockstep_steps += 1
+                self._after_advance()
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if not self._for_us(msg):
+                return
+            self.stats.commands += 1
+            self._command(msg, kind, endpoint)
+        elif kind == "PING":
+            if msg.target_system == 0:
+                self.send(mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), endpoint)
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self.send(mav.timesync_encode(int(self.sim.t * 1e9), msg.ts1), endpoint)
+        elif kind in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
+            if self._for_us(msg):
+                self._param(msg, kind, endpoint)
+
+    def _command(self, msg, kind: str, endpoint: UdpEndpoint) -> None:
+        cmd = msg.command
+        if kind == "COMMAND_LONG":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        else:
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        follow = None
+        text = ""
+        if cmd == MavCmd.SET_MESSAGE_INTERVAL:
+            mid, interval_us = int(params[0]) if math.isfinite(params[0]) else -1, params[1]
+            if mid not in DEFAULT_RATES_HZ:
+                result = MavResult.UNSUPPORTED
+            elif not math.isfinite(interval_us) or interval_us < -1:
+                result = MavResult.DENIED
+            else:
+                self.intervals[mid] = (-1.0 if interval_us == -1 else
+                                       1.0 / DEFAULT_RATES_HZ[mid] if interval_us == 0 else interval_us * 1e-6)
+                self._next_due[mid] = self.sim.t
+                result = MavResult.ACCEPTED
+        elif cmd in (MavCmd.REQUEST_MESSAGE, MavCmd.REQUEST_AUTOPILOT_CAPABILITIES):
+            mid = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == MavCmd.REQUEST_AUTOPILOT_CAPABILITIES else (
+                int(params[0]) if math.isfinite(params[0]) else -1)
+            follow = self._build(mid) if mid >= 0 else None
+            result = MavResult.ACCEPTED if follow is not None else MavResult.UNSUPPORTED
+        else:
+            res = self.sim.autopilot.command(self.sim.t, cmd, params)
+            result, text = res.result, res.text
+        if text and result != MavResult.ACCEPTED:  # the reason first, so it is there when the ACK is
+            self.send(self.codec.mav.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()), endpoint)
+            log.info("%s", text)
+        self.send(self.codec.mav.command_ack_encode(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
+                  endpoint)
+        if follow is not None:
+            self.send(follow, endpoint)
+        self._flush_events()
+
+    def _param_value(self, name: str, index: int):
+        value = self.sim.autopilot.params[name]
+        ptype = M.MAV_PARAM_TYPE_INT32 if name == "GUID_OPTIONS" else M.MAV_PARAM_TYPE_REAL32
+        return self.codec.mav.param_value_encode(name.encode(), value, ptype, len(self.sim.autopilot.params), index)
+
+    def _param(self, msg, kind: str, endpoint: UdpEndpoint) -> None:
+        names = list(self.sim.autopilot.params)
+        if kind == "PARAM_REQUEST_LIST":
+            for i, n in enumerate(names):
+                self.send(self._param_value(n, i), endpoint)
+            return
+        pid = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
+        pid = pid.rstrip("\x00")
+        if kind == "PARAM_SET":
+            if self.sim.autopilot.set_param(pid, msg.param_value):
+                self.send(self._param_value(pid, names.index(pid)), endpoint)
+            return
+        if msg.param_index >= 0 and msg.param_index < len(names) and not pid:
+            pid = names[msg.param_index]
+        if pid in names:
+            self.send(self._param_value(pid, names.index(pid)), endpoint)
+
+    # -- the loop ---------------------------------------------------------------------------------
+
+    def _after_advance(self) -> None:
+        self.send_due()
+        self._flush_events()
+        ap = self.sim.autopilot
+        seen = (ap.armed, ap.mode)
+        if seen != self._mode_seen:
+            log.info("mode %s, %s", ap.mode.value, "armed" if ap.armed else "disarmed")
+            self._mode_seen = seen
+
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for datagrams and handle all that arrived."""
+        socks = [ep.sock for ep in self.endpoints]
+        ready, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
+        for ep in self.endpoints:
+            if ep.sock not in ready:
+                continue
+            for data, addr in ep.recv():
+                for msg in self.codec.decode(data):
+                    self.handle(msg, ep, addr)
+
+    def _pace(self) -> None:
+        now = time.monotonic()
+        if self.lockstep:
+            if now - self._last_setpoint_wall < self.lockstep_fallback_s:
+                self._wall0, self._sim0 = now, self.sim.t  # setpoints drive time; keep the anchor fresh
+                return
+            target = self._sim0 + (now - self._wall0)  # they stopped: real time from the anchor
+        else:
+            target = self._sim0 + (now - self._wall0) * float(self.speed)
+        if target > self.sim.t:
+            self.sim.advance(target - self.sim.t)
+            self._after_advance()
+
+    def _report_stats(self) -> None:
+        now = time.monotonic()
+        if now < self._stats_next:
+            return
+        self._stats_next = now + self._stats_period
+        dropped = self.codec.stats.dropped + self.stats.foreign_target + self.stats.bad_setpoints
+        if dropped != self._last_dropped:
+            log.warning("link: %s; foreign target %d, bad setpoints %d", self.codec.stats.summary(),
+                        self.stats.foreign_target, self.stats.bad_setpoints)
+            self._last_dropped = dropped
+
+    def run(self, stop=lambda: False, wall_timeout_s: float = math.inf) -> None:
+        """Serve until ``stop()`` is true or ``wall_timeout_s`` has passed."""
+        t_end = time.monotonic() + wall_timeout_s
+        self._wall0, self._sim0 = time.monotonic(), self.sim.t
+        self.send_due()
+        while not stop() and time.monotonic() < t_end:
+            self.poll(0.002)
+            self._pace()
+            self._report_stats()
+        log.info("link at exit: %s; foreign target %d, bad setpoints %d", self.codec.stats.summary(),
+                 self.stats.foreign_target, self.stats.bad_setpoints)
+
+    def close(self) -> None:
+        for ep in self.endpoints:
+            ep.close()

@@ -1,0 +1,286 @@
+"""The SITL vehicle over real UDP on 127.0.0.1, pymavlink as the client, lockstep where timing matters."""
+import math
+import os
+
+import pytest
+
+from mavlink_bridge.client import CommandError
+from mavlink_bridge.frames import euler_from_quat, quat_from_euler
+from mavlink_bridge.modes import CopterMode, Px4AutoSub, Px4Main, px4_custom_mode
+from mavlink_bridge.wire import mavlink as M
+
+OFFBOARD = px4_custom_mode(Px4Main.OFFBOARD)
+HOLD = px4_custom_mode(Px4Main.AUTO, Px4AutoSub.LOITER)
+LAND = px4_custom_mode(Px4Main.AUTO, Px4AutoSub.LAND)
+HOVER = 0.65 * 9.81 / (4 * 3.13e-5 * 400.0 ** 2)  # the bundled vehicle's hover thrust, normalised
+
+
+class Lockstep:
+    """Drive a lockstep SITL: one setpoint per step, then the telemetry of the new simulated time."""
+
+    def __init__(self, link, period_s=0.01):
+        self.link, self.period = link, period_s
+        self.last = {}
+        link.listeners.append(lambda m: self.last.__setitem__(m.get_type(), m))
+        for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+            link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, period_s * 1e6)
+        self.t_ms = 0
+
+    def setpoint(self, q=(1.0, 0.0, 0.0, 0.0), thrust=HOVER, rates=(0.0, 0.0, 0.0), type_mask=7):
+        self.link.send(self.link.mav.set_attitude_target_encode(0, 1, 1, type_mask, list(q), *rates, thrust))
+
+    def step(self, n=1, **kw):
+        for _ in range(n):
+            self.setpoint(**kw)
+            t_prev = self.t_ms
+            m = self.link.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > t_prev, 5.0)
+            assert m is not None, "lockstep stalled"
+            self.t_ms = m.time_boot_ms
+        return self.last
+
+    def altitude(self):
+        return -self.last["LOCAL_POSITION_NED"].z
+
+    def roll(self):
+        a = self.last["ATTITUDE_QUATERNION"]
+        return euler_from_quat((a.q1, a.q2, a.q3, a.q4))[0]
+
+
+def test_heartbeat_px4(sitl_factory):
+    s = sitl_factory("--speed", "1")
+    link = s.link()
+    hb = s.first_heartbeat
+    assert hb.get_srcComponent() == 1 and hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == HOLD and hb.system_status == M.MAV_STATE_STANDBY
+    link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 3)
+    assert hb is not None and hb.system_status == M.MAV_STATE_ACTIVE
+    assert link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_ACCEPTED
+
+
+def test_heartbeat_and_modes_ardupilot(sitl_factory):
+    s = sitl_factory("--personality", "ardupilot", "--imu-warmup", "0")
+    link = s.link()
+    hb = s.first_heartbeat
+    assert hb.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA and hb.custom_mode == CopterMode.STABILIZE
+    link.command(M.MAV_CMD_DO_SET_MODE, 1, CopterMode.ALT_HOLD)
+    hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == CopterMode.ALT_HOLD, 3)
+    assert hb is not None
+    # GUIDED_NOGPS needs a setpoint stream, like OFFBOARD
+    with pytest.raises(CommandError) as exc:
+        link.command(M.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED_NOGPS)
+    assert exc.value.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def test_arming_refused_with_a_reason(sitl_factory):
+    s = sitl_factory("--personality", "ardupilot", "--imu-warmup", "600")
+    link = s.link()
+    with pytest.raises(CommandError) as exc:
+        link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert exc.value.result == M.MAV_RESULT_FAILED and "PreArm" in exc.value.text
+    # force arming (param2 = 21196) overrides the checks
+    assert link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196).result == M.MAV_RESULT_ACCEPTED
+    s2 = sitl_factory("--start-ned", "0,0,-5")  # px4, in the air
+    link2 = s2.link()
+    with pytest.raises(CommandError) as exc:
+        link2.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert exc.value.result == M.MAV_RESULT_DENIED and "not landed" in exc.value.text
+
+
+def test_offboard_refused_without_a_stream_and_granted_with_one(sitl_factory):
+    s = sitl_factory("--speed", LOCKSTEP)
+    link = s.link()
+    with pytest.raises(CommandError) as exc:
+        link.command(M.MAV_CMD_DO_SET_MODE, 1, Px4Main.OFFBOARD)
+    assert exc.value.result == M.MAV_RESULT_TEMPORARILY_REJECTED and "Offboard" in exc.value.text
+    drv = Lockstep(link)
+    drv.step(100, thrust=0.0)  # 1 s of setpoints at 100 Hz
+    assert link.command(M.MAV_CMD_DO_SET_MODE, 1, Px4Main.OFFBOARD, on_wait=lambda: drv.setpoint(thrust=0.0)).result == 0
+    drv.step(110, thrust=0.0)  # more than a heartbeat period of simulated time
+    assert drv.last["HEARTBEAT"].custom_mode == OFFBOARD
+
+
+LOCKSTEP = "lockstep"
+
+
+def _take_off_in_offboard(link, drv, altitude_m=1.5):
+    drv.step(100)
+    link.command(M.MAV_CMD_DO_SET_MODE, 1, Px4Main.OFFBOARD, on_wait=drv.setpoint)
+    link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, on_wait=drv.setpoint)
+    start = drv.altitude()
+    for _ in range(400):  # thrust above hover climbs
+        drv.step(thrust=HOVER * 1.3)
+        if drv.altitude() > altitude_m:
+            break
+    assert drv.altitude() > altitude_m > start
+    assert drv.last["LOCAL_POSITION_NED"].vz < -0.3  # climbing (NED: negative down-velocity)
+    return drv
+
+
+def test_thrust_above_hover_climbs_and_attitude_step_is_tracked(sitl_factory):
+    s = sitl_factory("--speed", LOCKSTEP)
+    link = s.link()
+    drv = _take_off_in_offboard(link, Lockstep(link))
+    drv.step(50, thrust=HOVER)
+    q = quat_from_euler(0.2, 0.0, 0.0)
+    # attitude P 6.5 /s behind a 25 /s rate loop and the 30 ms motor lag: ~0.15 s time constant
+    drv.step(30, q=q, thrust=HOVER / math.cos(0.2))  # 0.3 s
+    assert drv.roll() == pytest.approx(0.2, abs=0.03)
+    drv.step(50, q=q, thrust=HOVER / math.cos(0.2))  # 0.8 s
+    assert drv.roll() == pytest.approx(0.2, abs=0.004)
+    drv.step(12, q=q, thrust=HOVER / math.cos(0.2))  # ATTITUDE_TARGET streams at 10 Hz
+    t = drv.last["ATTITUDE_TARGET"]
+    assert euler_from_quat(tuple(t.q))[0] == pytest.approx(0.2, abs=1e-6)
+
+
+def test_stream_loss_fails_safe_lands_and_disarms(sitl_factory):
+    s = sitl_factory("--speed", LOCKSTEP)
+    link = s.link()
+    drv = _take_off_in_offboard(link, Lockstep(link), altitude_m=1.0)
+    drv.step(30)
+    t_stop = drv.t_ms
+    # stop streaming: the vehicle falls back to real time, then fails safe within the 1 s timeout
+    hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == LAND, 5.0)
+    assert hb is not None
+    fs = [t for t in link.texts if "Failsafe" in t]
+    assert fs, link.texts
+    ext = link.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_LANDING, 3)
+    assert ext is not None
+    ext = link.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 15)
+    assert ext is not None
+    hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 10)
+    assert hb is not None
+    lpn = link.wait("LOCAL_POSITION_NED", 2)
+    assert abs(lpn.z) < 0.05 and lpn.time_boot_ms - t_stop > 1000
+
+
+def test_set_message_interval_changes_the_measured_rate(sitl_factory):
+    s = sitl_factory("--speed", "4")
+    link = s.link()
+    for hz in (10.0, 40.0):
+        link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 1e6 / hz)
+        link.drain()
+        first = link.wait("ATTITUDE", 2)
+        stamps = [first.time_boot_ms]
+        while stamps[-1] - stamps[0] < 2000:
+            m = link.wait("ATTITUDE", 2)
+            assert m is not None
+            stamps.append(m.time_boot_ms)
+        rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
+        assert rate == pytest.approx(hz, rel=0.1)
+    link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1)  # disable
+    link.drain()
+    assert link.wait("ATTITUDE", 1.0) is None
+    with pytest.raises(CommandError) as exc:
+        link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5)
+    assert exc.value.result == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_request_message_ping_params_and_unknown_commands(sitl_factory):
+    s = sitl_factory("--personality", "ardupilot", "--imu-warmup", "0")
+    link = s.link()
+    link.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert link.wait("AUTOPILOT_VERSION", 2) is not None
+    link.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, use_int=True)
+    home = link.wait("HOME_POSITION", 2)
+    assert home is not None and home.latitude == int(47.397742 * 1e7)
+    with pytest.raises(CommandError) as exc:
+        link.command(31337)
+    assert exc.value.result == M.MAV_RESULT_UNSUPPORTED
+    link.send(link.mav.ping_encode(123456, 7, 0, 0))
+    pong = link.wait("PING", 2)
+    assert pong.time_usec == 123456 and pong.seq == 7 and pong.target_system == 245
+    link.send(link.mav.param_set_encode(1, 1, b"GUID_OPTIONS", 8, M.MAV_PARAM_TYPE_INT32))
+    pv = link.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_OPTIONS", 2)
+    assert pv is not None and pv.param_value == 8.0
+    link.send(link.mav.param_request_read_encode(1, 1, b"GUID_OPTIONS", -1))
+    assert link.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_value == 8.0, 2) is not None
+
+
+def test_commands_for_another_system_are_ignored(sitl_factory):
+    s = sitl_factory()
+    link = s.link()
+    link.target = 42
+    with pytest.raises(CommandError) as exc:
+        link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=0.2, retries=1)
+    assert exc.value.result is None  # no ACK: not for it
+    link.target = 1
+    link.drain()
+    link.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYS_STATUS)
+    st = link.wait("SYS_STATUS", 2)
+    assert st.errors_comm >= 2  # the two foreign commands were counted
+
+
+def test_signing_rejects_unsigned_commands(sitl_factory):
+    key = bytes(range(32))
+    s = sitl_factory("--signing-key", key.hex())
+    signed = s.link(signing_key=key)
+    assert signed.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == 0
+    plain = s.link(connect=False)
+    with pytest.raises(CommandError) as exc:
+        plain.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, timeout_s=0.2, retries=1)
+    assert exc.value.result is None
+    signed.drain()
+    signed.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYS_STATUS)
+    st = signed.wait("SYS_STATUS", 2)
+    assert st.errors_comm >= 2  # the unsigned frames were counted as dropped
+
+
+def test_bad_setpoints_are_dropped_or_clamped(sitl_factory):
+    s = sitl_factory("--speed", LOCKSTEP)
+    link = s.link()
+    drv = Lockstep(link)
+    drv.step(20)
+    for q, thrust in (((0.0, 0.0, 0.0, 0.0), 0.3), ((math.nan, 0, 0, 0), 0.3), ((1, 0, 0, 0), math.inf)):
+        link.send(link.mav.set_attitude_target_encode(0, 1, 1, 7, list(q), 0, 0, 0, thrust))
+    drv.step(2)
+    link.drain()
+    link.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYS_STATUS)
+    assert link.wait("SYS_STATUS", 2).errors_comm >= 3
+    before = link.codec.stats.messages
+    drv.step(5, thrust=7.0)  # out of [0, 1]: clamped, not dropped (the lockstep advanced on each)
+    assert link.codec.stats.messages > before
+
+
+def test_fuzz_flood_keeps_the_vehicle_hovering(sitl_factory):
+    """Random and mutated frames at ~3000/s for 3 s against a vehicle hovering in HOLD."""
+    import random
+    import time
+
+    s = sitl_factory("--speed", "1", "--start-ned", "0,0,0")
+    link = s.link()
+    link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.5)
+    hold = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == HOLD
+                     and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 10)
+    assert hold is not None
+    rng = random.Random(5)
+    good = link.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(link.mav)
+    sent = 0
+    t_end = time.monotonic() + 3.0
+    while time.monotonic() < t_end and sent < 12000:
+        kind = rng.random()
+        if kind < 0.4:
+            data = os.urandom(rng.randint(1, 280))
+        elif kind < 0.8:  # mutate one byte of a valid frame (CRC fails)
+            b = bytearray(good)
+            b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+            data = bytes(b)
+        else:  # a valid header with an unknown message id
+            b = bytearray(good)
+            b[7:10] = (0xFF, 0xFF, 0x00)
+            data = bytes(b)
+        link.send_bytes(data)
+        sent += 1
+        if sent % 300 == 0:
+            link.poll(0)
+    link.drain()
+    link.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYS_STATUS)
+    st = link.wait("SYS_STATUS", 3)
+    assert st.errors_comm >= 0.5 * sent  # most of the garbage is accounted for (some mutations stay valid)
+    link.drain()
+    lpn = link.wait("LOCAL_POSITION_NED", 2)
+    assert lpn.z == pytest.approx(-1.5, abs=0.15)  # still hovering where it was
+    hb = link.wait("HEARTBEAT", 2)
+    assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == HOLD
