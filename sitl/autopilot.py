@@ -4,8 +4,9 @@ its own controllers. Pure: state and time in, commands and events out (no socket
 Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wire.md):
 
 - setpoints (SET_ATTITUDE_TARGET) are accepted and buffered in every mode;
-- OFFBOARD is granted only while setpoints arrive faster than ``offboard_min_rate_hz`` (2 Hz) — at
-  least two in the last ``1/min_rate`` s and the newest younger than that;
+- OFFBOARD is granted only while setpoints arrive faster than ``offboard_min_rate_hz`` (2 Hz): the
+  newest younger than ``1/min_rate`` s (PX4's check; MAVSDK asks ≈5 ms after its first setpoint) and
+  the last gap no longer than that;
 - in OFFBOARD, a setpoint older than ``offboard_loss_timeout_s`` (1 s) fails safe to LAND (or HOLD);
 - LAND descends at ``land_speed_m_s``, detects touchdown, and disarms ``disarm_after_land_s`` later;
 - arming is refused with a reason: not on the ground, not level, in failsafe, OFFBOARD with no
@@ -195,10 +196,13 @@ class Autopilot:
         self.events.append((severity, text))
 
     def offboard_stream_ok(self, now: float) -> bool:
-        """Setpoints arriving faster than the minimum rate (module docstring)."""
+        """Setpoints arriving faster than the minimum rate: the newest is younger than one period
+        ``1/offboard_min_rate_hz`` (PX4's check) and, where there are two, so was the last gap."""
         window = 1.0 / self.config.offboard_min_rate_hz
-        times = [t for t in self.setpoint.times if now - t <= window]
-        return len(times) >= 2
+        times = self.setpoint.times
+        if not times or now - times[-1] > window:
+            return False
+        return len(times) < 2 or times[-1] - times[-2] <= window
 
     def setpoint_age(self, now: float) -> float:
         times = self.setpoint.times

@@ -1,0 +1,131 @@
+"""Unmodified third-party clients drive the SITL: MAVSDK 4.x (its native core) and MAVProxy."""
+import os
+import select
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from mavlink_bridge.client import VehicleLink
+from mavlink_bridge.wire import mavlink as M
+
+from .conftest import REPO, free_udp_port
+
+
+class Events:
+    """Wakes waiters whenever MAVSDK delivers a telemetry update (its callbacks run on its own thread)."""
+
+    def __init__(self, telemetry) -> None:
+        self.cond = threading.Condition()
+        for name in ("flight_mode", "armed", "position_velocity_ned", "landed_state", "health", "in_air"):
+            getattr(telemetry, f"subscribe_{name}")(self._notify)
+
+    def _notify(self, _data, _user_data=None) -> None:
+        with self.cond:
+            self.cond.notify_all()
+
+    def until(self, predicate, timeout_s):
+        """Block until ``predicate()`` is truthy (re-checked at each update) or the deadline passes."""
+        with self.cond:
+            return self.cond.wait_for(predicate, timeout_s)
+
+
+def _read_until(proc, buffer: list[str], predicate, timeout_s: float) -> bool:
+    """Read ``proc``'s stdout as it comes (select with a deadline) until ``predicate(text)``."""
+    deadline = time.monotonic() + timeout_s
+    fd = proc.stdout.fileno()
+    while not predicate("".join(buffer)):
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        ready, _, _ = select.select([fd], [], [], left)
+        if ready:
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                return predicate("".join(buffer))
+            buffer.append(chunk.decode(errors="replace"))
+    return True
+
+
+@pytest.fixture
+def sitl_sending_to():
+    procs = []
+
+    def start(*links):
+        p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", *sum((["--mavlink", x] for x in links), []),
+                              "--duration", "120"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        procs.append(p)
+        return p
+
+    yield start
+    for p in procs:
+        p.terminate()
+        p.wait(10)
+
+
+def test_mavsdk_connects_arms_flies_offboard_attitude_and_lands(sitl_sending_to):
+    from mavsdk import ComponentType, Configuration, Mavsdk
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.offboard import Attitude, Offboard
+    from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
+
+    port = free_udp_port()
+    sitl_sending_to(f"udpout:127.0.0.1:{port}")  # like PX4 SITL: the vehicle sends to MAVSDK's port
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        assert int(m.add_any_connection(f"udpin://127.0.0.1:{port}")) == 0
+        system = m.first_autopilot(15.0)
+        assert system is not None
+        tel, act, off = Telemetry(system), Action(system), Offboard(system)
+        _until = Events(tel).until
+        health = _until(lambda: (h := tel.health()) and h.is_armable and h.is_global_position_ok
+                        and h.is_local_position_ok and h.is_home_position_ok and h, 10)
+        assert health, tel.health()
+        assert _until(lambda: tel.flight_mode() == FlightMode.HOLD, 5)
+        act.arm()
+        assert _until(lambda: tel.armed(), 3)
+        off.set_attitude(Attitude(0.0, 0.0, 0.0, 0.40))  # hover is 0.32: climb
+        off.start()
+        assert _until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 4)
+        climbed = _until(lambda: tel.position_velocity_ned().position.down_m < -1.5, 6)
+        assert climbed, tel.position_velocity_ned()
+        assert tel.in_air()
+        off.stop()  # → HOLD
+        assert _until(lambda: tel.flight_mode() == FlightMode.HOLD, 4)
+        act.land()
+        assert _until(lambda: tel.flight_mode() == FlightMode.LAND, 4)
+        assert _until(lambda: tel.landed_state() == LandedState.LANDING, 4)
+        assert _until(lambda: not tel.armed(), 30), tel.position_velocity_ned()
+        assert tel.landed_state() == LandedState.ON_GROUND
+        assert abs(tel.position_velocity_ned().position.down_m) < 0.05
+    finally:
+        m.destroy()
+
+
+def test_mavproxy_sees_the_vehicle_its_mode_and_arming(sitl_sending_to, tmp_path):
+    mp_port, our_port = free_udp_port(), free_udp_port()
+    sitl_sending_to(f"udpout:127.0.0.1:{mp_port}", f"udpin:127.0.0.1:{our_port}")
+    exe = Path(sys.executable).with_name("mavproxy.py")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    mp = subprocess.Popen([sys.executable, str(exe), f"--master=udpin:127.0.0.1:{mp_port}", "--daemon",
+                           "--non-interactive", f"--state-basedir={tmp_path}"], cwd=tmp_path,
+                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+    out: list[str] = []
+    try:
+        assert _read_until(mp, out, lambda t: "online system 1" in t and "LOITER" in t, 20), "".join(out)
+        link = VehicleLink(f"udpout:127.0.0.1:{our_port}")
+        assert link.connect(10) is not None
+        link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert _read_until(mp, out, lambda t: "ARMED" in t, 10), "".join(out)
+        link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0)
+        assert _read_until(mp, out, lambda t: "TAKEOFF" in t, 10), "".join(out)
+        link.close()
+    finally:
+        mp.terminate()
+        try:
+            mp.wait(10)
+        except subprocess.TimeoutExpired:
+            mp.kill()
