@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--start-ned", help="initial N,E,D in m (default 0,0,0: on the ground)")
     r.add_argument("--duration", type=float, default=float("inf"), help="stop after this many wall seconds")
     r.add_argument("--log-level", default="INFO")
+    b = sub.add_parser("bench", help="lockstep speed and telemetry jitter over real UDP")
+    b.add_argument("--out", default="out/bench", help="output folder")
     return p
 
 
@@ -134,6 +136,11 @@ def cmd_run(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "bench":
+        from .bench import run
+
+        print(run(args.out))
+        return 0
     try:
         return cmd_run(args)
     except ConfigError as exc:

@@ -284,3 +284,22 @@ def test_fuzz_flood_keeps_the_vehicle_hovering(sitl_factory):
     assert lpn.z == pytest.approx(-1.5, abs=0.15)  # still hovering where it was
     hb = link.wait("HEARTBEAT", 2)
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == HOLD
+
+
+@pytest.mark.parametrize("args,key,reason", [
+    (["--mavlink", "bogus:1"], "--mavlink", "not a connection string"),
+    (["--signing-key", "abcd"], "--signing-key", "64 hex digits"),
+    (["--sysid", "300"], "--sysid", "must be 1-255"),
+    (["--offboard-loss-timeout", "-1"], "--offboard-loss-timeout", "must be > 0"),
+    (["--start-ned", "1,2"], "--start-ned", "N,E,D"),
+])
+def test_bad_sitl_arguments_exit_2_with_the_reason(args, key, reason):
+    import subprocess
+    import sys
+
+    from .conftest import REPO
+
+    r = subprocess.run([sys.executable, "-m", "sitl.cli", "run", *args, "--duration", "1"], capture_output=True,
+                       text=True, cwd=REPO, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert key in r.stderr and reason in r.stderr, r.stderr
