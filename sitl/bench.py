@@ -21,21 +21,26 @@ from mavlink_bridge.client import VehicleLink
 from mavlink_bridge.wire import mavlink as M
 
 REPO = Path(__file__).resolve().parent.parent
-ECHO = r"""
-import sys, socket
-from mavlink_bridge.wire import Codec
-c = Codec(1, 1)
-s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1", int(sys.argv[1])))
-reply = c.encode(c.mav.local_position_ned_encode(0, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0))
-s.settimeout(5.0)
-try:
-    while True:
-        data, addr = s.recvfrom(2048)
-        if c.decode(data):
-            s.sendto(reply, addr)
-except socket.timeout:
-    pass
-"""
+
+
+def echo_server(port: int, idle_timeout_s: float = 5.0) -> None:
+    """The bare ping-pong's other end: answer every valid frame with one LOCAL_POSITION_NED."""
+    from mavlink_bridge.wire import Codec
+
+    codec = Codec(1, 1)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    reply = codec.encode(codec.mav.local_position_ned_encode(0, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0))
+    sock.settimeout(idle_timeout_s)
+    try:
+        while True:
+            data, addr = sock.recvfrom(2048)
+            if codec.decode(data):
+                sock.sendto(reply, addr)
+    except socket.timeout:
+        pass
+    finally:
+        sock.close()
 
 
 def _port() -> int:
@@ -53,7 +58,8 @@ def _sitl(port: int, *args: str) -> subprocess.Popen:
 def ping_pong_rate(n: int = 5000) -> float:
     """Round trips per second of a bare pymavlink exchange between two processes."""
     port = _port()
-    echo = subprocess.Popen([sys.executable, "-c", ECHO, str(port)], cwd=REPO)
+    echo = subprocess.Popen([sys.executable, "-c", f"from sitl.bench import echo_server; echo_server({port})"],
+                            cwd=REPO)
     link = VehicleLink(f"udpout:127.0.0.1:{port}")
     msg = link.mav.set_attitude_target_encode(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.3)
     try:
@@ -155,6 +161,3 @@ def run(out_dir: str | Path = "out/bench") -> str:
     (out / "sitl.md").write_text(text)
     return text
 
-
-if __name__ == "__main__":
-    print(run(sys.argv[1] if len(sys.argv) > 1 else "out/bench"))
