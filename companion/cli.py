@@ -85,6 +85,91 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fly(args: argparse.Namespace) -> int:
+    from .config import load_mission
+    from .flight import FlightError, fly
+    from .mission import Mission
+    from .offboard import EXIT_CONFIG
+    from .report import write_report
+    from .sim import compute_metrics
+    import signal
+
+    cfg = load_companion(_default(args.config, "companion/px4_sitl.toml"))
+    if args.controller:
+        cfg = dataclasses.replace(cfg, controller=cfg.controller.with_kind(args.controller))
+    if args.lockstep:
+        cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, lockstep=True))
+    mission_path = _default(args.mission, "missions/helix.toml")
+    if mission_path is None:
+        raise ConfigError("--mission", "no mission given and configs/missions/helix.toml not found")
+    mission_cfg = load_mission(mission_path)
+    try:
+        Mission(mission_cfg).validate(cfg.geofence, cfg.controller.model.gravity_m_s2, cfg.controller.limits.tilt_max_deg)
+    except ConfigError as exc:
+        raise exc.within(file=str(mission_path)) from None
+    from mavlink_bridge.connection import parse_connection
+    try:
+        spec = parse_connection(args.connect or cfg.link.connection)
+    except ValueError as exc:
+        raise ConfigError("--connect", str(exc)) from None
+    if spec.kind not in ("udpin", "udpout"):
+        raise ConfigError("--connect", f"{spec}: this build flies over UDP only (udpin:, udpout:, udp://)")
+    out = Path(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}")
+    out.mkdir(parents=True, exist_ok=True)
+    stopping: list[int] = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
+    signal.signal(signal.SIGINT, lambda *_: stopping.append(1))
+    show = (lambda text: print(f"companion: {text}", flush=True)) if not args.quiet else None
+    try:
+        res = fly(cfg, mission_cfg, connection=str(spec), tlog_path=out / "flight.tlog", stop=lambda: bool(stopping),
+                  progress=show)
+    except FlightError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    metrics = {"controller": cfg.controller.kind, "mission": mission_cfg.name, "exit_code": res.exit_code,
+               "result": res.message, **res.stats}
+    if res.log:
+        in_mission = res.log["in_mission"]
+        part = {k: v[in_mission] for k, v in res.log.items()} if in_mission.sum() > 10 else res.log
+        metrics.update(compute_metrics(part, t_step=None))
+        metrics["duration_s"] = float(part["t_s"][-1] - part["t_s"][0])
+        write_report(res.log, metrics, out, f"{mission_cfg.name} · {cfg.controller.kind} (MAVLink)")
+    else:
+        (out / "metrics.json").write_text(__import__("json").dumps(metrics, indent=2) + "\n")
+    rmse = metrics.get("rmse_position_m")
+    print(f"companion: {res.message or 'finished'} (exit {res.exit_code})"
+          + (f"; mission RMSE {rmse:.3f} m" if rmse is not None else "") + f"; report: {out}/")
+    return res.exit_code
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Start the SITL (lockstep unless --realtime) with the disturbed scenario and fly the helix with bsnn."""
+    import socket
+    import subprocess
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = Path(args.report)
+    speed = ["--speed", "1"] if args.realtime else ["--speed", "lockstep", "--lockstep-period", "0.01"]
+    scenario = _default(args.scenario, "scenarios/helix_disturbed.toml")
+    sitl_cmd = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", *speed,
+                "--log-level", "WARNING", "--duration", "600"]
+    if scenario is not None:
+        sitl_cmd += ["--scenario", str(scenario)]
+    sitl = subprocess.Popen(sitl_cmd)
+    try:
+        fly_args = ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--controller", args.controller,
+                    "--report", str(out)] + ([] if args.realtime else ["--lockstep"])
+        if args.mission:
+            fly_args += ["--mission", args.mission]
+        code = main(fly_args)
+    finally:
+        sitl.terminate()
+        sitl.wait(10)
+    return code
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -98,6 +183,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--report", help="output folder (default: out/sim-<scenario>-<controller>)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_sim)
+    f = sub.add_parser("fly", help="connect to a vehicle, take control in offboard, fly a mission, land")
+    f.add_argument("--connect", help="udpin:HOST:PORT (default, where a PX4 SITL sends), udpout:..., udp://:PORT")
+    f.add_argument("--controller", choices=("pid", "ladrc", "bsnn"))
+    f.add_argument("--config", help="companion TOML (default: configs/companion/px4_sitl.toml)")
+    f.add_argument("--mission", help="mission TOML (default: configs/missions/helix.toml)")
+    f.add_argument("--report", help="output folder (default: out/flight-<mission>-<controller>)")
+    f.add_argument("--lockstep", action="store_true", help="drive the loop by telemetry (a lockstep SITL)")
+    f.add_argument("--quiet", action="store_true")
+    f.set_defaults(func=cmd_fly)
+    d = sub.add_parser("demo", help="start the SITL and fly the default mission under disturbances (bsnn)")
+    d.add_argument("--realtime", action="store_true", help="fly in real time instead of lockstep")
+    d.add_argument("--controller", default="bsnn", choices=("pid", "ladrc", "bsnn"))
+    d.add_argument("--scenario", help="SITL scenario (default: configs/scenarios/helix_disturbed.toml)")
+    d.add_argument("--mission", help="mission TOML (default: configs/missions/helix.toml)")
+    d.add_argument("--report", default="out/demo", help="output folder")
+    d.set_defaults(func=cmd_demo)
     b = sub.add_parser("bench", help="controllers x scenarios table, ablation, update cost, sim speed")
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument("--config", help="companion TOML")

@@ -72,21 +72,22 @@ def plot_log(log: dict[str, np.ndarray], out_dir: Path, title: str) -> list[Path
 
     if "gains_rel" in log:
         g = log["gains_rel"]
-        fig, axes = plt.subplots(2, 3, sharex=True, figsize=(11, 6))
+        rows = 2 if g.shape[1] == 6 else 1
+        fig, axes = plt.subplots(rows, 3, sharex=True, figsize=(11, 3 * rows + 0.5), squeeze=False)
         for i, ax in enumerate(axes.flat):
             for j, name in enumerate(("k_p", "k_d", "k_i")):
                 ax.plot(t, g[:, i, j], lw=1, label=name)
             ax.set_title(_CHANNELS[i])
             ax.grid(alpha=0.3)
         axes[0, 0].legend()
-        for ax in axes[1]:
+        for ax in axes[-1]:
             ax.set_xlabel("time [s]")
         for ax in axes[:, 0]:
             ax.set_ylabel("gain / nominal")
         fig.suptitle(f"{title}: gains from the B-spline networks")
         written.append(_save(fig, out_dir / "gains.png"))
 
-    if "xi_hat" in log:
+    if "xi_hat" in log and "xi_lumped" in log:
         fig, axes = plt.subplots(2, 3, sharex=True, figsize=(11, 6))
         for i, ax in enumerate(axes.flat):
             ax.plot(t, log["xi_lumped"][:, i], color="0.6", lw=0.8, label="lumped ξ (truth)")
@@ -105,6 +106,22 @@ def plot_log(log: dict[str, np.ndarray], out_dir: Path, title: str) -> list[Path
         fig.suptitle(f"{title}: disturbance estimate against truth")
         written.append(_save(fig, out_dir / "disturbance.png"))
 
+    if "rotor_speed_cmd_rad_s" not in log:  # a flight over MAVLink: only the thrust the companion sent
+        fig, ax = plt.subplots(figsize=(9, 3.5))
+        ax.plot(t, log["thrust_cmd_n"], lw=1.0, label="thrust setpoint")
+        if "xi_hat" in log:
+            ax2 = ax.twinx()
+            for i, name in enumerate("xyz"):
+                ax2.plot(t, log["xi_hat"][:, i], lw=0.8, alpha=0.7, label=f"ξ̂_{name}")
+            ax2.set_ylabel("ξ̂ [m/s²]")
+            ax2.legend(loc="lower right", ncol=3)
+        ax.set_ylabel("thrust [N]")
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right")
+        ax.set_title(f"{title}: thrust setpoint and disturbance estimate")
+        written.append(_save(fig, out_dir / "actuators.png"))
+        return written
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 6))
     sat = log["mixer_saturated"].astype(bool)
     axes[0].plot(t, log["thrust_cmd_n"], lw=0.8, label="commanded")

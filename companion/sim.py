@@ -82,9 +82,9 @@ def compute_metrics(log: dict[str, np.ndarray], *, t_step: float | None, settle_
         "settled_after_disturbance": settled,
         "settle_band_m": settle_band_m,
         "control_effort_n2s": float(np.sum(log["thrust_n"] ** 2) * dt),
-        "rotor_saturation_fraction": float(np.mean(log["mixer_saturated"])),
+        "rotor_saturation_fraction": float(np.mean(log["mixer_saturated"])) if "mixer_saturated" in log else None,
     }
-    if "xi_hat" in log:
+    if "xi_lumped" in log:
         xi_hat, xi_true, xi_ext = log["xi_hat"], log["xi_lumped"], log["xi_external"]
         ok = np.isfinite(xi_true).all(axis=1)
         m["disturbance_estimate_rmse"] = {
@@ -94,7 +94,8 @@ def compute_metrics(log: dict[str, np.ndarray], *, t_step: float | None, settle_
         m["disturbance_estimate_units"] = "m/s^2 (x, y, z), rad/s^2 (roll, pitch, yaw)"
     if "gains_rel" in log:
         g = log["gains_rel"]
-        m["gain_range_rel"] = {c: [float(g[:, i, :].min()), float(g[:, i, :].max())] for i, c in enumerate(CHANNELS)}
+        m["gain_range_rel"] = {c: [float(g[:, i, :].min()), float(g[:, i, :].max())]
+                               for i, c in enumerate(CHANNELS[:g.shape[1]])}
     return m
 
 

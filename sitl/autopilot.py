@@ -239,8 +239,8 @@ class Autopilot:
         if command == MavCmd.DO_SET_MODE:
             return self._set_mode_cmd(now, p)
         if command == MavCmd.NAV_LAND:
-            if not self.armed or self.landed:
-                return CommandResult(MavResult.DENIED, "Land denied: not flying")
+            if not self.armed:  # landed and armed is fine: LAND then disarms after touchdown (PX4)
+                return CommandResult(MavResult.DENIED, "Land denied: disarmed")
             self._enter(Mode.LAND, now)
             return CommandResult(MavResult.ACCEPTED)
         if command == MavCmd.NAV_TAKEOFF:
@@ -274,8 +274,8 @@ class Autopilot:
         if mode is Mode.OFFBOARD and not self.offboard_stream_ok(now):
             return CommandResult(MavResult.TEMPORARILY_REJECTED,
                                  "Switching to Offboard rejected: no setpoint stream")
-        if mode is Mode.LAND and (not self.armed or self.landed):
-            return CommandResult(MavResult.DENIED, "Land denied: not flying")
+        if mode is Mode.LAND and not self.armed:
+            return CommandResult(MavResult.DENIED, "Land denied: disarmed")
         if mode is Mode.TAKEOFF and not self.armed:
             return CommandResult(MavResult.DENIED, "Takeoff denied: disarmed")
         self._enter(mode, now)

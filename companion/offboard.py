@@ -1,0 +1,265 @@
+"""The companion's offboard state machine: a pure core (time and a view of the vehicle in, a decision out).
+
+    CONNECTING → PREFLIGHT (SET_MESSAGE_INTERVAL; fresh telemetry; ArduCopter: GUID_OPTIONS) → STREAMING (≥ stream_before_offboard_s) → OFFBOARD → ARMING → TAKEOFF
+    → MISSION → LANDING (own descent to touchdown) → LAND_CONFIRM (vehicle LAND, disarm seen) → DONE
+
+- It never fights the vehicle: once in OFFBOARD, if the vehicle reports another mode that the companion
+  did not ask for (a failsafe, a pilot, another client), it stops commanding and ends with
+  :data:`EXIT_LEFT_OFFBOARD`.
+- HEARTBEAT older than ``heartbeat_timeout_s`` = link lost: reported; after ``link_lost_exit_s`` more
+  it ends with :data:`EXIT_LINK_LOST`.
+- Telemetry older than ``stale_telemetry_s`` in flight: hold level at the hover thrust estimate for at
+  most ``stale_hold_s``, then ask the vehicle to LAND.
+- Offboard refused (DENIED, TEMPORARILY_REJECTED) or no ACK: retry with backoff, bounded; arming
+  refused: retry every ``arm_retry_period_s`` up to ``arm_max_wait_s`` (ArduCopter refuses for ~20 s
+  after boot), then :data:`EXIT_COMMAND_FAILED`.
+- An interrupt (Ctrl-C) lands first when flying, then ends with :data:`EXIT_INTERRUPTED`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+from mavlink_bridge.schema import param
+
+__all__ = ["Phase", "OffboardConfig", "VehicleView", "Decision", "OffboardMachine", "EXIT_OK", "EXIT_CONFIG",
+           "EXIT_LEFT_OFFBOARD", "EXIT_LINK_LOST", "EXIT_COMMAND_FAILED", "EXIT_INTERRUPTED"]
+
+EXIT_OK = 0
+EXIT_CONFIG = 2
+EXIT_LEFT_OFFBOARD = 3
+EXIT_LINK_LOST = 4
+EXIT_COMMAND_FAILED = 5
+EXIT_INTERRUPTED = 130
+
+
+class Phase(Enum):
+    CONNECTING = "connecting"
+    PREFLIGHT = "preflight"
+    STREAMING = "streaming"
+    OFFBOARD = "offboard"
+    ARMING = "arming"
+    TAKEOFF = "takeoff"
+    MISSION = "mission"
+    LANDING = "landing"
+    LAND_CONFIRM = "land-confirm"
+    DONE = "done"
+
+
+@dataclass(frozen=True, slots=True)
+class OffboardConfig:
+    """Timing of the offboard protocol, as the companion runs it."""
+
+    stream_before_offboard_s: float = param(1.0, unit="s", min=0.0)
+    heartbeat_timeout_s: float = param(3.0, unit="s", gt=0.0)
+    link_lost_exit_s: float = param(5.0, unit="s", min=0.0)
+    telemetry_fresh_s: float = param(0.5, unit="s", gt=0.0, doc="preflight needs telemetry younger than this")
+    stale_telemetry_s: float = param(0.3, unit="s", gt=0.0)
+    stale_hold_s: float = param(2.0, unit="s", min=0.0)
+    offboard_attempts: int = param(5, min=1, max=100)
+    offboard_backoff_s: float = param(1.0, unit="s", min=0.0)
+    arm_retry_period_s: float = param(1.0, unit="s", gt=0.0)
+    arm_max_wait_s: float = param(30.0, unit="s", gt=0.0)
+    touchdown_altitude_m: float = param(0.1, unit="m", gt=0.0)
+    land_confirm_timeout_s: float = param(20.0, unit="s", gt=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleView:
+    """What the shell knows of the vehicle at a tick (ages in the shell's clock, s)."""
+
+    heartbeat_age_s: float
+    telemetry_age_s: float
+    armed: bool
+    offboard: bool
+    landed: bool
+    altitude_m: float
+    mission_phase: str  # the mission reference's phase at the current flight time
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """What to do now: stream setpoints?, with which control, which command to send, whether to end."""
+
+    stream: bool
+    control: str  # "idle" (level, zero thrust), "fly" (controller on the mission), "hold_level"
+    command: str | None = None  # "intervals", "params", "offboard", "arm", "land"
+    exit_code: int | None = None
+    message: str | None = None
+
+
+@dataclass
+class _Counters:
+    offboard_requests: int = 0
+    arm_requests: int = 0
+    stale_events: int = 0
+    mode_changes: int = 0
+    link_losses: int = 0
+    phase_times: dict = field(default_factory=dict)
+
+
+class OffboardMachine:
+    """The state machine (module docstring). ``needs_params``: the ArduCopter profile sets GUID_OPTIONS first."""
+
+    def __init__(self, config: OffboardConfig, needs_params: bool = False) -> None:
+        self.c = config
+        self.needs_params = needs_params
+        self.phase = Phase.CONNECTING
+        self.since = 0.0
+        self.counters = _Counters()
+        self._pending: str | None = None  # a command in flight (the shell answers with on_result)
+        self._next_try = 0.0
+        self._first_arm_try: float | None = None
+        self._stale_since: float | None = None
+        self._link_lost_since: float | None = None
+        self._interrupted = False
+        self._land_requested = False
+        self._intervals_done = False
+        self._offboard_seen = False  # a HEARTBEAT has shown OFFBOARD since we asked for it
+        self.exit_code: int | None = None
+
+    def _go(self, now: float, phase: Phase) -> None:
+        self.phase, self.since = phase, now
+        self.counters.phase_times[phase.value] = now
+
+    def interrupt(self) -> None:
+        """Ctrl-C / SIGTERM: land if flying, then end with EXIT_INTERRUPTED."""
+        self._interrupted = True
+
+    def on_result(self, now: float, command: str, accepted: bool) -> None:
+        """The outcome of the command the last decision asked for (ACK ACCEPTED or not / no ACK)."""
+        self._pending = None
+        if command == "intervals":
+            self._intervals_done = accepted
+            if not accepted:
+                self._next_try = now + self.c.offboard_backoff_s
+        elif command == "params":
+            if accepted:
+                self._go(now, Phase.STREAMING)
+            else:
+                self._next_try = now + self.c.offboard_backoff_s
+        elif command == "offboard":
+            if accepted:
+                self._go(now, Phase.ARMING)
+            else:
+                self._next_try = now + self.c.offboard_backoff_s * min(4, self.counters.offboard_requests)
+        elif command == "arm":
+            if not accepted:  # accepted: TAKEOFF starts once a HEARTBEAT shows the vehicle armed
+                self._next_try = now + self.c.arm_retry_period_s
+        elif command == "land":
+            self._land_requested = accepted
+            if not accepted:
+                self._next_try = now + 1.0
+
+    def _end(self, now: float, code: int, message: str) -> Decision:
+        self.exit_code = code
+        self._go(now, Phase.DONE)
+        return Decision(False, "idle", exit_code=code, message=message)
+
+    def update(self, now: float, v: VehicleView) -> Decision:
+        """One tick at ``now`` (the shell's monotonic clock, s)."""
+        c, ph = self.c, self.phase
+        if ph is Phase.DONE:
+            return Decision(False, "idle", exit_code=self.exit_code)
+        flying = ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING, Phase.LAND_CONFIRM)
+        # -- link ----------------------------------------------------------------------------------
+        if ph is not Phase.CONNECTING and v.heartbeat_age_s > c.heartbeat_timeout_s:
+            if self._link_lost_since is None:
+                self._link_lost_since = now
+                self.counters.link_losses += 1
+            if now - self._link_lost_since > c.link_lost_exit_s:
+                return self._end(now, 4, f"link lost: no HEARTBEAT for {v.heartbeat_age_s:.1f} s")
+            return Decision(flying, "hold_level" if flying else "idle", message="link lost: waiting")
+        self._link_lost_since = None
+        # -- interrupt -----------------------------------------------------------------------------
+        if self._interrupted:
+            if not v.armed and ph not in (Phase.LAND_CONFIRM,):
+                return self._end(now, EXIT_INTERRUPTED, "interrupted (vehicle disarmed)")
+            if ph in (Phase.TAKEOFF, Phase.MISSION):
+                self._go(now, Phase.LANDING)
+                return Decision(True, "fly", message="interrupted: landing")
+        # -- the vehicle left offboard on its own ---------------------------------------------------
+        if ph in (Phase.ARMING, Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and v.offboard:
+            self._offboard_seen = True
+        if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and self._offboard_seen and not v.offboard:
+            self.counters.mode_changes += 1
+            return self._end(now, EXIT_LEFT_OFFBOARD, "the vehicle left OFFBOARD: stopped commanding")
+        # -- stale telemetry -----------------------------------------------------------------------
+        if flying and ph is not Phase.LAND_CONFIRM and v.telemetry_age_s > c.stale_telemetry_s:
+            if self._stale_since is None:
+                self._stale_since = now
+                self.counters.stale_events += 1
+            if now - self._stale_since > c.stale_hold_s:
+                self._go(now, Phase.LAND_CONFIRM)
+                return self._command(now, "land", True, "hold_level", "telemetry stale: asking the vehicle to land")
+            return Decision(True, "hold_level", message="telemetry stale: holding level")
+        self._stale_since = None
+        # -- the sequence --------------------------------------------------------------------------
+        if ph is Phase.CONNECTING:
+            if v.heartbeat_age_s <= c.heartbeat_timeout_s:
+                self._go(now, Phase.PREFLIGHT)
+            return Decision(False, "idle")
+        if ph is Phase.PREFLIGHT:
+            if not self._intervals_done:  # the telemetry it needs, at the rate it needs
+                return self._command(now, "intervals", True, "idle")
+            if v.telemetry_age_s <= c.telemetry_fresh_s:
+                if self.needs_params:
+                    return self._command(now, "params", True, "idle")
+                self._go(now, Phase.STREAMING)
+            return Decision(True, "idle")
+        if ph is Phase.STREAMING:
+            if now - self.since >= c.stream_before_offboard_s:
+                self._go(now, Phase.OFFBOARD)
+            return Decision(True, "idle")
+        if ph is Phase.OFFBOARD:
+            if v.offboard:
+                self._go(now, Phase.ARMING)
+                return Decision(True, "idle")
+            if self.counters.offboard_requests >= c.offboard_attempts and self._pending is None and now >= self._next_try:
+                return self._end(now, EXIT_COMMAND_FAILED, "the vehicle refused OFFBOARD")
+            return self._command(now, "offboard", True, "idle")
+        if ph is Phase.ARMING:
+            if v.armed and self._offboard_seen:
+                self._go(now, Phase.TAKEOFF)
+                return Decision(True, "fly")
+            if v.armed:  # armed, waiting for a HEARTBEAT to confirm OFFBOARD
+                if now - self.since > c.heartbeat_timeout_s:
+                    return self._end(now, EXIT_LEFT_OFFBOARD, "armed but the vehicle never reported OFFBOARD")
+                return Decision(True, "idle")
+            if self._first_arm_try is None:
+                self._first_arm_try = now
+            if now - self._first_arm_try > c.arm_max_wait_s and self._pending is None:
+                return self._end(now, EXIT_COMMAND_FAILED, f"arming refused for {c.arm_max_wait_s:.0f} s")
+            return self._command(now, "arm", True, "idle")
+        if ph is Phase.TAKEOFF:
+            if v.mission_phase != "takeoff":
+                self._go(now, Phase.MISSION)
+            return Decision(True, "fly")
+        if ph is Phase.MISSION:
+            if v.mission_phase in ("landing", "landed"):
+                self._go(now, Phase.LANDING)
+            return Decision(True, "fly")
+        if ph is Phase.LANDING:
+            if v.landed or (v.mission_phase == "landed" and v.altitude_m < c.touchdown_altitude_m):
+                self._go(now, Phase.LAND_CONFIRM)
+                return self._command(now, "land", True, "idle")
+            return Decision(True, "fly")
+        # LAND_CONFIRM: the vehicle's LAND mode finishes and disarms
+        if not v.armed:
+            code = EXIT_INTERRUPTED if self._interrupted else EXIT_OK
+            return self._end(now, code, "landed and disarmed")
+        if now - self.since > c.land_confirm_timeout_s:
+            return self._end(now, EXIT_COMMAND_FAILED, "the vehicle did not disarm after landing")
+        if not self._land_requested:
+            return self._command(now, "land", True, "idle")
+        return Decision(False, "idle")
+
+    def _command(self, now: float, name: str, stream: bool, control: str, message: str | None = None) -> Decision:
+        if self._pending is not None or now < self._next_try:
+            return Decision(stream, control, message=message)
+        self._pending = name
+        if name == "offboard":
+            self.counters.offboard_requests += 1
+        elif name == "arm":
+            self.counters.arm_requests += 1
+        return Decision(stream, control, command=name, message=message)
