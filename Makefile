@@ -15,8 +15,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/companion sim --scenario configs/scenarios/helix_disturbed.toml --controller bsnn \
-		--vehicle configs/vehicles/os4_plus.toml --config configs/companion/default.toml --report $(REPORT)
+	$(BIN)/companion demo --report $(REPORT)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

@@ -14,6 +14,12 @@
   refused: retry every ``arm_retry_period_s`` up to ``arm_max_wait_s`` (ArduCopter refuses for ~20 s
   after boot), then :data:`EXIT_COMMAND_FAILED`.
 - An interrupt (Ctrl-C) lands first when flying, then ends with :data:`EXIT_INTERRUPTED`.
+- A touchdown in the middle of the mission (it could not hold altitude) is not a success: LAND, wait
+  for the disarm, end with :data:`EXIT_MISSION_FAILED`.
+
+Exit codes: 0 mission complete, landed, disarmed; 2 refused before arming (bad config, mission,
+vehicle); 3 the vehicle left OFFBOARD; 4 link lost; 5 a command failed (OFFBOARD, arming); 6 mission
+failed (unexpected touchdown); 130 interrupted (after landing when it was flying).
 """
 from __future__ import annotations
 
@@ -23,13 +29,15 @@ from enum import Enum
 from mavlink_bridge.schema import param
 
 __all__ = ["Phase", "OffboardConfig", "VehicleView", "Decision", "OffboardMachine", "EXIT_OK", "EXIT_CONFIG",
-           "EXIT_LEFT_OFFBOARD", "EXIT_LINK_LOST", "EXIT_COMMAND_FAILED", "EXIT_INTERRUPTED"]
+           "EXIT_LEFT_OFFBOARD", "EXIT_LINK_LOST", "EXIT_COMMAND_FAILED", "EXIT_MISSION_FAILED",
+           "EXIT_INTERRUPTED"]
 
 EXIT_OK = 0
 EXIT_CONFIG = 2
 EXIT_LEFT_OFFBOARD = 3
 EXIT_LINK_LOST = 4
 EXIT_COMMAND_FAILED = 5
+EXIT_MISSION_FAILED = 6
 EXIT_INTERRUPTED = 130
 
 
@@ -116,6 +124,7 @@ class OffboardMachine:
         self._land_requested = False
         self._intervals_done = False
         self._offboard_seen = False  # a HEARTBEAT has shown OFFBOARD since we asked for it
+        self._failure: str | None = None  # why the flight failed although the vehicle is safe
         self.exit_code: int | None = None
 
     def _go(self, now: float, phase: Phase) -> None:
@@ -236,6 +245,10 @@ class OffboardMachine:
                 self._go(now, Phase.MISSION)
             return Decision(True, "fly")
         if ph is Phase.MISSION:
+            if v.landed:  # on the ground in the middle of the mission: it could not hold altitude
+                self._failure = "unexpected touchdown during the mission"
+                self._go(now, Phase.LAND_CONFIRM)
+                return self._command(now, "land", False, "idle", self._failure)
             if v.mission_phase in ("landing", "landed"):
                 self._go(now, Phase.LANDING)
             return Decision(True, "fly")
@@ -246,6 +259,8 @@ class OffboardMachine:
             return Decision(True, "fly")
         # LAND_CONFIRM: the vehicle's LAND mode finishes and disarms
         if not v.armed:
+            if self._failure is not None:
+                return self._end(now, EXIT_MISSION_FAILED, f"{self._failure}; landed and disarmed")
             code = EXIT_INTERRUPTED if self._interrupted else EXIT_OK
             return self._end(now, code, "landed and disarmed")
         if now - self.since > c.land_confirm_timeout_s:

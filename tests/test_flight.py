@@ -1,0 +1,228 @@
+"""The companion flies over real UDP against the SITL in lockstep: missions, profiles, faults, records."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mavlink_bridge.client import VehicleLink
+from mavlink_bridge.wire import mavlink as M
+
+from .sitl.conftest import REPO, free_udp_port
+
+
+class Flight:
+    """A SITL (lockstep, sending to the companion's port, plus an observer port) and a companion run."""
+
+    def __init__(self, tmp: Path, *sitl_args: str, scenario: str | None = "helix_disturbed") -> None:
+        self.port, self.observer_port = free_udp_port(), free_udp_port()
+        args = ["--mavlink", f"udpout:127.0.0.1:{self.port}", "--mavlink", f"udpin:127.0.0.1:{self.observer_port}",
+                "--log-level", "WARNING", "--duration", "300"]
+        if not any(a == "--speed" for a in sitl_args):
+            args += ["--speed", "lockstep"]
+        if scenario:
+            args += ["--scenario", str(REPO / "configs" / "scenarios" / f"{scenario}.toml")]
+        self.sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", *args, *sitl_args], cwd=REPO,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.tmp = tmp
+
+    def companion_args(self, *extra: str, report: str = "rep", mission: str = "helix", lockstep: bool = True):
+        return [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{self.port}",
+                "--mission", str(REPO / "configs" / "missions" / f"{mission}.toml"),
+                "--report", str(self.tmp / report), *(["--lockstep"] if lockstep else []), *extra]
+
+    def fly(self, *extra: str, report: str = "rep", timeout: float = 240, **kw):
+        r = subprocess.run(self.companion_args(*extra, report=report, **kw), cwd=REPO, capture_output=True,
+                           text=True, timeout=timeout)
+        path = self.tmp / report / "metrics.json"
+        metrics = json.loads(path.read_text()) if path.exists() else {}
+        return r, metrics
+
+    def close(self) -> None:
+        self.sitl.terminate()
+        self.sitl.wait(10)
+
+
+@pytest.fixture
+def flight(tmp_path):
+    made = []
+
+    def make(*args, **kw):
+        f = Flight(tmp_path, *args, **kw)
+        made.append(f)
+        return f
+
+    yield make
+    for f in made:
+        f.close()
+
+
+@pytest.fixture(scope="module")
+def disturbed_flights(tmp_path_factory):
+    """One lockstep flight of the helix mission under helix_disturbed per controller, same seeds."""
+    out = {}
+    for kind in ("pid", "ladrc", "bsnn"):
+        f = Flight(tmp_path_factory.mktemp(kind))
+        try:
+            out[kind] = f.fly("--controller", kind, "--quiet")
+        finally:
+            f.close()
+    return out
+
+
+@pytest.mark.parametrize("kind", ["pid", "ladrc", "bsnn"])
+def test_full_disturbed_mission_completes_lands_and_disarms(disturbed_flights, kind):
+    r, m = disturbed_flights[kind]
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert m["exit_code"] == 0 and m["result"] == "landed and disarmed"
+    assert m["nan_events"] == 0 and m["setpoints_sent"] > 2000
+    assert m["achieved_loop_rate_hz"] == pytest.approx(100.0, rel=0.05)
+    assert m["rmse_position_m"] < (0.35 if kind == "pid" else 0.12)
+
+
+def test_bsnn_and_ladrc_beat_pid_on_the_disturbed_mission(disturbed_flights):
+    pid = disturbed_flights["pid"][1]["rmse_position_m"]
+    for kind in ("ladrc", "bsnn"):
+        assert disturbed_flights[kind][1]["rmse_position_m"] < 0.5 * pid
+
+
+def test_calm_hover_mission(flight):
+    f = flight(scenario=None)
+    r, m = f.fly("--controller", "bsnn", "--quiet", mission="hover")
+    assert r.returncode == 0 and m["rmse_position_m"] < 0.02 and m["max_error_position_m"] < 0.08
+
+
+@pytest.mark.parametrize("old,new", [("[controller.model]\nmass_kg = 0.65", "[controller.model]\nmass_kg = 0.455"),
+                                     ("max_thrust_n = 20.0", "max_thrust_n = 26.0")], ids=["mass-30%", "thrust-map+30%"])
+def test_wrong_mass_or_thrust_map_in_the_companion_config_is_absorbed(flight, tmp_path, old, new):
+    """30 % wrong: the observer absorbs it (ξ_z ≈ 4 m/s², inside the channel's 6 m/s² limit)."""
+    cfg = tmp_path / "wrong.toml"
+    cfg.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text().replace(old, new))
+    assert new in cfg.read_text()
+    f = flight(scenario="helix_calm")
+    r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert m["rmse_position_m"] < 0.1 and m["max_error_position_m"] < 0.4
+
+
+def test_a_model_error_beyond_the_channel_limit_fails_honestly(flight, tmp_path):
+    """−30 % mass belief plus the disturbed scenario's payload: ξ_z ≈ 7.4 m/s² > the 6 m/s² limit. The
+    vehicle sinks to the ground mid-mission; that is reported as a failure (exit 6), after a landing."""
+    cfg = tmp_path / "wrong.toml"
+    cfg.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text()
+                   .replace("[controller.model]\nmass_kg = 0.65", "[controller.model]\nmass_kg = 0.455"))
+    f = flight()
+    r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet")
+    assert r.returncode == 6, r.stdout + r.stderr
+    assert "unexpected touchdown" in r.stdout and "disarmed" in r.stdout
+
+
+def test_ardupilot_profile_sets_guid_options_waits_out_the_warm_up_and_flies(flight):
+    f = flight("--personality", "ardupilot", "--imu-warmup", "3", scenario=None)
+    r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert m["arm_requests"] >= 2  # refused during the warm-up, then accepted
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(f.tmp / "rep" / "flight.tlog"))
+    seen = set()
+    while (msg := log.recv_match(type=["PARAM_SET", "PARAM_VALUE", "HEARTBEAT"])) is not None:
+        if msg.get_type() == "PARAM_SET" and msg.param_id == "GUID_OPTIONS":
+            seen.add("set")
+        if msg.get_type() == "PARAM_VALUE" and msg.param_id == "GUID_OPTIONS" and int(msg.param_value) & 8:
+            seen.add("confirmed")
+        if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.custom_mode == 20:
+            seen.add("guided_nogps")
+    assert seen == {"set", "confirmed", "guided_nogps"}
+
+
+def test_tlog_is_readable_and_holds_setpoints_and_telemetry(disturbed_flights, tmp_path):
+    from pymavlink import mavutil
+
+    r, m = disturbed_flights["bsnn"]
+    tlog = Path(r.stdout.split("report: ")[-1].strip().rstrip("/")) / "flight.tlog"
+    log = mavutil.mavlink_connection(str(tlog))
+    counts: dict[str, int] = {}
+    while (msg := log.recv_match()) is not None:
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+    assert counts["SET_ATTITUDE_TARGET"] == m["setpoints_sent"]
+    assert counts["LOCAL_POSITION_NED"] > 2000 and counts["ATTITUDE_QUATERNION"] > 2000
+    assert counts["COMMAND_ACK"] >= 4 and counts["HEARTBEAT"] > 10
+
+
+def test_vehicle_forced_out_of_offboard_companion_stops_and_exits_3(flight):
+    f = flight()
+    proc = subprocess.Popen(f.companion_args("--controller", "ladrc"), cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        for line in proc.stdout:  # wait until it flies the mission
+            if line.startswith("companion: mission"):
+                break
+        other = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
+        assert other.connect(10) is not None
+        other.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3)  # a "pilot" switches to HOLD
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 3, out
+        assert "left OFFBOARD" in out
+        # the vehicle holds on its own; nobody is streaming setpoints any more
+        other.drain()
+        hb = other.wait(lambda m: m.get_type() == "HEARTBEAT", 5)
+        assert hb.custom_mode == (4 << 16 | 3 << 24) and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        other.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_companion_killed_mid_flight_the_vehicle_fails_safe_lands_and_disarms(flight):
+    f = flight()
+    proc = subprocess.Popen(f.companion_args("--controller", "bsnn"), cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    for line in proc.stdout:
+        if line.startswith("companion: mission"):
+            break
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    obs = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
+    assert obs.connect(10) is not None
+    assert obs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == (4 << 16 | 6 << 24), 10) is not None
+    assert any("Failsafe" in t for t in obs.texts) or obs.wait(
+        lambda m: m.get_type() == "STATUSTEXT" and "Failsafe" in m.text, 1) is None
+    ext = obs.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 30)
+    assert ext is not None
+    assert obs.wait(lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 10)
+    obs.close()
+
+
+def test_arming_denied_bounded_retries_then_a_clear_failure(flight, tmp_path):
+    text = (REPO / "configs" / "companion" / "px4_sitl.toml").read_text()
+    cfg = tmp_path / "short_arm.toml"
+    cfg.write_text(text.replace("arm_max_wait_s = 30.0", "arm_max_wait_s = 3.0"))
+    f = flight("--personality", "ardupilot", "--imu-warmup", "600", scenario=None)
+    r, m = f.fly("--controller", "pid", "--config", str(cfg), mission="hover", timeout=120)
+    assert r.returncode == 5, r.stdout + r.stderr
+    assert "arming refused" in r.stdout
+    assert 2 <= m["arm_requests"] <= 6  # retried about once a second for 3 s
+
+
+@pytest.mark.parametrize("segment,reason", [
+    ('{ kind = "waypoints", waypoints_ned_m = [[80.0, 0.0, -2.0]], segment_time_s = 60 }', "leaves the geofence"),
+    ('{ kind = "waypoints", waypoints_ned_m = [[20.0, 0.0, -2.0]], segment_time_s = 4 }', "of tilt"),
+    ('{ kind = "helix", radius_m = 2.0, period_s = 30.0, climb_rate_m_s = 3.0 }', "climbs to"),
+], ids=["geofence", "tilt", "altitude"])
+def test_mission_beyond_the_limits_is_refused_before_arming(tmp_path, segment, reason):
+    mission = tmp_path / "bad.toml"
+    mission.write_text(f'name = "bad"\n[[segment]]\nduration_s = 70\ntrajectory = {segment}\n')
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--mission", str(mission), "--quiet",
+                        "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and reason in r.stderr and str(mission) in r.stderr and "Traceback" not in r.stderr
+
+
+def test_unknown_connection_string_is_refused(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", "carrier-pigeon:1", "--quiet",
+                        "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--connect" in r.stderr and "not a connection string" in r.stderr
