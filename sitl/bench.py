@@ -15,6 +15,7 @@ import statistics
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from mavlink_bridge.client import VehicleLink
@@ -49,10 +50,22 @@ def _port() -> int:
         return s.getsockname()[1]
 
 
-def _sitl(port: int, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpin:127.0.0.1:{port}",
+@contextmanager
+def _sitl_link(*args: str):
+    """A SITL subprocess on a free loopback port and a connected client link; both closed after."""
+    port = _port()
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpin:127.0.0.1:{port}",
                              "--log-level", "WARNING", "--duration", "120", *args], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    link = VehicleLink(f"udpout:127.0.0.1:{port}")
+    try:
+        if link.connect(20) is None:
+            raise RuntimeError("no heartbeat from the SITL")
+        yield link
+    finally:
+        link.close()
+        proc.terminate()
+        proc.wait(10)
 
 
 def ping_pong_rate(n: int = 5000) -> float:
@@ -81,11 +94,7 @@ def ping_pong_rate(n: int = 5000) -> float:
 
 def lockstep_speed(sim_seconds: float = 10.0, period_s: float = 0.004) -> dict:
     """Simulated s per wall s of a lockstep flight answered at ``1/period_s`` Hz."""
-    port = _port()
-    proc = _sitl(port, "--speed", "lockstep", "--lockstep-period", str(period_s))
-    link = VehicleLink(f"udpout:127.0.0.1:{port}")
-    try:
-        assert link.connect(20) is not None, "no heartbeat from the SITL"
+    with _sitl_link("--speed", "lockstep", "--lockstep-period", str(period_s)) as link:
         for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
             link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, period_s * 1e6)
         hover = 0.65 * 9.81 / (4 * 3.13e-5 * 400.0 ** 2)
@@ -112,19 +121,11 @@ def lockstep_speed(sim_seconds: float = 10.0, period_s: float = 0.004) -> dict:
         wall = time.perf_counter() - t0
         return {"sim_s": (last[0] - t_sim0) / 1000.0, "wall_s": wall, "speed_x": (last[0] - t_sim0) / 1000.0 / wall,
                 "steps_per_s": n / wall}
-    finally:
-        link.close()
-        proc.terminate()
-        proc.wait(10)
 
 
 def telemetry_jitter(seconds: float = 5.0, rate_hz: float = 100.0) -> dict:
     """Inter-arrival times of ATTITUDE_QUATERNION at ``rate_hz`` in real time: p50, p99 (ms)."""
-    port = _port()
-    proc = _sitl(port, "--speed", "1")
-    link = VehicleLink(f"udpout:127.0.0.1:{port}")
-    try:
-        assert link.connect(20) is not None
+    with _sitl_link("--speed", "1") as link:
         link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 1e6 / rate_hz)
         arrivals = []
         t_end = time.monotonic() + seconds
@@ -136,10 +137,6 @@ def telemetry_jitter(seconds: float = 5.0, rate_hz: float = 100.0) -> dict:
         pick = lambda q: gaps[min(len(gaps) - 1, int(q * len(gaps)))]  # noqa: E731
         return {"messages": len(arrivals), "rate_hz": (len(arrivals) - 1) / (arrivals[-1] - arrivals[0]),
                 "p50_ms": statistics.median(gaps), "p99_ms": pick(0.99), "max_ms": gaps[-1]}
-    finally:
-        link.close()
-        proc.terminate()
-        proc.wait(10)
 
 
 def run(out_dir: str | Path = "out/bench") -> str:

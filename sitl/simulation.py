@@ -28,12 +28,13 @@ class SimulatedVehicle:
     ----------
     vehicle, autopilot, scenario : the three configs.
     autopilot_rate_hz : float
-        Rate of the autopilot's controllers (PX4's rate loop runs at 250 Hz and faster).
+        Rate of the autopilot's controllers (PX4's rate loop runs at 400 Hz and faster); 500 Hz makes
+        its 2 ms step divide both 100 Hz and 250 Hz lockstep periods.
     position_ned_m : initial position on the ground (``d = 0``) or in the air.
     """
 
     def __init__(self, vehicle: VehicleConfig, autopilot: AutopilotConfig, scenario: ScenarioConfig,
-                 autopilot_rate_hz: float = 250.0, position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+                 autopilot_rate_hz: float = 500.0, position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         self.vehicle = vehicle
         self.scenario = scenario
         rng = np.random.default_rng(scenario.seed)

@@ -55,7 +55,8 @@ def test_imports_go_one_way():
 
 
 def test_only_config_loaders_read_files():
-    allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "config.py"}
+    # configfile.py reads configs; the others only write records (reports, the tlog, benchmark tables)
+    allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "flight.py"}
     for f in _files([REPO / "companion", REPO / "sitl", REPO / "mavlink_bridge"]):
         if f.name in allowed:
             continue
