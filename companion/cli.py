@@ -11,6 +11,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from mavlink_bridge.schema import ConfigError
 
 from .config import CONFIG_DIR, load_companion, load_scenario_with_reference, load_vehicle
@@ -170,6 +172,30 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return code
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    import json
+
+    from .report import log_from_tlog, plot_log
+
+    path = Path(args.tlog)
+    if not path.is_file():
+        raise ConfigError("", "file not found", str(path))
+    try:
+        log = log_from_tlog(path)
+    except ValueError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    out = Path(args.out or path.parent / "from_tlog")
+    files = plot_log(log, out, f"{path.stem} (from the tlog)")
+    e = np.linalg.norm(log["position_ned_m"] - log["reference_ned_m"], axis=1)
+    summary = {"tlog": str(path), "samples": int(len(e)), "duration_s": float(log["t_s"][-1]),
+               "rmse_position_m_whole_flight": float(np.sqrt(np.mean(e ** 2))), "max_error_position_m": float(e.max())}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"{len(files)} plots and summary.json in {out}/ (RMSE over the whole flight "
+          f"{summary['rmse_position_m_whole_flight']:.3f} m)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -199,6 +225,10 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--mission", help="mission TOML (default: configs/missions/helix.toml)")
     d.add_argument("--report", default="out/demo", help="output folder")
     d.set_defaults(func=cmd_demo)
+    rp = sub.add_parser("report", help="rebuild the flight plots from a companion .tlog")
+    rp.add_argument("tlog", help="the flight.tlog of a `companion fly` report")
+    rp.add_argument("-o", "--out", help="output folder (default: <tlog folder>/from_tlog)")
+    rp.set_defaults(func=cmd_report)
     b = sub.add_parser("bench", help="controllers x scenarios table, ablation, update cost, sim speed")
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument("--config", help="companion TOML")

@@ -6,7 +6,9 @@ ATTITUDE_QUATERNION for ``q_nb`` and FRD rates, HEARTBEAT, EXTENDED_SYS_STATE), 
 computes thrust and attitude, SET_ATTITUDE_TARGET goes out. In lockstep (``link.lockstep``) the loop is
 driven by telemetry arrival, in real time by its own monotonic clock; dt comes from the vehicle's
 timestamps, clamped by the controller. Every frame in and out is written to a ``.tlog`` (pymavlink's
-format: an 8-byte big-endian µs timestamp before each frame).
+format: an 8-byte big-endian µs timestamp before each frame), and so is the mission reference of each
+control step as a POSITION_TARGET_LOCAL_NED that is recorded but never sent, so that ``companion report``
+can rebuild the plots from the log alone.
 """
 from __future__ import annotations
 
@@ -104,7 +106,9 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     link = VehicleLink(connection or link_cfg.connection, link_cfg.system_id, link_cfg.component_id)
     tlog = _Tlog(tlog_path)
     link.listeners.append(lambda m: tlog.write(bytes(m.get_msgbuf())))
-    sent = {"setpoints": 0}
+    sent = {"setpoints": 0, "retransmits": 0}
+    last_setpoint = None
+    last_sent_wall = -math.inf
 
     def send(msg) -> None:
         data = link.codec.encode(msg)
@@ -122,6 +126,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     last_lpn_wall = -math.inf
     profile = None if link_cfg.profile == "auto" else link_cfg.profile
     mission: Mission | None = None
+    descent = None  # an early landing's reference (after an interrupt)
     flight_t0_ms: int | None = None
     last_lpn_ms: int | None = None
     rows: list[tuple] = []
@@ -153,7 +158,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 machine.interrupt()
             # -- receive ---------------------------------------------------------------------------
             new_lpn = False
-            wait = 0.05 if link_cfg.lockstep else max(0.0, next_tick - now)
+            wait = 0.01 if link_cfg.lockstep else max(0.0, next_tick - now)
             msgs = link.poll(wait)
             link.backlog.clear()
             for m in msgs:
@@ -184,7 +189,13 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
             if result is not None:
                 machine.on_result(now, *result)
             if link_cfg.lockstep:
-                if not new_lpn and machine.phase not in (Phase.CONNECTING,) and time.monotonic() - vehicle_s[1] < 0.5:
+                quiet_s = time.monotonic() - vehicle_s[1]
+                if not new_lpn and machine.phase not in (Phase.CONNECTING,) and quiet_s < 0.5:
+                    # a lost setpoint stalls a lockstep vehicle: send the last one again
+                    if quiet_s > 0.02 and last_setpoint is not None and time.monotonic() - last_sent_wall > 0.02:
+                        send(last_setpoint)
+                        sent["retransmits"] += 1
+                        last_sent_wall = time.monotonic()
                     continue
             elif now < next_tick:
                 continue
@@ -234,7 +245,13 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
             q_meas = (att.q1, att.q2, att.q3, att.q4)
             yaw_now = euler_from_quat(q_meas)[2]
             if d.control == "fly" and mission is not None:
-                ref = mission.sample(t_flight)
+                if machine.phase is Phase.LANDING and mission_phase in ("takeoff", "mission") and descent is None:
+                    descent = mission.descent_from((lpn.x, lpn.y, lpn.z), t_flight, yaw_now)  # an early landing
+                ref = descent(t_flight) if descent is not None else mission.sample(t_flight)
+                # the reference, for `companion report`: written to the tlog only, never sent
+                rp, rv, ra = ref.position_ned_m, ref.velocity_ned_m_s, ref.acceleration_ned_m_s2
+                tlog.write(link.codec.encode(link.mav.position_target_local_ned_encode(
+                    t_vehicle_ms, M.MAV_FRAME_LOCAL_NED, 0, *rp, *rv, *ra, ref.yaw_rad, ref.yaw_rate_rad_s)))
                 state = VehicleState((lpn.x, lpn.y, lpn.z), (lpn.vx, lpn.vy, lpn.vz), q_meas,
                                      (att.rollspeed, att.pitchspeed, att.yawspeed), armed, landed)
                 sp = controller.update(t_flight, state, ref, dt)
@@ -253,8 +270,10 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 q_sp, thrust, rates_ff, type_mask = quat_from_euler(0.0, 0.0, yaw_now), hover_norm, (0.0, 0.0, 0.0), 7
             else:
                 q_sp, thrust, rates_ff, type_mask = quat_from_euler(0.0, 0.0, yaw_now), 0.0, (0.0, 0.0, 0.0), 7
-            send(link.mav.set_attitude_target_encode(t_vehicle_ms, link.target, 1, type_mask, list(q_sp),
-                                                    rates_ff[0], rates_ff[1], rates_ff[2], thrust))
+            last_setpoint = link.mav.set_attitude_target_encode(t_vehicle_ms, link.target, 1, type_mask, list(q_sp),
+                                                               rates_ff[0], rates_ff[1], rates_ff[2], thrust)
+            send(last_setpoint)
+            last_sent_wall = time.monotonic()
             sent["setpoints"] += 1
             if progress and sent["setpoints"] % int(rate) == 0:
                 progress(f"{machine.phase.value:<12} {'armed' if armed else 'disarmed':<8} alt {-lpn.z:5.2f} m")
@@ -314,6 +333,7 @@ def _result(code, message, rows, dts, sent, commands, machine, mode_changes, wal
     flight_s = float(log["t_s"][-1] - log["t_s"][0]) if rows else 0.0
     stats = {
         "setpoints_sent": sent["setpoints"],
+        "setpoint_retransmits": sent["retransmits"],
         "achieved_loop_rate_hz": (len(rows) - 1) / flight_s if flight_s > 0 else None,
         "dt_p50_s": float(np.percentile(d, 50)), "dt_p99_s": float(np.percentile(d, 99)),
         "telemetry_gap_max_s": float(d.max()),

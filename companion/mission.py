@@ -111,6 +111,19 @@ class Mission:
         last_yaw = self.segments[-1][2].sample(self.segments[-1][1]).yaw_rad if self.segments else self.yaw
         return Reference((ln, le, ld + drop * f), (0.0, 0.0, drop * df), (0.0, 0.0, drop * ddf), last_yaw, 0.0)
 
+    def descent_from(self, position_ned_m: tuple[float, float, float], t0: float, yaw_rad: float):
+        """A landing reference from ``position_ned_m`` starting at flight time ``t0`` (an early landing:
+        an interrupt); returns a function of flight time, minimum-jerk at the mission's land speed."""
+        n, e, d = position_ned_m
+        ground = self.start[2]
+        drop = ground - d
+        duration = max(0.5, 1.875 * abs(drop) / self.config.land_speed_m_s)
+
+        def sample(t: float) -> Reference:
+            f, df, ddf = _min_jerk(t - t0, duration)
+            return Reference((n, e, d + drop * f), (0.0, 0.0, drop * df), (0.0, 0.0, drop * ddf), yaw_rad, 0.0)
+        return sample
+
     def validate(self, fence: GeofenceConfig, gravity_m_s2: float = 9.81, tilt_max_deg: float | None = None) -> None:
         """Refuse a mission that leaves the geofence or demands too much speed or tilt (ConfigError)."""
         tilt_lim = math.radians(min(fence.max_tilt_deg, tilt_max_deg or 90.0))

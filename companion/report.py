@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["write_report", "plot_log", "PLOT_FILES"]
+__all__ = ["write_report", "plot_log", "PLOT_FILES", "log_from_tlog"]
 
 PLOT_FILES = ("position.png", "path3d.png", "tracking_error.png", "gains.png", "disturbance.png",
               "actuators.png")
@@ -108,14 +108,18 @@ def plot_log(log: dict[str, np.ndarray], out_dir: Path, title: str) -> list[Path
 
     if "rotor_speed_cmd_rad_s" not in log:  # a flight over MAVLink: only the thrust the companion sent
         fig, ax = plt.subplots(figsize=(9, 3.5))
-        ax.plot(t, log["thrust_cmd_n"], lw=1.0, label="thrust setpoint")
+        if "thrust_cmd_n" in log:
+            ax.plot(t, log["thrust_cmd_n"], lw=1.0, label="thrust setpoint")
+            ax.set_ylabel("thrust [N]")
+        else:
+            ax.plot(t, log["thrust_normalized"], lw=1.0, label="SET_ATTITUDE_TARGET.thrust")
+            ax.set_ylabel("thrust [normalised, 0–1]")
         if "xi_hat" in log:
             ax2 = ax.twinx()
             for i, name in enumerate("xyz"):
                 ax2.plot(t, log["xi_hat"][:, i], lw=0.8, alpha=0.7, label=f"ξ̂_{name}")
             ax2.set_ylabel("ξ̂ [m/s²]")
             ax2.legend(loc="lower right", ncol=3)
-        ax.set_ylabel("thrust [N]")
         ax.set_xlabel("time [s]")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right")
@@ -157,3 +161,42 @@ def write_report(log: dict[str, np.ndarray], metrics: dict, out_dir: str | Path,
     np.savez_compressed(out / "log.npz", **log)
     plot_log(log, out, title)
     return out
+
+
+def log_from_tlog(path: str | Path) -> dict[str, np.ndarray]:
+    """Rebuild a flight log from a companion ``.tlog``: the vehicle's LOCAL_POSITION_NED and
+    ATTITUDE_QUATERNION, the companion's SET_ATTITUDE_TARGET and its recorded reference
+    (POSITION_TARGET_LOCAL_NED), joined on the vehicle's ``time_boot_ms``."""
+    from pymavlink import mavutil
+
+    from mavlink_bridge.frames import euler_from_quat
+
+    conn = mavutil.mavlink_connection(str(path))
+    refs: dict[int, tuple] = {}
+    sps: dict[int, tuple] = {}
+    lpn: dict[int, tuple] = {}
+    att: list[tuple[int, tuple]] = []
+    while (m := conn.recv_match(type=["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "SET_ATTITUDE_TARGET",
+                                      "POSITION_TARGET_LOCAL_NED"])) is not None:
+        kind = m.get_type()
+        if kind == "POSITION_TARGET_LOCAL_NED":
+            refs[m.time_boot_ms] = (m.x, m.y, m.z)
+        elif kind == "SET_ATTITUDE_TARGET":
+            sps[m.time_boot_ms] = (euler_from_quat(tuple(m.q)), m.thrust)
+        elif kind == "LOCAL_POSITION_NED":
+            lpn[m.time_boot_ms] = (m.x, m.y, m.z)
+        else:
+            att.append((m.time_boot_ms, euler_from_quat((m.q1, m.q2, m.q3, m.q4))))
+    att_by_t = dict(att)
+    times = sorted(t for t in refs if t in lpn and t in sps and t in att_by_t)
+    if not times:
+        raise ValueError(f"{path}: no flight found (no recorded reference joined with telemetry)")
+    t0 = times[0]
+    return {
+        "t_s": np.array([(t - t0) / 1000.0 for t in times]),
+        "position_ned_m": np.array([lpn[t] for t in times]),
+        "reference_ned_m": np.array([refs[t] for t in times]),
+        "euler_rad": np.array([att_by_t[t] for t in times]),
+        "reference_euler_rad": np.array([sps[t][0] for t in times]),
+        "thrust_normalized": np.array([sps[t][1] for t in times]),
+    }

@@ -226,3 +226,140 @@ def test_unknown_connection_string_is_refused(tmp_path):
     r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", "carrier-pigeon:1", "--quiet",
                         "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--connect" in r.stderr and "not a connection string" in r.stderr
+
+
+class Relay:
+    """A UDP relay between the SITL (which sends to ``listen_port``) and the companion (``forward_port``):
+    drops each datagram with probability ``drop`` (seeded), and everything from the vehicle while
+    ``blackout`` is set. Runs on its own thread; stops by itself after ``max_s``."""
+
+    def __init__(self, listen_port: int, forward_port: int, drop: float = 0.0, seed: int = 1, max_s: float = 240.0):
+        import random
+        import socket
+        import threading
+
+        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.a.bind(("127.0.0.1", listen_port))
+        self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.b.bind(("127.0.0.1", 0))
+        self.forward = ("127.0.0.1", forward_port)
+        self.drop, self.rng = drop, random.Random(seed)
+        self.blackout = threading.Event()
+        self.stopped = threading.Event()
+        self.dropped = self.passed = 0
+        self.vehicle = None
+        self.max_s = max_s
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        import select
+        import time
+
+        end = time.monotonic() + self.max_s
+        while not self.stopped.is_set() and time.monotonic() < end:
+            ready, _, _ = select.select([self.a, self.b], [], [], 0.05)
+            for sock in ready:
+                data, addr = sock.recvfrom(65535)
+                if sock is self.a:
+                    self.vehicle = addr
+                    lost = self.blackout.is_set() or self.rng.random() < self.drop
+                    target = self.forward
+                else:
+                    lost = self.rng.random() < self.drop
+                    target = self.vehicle
+                if lost or target is None:
+                    self.dropped += 1
+                    continue
+                self.passed += 1
+                try:
+                    (self.b if sock is self.a else self.a).sendto(data, target)
+                except OSError:
+                    self.dropped += 1
+
+    def close(self) -> None:
+        self.stopped.set()
+        self.thread.join(5)
+        self.a.close()
+        self.b.close()
+
+
+def test_ten_percent_packet_loss_the_mission_still_completes(flight):
+    f = flight(scenario="helix_calm")
+    companion_port = free_udp_port()
+    relay = Relay(f.port, companion_port, drop=0.10)
+    try:
+        f.port = companion_port  # the companion listens behind the relay
+        r, m = f.fly("--controller", "bsnn", "--quiet", mission="hover")
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert relay.dropped > 0.05 * (relay.dropped + relay.passed)
+        assert m["rmse_position_m"] < 0.1  # looser than the lossless 0.02
+        assert m["setpoint_retransmits"] > 0 and m["command_retries"] >= 0
+    finally:
+        relay.close()
+
+
+def test_telemetry_blackout_runs_the_stale_path_and_the_flight_goes_on(flight):
+    f = flight(scenario=None)
+    companion_port = free_udp_port()
+    relay = Relay(f.port, companion_port)
+    f.port = companion_port
+    proc = subprocess.Popen(f.companion_args("--controller", "ladrc", mission="hover"), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("companion: mission"):
+                break
+        relay.blackout.set()  # nothing from the vehicle for ~1 s of wall time
+        for line in proc.stdout:
+            lines.append(line)
+            if "telemetry stale" in line:
+                break
+        relay.blackout.clear()
+        out, _ = proc.communicate(timeout=120)
+        text = "".join(lines) + out
+        assert proc.returncode == 0, text
+        assert "telemetry stale: holding level" in text
+        m = json.loads((f.tmp / "rep" / "metrics.json").read_text())
+        assert m["stale_telemetry_events"] >= 1
+    finally:
+        relay.close()
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_ctrl_c_lands_the_vehicle_before_exiting(flight):
+    f = flight(scenario=None)
+    proc = subprocess.Popen(f.companion_args("--controller", "pid", mission="helix"), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for line in proc.stdout:
+            if line.startswith("companion: mission"):
+                break
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=120)
+        assert proc.returncode == 130, out
+        assert "interrupted: landing" in out and "landed and disarmed" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_companion_report_rebuilds_the_plots_from_the_tlog(disturbed_flights, tmp_path):
+    r, m = disturbed_flights["ladrc"]
+    tlog = Path(r.stdout.split("report: ")[-1].strip().rstrip("/")) / "flight.tlog"
+    out = tmp_path / "from_tlog"
+    rr = subprocess.run([sys.executable, "-m", "companion.cli", "report", str(tlog), "-o", str(out)], cwd=REPO,
+                        capture_output=True, text=True, timeout=120)
+    assert rr.returncode == 0, rr.stderr
+    for name in ("position.png", "path3d.png", "tracking_error.png", "actuators.png"):
+        assert (out / name).read_bytes()[:4] == b"\x89PNG"
+    s = json.loads((out / "summary.json").read_text())
+    assert s["samples"] > 3000 and s["duration_s"] > 35.0
+    # the whole flight (take-off and landing included) tracks about as well as the mission part
+    assert 0.5 * m["rmse_position_m"] < s["rmse_position_m_whole_flight"] < 2.0 * m["rmse_position_m"]
+    bad = subprocess.run([sys.executable, "-m", "companion.cli", "report", str(tmp_path / "none.tlog")], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "file not found" in bad.stderr
