@@ -109,6 +109,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     sent = {"setpoints": 0, "retransmits": 0}
     last_setpoint = None
     last_sent_wall = -math.inf
+    streaming = False  # whether the last decision streamed setpoints
 
     def send(msg) -> None:
         data = link.codec.encode(msg)
@@ -192,7 +193,8 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 quiet_s = time.monotonic() - vehicle_s[1]
                 if not new_lpn and machine.phase not in (Phase.CONNECTING,) and quiet_s < 0.5:
                     # a lost setpoint stalls a lockstep vehicle: send the last one again
-                    if quiet_s > 0.02 and last_setpoint is not None and time.monotonic() - last_sent_wall > 0.02:
+                    if (streaming and quiet_s > 0.04 and last_setpoint is not None
+                            and time.monotonic() - last_sent_wall > 0.04):
                         send(last_setpoint)
                         sent["retransmits"] += 1
                         last_sent_wall = time.monotonic()
@@ -224,6 +226,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
             view = VehicleView(now - last_heartbeat_wall, now - last_lpn_wall if lpn else math.inf, armed, offboard,
                                landed, -lpn.z if lpn else 0.0, mission_phase)
             d = machine.update(now, view)
+            streaming = d.stream
             if d.message and d.message != message:
                 message = d.message
                 if progress:

@@ -149,7 +149,9 @@ def test_tlog_is_readable_and_holds_setpoints_and_telemetry(disturbed_flights, t
     counts: dict[str, int] = {}
     while (msg := log.recv_match()) is not None:
         counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
-    assert counts["SET_ATTITUDE_TARGET"] == m["setpoints_sent"]
+    assert counts["SET_ATTITUDE_TARGET"] == m["setpoints_sent"] + m["setpoint_retransmits"]
+    assert m["setpoint_retransmits"] < 0.05 * m["setpoints_sent"]  # a lossless link: rare (a slow answer)
+    assert counts["POSITION_TARGET_LOCAL_NED"] > 3000  # the recorded reference
     assert counts["LOCAL_POSITION_NED"] > 2000 and counts["ATTITUDE_QUATERNION"] > 2000
     assert counts["COMMAND_ACK"] >= 4 and counts["HEARTBEAT"] > 10
 
