@@ -13,7 +13,6 @@ can rebuild the plots from the log alone.
 from __future__ import annotations
 
 import math
-import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +23,7 @@ import numpy as np
 from mavlink_bridge.client import VehicleLink
 from mavlink_bridge.frames import euler_from_quat, quat_from_euler
 from mavlink_bridge.modes import CopterMode, Px4Main, px4_decode
+from mavlink_bridge.tlog import TlogWriter
 from mavlink_bridge.wire import mavlink as M
 
 from .config import CompanionConfig
@@ -44,19 +44,6 @@ class FlightResult:
     message: str
     log: dict[str, np.ndarray]
     stats: dict = field(default_factory=dict)
-
-
-class _Tlog:
-    def __init__(self, path: Path | None) -> None:
-        self.fh = path.open("wb") if path is not None else None
-
-    def write(self, frame: bytes) -> None:
-        if self.fh is not None:
-            self.fh.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
-
-    def close(self) -> None:
-        if self.fh is not None:
-            self.fh.close()
 
 
 class _Commands:
@@ -104,7 +91,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     rate = link_cfg.loop_rate_hz
     dt_nominal = 1.0 / rate
     link = VehicleLink(connection or link_cfg.connection, link_cfg.system_id, link_cfg.component_id)
-    tlog = _Tlog(tlog_path)
+    tlog = TlogWriter(tlog_path)
     link.listeners.append(lambda m: tlog.write(bytes(m.get_msgbuf())))
     sent = {"setpoints": 0, "retransmits": 0}
     last_setpoint = None

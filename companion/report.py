@@ -167,17 +167,15 @@ def log_from_tlog(path: str | Path) -> dict[str, np.ndarray]:
     """Rebuild a flight log from a companion ``.tlog``: the vehicle's LOCAL_POSITION_NED and
     ATTITUDE_QUATERNION, the companion's SET_ATTITUDE_TARGET and its recorded reference
     (POSITION_TARGET_LOCAL_NED), joined on the vehicle's ``time_boot_ms``."""
-    from pymavlink import mavutil
-
     from mavlink_bridge.frames import euler_from_quat
+    from mavlink_bridge.tlog import read_tlog
 
-    conn = mavutil.mavlink_connection(str(path))
     refs: dict[int, tuple] = {}
     sps: dict[int, tuple] = {}
     lpn: dict[int, tuple] = {}
     att: list[tuple[int, tuple]] = []
-    while (m := conn.recv_match(type=["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "SET_ATTITUDE_TARGET",
-                                      "POSITION_TARGET_LOCAL_NED"])) is not None:
+    for m in read_tlog(path, ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "SET_ATTITUDE_TARGET",
+                              "POSITION_TARGET_LOCAL_NED"]):
         kind = m.get_type()
         if kind == "POSITION_TARGET_LOCAL_NED":
             refs[m.time_boot_ms] = (m.x, m.y, m.z)

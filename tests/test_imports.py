@@ -56,7 +56,7 @@ def test_imports_go_one_way():
 
 def test_only_config_loaders_read_files():
     # configfile.py reads configs; the others only write records (reports, the tlog, benchmark tables)
-    allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "flight.py"}
+    allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "tlog.py"}
     for f in _files([REPO / "companion", REPO / "sitl", REPO / "mavlink_bridge"]):
         if f.name in allowed:
             continue
