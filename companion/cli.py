@@ -84,6 +84,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print(run_bench(args.out, config_path=_default(args.config, "companion/default.toml"),
                     vehicle_path=_default(args.vehicle, "vehicles/os4_plus.toml")))
     print(f"\nwritten: {args.out}/bench.md, {args.out}/bench.json")
+    if not args.offline_only:
+        from .bench_flight import run_flight_bench
+
+        print(run_flight_bench(args.out))
+        print(f"written: {args.out}/flights.md, {args.out}/flights.json")
     return 0
 
 
@@ -233,6 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument("--config", help="companion TOML")
     b.add_argument("--vehicle", help="vehicle truth TOML")
+    b.add_argument("--offline-only", action="store_true", help="skip the flights over MAVLink")
     b.set_defaults(func=cmd_bench)
     return p
 

@@ -97,6 +97,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     last_setpoint = None
     last_sent_wall = -math.inf
     streaming = False  # whether the last decision streamed setpoints
+    send_walls: list[float] = []  # wall time of each setpoint: the loop's real period
 
     def send(msg) -> None:
         data = link.codec.encode(msg)
@@ -220,7 +221,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                     progress(d.message)
             if d.exit_code is not None:
                 return _result(d.exit_code, d.message or "", rows, dts, sent, commands, machine, mode_changes,
-                               time.monotonic() - t_wall0, controller)
+                               time.monotonic() - t_wall0, controller, send_walls)
             if d.command is not None and commands.pending is None:
                 _start_command(d.command, commands, link, profile, now, rate)
             # -- control ---------------------------------------------------------------------------
@@ -264,6 +265,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                                                                rates_ff[0], rates_ff[1], rates_ff[2], thrust)
             send(last_setpoint)
             last_sent_wall = time.monotonic()
+            send_walls.append(last_sent_wall)
             sent["setpoints"] += 1
             if progress and sent["setpoints"] % int(rate) == 0:
                 progress(f"{machine.phase.value:<12} {'armed' if armed else 'disarmed':<8} alt {-lpn.z:5.2f} m")
@@ -311,7 +313,8 @@ def _start_command(name: str, commands: _Commands, link: VehicleLink, profile: s
                        if m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_OPTIONS" else None)
 
 
-def _result(code, message, rows, dts, sent, commands, machine, mode_changes, wall, controller) -> FlightResult:
+def _result(code, message, rows, dts, sent, commands, machine, mode_changes, wall, controller,
+            send_walls) -> FlightResult:
     log: dict[str, np.ndarray] = {}
     if rows:
         cols = list(zip(*rows))
@@ -327,6 +330,8 @@ def _result(code, message, rows, dts, sent, commands, machine, mode_changes, wal
         "achieved_loop_rate_hz": (len(rows) - 1) / flight_s if flight_s > 0 else None,
         "dt_p50_s": float(np.percentile(d, 50)), "dt_p99_s": float(np.percentile(d, 99)),
         "telemetry_gap_max_s": float(d.max()),
+        "loop_period_wall_p50_s": float(np.percentile(np.diff(send_walls), 50)) if len(send_walls) > 2 else None,
+        "loop_period_wall_p99_s": float(np.percentile(np.diff(send_walls), 99)) if len(send_walls) > 2 else None,
         "command_retries": commands.total_retries,
         "offboard_requests": machine.counters.offboard_requests,
         "arm_requests": machine.counters.arm_requests,

@@ -1,0 +1,110 @@
+"""Flight benchmarks over real MAVLink: loop rate and jitter in real time, lockstep flight speed, and
+the controllers × scenarios table flown against the SITL, beside the offline simulator's numbers.
+
+Each flight is ``companion fly`` against ``sitl run`` in subprocesses on free loopback ports (the
+product as a user runs it). Two flights at a time on this 2-core machine.
+"""
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from .config import CONFIG_DIR
+
+__all__ = ["run_flight_bench", "fly_once"]
+
+REPO = Path(__file__).resolve().parent.parent
+SCENARIOS = ("helix_calm", "helix_disturbed", "step_wind", "turbulence", "mass_mismatch")
+
+
+def _port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: bool = True,
+             loop_rate_hz: float = 100.0) -> dict:
+    """One flight; returns its metrics.json (with ``exit_code``)."""
+    port = _port()
+    tmp = Path(tempfile.mkdtemp(prefix="bench-flight-"))
+    cfg = (CONFIG_DIR / "companion" / "px4_sitl.toml").read_text().replace(
+        "loop_rate_hz = 100.0", f"loop_rate_hz = {loop_rate_hz}")
+    (tmp / "c.toml").write_text(cfg)
+    period = 1.0 / loop_rate_hz
+    sitl = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", "--log-level",
+            "WARNING", "--duration", "600"] + (["--speed", "lockstep", "--lockstep-period", str(period)]
+                                               if lockstep else ["--speed", "1"])
+    if scenario:
+        sitl += ["--scenario", str(CONFIG_DIR / "scenarios" / f"{scenario}.toml")]
+    proc = subprocess.Popen(sitl, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+                        "--controller", kind, "--config", str(tmp / "c.toml"), "--mission",
+                        str(CONFIG_DIR / "missions" / f"{mission}.toml"), "--report", str(tmp / "r"), "--quiet"]
+                       + (["--lockstep"] if lockstep else []), cwd=REPO, capture_output=True, timeout=600)
+        return json.loads((tmp / "r" / "metrics.json").read_text())
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def _offline_rmse() -> dict:
+    from .config import load_companion, load_scenario_with_reference, load_vehicle
+    from .sim import simulate
+
+    base = load_companion(CONFIG_DIR / "companion" / "default.toml").controller
+    vehicle = load_vehicle(CONFIG_DIR / "vehicles" / "os4_plus.toml")
+    out = {}
+    for name in SCENARIOS:
+        scenario, ref = load_scenario_with_reference(CONFIG_DIR / "scenarios" / f"{name}.toml")
+        for kind in ("pid", "ladrc", "bsnn"):
+            out[(name, kind)] = simulate(vehicle, base.with_kind(kind), scenario, ref).metrics["rmse_position_m"]
+    return out
+
+
+def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
+    jobs = [(k, s) for s in SCENARIOS for k in ("pid", "ladrc", "bsnn")]
+    with ThreadPoolExecutor(2) as ex:
+        flights = dict(zip(jobs, ex.map(lambda j: fly_once(*j), jobs)))
+        realtime = dict(zip((100.0, 250.0), ex.map(lambda r: fly_once("bsnn", None, "hover", False, r),
+                                                   (100.0, 250.0))))
+    offline = _offline_rmse()
+    lines = ["# Flights over MAVLink", "",
+             "## Controllers × scenarios: the helix mission flown over MAVLink (lockstep, 100 Hz, the SITL's",
+             "PX4-style attitude loop) beside the offline six-channel simulator on the same scenario", "",
+             "| scenario | controller | exit | RMSE over MAVLink [m] | ÷ pid | max err [m] | offline RMSE [m] | lockstep speed |",
+             "|---|---|---|---|---|---|---|---|"]
+    for s in SCENARIOS:
+        pid = flights[("pid", s)].get("rmse_position_m")
+        for k in ("pid", "ladrc", "bsnn"):
+            m = flights[(k, s)]
+            r = m.get("rmse_position_m")
+            ratio = f"{r / pid:.2f}" if r is not None and pid else "—"
+            lines.append(f"| {s} | {k} | {m['exit_code']} | {r if r is None else f'{r:.4f}'} | {ratio} | "
+                         f"{m.get('max_error_position_m', float('nan')):.3f} | {offline[(s, k)]:.4f} | "
+                         f"{m.get('sim_speed_x') or 0:.1f}× |")
+    lines += ["", "The offline column flies the paper's full scheme with its own fast torque loop and the",
+              "default config; over MAVLink the vehicle's slower attitude loop sits inside the position loop",
+              "(configs/companion/px4_sitl.toml), and the mission includes the scenario-independent take-off.",
+              "", "## Real-time loop (bsnn, hover mission, SITL at 1×)", "",
+              "| loop rate | achieved [Hz] | wall period p50 [ms] | p99 [ms] | vehicle dt p50 / p99 [ms] | exit |",
+              "|---|---|---|---|---|---|"]
+    for rate, m in realtime.items():
+        lines.append(f"| {rate:.0f} Hz | {m.get('achieved_loop_rate_hz') or 0:.1f} | "
+                     f"{1000 * (m.get('loop_period_wall_p50_s') or 0):.2f} | {1000 * (m.get('loop_period_wall_p99_s') or 0):.2f} | "
+                     f"{1000 * m['dt_p50_s']:.1f} / {1000 * m['dt_p99_s']:.1f} | {m['exit_code']} |")
+    speeds = [m.get("sim_speed_x") or 0 for m in flights.values()]
+    lines += ["", f"Lockstep flight speed (whole flight incl. preflight, two flights at once on 2 cores): "
+              f"median {sorted(speeds)[len(speeds) // 2]:.1f}× real time.", ""]
+    text = "\n".join(lines)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "flights.md").write_text(text)
+    (out / "flights.json").write_text(json.dumps({f"{k}/{s}": m for (k, s), m in flights.items()}, indent=1))
+    return text
