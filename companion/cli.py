@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -99,7 +101,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from .offboard import EXIT_CONFIG
     from .report import write_report
     from .sim import compute_metrics
-    import signal
 
     cfg = load_companion(_default(args.config, "companion/px4_sitl.toml"))
     if args.controller:
@@ -142,7 +143,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         metrics["duration_s"] = float(part["t_s"][-1] - part["t_s"][0])
         write_report(res.log, metrics, out, f"{mission_cfg.name} · {cfg.controller.kind} (MAVLink)")
     else:
-        (out / "metrics.json").write_text(__import__("json").dumps(metrics, indent=2) + "\n")
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     rmse = metrics.get("rmse_position_m")
     print(f"companion: {res.message or 'finished'} (exit {res.exit_code})"
           + (f"; mission RMSE {rmse:.3f} m" if rmse is not None else "") + f"; report: {out}/")
@@ -178,8 +179,6 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    import json
-
     from .report import log_from_tlog, plot_log
 
     path = Path(args.tlog)

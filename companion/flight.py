@@ -29,7 +29,7 @@ from mavlink_bridge.wire import mavlink as M
 from .config import CompanionConfig
 from .control import ThrustAttitudeController, VehicleState
 from .mission import Mission, MissionConfig
-from .offboard import EXIT_CONFIG, OffboardMachine, Phase, VehicleView
+from .offboard import OffboardMachine, Phase, VehicleView
 
 __all__ = ["fly", "FlightResult", "FlightError"]
 
@@ -111,8 +111,8 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     m_kg, g = ctl_cfg.model.mass_kg, ctl_cfg.model.gravity_m_s2
     hover_norm = config.thrust_map.normalise(m_kg * g, m_kg, g)
     latest: dict = {}
-    last_heartbeat_wall = -math.inf  # on the machine's clock (see clock())
-    last_lpn_wall = -math.inf
+    last_heartbeat_clock = -math.inf  # on the machine's clock (see clock())
+    last_lpn_clock = -math.inf
     profile = None if link_cfg.profile == "auto" else link_cfg.profile
     mission: Mission | None = None
     descent = None  # an early landing's reference (after an interrupt)
@@ -156,7 +156,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 if kind == "LOCAL_POSITION_NED" and (last_lpn_ms is None or m.time_boot_ms > last_lpn_ms):
                     vehicle_s[0], vehicle_s[1] = m.time_boot_ms / 1000.0, time.monotonic()
                 if kind == "HEARTBEAT" and m.get_srcComponent() == 1:
-                    last_heartbeat_wall = clock()
+                    last_heartbeat_clock = clock()
                     link.target = m.get_srcSystem()
                     if profile is None:
                         profile = {M.MAV_AUTOPILOT_PX4: "px4", M.MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot"}.get(m.autopilot)
@@ -172,7 +172,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 elif kind == "LOCAL_POSITION_NED":
                     if last_lpn_ms is None or m.time_boot_ms > last_lpn_ms:
                         new_lpn = True
-                        last_lpn_wall = clock()
+                        last_lpn_clock = clock()
             now = clock()
             result = commands.check(now, msgs)
             if result is not None:
@@ -211,7 +211,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 mission = Mission(mission_config, (lpn.x, lpn.y, 0.0),
                                   euler_from_quat((att.q1, att.q2, att.q3, att.q4))[2] if att else 0.0)
             mission_phase = mission.phase(t_flight) if mission is not None and flight_t0_ms is not None else "takeoff"
-            view = VehicleView(now - last_heartbeat_wall, now - last_lpn_wall if lpn else math.inf, armed, offboard,
+            view = VehicleView(now - last_heartbeat_clock, now - last_lpn_clock if lpn else math.inf, armed, offboard,
                                landed, -lpn.z if lpn else 0.0, mission_phase)
             d = machine.update(now, view)
             streaming = d.stream

@@ -18,7 +18,6 @@ attitude lag, and the external wrench).
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable

@@ -9,13 +9,13 @@ from __future__ import annotations
 import errno
 import socket
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from .connection import ConnectionSpec
 
-__all__ = ["mavlink", "Codec", "WireStats", "UdpEndpoint", "open_endpoint"]
+__all__ = ["mavlink", "Codec", "WireStats", "UdpEndpoint"]
 
 
 @dataclass
@@ -161,11 +161,3 @@ class UdpEndpoint:
 
     def close(self) -> None:
         self.sock.close()
-
-
-def open_endpoint(text_or_spec: str | ConnectionSpec) -> UdpEndpoint:
-    """Open a UDP endpoint from a connection string or spec."""
-    from .connection import parse_connection
-
-    spec = parse_connection(text_or_spec) if isinstance(text_or_spec, str) else text_or_spec
-    return UdpEndpoint(spec)

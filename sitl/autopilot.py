@@ -286,7 +286,7 @@ class Autopilot:
     def _arm(self, now: float, force: bool) -> CommandResult:
         if self.armed:
             return CommandResult(MavResult.ACCEPTED)
-        reason = None if force else self._prearm_failure(now)
+        reason = None if force else self.prearm_failure(now)
         if reason is not None:
             prefix = "Arming denied: " if self.px4 else "PreArm: "
             result = MavResult.DENIED if self.px4 else MavResult.FAILED
@@ -299,7 +299,8 @@ class Autopilot:
         self._say(6, "Armed")
         return CommandResult(MavResult.ACCEPTED)
 
-    def _prearm_failure(self, now: float) -> str | None:
+    def prearm_failure(self, now: float) -> str | None:
+        """Why arming would be refused now (None: armable); also feeds SYS_STATUS's PREARM_CHECK bit."""
         c = self.config
         if not self.px4 and now < c.imu_warmup_s:
             return f"waiting for IMU warm-up ({c.imu_warmup_s - now:.0f} s)"

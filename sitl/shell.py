@@ -133,7 +133,7 @@ class MavlinkShell:
                                             int(c.home_alt_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
                                             0.0, 0.0, 0.0, int(sim.t * 1e6))
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
-            present, enabled, health = sensor_bits(ap._prearm_failure(sim.t) is None or ap.armed)
+            present, enabled, health = sensor_bits(ap.prearm_failure(sim.t) is None or ap.armed)
             drops = min(self.codec.stats.dropped + self.stats.foreign_target + self.stats.bad_setpoints, 65535)
             return mav.sys_status_encode(present, enabled, health, 500, 16200, -1, 90, 0, drops, 0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:

@@ -1,7 +1,6 @@
 """Shared fixtures: the repository's config files and a quick way to run the simulator."""
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import pytest

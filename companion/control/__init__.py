@@ -8,6 +8,8 @@ what the stored text leaves out). The only non-numpy import is the pure frame ma
 
 Frames: NED world, FRD body, Hamilton scalar-first quaternions ``q_nb`` (body → NED).
 """
+import dataclasses
+
 from .config import (BsnnConfig, ChannelConfig, ControllerConfig, LimitsConfig, ModelConfig,
                      CONTROLLER_KINDS)
 from .controller import (ControllerStatus, PaperController, Reference, ThrustAttitudeController,
@@ -16,16 +18,11 @@ from .controller import (ControllerStatus, PaperController, Reference, ThrustAtt
 __all__ = ["BsnnConfig", "ChannelConfig", "ControllerConfig", "LimitsConfig", "ModelConfig",
            "CONTROLLER_KINDS", "ControllerStatus", "PaperController", "Reference",
            "ThrustAttitudeController", "ThrustAttitudeSetpoint", "TorqueCommand", "VehicleState",
-           "hover_reference"]
+           "hover_reference", "controller_for_mass"]
 
 
 def controller_for_mass(mass_kg: float, kind: str = "bsnn", dt: float = 0.01) -> ThrustAttitudeController:
-    """A thrust-and-attitude controller from the defaults with only the vehicle mass changed."""
-    import dataclasses
-
+    """A thrust-and-attitude controller from the defaults with only the vehicle mass (kg) changed."""
     cfg = ControllerConfig(kind=kind)
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, mass_kg=mass_kg))
     return ThrustAttitudeController(cfg, dt)
-
-
-__all__.append("controller_for_mass")

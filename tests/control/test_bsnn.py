@@ -44,7 +44,7 @@ def test_learning_reduces_a_static_error():
     fixed, _ = _run_channel(None)
     adaptive, ch = _run_channel(BsnnConfig(learning_rate_per_s=3.0, leakage_per_s=0.2))
     assert adaptive < 0.9 * fixed  # at least 10 % less integrated error than the fixed nominal gains
-    kp, kd, ki = ch.status.kp, ch.status.kd, ch.status.ki
+    kp, ki = ch.status.kp, ch.status.ki
     assert kp > SLOW.gains[0] and ki > SLOW.gains[2]  # the persistent error raised k_p and k_i
 
 

@@ -1,5 +1,4 @@
 """The plant (eq. 7 and eqs. 3–4), the mixer (eq. 1) and the disturbance library."""
-import dataclasses
 import math
 
 import numpy as np
