@@ -107,6 +107,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, controller=cfg.controller.with_kind(args.controller))
     if args.lockstep:
         cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, lockstep=True))
+    if args.zenoh or args.zenoh_connect:
+        from mavlink_bridge.telemetry import ZenohConfig
+
+        connect = (args.zenoh_connect,) if args.zenoh_connect else cfg.zenoh.connect
+        try:
+            z = ZenohConfig(True, cfg.zenoh.mode, connect, cfg.zenoh.listen, cfg.zenoh.multicast_scouting,
+                            cfg.zenoh.queue_size)
+            z.check()
+        except ConfigError as exc:
+            raise ConfigError("--zenoh-connect", exc.reason) from None
+        cfg = dataclasses.replace(cfg, zenoh=z)
     mission_path = _default(args.mission, "missions/helix.toml")
     if mission_path is None:
         raise ConfigError("--mission", "no mission given and configs/missions/helix.toml not found")
@@ -221,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--report", help="output folder (default: out/flight-<mission>-<controller>)")
     f.add_argument("--lockstep", action="store_true", help="drive the loop by telemetry (a lockstep SITL)")
     f.add_argument("--quiet", action="store_true")
+    f.add_argument("--zenoh", action="store_true", help="publish telemetry over Zenoh ([zenoh] of the config)")
+    f.add_argument("--zenoh-connect", metavar="ENDPOINT", help="publish, connecting to this endpoint (tcp/127.0.0.1:7447)")
     f.set_defaults(func=cmd_fly)
     d = sub.add_parser("demo", help="start the SITL and fly the default mission under disturbances (bsnn)")
     d.add_argument("--realtime", action="store_true", help="fly in real time instead of lockstep")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from mavlink_bridge.configfile import load, read_table
 from mavlink_bridge.schema import ConfigError, build, param
+from mavlink_bridge.telemetry import ZenohConfig
 from sitl.scenario import ScenarioConfig, load_scenario
 from sitl.vehicle import VehicleConfig
 
@@ -62,6 +63,7 @@ class CompanionConfig:
     link: LinkConfig = param(default_factory=LinkConfig)
     offboard: OffboardConfig = param(default_factory=OffboardConfig)
     geofence: GeofenceConfig = param(default_factory=GeofenceConfig)
+    zenoh: ZenohConfig = param(default_factory=lambda: ZenohConfig(enabled=False))
 
 
 def load_mission(path: str | Path) -> MissionConfig:

@@ -23,6 +23,8 @@ import numpy as np
 from mavlink_bridge.client import VehicleLink
 from mavlink_bridge.frames import euler_from_quat, quat_from_euler
 from mavlink_bridge.modes import CopterMode, Px4Main, px4_decode
+from mavlink_bridge.keys import SCHEMA, companion_key
+from mavlink_bridge.telemetry import TelemetryPublisher
 from mavlink_bridge.tlog import TlogWriter
 from mavlink_bridge.wire import mavlink as M
 
@@ -93,6 +95,10 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     link = VehicleLink(connection or link_cfg.connection, link_cfg.system_id, link_cfg.component_id)
     tlog = TlogWriter(tlog_path)
     link.listeners.append(lambda m: tlog.write(bytes(m.get_msgbuf())))
+    zpub = TelemetryPublisher(config.zenoh, link_cfg.system_id, "companion") if config.zenoh.enabled else None
+    if zpub is not None:
+        link.listeners.append(lambda m: zpub.publish_mavlink(m, last_t_s[0]))
+    last_t_s = [0.0]  # the vehicle's time of the newest telemetry, s (the timestamp of what is published)
     sent = {"setpoints": 0, "retransmits": 0}
     last_setpoint = None
     last_sent_wall = -math.inf
@@ -155,6 +161,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 latest[kind] = m
                 if kind == "LOCAL_POSITION_NED" and (last_lpn_ms is None or m.time_boot_ms > last_lpn_ms):
                     vehicle_s[0], vehicle_s[1] = m.time_boot_ms / 1000.0, time.monotonic()
+                    last_t_s[0] = vehicle_s[0]
                 if kind == "HEARTBEAT" and m.get_srcComponent() == 1:
                     last_heartbeat_clock = clock()
                     link.target = m.get_srcSystem()
@@ -267,11 +274,58 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
             last_sent_wall = time.monotonic()
             send_walls.append(last_sent_wall)
             sent["setpoints"] += 1
+            if zpub is not None:
+                t_s = t_vehicle_ms / 1000.0
+                zpub.publish(companion_key(link_cfg.system_id, "setpoint"), _setpoint_record, t_s, q_sp, thrust,
+                             rates_ff, d.control)
+                if d.control == "fly":
+                    chans = (controller.position.x, controller.position.y, controller.position.z)
+                    zpub.publish(companion_key(link_cfg.system_id, "tracking"), _tracking_record, t_s,
+                                 (lpn.x, lpn.y, lpn.z), ref.position_ned_m, ref.velocity_ned_m_s, mission_phase)
+                    lasts = tuple(ch._last for ch in chans)
+                    zpub.publish(companion_key(link_cfg.system_id, "gains"), _gains_record, t_s, lasts, nominals)
+                    zpub.publish(companion_key(link_cfg.system_id, "observer"), _observer_record, t_s, lasts)
+                if sent["setpoints"] % int(rate) == 0:
+                    zpub.publish(companion_key(link_cfg.system_id, "status"), _status_record, t_s, machine.phase.value,
+                                 hb.custom_mode if hb else None, armed, dict(sent), controller.invalid_input_events)
             if progress and sent["setpoints"] % int(rate) == 0:
                 progress(f"{machine.phase.value:<12} {'armed' if armed else 'disarmed':<8} alt {-lpn.z:5.2f} m")
     finally:
         tlog.close()
         link.close()
+        if zpub is not None:
+            zpub.close()
+
+
+def _setpoint_record(t_s, q, thrust, rates, control):
+    return {"schema": SCHEMA, "t_s": t_s, "q_nb": list(q), "thrust_normalized": thrust,
+            "body_rate_ff_frd_rad_s": list(rates), "control": control}
+
+
+def _tracking_record(t_s, pos, ref, ref_vel, phase):
+    err = [p - r for p, r in zip(pos, ref)]
+    return {"schema": SCHEMA, "t_s": t_s, "position_ned_m": list(pos), "reference_ned_m": list(ref),
+            "reference_velocity_ned_m_s": list(ref_vel), "error_ned_m": err,
+            "error_norm_m": math.sqrt(sum(e * e for e in err)), "phase": phase}
+
+
+def _gains_record(t_s, lasts, nominals):
+    # ChannelStatus tuple layout: (e, de, integral, kp, kd, ki, ...)
+    return {"schema": SCHEMA, "t_s": t_s, **{
+        a: {"kp_1_s2": st[3], "kd_1_s": st[4], "ki_1_s3": st[5], "kp_rel": st[3] / n[0], "kd_rel": st[4] / n[1],
+            "ki_rel": st[5] / n[2], "integral_m_s": st[2], "adapting": bool(st[11])}
+        for a, st, n in zip("xyz", lasts, nominals)}}
+
+
+def _observer_record(t_s, lasts):
+    return {"schema": SCHEMA, "t_s": t_s, "xi_hat_ned_m_s2": [st[8] for st in lasts],
+            "rate_estimate_ned_m_s": [st[7] for st in lasts]}
+
+
+def _status_record(t_s, phase, custom_mode, armed, sent, invalid):
+    return {"schema": SCHEMA, "t_s": t_s, "phase": phase, "custom_mode": custom_mode, "armed": armed,
+            "setpoints_sent": sent["setpoints"], "setpoint_retransmits": sent["retransmits"],
+            "invalid_input_events": invalid}
 
 
 def _start_command(name: str, commands: _Commands, link: VehicleLink, profile: str | None, now: float,

@@ -59,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--start-ned", help="initial N,E,D in m (default 0,0,0: on the ground)")
     r.add_argument("--duration", type=float, default=float("inf"), help="stop after this many wall seconds")
     r.add_argument("--log-level", default="INFO")
+    r.add_argument("--zenoh-connect", metavar="ENDPOINT", help="publish ground truth over Zenoh (tcp/127.0.0.1:7447)")
     b = sub.add_parser("bench", help="lockstep speed and telemetry jitter over real UDP")
     b.add_argument("--out", default="out/bench", help="output folder")
     return p
@@ -110,6 +111,7 @@ def cmd_run(args) -> int:
         except (ValueError, AssertionError):
             raise ConfigError("--start-ned", f"must be N,E,D in metres, got {args.start_ned!r}") from None
     endpoints = []
+    telemetry = None
     try:
         for text in args.mavlink or DEFAULT_LINKS:
             try:
@@ -118,7 +120,17 @@ def cmd_run(args) -> int:
             except (ValueError, OSError) as exc:
                 raise ConfigError("--mavlink", str(exc)) from None
         sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start)  # type: ignore[arg-type]
-        shell = MavlinkShell(sim, endpoints, args.sysid, args.speed, args.lockstep_period, signing_key=key)
+        if args.zenoh_connect:
+            from mavlink_bridge.telemetry import TelemetryPublisher, ZenohConfig
+
+            zc = ZenohConfig(connect=(args.zenoh_connect,))
+            try:
+                zc.check()
+            except ConfigError as exc:
+                raise ConfigError("--zenoh-connect", exc.reason) from None
+            telemetry = TelemetryPublisher(zc, args.sysid, "sitl")
+        shell = MavlinkShell(sim, endpoints, args.sysid, args.speed, args.lockstep_period, signing_key=key,
+                             telemetry=telemetry)
         stopping = []
         signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
         logging.getLogger("sitl").info("%s vehicle %s, sysid %d, speed %s, links %s", ap.personality,
@@ -131,6 +143,8 @@ def cmd_run(args) -> int:
     finally:
         for ep in endpoints:
             ep.close()
+        if telemetry is not None:
+            telemetry.close()
     return 0
 
 

@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass, field
 
 from mavlink_bridge.frames import euler_from_quat
+from mavlink_bridge.keys import SCHEMA, truth_key
 from mavlink_bridge.messages import heading_cdeg, ned_to_geodetic, sensor_bits
 from mavlink_bridge.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED
 from mavlink_bridge.wire import Codec, UdpEndpoint, mavlink
@@ -59,6 +60,14 @@ class ShellStats:
     by_type: dict[str, int] = field(default_factory=dict)
 
 
+def _truth_record(t_s, x, q, euler, rates, wrench, mass, rotors) -> dict:
+    """The simulator's ground truth and the disturbance it applied (for evaluation only)."""
+    return {"schema": SCHEMA, "t_s": t_s, "position_ned_m": list(x[:3]), "velocity_ned_m_s": list(x[3:6]),
+            "q_nb": list(q), "euler_rad": list(euler), "angular_velocity_frd_rad_s": list(rates),
+            "disturbance_force_ned_n": list(wrench[:3]), "disturbance_torque_n_m": list(wrench[3:]),
+            "mass_kg": mass, "rotor_speed_rad_s": list(rotors)}
+
+
 class MavlinkShell:
     """The MAVLink face of a :class:`SimulatedVehicle` (module docstring).
 
@@ -76,7 +85,8 @@ class MavlinkShell:
 
     def __init__(self, sim: SimulatedVehicle, endpoints: list[UdpEndpoint], system_id: int = 1,
                  speed: float | str = 1.0, lockstep_period_s: float = 0.01, lockstep_fallback_s: float = 0.2,
-                 signing_key: bytes | None = None, stats_period_s: float = 10.0) -> None:
+                 signing_key: bytes | None = None, stats_period_s: float = 10.0, telemetry=None,
+                 truth_rate_hz: float = 50.0) -> None:
         self.sim = sim
         self.endpoints = endpoints
         self.sysid = system_id
@@ -95,6 +105,9 @@ class MavlinkShell:
         self._stats_next = time.monotonic() + stats_period_s
         self._last_dropped = 0
         self._mode_seen = (sim.autopilot.armed, sim.autopilot.mode)
+        self.telemetry = telemetry  # a TelemetryPublisher for the ground truth, or None
+        self._truth_period = 1.0 / truth_rate_hz
+        self._truth_next = 0.0
 
     # -- sending ----------------------------------------------------------------------------------
 
@@ -277,6 +290,12 @@ class MavlinkShell:
 
     def _after_advance(self) -> None:
         self.send_due()
+        if self.telemetry is not None and self.sim.t >= self._truth_next:
+            self._truth_next = self.sim.t + self._truth_period
+            p = self.sim.plant
+            q, euler, rates = p.attitude()
+            self.telemetry.publish(truth_key(self.sysid), _truth_record, self.sim.t, tuple(p.x[:6]), q, euler, rates,
+                                   p.disturbance, p.mass_kg, tuple(p.rotors))
         self._flush_events()
         ap = self.sim.autopilot
         seen = (ap.armed, ap.mode)

@@ -1,0 +1,104 @@
+"""Telemetry over real Zenoh sessions on loopback (explicit tcp/127.0.0.1 endpoints, multicast off)."""
+from __future__ import annotations
+
+import json
+import select
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from .sitl.conftest import REPO, free_udp_port
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Subscriber:
+    def __init__(self, tmp: Path) -> None:
+        self.port = free_tcp_port()
+        self.summary = tmp / "summary.json"
+        self.proc = subprocess.Popen([sys.executable, str(REPO / "tests" / "zenoh_subscriber.py"), str(self.port),
+                                      str(self.summary)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        ready, _, _ = select.select([self.proc.stdout], [], [], 30)
+        assert ready and self.proc.stdout.readline().strip() == "ready"
+
+    @property
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def stop(self) -> dict:
+        self.proc.stdin.close()
+        self.proc.wait(30)
+        return json.loads(self.summary.read_text())
+
+
+def _fly(tmp: Path, zenoh_endpoint: str | None, report: str) -> tuple[subprocess.CompletedProcess, dict]:
+    port = free_udp_port()
+    sitl = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", "--speed", "lockstep",
+            "--scenario", str(REPO / "configs" / "scenarios" / "step_wind.toml"), "--log-level", "WARNING",
+            "--duration", "200"] + (["--zenoh-connect", zenoh_endpoint] if zenoh_endpoint else [])
+    proc = subprocess.Popen(sitl, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        fly = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}", "--lockstep",
+               "--controller", "bsnn", "--mission", str(REPO / "configs" / "missions" / "hover.toml"),
+               "--report", str(tmp / report), "--quiet"] + (["--zenoh-connect", zenoh_endpoint] if zenoh_endpoint else [])
+        r = subprocess.run(fly, cwd=REPO, capture_output=True, text=True, timeout=180)
+        return r, json.loads((tmp / report / "metrics.json").read_text())
+    finally:
+        proc.terminate()
+        proc.wait(20)
+
+
+def test_a_subscriber_in_another_process_receives_every_key_of_a_lockstep_flight(tmp_path):
+    sub = Subscriber(tmp_path)
+    r, m = _fly(tmp_path, sub.endpoint, "rep")
+    s = sub.stop()
+    assert r.returncode == 0, r.stdout + r.stderr
+    counts = s["counts"]
+    for key in ("uav/1/mavlink/HEARTBEAT", "uav/1/mavlink/LOCAL_POSITION_NED", "uav/1/mavlink/ATTITUDE_QUATERNION",
+                "uav/1/mavlink/EXTENDED_SYS_STATE", "uav/1/mavlink/COMMAND_ACK", "uav/1/companion/setpoint",
+                "uav/1/companion/tracking", "uav/1/companion/gains", "uav/1/companion/observer",
+                "uav/1/companion/status", "uav/1/sitl/truth", "uav/1/companion/stats", "uav/1/sitl/stats"):
+        assert counts.get(key, 0) > 0, (key, sorted(counts))
+    # at the expected rates: one setpoint record per setpoint, LOCAL_POSITION_NED at the 100 Hz loop rate
+    assert counts["uav/1/companion/setpoint"] >= 0.95 * m["setpoints_sent"]
+    assert counts["uav/1/mavlink/LOCAL_POSITION_NED"] >= 0.95 * m["setpoints_sent"]
+    assert {"uav/1/companion/alive", "uav/1/sitl/alive"} <= set(s["alive"])
+    # payloads parse, carry the schema, a timestamp and units in the field names
+    for key, payloads in s["samples"].items():
+        assert all(p is not None and p["schema"] == "bsnn-companion/telemetry/1" and "t_s" in p for p in payloads), key
+        assert "application/json" in s["encodings"][key] and "bsnn-companion/telemetry/1" in s["encodings"][key]
+    lpn = s["samples"]["uav/1/mavlink/LOCAL_POSITION_NED"][-1]["fields"]
+    assert {"x_m", "vz_m_s", "time_boot_ms_ms"} <= set(lpn)
+    # ground truth and observer estimate join by timestamp (both in the vehicle's simulated time)
+    truth_t = sorted(s["truth_t"])
+    import bisect
+    joined = 0
+    for o in s["observer"]:
+        i = bisect.bisect_left(truth_t, o["t_s"])
+        near = [abs(truth_t[j] - o["t_s"]) for j in (i - 1, i) if 0 <= j < len(truth_t)]
+        joined += bool(near) and min(near) <= 0.02
+    assert joined >= 0.9 * len(s["observer"])
+
+
+def test_no_zenoh_peer_at_all_the_flight_is_unchanged(tmp_path):
+    nobody = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
+    r0, m0 = _fly(tmp_path, None, "plain")
+    r1, m1 = _fly(tmp_path, nobody, "with_zenoh")
+    assert r0.returncode == 0 and r1.returncode == 0, r1.stdout + r1.stderr
+    assert m1["rmse_position_m"] == pytest.approx(m0["rmse_position_m"], rel=0.05)
+    assert m1["setpoints_sent"] == pytest.approx(m0["setpoints_sent"], rel=0.05)
+
+
+def test_an_invalid_zenoh_endpoint_is_refused_with_the_setting_named(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--zenoh-connect", "127.0.0.1:7447", "--quiet",
+                        "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--zenoh-connect" in r.stderr and "tcp/127.0.0.1:7447" in r.stderr
