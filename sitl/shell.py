@@ -31,6 +31,7 @@ __all__ = ["MavlinkShell", "ShellStats", "DEFAULT_RATES_HZ", "LOCKSTEP"]
 
 log = logging.getLogger("sitl")
 LOCKSTEP = "lockstep"
+MAX_DATAGRAM = 1200  # bytes: below a typical Ethernet MTU when a link leaves loopback
 M = mavlink
 
 DEFAULT_RATES_HZ = {
@@ -106,6 +107,8 @@ class MavlinkShell:
         self._last_dropped = 0
         self._mode_seen = (sim.autopilot.armed, sim.autopilot.mode)
         self.telemetry = telemetry  # a TelemetryPublisher for the ground truth, or None
+        self._meas_t = -1.0
+        self._meas = sim.measured()
         self._truth_period = 1.0 / truth_rate_hz
         self._truth_next = 0.0
 
@@ -127,7 +130,9 @@ class MavlinkShell:
             autopilot = M.MAV_AUTOPILOT_PX4 if ap.px4 else M.MAV_AUTOPILOT_ARDUPILOTMEGA
             status = M.MAV_STATE_CRITICAL if ap.failsafe else (M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY)
             return mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, autopilot, base, ap.custom_mode(), status)
-        pos, vel, q, rates = sim.measured()
+        if self._meas_t != sim.t:  # one measurement (and one noise draw) per simulated instant
+            self._meas_t, self._meas = sim.t, sim.measured()
+        pos, vel, q, rates = self._meas
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
             r, p, y = euler_from_quat(q)
             return mav.attitude_encode(tb, r, p, y, *rates)
@@ -164,8 +169,11 @@ class MavlinkShell:
         return None
 
     def send_due(self) -> None:
-        """Send every stream whose interval has elapsed in simulated time."""
+        """Send every stream whose interval has elapsed in simulated time. The frames due at one instant
+        travel together, packed into datagrams of at most ``MAX_DATAGRAM`` bytes (MAVLink over UDP allows
+        several frames per datagram; it halves the wake-ups a lockstep client pays per step)."""
         t = self.sim.t
+        frames: list[bytes] = []
         for mid, interval in self.intervals.items():
             if interval <= 0.0 or t + 1e-9 < self._next_due[mid]:
                 continue
@@ -173,7 +181,19 @@ class MavlinkShell:
             self._next_due[mid] = nxt if nxt > t else t + interval
             msg = self._build(mid)
             if msg is not None:
-                self.send(msg)
+                frames.append(self.codec.encode(msg))
+        batch = b""
+        for frame in frames:
+            if batch and len(batch) + len(frame) > MAX_DATAGRAM:
+                self._send_bytes(batch)
+                batch = b""
+            batch += frame
+        if batch:
+            self._send_bytes(batch)
+
+    def _send_bytes(self, data: bytes) -> None:
+        for ep in self.endpoints:
+            ep.send(data, self.codec.stats)
 
     def _flush_events(self) -> None:
         ap = self.sim.autopilot
