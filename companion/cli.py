@@ -107,12 +107,13 @@ def cmd_fly(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, controller=cfg.controller.with_kind(args.controller))
     if args.lockstep:
         cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, lockstep=True))
-    if args.zenoh or args.zenoh_connect:
+    if args.zenoh or args.zenoh_connect or args.zenoh_listen:
         from mavlink_bridge.telemetry import ZenohConfig
 
-        connect = (args.zenoh_connect,) if args.zenoh_connect else cfg.zenoh.connect
+        connect = (args.zenoh_connect,) if args.zenoh_connect else (() if args.zenoh_listen else cfg.zenoh.connect)
+        listen = (args.zenoh_listen,) if args.zenoh_listen else cfg.zenoh.listen
         try:
-            z = ZenohConfig(True, cfg.zenoh.mode, connect, cfg.zenoh.listen, cfg.zenoh.multicast_scouting,
+            z = ZenohConfig(True, cfg.zenoh.mode, connect, listen, cfg.zenoh.multicast_scouting,
                             cfg.zenoh.queue_size)
             z.check()
         except ConfigError as exc:
@@ -172,14 +173,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.report)
     speed = ["--speed", "1"] if args.realtime else ["--speed", "lockstep", "--lockstep-period", "0.01"]
     scenario = _default(args.scenario, "scenarios/helix_disturbed.toml")
+    zenoh = [] if args.no_zenoh else ["--zenoh-connect", args.zenoh_endpoint]
     sitl_cmd = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", *speed,
-                "--log-level", "WARNING", "--duration", "600"]
+                "--log-level", "WARNING", "--duration", "600", *zenoh]
     if scenario is not None:
         sitl_cmd += ["--scenario", str(scenario)]
     sitl = subprocess.Popen(sitl_cmd)
     try:
         fly_args = ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--controller", args.controller,
                     "--report", str(out)] + ([] if args.realtime else ["--lockstep"])
+        if not args.no_zenoh:  # the companion listens where the others (SITL, monitors) connect
+            fly_args += ["--zenoh-listen", args.zenoh_endpoint]
         if args.mission:
             fly_args += ["--mission", args.mission]
         code = main(fly_args)
@@ -234,6 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--quiet", action="store_true")
     f.add_argument("--zenoh", action="store_true", help="publish telemetry over Zenoh ([zenoh] of the config)")
     f.add_argument("--zenoh-connect", metavar="ENDPOINT", help="publish, connecting to this endpoint (tcp/127.0.0.1:7447)")
+    f.add_argument("--zenoh-listen", metavar="ENDPOINT", help="publish, listening here for the others (the demo: :7447)")
     f.set_defaults(func=cmd_fly)
     d = sub.add_parser("demo", help="start the SITL and fly the default mission under disturbances (bsnn)")
     d.add_argument("--realtime", action="store_true", help="fly in real time instead of lockstep")
@@ -241,6 +246,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--scenario", help="SITL scenario (default: configs/scenarios/helix_disturbed.toml)")
     d.add_argument("--mission", help="mission TOML (default: configs/missions/helix.toml)")
     d.add_argument("--report", default="out/demo", help="output folder")
+    d.add_argument("--zenoh-endpoint", default="tcp/127.0.0.1:7447", help="where the programs meet on Zenoh")
+    d.add_argument("--no-zenoh", action="store_true", help="publish nothing over Zenoh")
     d.set_defaults(func=cmd_demo)
     rp = sub.add_parser("report", help="rebuild the flight plots from a companion .tlog")
     rp.add_argument("tlog", help="the flight.tlog of a `companion fly` report")

@@ -153,8 +153,8 @@ class OffboardMachine:
             else:
                 self._next_try = now + self.c.offboard_backoff_s * min(4, self.counters.offboard_requests)
         elif command == "arm":
-            if not accepted:  # accepted: TAKEOFF starts once a HEARTBEAT shows the vehicle armed
-                self._next_try = now + self.c.arm_retry_period_s
+            # accepted or not, wait a retry period: TAKEOFF starts once a HEARTBEAT (1 Hz) shows it armed
+            self._next_try = now + self.c.arm_retry_period_s
         elif command == "land":
             self._land_requested = accepted
             if not accepted:

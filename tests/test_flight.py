@@ -154,6 +154,8 @@ def test_tlog_is_readable_and_holds_setpoints_and_telemetry(disturbed_flights, t
     assert counts["POSITION_TARGET_LOCAL_NED"] > 3000  # the recorded reference
     assert counts["LOCAL_POSITION_NED"] > 2000 and counts["ATTITUDE_QUATERNION"] > 2000
     assert counts["COMMAND_ACK"] >= 4 and counts["HEARTBEAT"] > 10
+    # each command of the sequence went out about once (an accepted ARM is not re-sent every tick)
+    assert m["arm_requests"] <= 2 and m["offboard_requests"] == 1 and counts["COMMAND_LONG"] <= 8
 
 
 def test_vehicle_forced_out_of_offboard_companion_stops_and_exits_3(flight):

@@ -102,3 +102,31 @@ def test_an_invalid_zenoh_endpoint_is_refused_with_the_setting_named(tmp_path):
     r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--zenoh-connect", "127.0.0.1:7447", "--quiet",
                         "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--zenoh-connect" in r.stderr and "tcp/127.0.0.1:7447" in r.stderr
+
+
+def test_standalone_bridge_fans_out_a_vehicle_with_no_companion(tmp_path):
+    sub = Subscriber(tmp_path)
+    port = free_udp_port()
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}",
+                             "--speed", "4", "--log-level", "WARNING", "--duration", "60"], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        r = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
+                            "--zenoh-connect", sub.endpoint, "--duration", "4"], cwd=REPO, capture_output=True,
+                           text=True, timeout=60)
+    finally:
+        sitl.terminate()
+        sitl.wait(20)
+    s = sub.stop()
+    assert r.returncode == 0, r.stderr
+    c = s["counts"]
+    assert c.get("uav/1/mavlink/HEARTBEAT", 0) >= 3 and c.get("uav/1/mavlink/ATTITUDE_QUATERNION", 0) > 100
+    assert c.get("uav/1/mavlink/GLOBAL_POSITION_INT", 0) > 20 and "uav/1/bridge/alive" in s["alive"]
+    hb = s["samples"]["uav/1/mavlink/HEARTBEAT"][-1]["fields"]
+    assert hb["autopilot"] == 12 and hb["custom_mode"] == (4 << 16 | 3 << 24)
+
+
+def test_bridge_refuses_a_bad_endpoint_naming_the_setting():
+    r = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "run", "--zenoh-connect", "localhost", "--duration",
+                        "1"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--zenoh-connect" in r.stderr and "tcp/127.0.0.1:7447" in r.stderr
