@@ -22,11 +22,12 @@ def free_tcp_port() -> int:
 
 
 class Subscriber:
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, slow_ms: float = 0.0) -> None:
         self.port = free_tcp_port()
         self.summary = tmp / "summary.json"
         self.proc = subprocess.Popen([sys.executable, str(REPO / "tests" / "zenoh_subscriber.py"), str(self.port),
-                                      str(self.summary)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+                                      str(self.summary), str(slow_ms)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     text=True)
         ready, _, _ = select.select([self.proc.stdout], [], [], 30)
         assert ready and self.proc.stdout.readline().strip() == "ready"
 
@@ -40,14 +41,17 @@ class Subscriber:
         return json.loads(self.summary.read_text())
 
 
-def _fly(tmp: Path, zenoh_endpoint: str | None, report: str) -> tuple[subprocess.CompletedProcess, dict]:
+def _fly(tmp: Path, zenoh_endpoint: str | None, report: str, lockstep: bool = True,
+         ) -> tuple[subprocess.CompletedProcess, dict]:
     port = free_udp_port()
-    sitl = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", "--speed", "lockstep",
+    sitl = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}",
+            "--speed", "lockstep" if lockstep else "1",
             "--scenario", str(REPO / "configs" / "scenarios" / "step_wind.toml"), "--log-level", "WARNING",
             "--duration", "200"] + (["--zenoh-connect", zenoh_endpoint] if zenoh_endpoint else [])
     proc = subprocess.Popen(sitl, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        fly = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}", "--lockstep",
+        fly = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+               *(["--lockstep"] if lockstep else []),
                "--controller", "bsnn", "--mission", str(REPO / "configs" / "missions" / "hover.toml"),
                "--report", str(tmp / report), "--quiet"] + (["--zenoh-connect", zenoh_endpoint] if zenoh_endpoint else [])
         r = subprocess.run(fly, cwd=REPO, capture_output=True, text=True, timeout=180)
@@ -130,3 +134,17 @@ def test_bridge_refuses_a_bad_endpoint_naming_the_setting():
     r = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "run", "--zenoh-connect", "localhost", "--duration",
                         "1"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--zenoh-connect" in r.stderr and "tcp/127.0.0.1:7447" in r.stderr
+
+
+def test_a_slow_subscriber_does_not_slow_the_control_loop(tmp_path):
+    """Real time, 100 Hz: the loop's wall-clock period p99 with a subscriber that blocks 5 ms per sample
+    (it can take 200 samples/s of the ~1500/s published) stays within 1.3x + 2 ms of the p99 without."""
+    r0, m0 = _fly(tmp_path, None, "alone", lockstep=False)
+    sub = Subscriber(tmp_path, slow_ms=5.0)
+    r1, m1 = _fly(tmp_path, sub.endpoint, "slow_sub", lockstep=False)
+    s = sub.stop()
+    assert r0.returncode == 0 and r1.returncode == 0, r1.stdout + r1.stderr
+    assert sum(s["counts"].values()) > 100  # the subscriber really was there, and slow
+    p99_alone, p99_slow = m0["loop_period_wall_p99_s"], m1["loop_period_wall_p99_s"]
+    assert p99_slow <= 1.3 * p99_alone + 0.002, (p99_alone, p99_slow)
+    assert m1["achieved_loop_rate_hz"] == pytest.approx(100.0, rel=0.03)

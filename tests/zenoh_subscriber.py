@@ -2,7 +2,9 @@
 port given, multicast scouting off. Records every sample of ``uav/**`` and the liveliness tokens, until
 its standard input is closed, then writes a JSON summary. Prints ``ready`` once subscribed.
 
-Usage: python zenoh_subscriber.py PORT SUMMARY_JSON
+Usage: python zenoh_subscriber.py PORT SUMMARY_JSON [SLOW_MS]
+
+With SLOW_MS the callback blocks that long per sample: a deliberately slow consumer.
 """
 import json
 import sys
@@ -12,6 +14,8 @@ from pathlib import Path
 import zenoh
 
 port, summary_path = int(sys.argv[1]), Path(sys.argv[2])
+slow_s = float(sys.argv[3]) / 1000.0 if len(sys.argv) > 3 else 0.0
+blocker = threading.Event()  # never set: waiting on it is how the slow consumer blocks
 conf = zenoh.Config()
 conf.insert_json5("mode", '"peer"')
 conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
@@ -24,6 +28,8 @@ alive: set[str] = set()
 
 
 def on_sample(sample):
+    if slow_s:
+        blocker.wait(slow_s)  # an I/O-bound subscriber: this long per sample
     key = str(sample.key_expr)
     try:
         payload = json.loads(sample.payload.to_bytes())
