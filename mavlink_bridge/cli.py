@@ -1,9 +1,13 @@
-"""``mavlink-bridge``: fan a vehicle's MAVLink out over Zenoh (the only bridge module reading argv).
+"""``mavlink-bridge``: fan-out, live monitor, recorder and plots of the Zenoh telemetry (the only bridge
+module reading argv).
 
 ``mavlink-bridge run --connect udpin:127.0.0.1:14550`` listens where a PX4-style vehicle (our SITL or
 a real autopilot's ground-station port) sends, and publishes every message on
 ``uav/<sysid>/mavlink/<NAME>`` with no companion running. It says hello (a GCS HEARTBEAT at 1 Hz) so a
-``udpout:`` connection works too. Ctrl-C or SIGTERM stops it; ``--duration`` bounds it.
+``udpout:`` connection works too. ``monitor ['uav/**']`` is a live terminal view, ``record ['uav/**'] -o
+F.mcap`` writes MCAP, ``plot F.mcap -o DIR`` draws the flight plots of a recording. Subscribers
+connect to ``tcp/127.0.0.1:7447`` unless told otherwise. Ctrl-C or SIGTERM stops them; ``--duration``
+bounds them. Zenoh callbacks only append to a queue; everything else runs on the main thread.
 """
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ import logging
 import signal
 import sys
 import time
+from pathlib import Path
 
 from .client import VehicleLink
 from .connection import parse_connection
@@ -24,18 +29,13 @@ log = logging.getLogger("bridge")
 
 def cmd_run(args) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s bridge %(levelname)s %(message)s")
+    zc = _zenoh_cfg(args)
     try:
         spec = parse_connection(args.connect)
     except ValueError as exc:
         raise ConfigError("--connect", str(exc)) from None
     if spec.kind not in ("udpin", "udpout"):
         raise ConfigError("--connect", f"{spec}: the bridge speaks UDP (udpin:, udpout:, udp://)")
-    zc = ZenohConfig(mode=args.zenoh_mode, connect=tuple(args.zenoh_connect or ("tcp/127.0.0.1:7447",)),
-                     listen=tuple(args.zenoh_listen or ()))
-    try:
-        zc.check()
-    except ConfigError as exc:
-        raise ConfigError("--zenoh-" + exc.key, exc.reason) from None
     link = VehicleLink(str(spec), system=args.sysid, component=args.compid)
     pub = TelemetryPublisher(zc, args.vehicle_sysid, "bridge")
     stopping: list[int] = []
@@ -65,20 +65,175 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _zenoh_cfg(args) -> ZenohConfig:
+    zc = ZenohConfig(mode=args.zenoh_mode, connect=tuple(args.zenoh_connect or (() if args.zenoh_listen
+                                                                               else ("tcp/127.0.0.1:7447",))),
+                     listen=tuple(args.zenoh_listen or ()))
+    try:
+        zc.check()
+    except ConfigError as exc:
+        raise ConfigError("--zenoh-" + exc.key, exc.reason) from None
+    return zc
+
+
+def _subscribe(args, on_sample):
+    """Open a session and subscribe ``args.key_expr`` (validated); returns the session and subscriber."""
+    from .keys import check_key_expr
+    from .telemetry import open_session
+
+    try:
+        expr = check_key_expr(args.key_expr)
+    except ValueError as exc:
+        raise ConfigError("KEY_EXPR", str(exc)) from None
+    try:
+        session = open_session(_zenoh_cfg(args))
+    except ConfigError:
+        raise
+    except Exception as exc:
+        raise ConfigError("--zenoh-connect", f"cannot open a zenoh session: {exc}") from None
+    return session, session.declare_subscriber(expr, on_sample)
+
+
+def _drain_loop(args, handle) -> None:
+    """Pull samples from the callbacks' queue on the main thread until stopped or out of time."""
+    import collections
+    import threading
+
+    queue: collections.deque = collections.deque(maxlen=100_000)
+    wake = threading.Event()
+
+    def on_sample(sample) -> None:  # zenoh's thread: hand off, nothing else
+        queue.append((str(sample.key_expr), sample.payload.to_bytes()))
+        wake.set()
+
+    stopping: list[int] = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
+    session, sub = _subscribe(args, on_sample)
+    t_end = time.monotonic() + args.duration
+    try:
+        while not stopping and time.monotonic() < t_end:
+            wake.wait(0.1)
+            wake.clear()
+            handle(queue, time.monotonic())
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.undeclare()
+        session.close()
+        handle(queue, time.monotonic())
+
+
+def cmd_monitor(args) -> int:
+    from rich.console import Console
+    from rich.live import Live
+
+    from .monitor import MonitorState, render
+
+    state = MonitorState()
+    console = Console()
+
+    def ingest(queue, now) -> None:
+        while queue:
+            key, payload = queue.popleft()
+            state.ingest(key, payload, now)
+
+    if args.once is not None:  # collect for a while, print one frame (scripts, tests)
+        args.duration = args.once
+        _drain_loop(args, ingest)
+        console.print(render(state, time.monotonic()))
+        return 0
+    with Live(render(state, time.monotonic()), console=console, refresh_per_second=4) as live:
+        def update(queue, now) -> None:
+            ingest(queue, now)
+            live.update(render(state, now))
+        _drain_loop(args, update)
+    return 0
+
+
+def cmd_record(args) -> int:
+    from .recorder import McapRecorder
+
+    rec = McapRecorder(args.out)
+
+    def write(queue, _now) -> None:
+        while queue:
+            key, payload = queue.popleft()
+            rec.add(key, payload)
+
+    try:
+        _drain_loop(args, write)
+    finally:
+        rec.close()
+    print(f"recorded {rec.written} messages on {len(rec.channels)} keys to {args.out}; "
+          f"{rec.malformed} malformed payloads skipped")
+    return 0
+
+
+def cmd_plot(args) -> int:
+    import numpy as np
+
+    from .plots import plot_log
+    from .recorder import read_mcap
+
+    path = Path(args.mcap)
+    if not path.is_file():
+        raise ConfigError("", "file not found", str(path))
+    data = read_mcap(path)
+    tracking = next((v for k, v in data.items() if k.endswith("/companion/tracking")), None)
+    if not tracking:
+        print(f"mavlink-bridge: error: {path}: no uav/*/companion/tracking in the recording", file=sys.stderr)
+        return 2
+    log = {"t_s": np.array([r["t_s"] for r in tracking]) - tracking[0]["t_s"],
+           "position_ned_m": np.array([r["position_ned_m"] for r in tracking]),
+           "reference_ned_m": np.array([r["reference_ned_m"] for r in tracking])}
+    setpoints = {r["t_s"]: r for k, v in data.items() if k.endswith("/companion/setpoint") for r in v}
+    gains = {r["t_s"]: r for k, v in data.items() if k.endswith("/companion/gains") for r in v}
+    ts = [r["t_s"] for r in tracking]
+    if all(t in setpoints for t in ts):
+        log["thrust_normalized"] = np.array([setpoints[t]["thrust_normalized"] for t in ts])
+    if all(t in gains for t in ts):
+        log["gains_rel"] = np.array([[[gains[t][a][k] for k in ("kp_rel", "kd_rel", "ki_rel")] for a in "xyz"]
+                                     for t in ts])
+    out = Path(args.out or path.with_suffix(""))
+    files = plot_log(log, out, f"{path.stem} (from the recording)")
+    print(f"{len(files)} plots in {out}/")
+    return 0
+
+
+def _zenoh_args(p) -> None:
+    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT")
+    p.add_argument("--zenoh-mode", default="peer", choices=("peer", "client", "router"))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mavlink-bridge", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="fan a vehicle's MAVLink stream out over Zenoh")
     r.add_argument("--connect", default="udpin:127.0.0.1:14550", help="the vehicle's MAVLink (default: its GCS port)")
-    r.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7447")
-    r.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT")
-    r.add_argument("--zenoh-mode", default="peer", choices=("peer", "client", "router"))
+    _zenoh_args(r)
     r.add_argument("--vehicle-sysid", type=int, default=1, help="names the bridge's alive/stats keys")
     r.add_argument("--sysid", type=int, default=245, help="our MAVLink identity (a GCS)")
     r.add_argument("--compid", type=int, default=190)
     r.add_argument("--duration", type=float, default=float("inf"), help="stop after this many seconds")
     r.add_argument("--log-level", default="INFO")
     r.set_defaults(func=cmd_run)
+    m = sub.add_parser("monitor", help="live terminal view of the vehicles and keys on Zenoh")
+    m.add_argument("key_expr", nargs="?", default="uav/**")
+    _zenoh_args(m)
+    m.add_argument("--duration", type=float, default=float("inf"))
+    m.add_argument("--once", type=float, metavar="SECONDS", help="collect this long, print one frame, exit")
+    m.set_defaults(func=cmd_monitor)
+    rc = sub.add_parser("record", help="record Zenoh telemetry to MCAP (JSON with schemas; opens in Foxglove)")
+    rc.add_argument("key_expr", nargs="?", default="uav/**")
+    rc.add_argument("-o", "--out", required=True, help="the .mcap file")
+    _zenoh_args(rc)
+    rc.add_argument("--duration", type=float, default=float("inf"))
+    rc.set_defaults(func=cmd_record)
+    pl = sub.add_parser("plot", help="draw the flight plots of an MCAP recording")
+    pl.add_argument("mcap")
+    pl.add_argument("-o", "--out", help="output folder (default: next to the recording)")
+    pl.set_defaults(func=cmd_plot)
     return p
 
 

@@ -148,3 +148,84 @@ def test_a_slow_subscriber_does_not_slow_the_control_loop(tmp_path):
     p99_alone, p99_slow = m0["loop_period_wall_p99_s"], m1["loop_period_wall_p99_s"]
     assert p99_slow <= 1.3 * p99_alone + 0.002, (p99_alone, p99_slow)
     assert m1["achieved_loop_rate_hz"] == pytest.approx(100.0, rel=0.03)
+
+
+def _bridge_cli(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "mavlink_bridge.cli", *args], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def _put_garbage(endpoint: str, key: str) -> None:
+    """A foreign publisher: one malformed payload on a subscribed key (a real session, closed after)."""
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(conf) as session:
+        pub = session.declare_publisher(key)
+        for _ in range(3):
+            pub.put(b"\x00not json at all")
+        session.get(key, timeout=0.5)  # a round trip: the puts have left this process (no wait-by-sleep)
+        pub.undeclare()
+
+
+def test_recorder_writes_mcap_that_reads_back_and_plots(tmp_path):
+    port = free_tcp_port()
+    mcap_path = tmp_path / "flight.mcap"
+    rec = _bridge_cli("record", "uav/**", "-o", str(mcap_path), "--zenoh-listen", f"tcp/127.0.0.1:{port}",
+                      "--duration", "150")
+    try:
+        r, m = _fly(tmp_path, f"tcp/127.0.0.1:{port}", "rep")
+        assert r.returncode == 0, r.stdout + r.stderr
+        _put_garbage(f"tcp/127.0.0.1:{port}", "uav/1/companion/status")
+    finally:
+        rec.send_signal(__import__("signal").SIGTERM)
+        out, _ = rec.communicate(timeout=60)
+    assert rec.returncode == 0, out
+    assert "malformed payloads skipped" in out and " 0 malformed" not in out
+    from mcap.reader import make_reader
+
+    counts: dict[str, int] = {}
+    with mcap_path.open("rb") as fh:
+        reader = make_reader(fh)
+        schemas = {s.name for s in reader.get_summary().schemas.values()}
+        for _schema, channel, message in reader.iter_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            assert json.loads(message.data)["schema"] == "bsnn-companion/telemetry/1"
+    assert "bsnn-companion/telemetry/1" in schemas
+    assert counts["uav/1/companion/setpoint"] >= 0.95 * m["setpoints_sent"]
+    assert counts["uav/1/sitl/truth"] > 100 and counts["uav/1/mavlink/HEARTBEAT"] > 5
+    plots = tmp_path / "plots"
+    p = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "plot", str(mcap_path), "-o", str(plots)],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    for name in ("position.png", "path3d.png", "tracking_error.png", "gains.png", "actuators.png"):
+        assert (plots / name).read_bytes()[:4] == b"\x89PNG", name
+
+
+def test_monitor_renders_a_frame_with_the_expected_fields(tmp_path):
+    port = free_tcp_port()
+    mon = _bridge_cli("monitor", "--zenoh-listen", f"tcp/127.0.0.1:{port}", "--once", "8",
+                      env={**__import__("os").environ, "COLUMNS": "200"})
+    udp = free_udp_port()
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{udp}",
+                             "--speed", "2", "--log-level", "WARNING", "--duration", "60"], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        bridge = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "run", "--connect", f"udpin:127.0.0.1:{udp}",
+                                 "--zenoh-connect", f"tcp/127.0.0.1:{port}", "--duration", "4"], cwd=REPO,
+                                capture_output=True, text=True, timeout=60)
+        _put_garbage(f"tcp/127.0.0.1:{port}", "uav/1/mavlink/HEARTBEAT")
+        out, _ = mon.communicate(timeout=60)
+    finally:
+        sitl.terminate()
+        sitl.wait(20)
+        if mon.poll() is None:
+            mon.kill()
+    assert bridge.returncode == 0 and mon.returncode == 0, out
+    for text in ("vehicles", "HOLD", "disarmed", "uav/1/mavlink/ATTITUDE_QUATERNION", "uav/1/mavlink/HEARTBEAT",
+                 "rate [Hz]", "malformed payloads skipped"):
+        assert text in out, (text, out)
+    assert "(0 malformed" not in out  # the garbage was counted
