@@ -56,8 +56,8 @@ def test_imports_go_one_way():
 
 def test_only_config_loaders_read_files():
     # configfile.py reads configs; the others write records (reports, the tlog, benchmark tables; the
-    # flight benchmark also reads back its flights' metrics.json)
-    allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "bench_flight.py", "tlog.py"}
+    # flight benchmark reads back its flights' metrics.json; tlog/recorder read recordings back)
+    allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "bench_flight.py", "tlog.py", "recorder.py"}
     for f in _files([REPO / "companion", REPO / "sitl", REPO / "mavlink_bridge"]):
         if f.name in allowed:
             continue

@@ -124,9 +124,10 @@ def test_thrust_above_hover_climbs_and_attitude_step_is_tracked(sitl_factory):
     drv = _take_off_in_offboard(link, Lockstep(link))
     drv.step(50, thrust=HOVER)
     q = quat_from_euler(0.2, 0.0, 0.0)
-    # attitude P 6.5 /s behind a 25 /s rate loop and the 30 ms motor lag: ~0.15 s time constant
+    # attitude P 6.5 /s (τ = 0.154 s) behind a 25 /s rate loop and the 30 ms motor lag: first order
+    # alone gives 0.2 (1 − e^{−0.3/0.154}) = 0.171 rad at 0.3 s; the inner lags take a little more
     drv.step(30, q=q, thrust=HOVER / math.cos(0.2))  # 0.3 s
-    assert drv.roll() == pytest.approx(0.2, abs=0.03)
+    assert 0.15 < drv.roll() < 0.185
     drv.step(50, q=q, thrust=HOVER / math.cos(0.2))  # 0.8 s
     assert drv.roll() == pytest.approx(0.2, abs=0.004)
     drv.step(12, q=q, thrust=HOVER / math.cos(0.2))  # ATTITUDE_TARGET streams at 10 Hz
