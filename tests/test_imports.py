@@ -54,12 +54,29 @@ def test_imports_go_one_way():
             assert "sys.argv" not in src, f"{f} reads argv"
 
 
+def _file_io(path: Path) -> list[str]:
+    """Calls that open or read files: builtin open(), <path>.open(), read_text/read_bytes, tomllib."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Call):
+            f = node.func
+            if isinstance(f, ast.Name) and f.id == "open":
+                found.append("open()")
+            elif isinstance(f, ast.Attribute) and f.attr in ("read_text", "read_bytes"):
+                found.append(f.attr)
+            elif isinstance(f, ast.Attribute) and f.attr == "open" and not (
+                    isinstance(f.value, ast.Name) and f.value.id == "zenoh"):
+                found.append(".open()")
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+            found += [n for n in names if n == "tomllib"]
+    return found
+
+
 def test_only_config_loaders_read_files():
-    # configfile.py reads configs; the others write records (reports, the tlog, benchmark tables; the
-    # flight benchmark reads back its flights' metrics.json; tlog/recorder read recordings back)
+    # configfile.py reads configs; the others write records (reports, the tlog, benchmark tables, MCAP;
+    # the flight benchmark reads back its flights' metrics.json; tlog/recorder read recordings back)
     allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "bench_flight.py", "tlog.py", "recorder.py"}
     for f in _files([REPO / "companion", REPO / "sitl", REPO / "mavlink_bridge"]):
-        if f.name in allowed:
-            continue
-        src = f.read_text()
-        assert "open(" not in src and "read_text(" not in src and "tomllib" not in src, f
+        if f.name not in allowed:
+            assert not _file_io(f), f"{f.relative_to(REPO)}: {_file_io(f)}"
