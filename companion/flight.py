@@ -23,6 +23,7 @@ import numpy as np
 from mavlink_bridge.client import VehicleLink
 from mavlink_bridge.frames import euler_from_quat, quat_from_euler
 from mavlink_bridge.modes import CopterMode, Px4Main, px4_decode
+from mavlink_bridge.monitor import mode_name
 from mavlink_bridge.keys import SCHEMA, companion_key
 from mavlink_bridge.telemetry import TelemetryPublisher
 from mavlink_bridge.tlog import TlogWriter
@@ -289,7 +290,10 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                     zpub.publish(companion_key(link_cfg.system_id, "status"), _status_record, t_s, machine.phase.value,
                                  hb.custom_mode if hb else None, armed, dict(sent), controller.invalid_input_events)
             if progress and sent["setpoints"] % int(rate) == 0:
-                progress(f"{machine.phase.value:<12} {'armed' if armed else 'disarmed':<8} alt {-lpn.z:5.2f} m")
+                mode = mode_name(hb.autopilot, hb.custom_mode) if hb else "?"
+                err = f"{math.dist((lpn.x, lpn.y, lpn.z), ref.position_ned_m):5.3f} m" if d.control == "fly" else "  —  "
+                progress(f"{machine.phase.value:<12} {mode:<9} {'armed' if armed else 'disarmed':<8} "
+                         f"alt {-lpn.z:5.2f} m  error {err}")
     finally:
         tlog.close()
         link.close()

@@ -6,6 +6,7 @@
 - It never fights the vehicle: once in OFFBOARD, if the vehicle reports another mode that the companion
   did not ask for (a failsafe, a pilot, another client), it stops commanding and ends with
   :data:`EXIT_LEFT_OFFBOARD`.
+- No autopilot HEARTBEAT within ``connect_timeout_s``: :data:`EXIT_LINK_LOST` (an unreachable vehicle).
 - HEARTBEAT older than ``heartbeat_timeout_s`` = link lost: reported; after ``link_lost_exit_s`` more
   it ends with :data:`EXIT_LINK_LOST`.
 - Telemetry older than ``stale_telemetry_s`` in flight: hold level at the hover thrust estimate for at
@@ -58,6 +59,7 @@ class Phase(Enum):
 class OffboardConfig:
     """Timing of the offboard protocol, as the companion runs it."""
 
+    connect_timeout_s: float = param(30.0, unit="s", gt=0.0, doc="no autopilot HEARTBEAT by then: give up")
     stream_before_offboard_s: float = param(1.0, unit="s", min=0.0)
     heartbeat_timeout_s: float = param(3.0, unit="s", gt=0.0)
     link_lost_exit_s: float = param(5.0, unit="s", min=0.0)
@@ -125,6 +127,7 @@ class OffboardMachine:
         self._intervals_done = False
         self._offboard_seen = False  # a HEARTBEAT has shown OFFBOARD since we asked for it
         self._failure: str | None = None  # why the flight failed although the vehicle is safe
+        self._connect_since: float | None = None
         self.exit_code: int | None = None
 
     def _go(self, now: float, phase: Phase) -> None:
@@ -207,6 +210,10 @@ class OffboardMachine:
         if ph is Phase.CONNECTING:
             if v.heartbeat_age_s <= c.heartbeat_timeout_s:
                 self._go(now, Phase.PREFLIGHT)
+            elif self._connect_since is None:
+                self._connect_since = now
+            elif now - self._connect_since > c.connect_timeout_s:
+                return self._end(now, EXIT_LINK_LOST, f"no HEARTBEAT from an autopilot within {c.connect_timeout_s:.0f} s")
             return Decision(False, "idle")
         if ph is Phase.PREFLIGHT:
             if not self._intervals_done:  # the telemetry it needs, at the rate it needs

@@ -367,3 +367,43 @@ def test_companion_report_rebuilds_the_plots_from_the_tlog(disturbed_flights, tm
     bad = subprocess.run([sys.executable, "-m", "companion.cli", "report", str(tmp_path / "none.tlog")], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "file not found" in bad.stderr
+
+
+def test_an_unreachable_vehicle_ends_with_a_clear_message(tmp_path):
+    cfg = tmp_path / "short.toml"
+    cfg.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text()
+                   .replace("connect_timeout_s = 30.0", "connect_timeout_s = 2.0"))
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{free_udp_port()}",
+                        "--config", str(cfg), "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 4 and "no HEARTBEAT from an autopilot within 2 s" in r.stdout
+
+
+def test_a_vehicle_of_another_type_is_refused_before_arming(tmp_path):
+    """A fixed-wing HEARTBEAT (MAV_TYPE 1): refused with exit 2, nothing armed."""
+    import threading
+
+    port = free_udp_port()
+    link_port = port
+    stop = threading.Event()
+
+    def plane() -> None:  # a minimal "vehicle" that announces itself as a fixed wing
+        from mavlink_bridge.wire import Codec
+
+        codec = Codec(1, 1)
+        hb = codec.encode(codec.mav.heartbeat_encode(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_PX4, 1, 0, 3))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not stop.wait(0.2):
+                s.sendto(hb, ("127.0.0.1", link_port))
+
+    import socket
+    t = threading.Thread(target=plane, daemon=True)
+    t.start()
+    try:
+        r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+                            "--report", str(tmp_path / "r"), "--quiet"], cwd=REPO, capture_output=True, text=True,
+                           timeout=60)
+    finally:
+        stop.set()
+        t.join(5)
+    assert r.returncode == 2 and "not a quadrotor" in r.stderr and "Traceback" not in r.stderr

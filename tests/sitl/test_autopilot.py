@@ -1,0 +1,60 @@
+"""The autopilot core without sockets: ArduCopter's GUIDED_NOGPS thrust semantics, PX4 mode logic."""
+import pytest
+
+from mavlink_bridge.modes import CopterMode
+from sitl.autopilot import AutopilotConfig, MavCmd, MavResult, Mode
+from sitl.scenario import ScenarioConfig
+from sitl.simulation import SimulatedVehicle
+from sitl.vehicle import VehicleConfig
+
+
+def _guided_nogps(guid_options: int) -> SimulatedVehicle:
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality="ardupilot", imu_warmup_s=0.0),
+                           ScenarioConfig(), position_ned_m=(0.0, 0.0, 0.0))
+    ap = sim.autopilot
+    assert ap.set_param("GUID_OPTIONS", guid_options)
+    for _ in range(20):
+        ap.on_setpoint(sim.t, (1.0, 0.0, 0.0, 0.0), 0.5, (0.0, 0.0, 0.0), 7)
+        sim.advance(0.01)
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.GUIDED_NOGPS)).result == MavResult.ACCEPTED
+    assert ap.command(sim.t, MavCmd.COMPONENT_ARM_DISARM, (1,)).result == MavResult.ACCEPTED
+    assert ap.mode is Mode.OFFBOARD and ap.custom_mode() == CopterMode.GUIDED_NOGPS
+    return sim
+
+
+def _fly(sim, thrust, seconds):
+    for _ in range(int(seconds / 0.01)):
+        sim.autopilot.on_setpoint(sim.t, (1.0, 0.0, 0.0, 0.0), thrust, (0.0, 0.0, 0.0), 7)
+        sim.advance(0.01)
+    return sim.plant.state()
+
+
+def test_guided_nogps_thrust_is_a_climb_rate_demand():
+    sim = _guided_nogps(0)
+    s = _fly(sim, 0.8, 3.0)  # (0.8 − 0.5)·2·2.5 m/s = 1.5 m/s up
+    assert -s.velocity_ned_m_s[2] == pytest.approx(1.5, abs=0.1)
+    alt = -s.position_ned_m[2]
+    s = _fly(sim, 0.5, 2.0)  # 0.5 = hold altitude
+    assert abs(s.velocity_ned_m_s[2]) < 0.1 and -s.position_ned_m[2] == pytest.approx(alt, abs=0.6)
+
+
+def test_guid_options_bit_3_makes_it_raw_throttle():
+    sim = _guided_nogps(8)
+    s = _fly(sim, 0.2, 1.0)  # raw throttle below hover (0.32): it cannot lift off
+    assert s.position_ned_m[2] == pytest.approx(0.0, abs=1e-6)
+    s = _fly(sim, 0.45, 1.5)  # above hover: it climbs, accelerating
+    assert -s.velocity_ned_m_s[2] > 1.0
+
+
+def test_px4_offboard_loss_hold_action():
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(offboard_loss_action="hold"), ScenarioConfig(),
+                           position_ned_m=(0.0, 0.0, -3.0))
+    ap = sim.autopilot
+    hover = ap.hover_thrust
+    for _ in range(20):
+        ap.on_setpoint(sim.t, (1.0, 0.0, 0.0, 0.0), hover, (0.0, 0.0, 0.0), 7)
+        sim.advance(0.01)
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, 6, 0)).result == MavResult.ACCEPTED
+    ap.armed = True  # already flying (started in the air)
+    sim.advance(1.2)  # no setpoints for longer than the 1 s timeout
+    assert ap.mode is Mode.HOLD and ap.failsafe
