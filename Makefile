@@ -23,6 +23,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/companion bench --out out/bench
 	$(BIN)/sitl bench --out out/bench
+	$(BIN)/mavlink-bridge bench --out out/bench
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -200,6 +200,13 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from .bench import run
+
+    print(run(args.out))
+    return 0
+
+
 def _zenoh_args(p) -> None:
     p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7447")
     p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT")
@@ -234,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("mcap")
     pl.add_argument("-o", "--out", help="output folder (default: next to the recording)")
     pl.set_defaults(func=cmd_plot)
+    bb = sub.add_parser("bench", help="publish cost, fan-out throughput, end-to-end latency")
+    bb.add_argument("--out", default="out/bench")
+    bb.set_defaults(func=cmd_bench)
     return p
 
 

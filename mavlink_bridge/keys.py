@@ -65,13 +65,17 @@ def _clean(value):
     return value
 
 
-def mavlink_record(msg, t_s: float) -> dict:
-    """A MAVLink message as a JSON-ready record: fields with their MAVLink units (``x_m``, ``vx_m_s``)."""
+def mavlink_record(msg, t_s: float, rx_wall_ns: int | None = None) -> dict:
+    """A MAVLink message as a JSON-ready record: fields with their MAVLink units (``x_m``, ``vx_m_s``);
+    ``rx_wall_ns`` (wall clock, ns) is when it was received, where known."""
     units = getattr(type(msg), "fieldunits_by_name", {}) or {}
     fields = {}
     for name in msg.get_fieldnames():
         unit = units.get(name)
         key = f"{name}_{unit.replace('/', '_').replace('*', '')}" if unit else name
         fields[key] = _clean(getattr(msg, name))
-    return {"schema": SCHEMA, "t_s": t_s, "message": msg.get_type(), "system_id": msg.get_srcSystem(),
-            "component_id": msg.get_srcComponent(), "fields": fields}
+    rec = {"schema": SCHEMA, "t_s": t_s, "message": msg.get_type(), "system_id": msg.get_srcSystem(),
+           "component_id": msg.get_srcComponent(), "fields": fields}
+    if rx_wall_ns is not None:
+        rec["rx_wall_ns"] = rx_wall_ns
+    return rec

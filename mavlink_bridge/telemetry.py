@@ -104,8 +104,9 @@ class TelemetryPublisher:
         self._wake.set()
 
     def publish_mavlink(self, msg, t_s: float) -> None:
-        """Fan out one received MAVLink message on ``uav/<sysid>/mavlink/<NAME>`` (decoded on the thread)."""
-        self.publish(mavlink_key(msg.get_srcSystem(), msg.get_type()), mavlink_record, msg, t_s)
+        """Fan out one received MAVLink message on ``uav/<sysid>/mavlink/<NAME>`` (decoded on the thread).
+        The record carries ``rx_wall_ns``, when it was received: end-to-end latency for any subscriber."""
+        self.publish(mavlink_key(msg.get_srcSystem(), msg.get_type()), mavlink_record, msg, t_s, time.time_ns())
 
     def wait_ready(self, timeout_s: float) -> bool:
         """Block until the session is open (or failed); True when it is usable."""
