@@ -96,7 +96,9 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     link = VehicleLink(connection or link_cfg.connection, link_cfg.system_id, link_cfg.component_id)
     tlog = TlogWriter(tlog_path)
     link.listeners.append(lambda m: tlog.write(bytes(m.get_msgbuf())))
-    zpub = TelemetryPublisher(config.zenoh, link_cfg.system_id, "companion") if config.zenoh.enabled else None
+    # keys are uav/<the vehicle's sysid>/...: link.target once its HEARTBEAT came (the alive/stats keys use
+    # the configured target until then: 1 by default)
+    zpub = TelemetryPublisher(config.zenoh, link.target, "companion") if config.zenoh.enabled else None
     if zpub is not None:
         link.listeners.append(lambda m: zpub.publish_mavlink(m, last_t_s[0]))
     last_t_s = [0.0]  # the vehicle's time of the newest telemetry, s (the timestamp of what is published)
@@ -277,17 +279,17 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
             sent["setpoints"] += 1
             if zpub is not None:
                 t_s = t_vehicle_ms / 1000.0
-                zpub.publish(companion_key(link_cfg.system_id, "setpoint"), _setpoint_record, t_s, q_sp, thrust,
+                zpub.publish(companion_key(link.target, "setpoint"), _setpoint_record, t_s, q_sp, thrust,
                              rates_ff, d.control)
                 if d.control == "fly":
                     chans = (controller.position.x, controller.position.y, controller.position.z)
-                    zpub.publish(companion_key(link_cfg.system_id, "tracking"), _tracking_record, t_s,
+                    zpub.publish(companion_key(link.target, "tracking"), _tracking_record, t_s,
                                  (lpn.x, lpn.y, lpn.z), ref.position_ned_m, ref.velocity_ned_m_s, mission_phase)
                     lasts = tuple(ch._last for ch in chans)
-                    zpub.publish(companion_key(link_cfg.system_id, "gains"), _gains_record, t_s, lasts, nominals)
-                    zpub.publish(companion_key(link_cfg.system_id, "observer"), _observer_record, t_s, lasts)
+                    zpub.publish(companion_key(link.target, "gains"), _gains_record, t_s, lasts, nominals)
+                    zpub.publish(companion_key(link.target, "observer"), _observer_record, t_s, lasts)
                 if sent["setpoints"] % int(rate) == 0:
-                    zpub.publish(companion_key(link_cfg.system_id, "status"), _status_record, t_s, machine.phase.value,
+                    zpub.publish(companion_key(link.target, "status"), _status_record, t_s, machine.phase.value,
                                  hb.custom_mode if hb else None, armed, dict(sent), controller.invalid_input_events)
             if progress and sent["setpoints"] % int(rate) == 0:
                 mode = mode_name(hb.autopilot, hb.custom_mode) if hb else "?"
