@@ -116,7 +116,8 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     commands = _Commands(link, send, link_cfg.command_timeout_s, link_cfg.command_retries)
     machine = OffboardMachine(config.offboard)
     controller = ThrustAttitudeController(ctl_cfg, dt_nominal)
-    nominals = (controller.position.x.nominal, controller.position.y.nominal, controller.position.z.nominal)
+    pos_chans = (controller.position.x, controller.position.y, controller.position.z)
+    nominals = tuple(ch.nominal for ch in pos_chans)
     m_kg, g = ctl_cfg.model.mass_kg, ctl_cfg.model.gravity_m_s2
     hover_norm = config.thrust_map.normalise(m_kg * g, m_kg, g)
     latest: dict = {}
@@ -259,13 +260,11 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 q_sp, thrust_n, rates_ff = sp.q_nb, sp.thrust_n, sp.body_rate_ff_frd_rad_s
                 thrust = config.thrust_map.normalise(thrust_n, m_kg, g)
                 type_mask = 0
-                st = controller.status()
-                ch = st.channels
+                lasts = (pos_chans[0]._last, pos_chans[1]._last, pos_chans[2]._last)  # ChannelStatus tuples
                 rows.append((t_flight, (lpn.x, lpn.y, lpn.z), (lpn.vx, lpn.vy, lpn.vz), ref.position_ned_m,
                              euler_from_quat(q_meas), (sp.roll_rad, sp.pitch_rad, ref.yaw_rad), thrust_n, thrust,
-                             tuple(ch[a].disturbance_estimate for a in "xyz"),
-                             tuple((ch[a].kp / n[0], ch[a].kd / n[1], ch[a].ki / n[2])
-                                   for a, n in zip("xyz", nominals)),
+                             (lasts[0][8], lasts[1][8], lasts[2][8]),
+                             tuple((st[3] / n[0], st[4] / n[1], st[5] / n[2]) for st, n in zip(lasts, nominals)),
                              mission_phase == "mission"))
             elif d.control == "hold_level":
                 q_sp, thrust, rates_ff, type_mask = quat_from_euler(0.0, 0.0, yaw_now), hover_norm, (0.0, 0.0, 0.0), 7
@@ -282,10 +281,8 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 zpub.publish(companion_key(link.target, "setpoint"), _setpoint_record, t_s, q_sp, thrust,
                              rates_ff, d.control)
                 if d.control == "fly":
-                    chans = (controller.position.x, controller.position.y, controller.position.z)
                     zpub.publish(companion_key(link.target, "tracking"), _tracking_record, t_s,
                                  (lpn.x, lpn.y, lpn.z), ref.position_ned_m, ref.velocity_ned_m_s, mission_phase)
-                    lasts = tuple(ch._last for ch in chans)
                     zpub.publish(companion_key(link.target, "gains"), _gains_record, t_s, lasts, nominals)
                     zpub.publish(companion_key(link.target, "observer"), _observer_record, t_s, lasts)
                 if sent["setpoints"] % int(rate) == 0:
