@@ -31,13 +31,8 @@ def sink(port: int, seconds: float) -> None:
     prints one JSON line at the end."""
     import threading
 
-    import zenoh
+    from .telemetry import open_session
 
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    conf.insert_json5("connect/endpoints", "[]")
-    conf.insert_json5("scouting/multicast/enabled", "false")
     lock = threading.Lock()
     lat_ms: list[float] = []
     times: list[float] = []
@@ -50,7 +45,7 @@ def sink(port: int, seconds: float) -> None:
             if "rx_wall_ns" in rec:
                 lat_ms.append((now_ns - rec["rx_wall_ns"]) / 1e6)
 
-    with zenoh.open(conf) as session:
+    with open_session(ZenohConfig(connect=(), listen=(f"tcp/127.0.0.1:{port}",))) as session:
         sub = session.declare_subscriber("uav/**", on)
         print("ready", flush=True)
         done = threading.Event()
