@@ -96,7 +96,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def cmd_fly(args: argparse.Namespace) -> int:
     from .config import load_mission
-    from .flight import FlightError, fly
+    from .flight import FlightError, LinkError, fly
     from .mission import Mission
     from .offboard import EXIT_CONFIG
     from .report import write_report
@@ -132,8 +132,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
         spec = parse_connection(args.connect or cfg.link.connection)
     except ValueError as exc:
         raise ConfigError("--connect", str(exc)) from None
-    if spec.kind not in ("udpin", "udpout"):
-        raise ConfigError("--connect", f"{spec}: this build flies over UDP only (udpin:, udpout:, udp://)")
+    if spec.kind not in ("udpin", "udpout", "tcp"):
+        raise ConfigError("--connect", f"{spec}: this build flies over UDP (udpin:, udpout:, udp://) or TCP "
+                          "(tcp:HOST:PORT); serial links are not implemented")
     out = Path(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}")
     out.mkdir(parents=True, exist_ok=True)
     stopping: list[int] = []
@@ -146,6 +147,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
     except FlightError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
+    except LinkError as exc:
+        from .offboard import EXIT_LINK_LOST
+
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return EXIT_LINK_LOST
     metrics = {"controller": cfg.controller.kind, "mission": mission_cfg.name, "exit_code": res.exit_code,
                "result": res.message, **res.stats}
     if res.log:
@@ -229,7 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_sim)
     f = sub.add_parser("fly", help="connect to a vehicle, take control in offboard, fly a mission, land")
-    f.add_argument("--connect", help="udpin:HOST:PORT (default, where a PX4 SITL sends), udpout:..., udp://:PORT")
+    f.add_argument("--connect", help="udpin:HOST:PORT (default, where a PX4 SITL sends), udpout:..., udp://:PORT, "
+                                     "tcp:HOST:PORT")
     f.add_argument("--controller", choices=("pid", "ladrc", "bsnn"))
     f.add_argument("--config", help="companion TOML (default: configs/companion/px4_sitl.toml)")
     f.add_argument("--mission", help="mission TOML (default: configs/missions/helix.toml)")

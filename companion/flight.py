@@ -34,11 +34,31 @@ from .control import ThrustAttitudeController, VehicleState
 from .mission import Mission, MissionConfig
 from .offboard import OffboardMachine, Phase, VehicleView
 
-__all__ = ["fly", "FlightResult", "FlightError"]
+__all__ = ["fly", "FlightResult", "FlightError", "LinkError"]
 
 
 class FlightError(RuntimeError):
     """A refusal before arming (a vehicle of another type, a bad profile): exit status 2."""
+
+
+class LinkError(RuntimeError):
+    """The link could not be opened (a TCP server that never accepted): exit status 4."""
+
+
+def _open_link(connection: str, config: CompanionConfig) -> VehicleLink:
+    """Open the link; a refused TCP connect is retried until ``offboard.connect_timeout_s`` (the vehicle
+    may not be up yet), then :class:`LinkError`. Anything else that fails (a port in use) fails now."""
+    deadline = time.monotonic() + config.offboard.connect_timeout_s
+    while True:
+        try:
+            return VehicleLink(connection, config.link.system_id, config.link.component_id)
+        except (ConnectionRefusedError, TimeoutError) as exc:
+            if time.monotonic() >= deadline:
+                raise LinkError(f"cannot connect to {connection} within {config.offboard.connect_timeout_s:.0f} s: "
+                                f"{exc.strerror or exc}") from None
+            time.sleep(0.2)  # the shell's reconnect pacing
+        except OSError as exc:
+            raise LinkError(f"cannot open {connection}: {exc.strerror or exc}") from None
 
 
 @dataclass
@@ -93,7 +113,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     ctl_cfg = config.controller
     rate = link_cfg.loop_rate_hz
     dt_nominal = 1.0 / rate
-    link = VehicleLink(connection or link_cfg.connection, link_cfg.system_id, link_cfg.component_id)
+    link = _open_link(connection or link_cfg.connection, config)
     tlog = TlogWriter(tlog_path)
     link.listeners.append(lambda m: tlog.write(bytes(m.get_msgbuf())))
     # keys are uav/<the vehicle's sysid>/...: link.target once its HEARTBEAT came (the alive/stats keys use

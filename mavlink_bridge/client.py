@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 from .connection import parse_connection
-from .wire import Codec, UdpEndpoint, mavlink
+from .wire import Codec, mavlink, open_endpoint
 
 __all__ = ["VehicleLink", "CommandError", "CommandOutcome"]
 
@@ -37,11 +37,12 @@ class CommandOutcome:
 
 class VehicleLink:
     """One link to a vehicle. ``connection`` is a connection string (``udpout:`` sends first,
-    ``udpin:`` waits for the vehicle), ``system``/``component`` our identity (a GCS by default)."""
+    ``udpin:`` waits for the vehicle, ``tcp:`` connects to a TCP server), ``system``/``component`` our
+    identity (a GCS by default)."""
 
     def __init__(self, connection: str, system: int = 245, component: int = 190, target_system: int = 1,
                  signing_key: bytes | None = None) -> None:
-        self.endpoint = UdpEndpoint(parse_connection(connection))
+        self.endpoint = open_endpoint(parse_connection(connection))
         self.codec = Codec(system, component, signing_key)
         self.target = target_system
         self.backlog: deque = deque(maxlen=2000)  # messages not yet consumed by a wait()
@@ -61,11 +62,11 @@ class VehicleLink:
     def poll(self, timeout_s: float = 0.0) -> list:
         """Messages that arrived within ``timeout_s`` (returns at the first datagram); they also go to
         the backlog that :meth:`wait` searches first."""
-        ready, _, _ = select.select([self.endpoint.sock], [], [], max(0.0, timeout_s))
+        ready, _, _ = select.select(self.endpoint.selectables(), [], [], max(0.0, timeout_s))
         out = []
         if ready:
             for data, _addr in self.endpoint.recv():
-                for m in self.codec.decode(data):
+                for m in self.codec.decode(data, self.endpoint.stream):
                     if m.get_type() == "STATUSTEXT":
                         self.texts.append(m.text)
                     for fn in self.listeners:

@@ -1,5 +1,5 @@
-"""Connection strings: pymavlink style (``udpin:127.0.0.1:14540``, ``udpout:…``, ``tcp:…``, a serial
-device) and MAVSDK style (``udp://:14540`` listens, ``udpout://host:port`` sends first).
+"""Connection strings: pymavlink style (``udpin:127.0.0.1:14540``, ``udpout:…``, ``tcp:…`` connects,
+``tcpin:…`` listens, a serial device) and MAVSDK style (``udp://:14540`` listens, ``udpout://host:port`` sends first).
 
 Pure parsing; :func:`parse_connection` raises ``ValueError`` with the reason for anything else.
 """
@@ -13,7 +13,7 @@ __all__ = ["ConnectionSpec", "parse_connection"]
 
 @dataclass(frozen=True, slots=True)
 class ConnectionSpec:
-    """A parsed connection: ``kind`` is ``udpin``, ``udpout``, ``tcp`` or ``serial``."""
+    """A parsed connection: ``kind`` is ``udpin``, ``udpout``, ``tcp`` (client), ``tcpin`` (server) or ``serial``."""
 
     kind: str
     host: str
@@ -42,7 +42,7 @@ def parse_connection(text: str) -> ConnectionSpec:
         kind = {"udp": "udpin", "udpin": "udpin", "udpout": "udpout", "tcp": "tcp"}[scheme]
         default = "0.0.0.0" if kind == "udpin" else "127.0.0.1"
         return ConnectionSpec(kind, host or default, _port(port, s))
-    m = re.fullmatch(r"(udpin|udpout|udp|tcp):([^:]+):(\w+)", s)
+    m = re.fullmatch(r"(udpin|udpout|udp|tcp|tcpin):([^:]+):(\w+)", s)
     if m:
         kind, host, port = m.groups()
         kind = "udpin" if kind == "udp" else kind

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .connection import ConnectionSpec
 
-__all__ = ["mavlink", "Codec", "WireStats", "UdpEndpoint"]
+__all__ = ["mavlink", "Codec", "WireStats", "UdpEndpoint", "TcpEndpoint", "Endpoint", "open_endpoint"]
 
 
 @dataclass
@@ -70,13 +70,15 @@ class Codec:
         """Pack a pymavlink message object with our identity (and signature)."""
         return msg.pack(self.mav)
 
-    def decode(self, data: bytes) -> list:
-        """All valid messages in one datagram; everything else is counted and dropped."""
+    def decode(self, data: bytes, stream: bool = False) -> list:
+        """All valid messages in one datagram (or, with ``stream``, in the next chunk of a byte stream,
+        keeping a partial frame for the next chunk); everything else is counted and dropped."""
         st = self.stats
         st.datagrams += 1
         mav = self.mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
+        if not stream:
+            mav.buf = bytearray()
+            mav.buf_index = 0
         try:
             msgs = mav.parse_buffer(data) or []
         except Exception:  # pymavlink raising on hostile input: count, never crash
@@ -96,7 +98,7 @@ class Codec:
                     st.malformed += 1
                 continue
             out.append(m)
-        if mav.buf_len() > 0:  # a truncated frame left over
+        if not stream and mav.buf_len() > 0:  # a truncated frame left over in a datagram
             st.malformed += 1
         if self.signing and not out and not msgs and data:
             st.bad_signature += 1  # pymavlink drops unsigned frames silently when signing is on
@@ -110,6 +112,8 @@ class UdpEndpoint:
 
     Non-blocking; :meth:`recv` returns ``(data, addr)`` datagrams until none is waiting.
     """
+
+    stream = False
 
     def __init__(self, spec: ConnectionSpec, recv_buffer_bytes: int = 4 << 20) -> None:
         if spec.kind not in ("udpin", "udpout"):
@@ -131,6 +135,9 @@ class UdpEndpoint:
     @property
     def local_address(self) -> tuple[str, int]:
         return self.sock.getsockname()
+
+    def selectables(self) -> list[socket.socket]:
+        return [self.sock]
 
     def recv(self, max_datagrams: int = 256) -> list[tuple[bytes, tuple[str, int]]]:
         out = []
@@ -161,3 +168,98 @@ class UdpEndpoint:
 
     def close(self) -> None:
         self.sock.close()
+
+
+class TcpEndpoint:
+    """A MAVLink byte stream over TCP: ``tcp`` connects to a server, ``tcpin`` listens and serves one
+    client at a time (a new client replaces the old one, as pymavlink's tcpin does). Same interface as
+    :class:`UdpEndpoint`; ``stream`` tells the decoder to keep partial frames between chunks."""
+
+    stream = True
+
+    def __init__(self, spec: ConnectionSpec, connect_timeout_s: float = 5.0) -> None:
+        if spec.kind not in ("tcp", "tcpin"):
+            raise ValueError(f"{spec}: not a TCP connection")
+        self.spec = spec
+        self.listener: socket.socket | None = None
+        self.conn: socket.socket | None = None
+        if spec.kind == "tcpin":
+            self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.listener.bind((spec.host, spec.port))
+            self.listener.listen(1)
+            self.listener.setblocking(False)
+        else:
+            self.conn = socket.create_connection((spec.host, spec.port), timeout=connect_timeout_s)
+            self._setup(self.conn)
+
+    @staticmethod
+    def _setup(sock: socket.socket) -> None:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.setblocking(False)
+
+    @property
+    def sock(self) -> socket.socket:
+        """The socket to wait on: the client connection, else the listener."""
+        return self.conn if self.conn is not None else self.listener  # type: ignore[return-value]
+
+    def selectables(self) -> list[socket.socket]:
+        return [s for s in (self.listener, self.conn) if s is not None]
+
+    @property
+    def peers(self) -> dict:
+        return {self.spec.host: 0.0} if self.conn is not None else {}
+
+    def recv(self, max_chunks: int = 64) -> list[tuple[bytes, tuple[str, int]]]:
+        if self.listener is not None:
+            try:
+                conn, _addr = self.listener.accept()
+                if self.conn is not None:
+                    self.conn.close()
+                self.conn = conn
+                self._setup(conn)
+            except (BlockingIOError, InterruptedError):
+                pass
+        out = []
+        for _ in range(max_chunks):
+            if self.conn is None:
+                break
+            try:
+                data = self.conn.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                data = b""
+            if not data:  # the peer closed
+                self.conn.close()
+                self.conn = None
+                break
+            out.append((data, (self.spec.host, self.spec.port)))
+        return out
+
+    def send(self, data: bytes, stats: WireStats | None = None) -> None:
+        if self.conn is None:
+            return
+        try:
+            self.conn.sendall(data)
+            if stats is not None:
+                stats.sent += 1
+        except (BlockingIOError, OSError):
+            if stats is not None:
+                stats.send_errors += 1
+
+    def close(self) -> None:
+        for s in self.selectables():
+            s.close()
+
+
+Endpoint = UdpEndpoint | TcpEndpoint
+
+
+def open_endpoint(spec: ConnectionSpec) -> Endpoint:
+    """The endpoint for a parsed connection (UDP or TCP; serial is not implemented)."""
+    if spec.kind in ("udpin", "udpout"):
+        return UdpEndpoint(spec)
+    if spec.kind in ("tcp", "tcpin"):
+        return TcpEndpoint(spec)
+    raise ValueError(f"{spec}: serial links are not implemented; use UDP or TCP")

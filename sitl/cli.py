@@ -16,7 +16,7 @@ from pathlib import Path
 from mavlink_bridge.configfile import load
 from mavlink_bridge.connection import parse_connection
 from mavlink_bridge.schema import ConfigError, build
-from mavlink_bridge.wire import UdpEndpoint
+from mavlink_bridge.wire import open_endpoint
 
 from .autopilot import AutopilotConfig
 from .scenario import ScenarioConfig, load_scenario
@@ -49,7 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--autopilot", help="autopilot TOML (AutopilotConfig keys; default: built-in)")
     r.add_argument("--personality", choices=("px4", "ardupilot"), help="wire personality (default px4)")
     r.add_argument("--mavlink", action="append", metavar="CONN",
-                   help=f"udpin:HOST:PORT or udpout:HOST:PORT, repeatable (default: {' '.join(DEFAULT_LINKS)})")
+                   help=f"udpin:HOST:PORT, udpout:HOST:PORT or tcpin:HOST:PORT, repeatable "
+                        f"(default: {' '.join(DEFAULT_LINKS)})")
     r.add_argument("--speed", type=_speed, default=1.0, help="1 (real time), N (N x), or lockstep")
     r.add_argument("--lockstep-period", type=float, default=0.01, help="simulated s per setpoint in lockstep")
     r.add_argument("--sysid", type=int, default=1, help="MAVLink system id (1-255)")
@@ -116,7 +117,7 @@ def cmd_run(args) -> int:
         for text in args.mavlink or DEFAULT_LINKS:
             try:
                 spec = parse_connection(text)
-                endpoints.append(UdpEndpoint(spec))
+                endpoints.append(open_endpoint(spec))
             except (ValueError, OSError) as exc:
                 raise ConfigError("--mavlink", str(exc)) from None
         sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start)  # type: ignore[arg-type]

@@ -22,7 +22,7 @@ from mavlink_bridge.frames import euler_from_quat
 from mavlink_bridge.keys import SCHEMA, truth_key
 from mavlink_bridge.messages import heading_cdeg, ned_to_geodetic, sensor_bits
 from mavlink_bridge.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED
-from mavlink_bridge.wire import Codec, UdpEndpoint, mavlink
+from mavlink_bridge.wire import Codec, Endpoint, mavlink
 
 from .autopilot import MavCmd, MavResult
 from .simulation import SimulatedVehicle
@@ -75,7 +75,8 @@ class MavlinkShell:
     Parameters
     ----------
     sim : SimulatedVehicle
-    endpoints : list of UdpEndpoint
+    endpoints : list of Endpoint
+        UDP and TCP; each stream (TCP) endpoint has its own decoder, so partial frames survive.
     system_id : int
     speed : float or "lockstep"
     lockstep_period_s : float
@@ -84,7 +85,7 @@ class MavlinkShell:
         With a key, unsigned or wrongly signed frames are dropped and counted.
     """
 
-    def __init__(self, sim: SimulatedVehicle, endpoints: list[UdpEndpoint], system_id: int = 1,
+    def __init__(self, sim: SimulatedVehicle, endpoints: list[Endpoint], system_id: int = 1,
                  speed: float | str = 1.0, lockstep_period_s: float = 0.01, lockstep_fallback_s: float = 0.2,
                  signing_key: bytes | None = None, stats_period_s: float = 10.0, telemetry=None,
                  truth_rate_hz: float = 50.0) -> None:
@@ -92,6 +93,8 @@ class MavlinkShell:
         self.endpoints = endpoints
         self.sysid = system_id
         self.codec = Codec(system_id, 1, signing_key)
+        # a byte stream keeps partial frames between chunks: its own decoder, never reset by a datagram
+        self._stream_codecs = {id(ep): Codec(system_id, 1, signing_key) for ep in endpoints if ep.stream}
         self.stats = ShellStats()
         self.speed = speed
         self.lockstep = speed == LOCKSTEP
@@ -117,7 +120,7 @@ class MavlinkShell:
     def _time_boot_ms(self) -> int:
         return int(self.sim.t * 1000.0)
 
-    def send(self, msg, endpoint: UdpEndpoint | None = None) -> None:
+    def send(self, msg, endpoint: Endpoint | None = None) -> None:
         data = self.codec.encode(msg)
         for ep in ([endpoint] if endpoint is not None else self.endpoints):
             ep.send(data, self.codec.stats)
@@ -152,7 +155,7 @@ class MavlinkShell:
                                             0.0, 0.0, 0.0, int(sim.t * 1e6))
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             present, enabled, health = sensor_bits(ap.prearm_failure(sim.t) is None or ap.armed)
-            drops = min(self.codec.stats.dropped + self.stats.foreign_target + self.stats.bad_setpoints, 65535)
+            drops = min(self.frames_dropped() + self.stats.foreign_target + self.stats.bad_setpoints, 65535)
             return mav.sys_status_encode(present, enabled, health, 500, 16200, -1, 90, 0, drops, 0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, ap.landed_state)
@@ -202,6 +205,10 @@ class MavlinkShell:
             self.send(self.codec.mav.statustext_encode(severity, text[:50].encode()))
         ap.events.clear()
 
+    def frames_dropped(self) -> int:
+        """Frames dropped by every decoder (bad CRC, unknown id, malformed, signature)."""
+        return self.codec.stats.dropped + sum(c.stats.dropped for c in self._stream_codecs.values())
+
     # -- receiving --------------------------------------------------------------------------------
 
     def _for_us(self, msg) -> bool:
@@ -212,7 +219,7 @@ class MavlinkShell:
             return False
         return True
 
-    def handle(self, msg, endpoint: UdpEndpoint, addr) -> None:
+    def handle(self, msg, endpoint: Endpoint, addr) -> None:
         """Dispatch one received message."""
         kind = msg.get_type()
         by = self.stats.by_type
@@ -248,7 +255,7 @@ class MavlinkShell:
             if self._for_us(msg):
                 self._param(msg, kind, endpoint)
 
-    def _command(self, msg, kind: str, endpoint: UdpEndpoint) -> None:
+    def _command(self, msg, kind: str, endpoint: Endpoint) -> None:
         cmd = msg.command
         if kind == "COMMAND_LONG":
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
@@ -289,7 +296,7 @@ class MavlinkShell:
         ptype = M.MAV_PARAM_TYPE_INT32 if name == "GUID_OPTIONS" else M.MAV_PARAM_TYPE_REAL32
         return self.codec.mav.param_value_encode(name.encode(), value, ptype, len(self.sim.autopilot.params), index)
 
-    def _param(self, msg, kind: str, endpoint: UdpEndpoint) -> None:
+    def _param(self, msg, kind: str, endpoint: Endpoint) -> None:
         names = list(self.sim.autopilot.params)
         if kind == "PARAM_REQUEST_LIST":
             for i, n in enumerate(names):
@@ -325,13 +332,14 @@ class MavlinkShell:
 
     def poll(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for datagrams and handle all that arrived."""
-        socks = [ep.sock for ep in self.endpoints]
+        socks = [s for ep in self.endpoints for s in ep.selectables()]
         ready, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
         for ep in self.endpoints:
-            if ep.sock not in ready:
+            if not any(s in ready for s in ep.selectables()):
                 continue
+            codec = self._stream_codecs.get(id(ep), self.codec)
             for data, addr in ep.recv():
-                for msg in self.codec.decode(data):
+                for msg in codec.decode(data, ep.stream):
                     self.handle(msg, ep, addr)
 
     def _pace(self) -> None:
@@ -352,7 +360,7 @@ class MavlinkShell:
         if now < self._stats_next:
             return
         self._stats_next = now + self._stats_period
-        dropped = self.codec.stats.dropped + self.stats.foreign_target + self.stats.bad_setpoints
+        dropped = self.frames_dropped() + self.stats.foreign_target + self.stats.bad_setpoints
         if dropped != self._last_dropped:
             log.warning("link: %s; foreign target %d, bad setpoints %d", self.codec.stats.summary(),
                         self.stats.foreign_target, self.stats.bad_setpoints)

@@ -226,10 +226,12 @@ def test_mission_beyond_the_limits_is_refused_before_arming(tmp_path, segment, r
     assert r.returncode == 2 and reason in r.stderr and str(mission) in r.stderr and "Traceback" not in r.stderr
 
 
-def test_unknown_connection_string_is_refused(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", "carrier-pigeon:1", "--quiet",
+@pytest.mark.parametrize("conn,reason", [("carrier-pigeon:1", "not a connection string"),
+                                         ("/dev/ttyUSB0:921600", "serial links are not implemented")])
+def test_unknown_or_unsupported_connection_string_is_refused(tmp_path, conn, reason):
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", conn, "--quiet",
                         "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "--connect" in r.stderr and "not a connection string" in r.stderr
+    assert r.returncode == 2 and "--connect" in r.stderr and reason in r.stderr
 
 
 class Relay:
@@ -407,3 +409,42 @@ def test_a_vehicle_of_another_type_is_refused_before_arming(tmp_path):
         stop.set()
         t.join(5)
     assert r.returncode == 2 and "not a quadrotor" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_full_mission_over_tcp(tmp_path):
+    """`fly --connect tcp:` against the SITL's `tcpin:` endpoint: a byte stream, not datagrams."""
+    import socket as _s
+
+    with _s.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"tcpin:127.0.0.1:{port}",
+                             "--speed", "lockstep", "--log-level", "WARNING", "--duration", "120"], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        # the companion retries the refused connect until the SITL's listener is up
+        r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"tcp:127.0.0.1:{port}",
+                            "--lockstep", "--controller", "ladrc", "--quiet", "--report", str(tmp_path / "r"),
+                            "--mission", str(REPO / "configs" / "missions" / "hover.toml")], cwd=REPO,
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stdout + r.stderr
+        m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+        assert m["rmse_position_m"] < 0.05 and m["setpoints_sent"] > 1000
+    finally:
+        sitl.terminate()
+        sitl.wait(20)
+
+
+def test_a_tcp_vehicle_that_never_listens_ends_with_a_clear_message(tmp_path):
+    import socket as _s
+
+    with _s.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # closed again: nothing listens there
+    cfg = tmp_path / "short.toml"
+    cfg.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text()
+                   .replace("connect_timeout_s = 30.0", "connect_timeout_s = 1.0"))
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"tcp:127.0.0.1:{port}",
+                        "--config", str(cfg), "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 4 and "cannot connect to tcp:127.0.0.1" in r.stderr and "Traceback" not in r.stderr
