@@ -7,12 +7,13 @@ product as a user runs it). Two flights at a time on this 2-core machine.
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+from mavlink_bridge.wire import free_port
 
 from .config import CONFIG_DIR
 
@@ -22,16 +23,10 @@ REPO = Path(__file__).resolve().parent.parent
 SCENARIOS = ("helix_calm", "helix_disturbed", "step_wind", "turbulence", "mass_mismatch")
 
 
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: bool = True,
              loop_rate_hz: float = 100.0) -> dict:
     """One flight; returns its metrics.json (with ``exit_code``)."""
-    port = _port()
+    port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="bench-flight-"))
     cfg = (CONFIG_DIR / "companion" / "px4_sitl.toml").read_text().replace(
         "loop_rate_hz = 100.0", f"loop_rate_hz = {loop_rate_hz}")

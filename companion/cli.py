@@ -170,12 +170,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Start the SITL (lockstep unless --realtime) with the disturbed scenario and fly the helix with bsnn."""
-    import socket
     import subprocess
 
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    from mavlink_bridge.wire import free_port
+
+    port = free_port()
     out = Path(args.report)
     speed = ["--speed", "1"] if args.realtime else ["--speed", "lockstep", "--lockstep-period", "0.01"]
     scenario = _default(args.scenario, "scenarios/helix_disturbed.toml")

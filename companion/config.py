@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from mavlink_bridge.configfile import load, read_table
+from mavlink_bridge.configfile import load
 from mavlink_bridge.schema import ConfigError, build, param
 from mavlink_bridge.telemetry import ZenohConfig
 from sitl.scenario import ScenarioConfig, load_scenario
@@ -93,8 +93,3 @@ def load_scenario_with_reference(path: str | Path) -> tuple[ScenarioConfig, Traj
     except ConfigError as exc:
         raise exc.within(file=str(path)) from None
     return scenario, reference
-
-
-def read_raw(path: str | Path) -> dict:
-    """The parsed TOML table of ``path`` (for tools that inspect a file)."""
-    return read_table(path)

@@ -139,7 +139,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     pos_chans = (controller.position.x, controller.position.y, controller.position.z)
     nominals = tuple(ch.nominal for ch in pos_chans)
     m_kg, g = ctl_cfg.model.mass_kg, ctl_cfg.model.gravity_m_s2
-    hover_norm = config.thrust_map.normalise(m_kg * g, m_kg, g)
+    hover_norm = config.thrust_map.normalise(m_kg * g, m_kg, g)  # normalised thrust that holds m g
     latest: dict = {}
     last_heartbeat_clock = -math.inf  # on the machine's clock (see clock())
     last_lpn_clock = -math.inf
@@ -265,7 +265,8 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                 dt = dt_nominal
             last_lpn_ms = lpn.time_boot_ms
             q_meas = (att.q1, att.q2, att.q3, att.q4)
-            yaw_now = euler_from_quat(q_meas)[2]
+            euler_meas = euler_from_quat(q_meas)
+            yaw_now = euler_meas[2]
             if d.control == "fly" and mission is not None:
                 if machine.phase is Phase.LANDING and mission_phase in ("takeoff", "mission") and descent is None:
                     descent = mission.descent_from((lpn.x, lpn.y, lpn.z), t_flight, yaw_now)  # an early landing
@@ -278,27 +279,29 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
                                      (att.rollspeed, att.pitchspeed, att.yawspeed), armed, landed)
                 sp = controller.update(t_flight, state, ref, dt)
                 q_sp, thrust_n, rates_ff = sp.q_nb, sp.thrust_n, sp.body_rate_ff_frd_rad_s
-                thrust = config.thrust_map.normalise(thrust_n, m_kg, g)
+                thrust_normalized = config.thrust_map.normalise(thrust_n, m_kg, g)
                 type_mask = 0
                 lasts = (pos_chans[0]._last, pos_chans[1]._last, pos_chans[2]._last)  # ChannelStatus tuples
                 rows.append((t_flight, (lpn.x, lpn.y, lpn.z), (lpn.vx, lpn.vy, lpn.vz), ref.position_ned_m,
-                             euler_from_quat(q_meas), (sp.roll_rad, sp.pitch_rad, ref.yaw_rad), thrust_n, thrust,
+                             euler_meas, (sp.roll_rad, sp.pitch_rad, ref.yaw_rad), thrust_n, thrust_normalized,
                              (lasts[0][8], lasts[1][8], lasts[2][8]),
                              tuple((st[3] / n[0], st[4] / n[1], st[5] / n[2]) for st, n in zip(lasts, nominals)),
                              mission_phase == "mission"))
             elif d.control == "hold_level":
-                q_sp, thrust, rates_ff, type_mask = quat_from_euler(0.0, 0.0, yaw_now), hover_norm, (0.0, 0.0, 0.0), 7
+                q_sp, thrust_normalized, rates_ff, type_mask = (quat_from_euler(0.0, 0.0, yaw_now), hover_norm,
+                                                                (0.0, 0.0, 0.0), 7)
             else:
-                q_sp, thrust, rates_ff, type_mask = quat_from_euler(0.0, 0.0, yaw_now), 0.0, (0.0, 0.0, 0.0), 7
+                q_sp, thrust_normalized, rates_ff, type_mask = quat_from_euler(0.0, 0.0, yaw_now), 0.0, (0.0, 0.0, 0.0), 7
             last_setpoint = link.mav.set_attitude_target_encode(t_vehicle_ms, link.target, 1, type_mask, list(q_sp),
-                                                               rates_ff[0], rates_ff[1], rates_ff[2], thrust)
+                                                               rates_ff[0], rates_ff[1], rates_ff[2],
+                                                               thrust_normalized)
             send(last_setpoint)
             last_sent_wall = time.monotonic()
             send_walls.append(last_sent_wall)
             sent["setpoints"] += 1
             if zpub is not None:
                 t_s = t_vehicle_ms / 1000.0
-                zpub.publish(companion_key(link.target, "setpoint"), _setpoint_record, t_s, q_sp, thrust,
+                zpub.publish(companion_key(link.target, "setpoint"), _setpoint_record, t_s, q_sp, thrust_normalized,
                              rates_ff, d.control)
                 if d.control == "fly":
                     zpub.publish(companion_key(link.target, "tracking"), _tracking_record, t_s,
@@ -320,8 +323,8 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
             zpub.close()
 
 
-def _setpoint_record(t_s, q, thrust, rates, control):
-    return {"schema": SCHEMA, "t_s": t_s, "q_nb": list(q), "thrust_normalized": thrust,
+def _setpoint_record(t_s, q, thrust_normalized, rates, control):
+    return {"schema": SCHEMA, "t_s": t_s, "q_nb": list(q), "thrust_normalized": thrust_normalized,
             "body_rate_ff_frd_rad_s": list(rates), "control": control}
 
 

@@ -24,7 +24,7 @@ from typing import Callable
 
 import numpy as np
 
-from mavlink_bridge.frames import quat_from_euler, wrap_pi
+from mavlink_bridge.frames import quat_from_euler
 from sitl.disturbance import Disturbances, SensorNoise
 from sitl.mixer import Mixer
 from sitl.plant import Plant
@@ -70,7 +70,8 @@ def compute_metrics(log: dict[str, np.ndarray], *, t_step: float | None, settle_
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     e = log["position_ned_m"] - log["reference_ned_m"]
     en = np.linalg.norm(e, axis=1)
-    yaw_err = np.array([wrap_pi(a) for a in (log["euler_rad"][:, 2] - log["reference_euler_rad"][:, 2])])
+    d_yaw = log["euler_rad"][:, 2] - log["reference_euler_rad"][:, 2]
+    yaw_err = (d_yaw + np.pi) % (2.0 * np.pi) - np.pi  # wrap_pi, on arrays
     settle, settled = _settle_time(t, en, t_step, settle_band_m)
     m: dict = {
         "rmse_position_m": float(np.sqrt(np.mean(en ** 2))),

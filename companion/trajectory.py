@@ -81,10 +81,6 @@ class Trajectory:
             return 10.0
         return c.ramp_s + c.period_s
 
-    def start_position_ned_m(self) -> tuple[float, float, float]:
-        """Where the path is at ``t = 0``."""
-        return self.sample(0.0).position_ned_m
-
     def sample(self, t: float) -> Reference:
         """Position, velocity, acceleration and yaw at ``t`` seconds."""
         c = self.config

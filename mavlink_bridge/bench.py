@@ -9,7 +9,6 @@ same machine).
 from __future__ import annotations
 
 import json
-import socket
 import statistics
 import subprocess
 import sys
@@ -19,7 +18,7 @@ from pathlib import Path
 from .client import VehicleLink
 from .keys import SCHEMA
 from .telemetry import TelemetryPublisher, ZenohConfig
-from .wire import mavlink as M
+from .wire import free_port, mavlink as M
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -56,14 +55,8 @@ def sink(port: int, seconds: float) -> None:
                           "latency_ms": sorted(lat_ms)}), flush=True)
 
 
-def _port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _start_sink(seconds: float) -> tuple[subprocess.Popen, int]:
-    port = _port()
+    port = free_port("tcp")
     proc = subprocess.Popen([sys.executable, "-c", f"from mavlink_bridge.bench import sink; sink({port}, {seconds})"],
                             cwd=REPO, stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "ready"
@@ -114,7 +107,7 @@ def throughput(n: int = 30000) -> dict:
 
 def latency(seconds: float = 6.0) -> dict:
     proc, port = _start_sink(seconds + 8.0)
-    udp = _port(socket.SOCK_DGRAM)
+    udp = free_port("udp")
     sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpin:127.0.0.1:{udp}",
                              "--log-level", "WARNING", "--duration", str(seconds + 10)], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -185,11 +185,6 @@ def build(cls: type[T], table: dict[str, Any], prefix: str = "", base: T | None 
     return obj
 
 
-def validate_defaults(cls: type[T]) -> T:
-    """Build ``cls`` from an empty table: its defaults, with the same checks as a file."""
-    return build(cls, {})
-
-
 def _join(prefix: str, name: str) -> str:
     return f"{prefix}.{name}" if prefix else name
 

@@ -15,7 +15,14 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from .connection import ConnectionSpec
 
-__all__ = ["mavlink", "Codec", "WireStats", "UdpEndpoint", "TcpEndpoint", "Endpoint", "open_endpoint"]
+__all__ = ["mavlink", "Codec", "WireStats", "UdpEndpoint", "TcpEndpoint", "Endpoint", "open_endpoint", "free_port"]
+
+
+def free_port(kind: str = "udp") -> int:
+    """A port on 127.0.0.1 that was free a moment ago (``kind`` = ``udp`` or ``tcp``), for tests and demos."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM if kind == "udp" else socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 @dataclass
@@ -131,10 +138,6 @@ class UdpEndpoint:
             self.sock.bind(("127.0.0.1" if spec.host.startswith("127.") else "0.0.0.0", 0))
             self.peers = {(spec.host, spec.port): time.monotonic()}
         self.sock.setblocking(False)
-
-    @property
-    def local_address(self) -> tuple[str, int]:
-        return self.sock.getsockname()
 
     def selectables(self) -> list[socket.socket]:
         return [self.sock]

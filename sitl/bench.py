@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from mavlink_bridge.client import VehicleLink
-from mavlink_bridge.wire import mavlink as M
+from mavlink_bridge.wire import free_port, mavlink as M
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -44,16 +44,10 @@ def echo_server(port: int, idle_timeout_s: float = 5.0) -> None:
         sock.close()
 
 
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextmanager
 def _sitl_link(*args: str):
     """A SITL subprocess on a free loopback port and a connected client link; both closed after."""
-    port = _port()
+    port = free_port()
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpin:127.0.0.1:{port}",
                              "--log-level", "WARNING", "--duration", "120", *args], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -70,7 +64,7 @@ def _sitl_link(*args: str):
 
 def ping_pong_rate(n: int = 5000) -> float:
     """Round trips per second of a bare pymavlink exchange between two processes."""
-    port = _port()
+    port = free_port()
     echo = subprocess.Popen([sys.executable, "-c", f"from sitl.bench import echo_server; echo_server({port})"],
                             cwd=REPO)
     link = VehicleLink(f"udpout:127.0.0.1:{port}")

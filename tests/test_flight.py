@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from mavlink_bridge.client import VehicleLink
-from mavlink_bridge.wire import mavlink as M
+from mavlink_bridge.wire import free_port, mavlink as M
 
 from .sitl.conftest import REPO, free_udp_port
 
@@ -413,11 +413,7 @@ def test_a_vehicle_of_another_type_is_refused_before_arming(tmp_path):
 
 def test_a_full_mission_over_tcp(tmp_path):
     """`fly --connect tcp:` against the SITL's `tcpin:` endpoint: a byte stream, not datagrams."""
-    import socket as _s
-
-    with _s.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port("tcp")
     sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"tcpin:127.0.0.1:{port}",
                              "--speed", "lockstep", "--log-level", "WARNING", "--duration", "120"], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -436,11 +432,7 @@ def test_a_full_mission_over_tcp(tmp_path):
 
 
 def test_a_tcp_vehicle_that_never_listens_ends_with_a_clear_message(tmp_path):
-    import socket as _s
-
-    with _s.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]  # closed again: nothing listens there
+    port = free_port("tcp")  # nothing listens there
     cfg = tmp_path / "short.toml"
     cfg.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text()
                    .replace("connect_timeout_s = 30.0", "connect_timeout_s = 1.0"))

@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import json
 import select
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from mavlink_bridge.wire import free_port
 
 from .sitl.conftest import REPO, free_udp_port
 
@@ -16,9 +17,7 @@ pytestmark = pytest.mark.timeout(240)
 
 
 def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port("tcp")
 
 
 class Subscriber:

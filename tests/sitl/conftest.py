@@ -1,7 +1,6 @@
 """A SITL vehicle in a subprocess on free loopback ports, and a pymavlink client talking to it."""
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -9,14 +8,13 @@ from pathlib import Path
 import pytest
 
 from mavlink_bridge.client import VehicleLink
+from mavlink_bridge.wire import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port("udp")
 
 
 class Sitl:
