@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mavlink_bridge.schema import ConfigError
-
-from .config import CONFIG_DIR, load_companion, load_scenario_with_reference, load_vehicle
+from companion.config import DEFAULT_CONFIG, FLIGHT_CONFIG, load_companion
+from mavlink_bridge.common.configfile import builtin_config
+from mavlink_bridge.common.schema import ConfigError
 
 EXIT_CONFIG = 2
 
@@ -41,24 +41,21 @@ class _Progress:
         self.drawn = True
 
 
-def _default(path: str | None, rel: str) -> Path | None:
-    if path is not None:
-        return Path(path)
-    p = CONFIG_DIR / rel
-    return p if p.exists() else None
+def _default(path: str | None, rel: str) -> Path:
+    """The file a user gave, else the bundled config ``rel`` (package data: found from any directory)."""
+    return Path(path) if path is not None else builtin_config(rel)
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from .report import write_report
-    from .sim import simulate
+    from companion.offline.configs import load_scenario_with_reference, load_vehicle
+    from companion.offline.report import write_report
+    from companion.offline.sim import simulate
 
     scenario_path = _default(args.scenario, "scenarios/helix_disturbed.toml")
-    if scenario_path is None:
-        raise ConfigError("--scenario", "no scenario given and configs/scenarios/helix_disturbed.toml not found")
     vehicle = load_vehicle(_default(args.vehicle, "vehicles/os4_plus.toml"))
     if args.model:
         vehicle = dataclasses.replace(vehicle, model=args.model)
-    controller = load_companion(_default(args.config, "companion/default.toml")).controller
+    controller = load_companion(args.config).controller
     if args.controller:
         controller = controller.with_kind(args.controller)
     scenario, reference = load_scenario_with_reference(scenario_path)
@@ -81,13 +78,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import run_bench
+    from companion.offline.bench import run_bench
 
-    print(run_bench(args.out, config_path=_default(args.config, "companion/default.toml"),
+    print(run_bench(args.out, config_path=_default(args.config, DEFAULT_CONFIG),
                     vehicle_path=_default(args.vehicle, "vehicles/os4_plus.toml")))
     print(f"\nwritten: {args.out}/bench.md, {args.out}/bench.json")
     if not args.offline_only:
-        from .bench_flight import run_flight_bench
+        from companion.offline.bench_flight import run_flight_bench
 
         print(run_flight_bench(args.out))
         print(f"written: {args.out}/flights.md, {args.out}/flights.json")
@@ -95,20 +92,20 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from .config import load_mission
-    from .flight import FlightError, LinkError, fly
-    from .mission import Mission
-    from .offboard import EXIT_CONFIG
-    from .report import write_report
-    from .sim import compute_metrics
+    from companion.config import load_mission
+    from companion.flight.offboard import EXIT_CONFIG
+    from companion.flight.shell import FlightError, LinkError, fly
+    from companion.guidance.mission import Mission
+    from companion.offline.report import write_report
+    from companion.offline.sim import compute_metrics
 
-    cfg = load_companion(_default(args.config, "companion/px4_sitl.toml"))
+    cfg = load_companion(_default(args.config, FLIGHT_CONFIG))
     if args.controller:
         cfg = dataclasses.replace(cfg, controller=cfg.controller.with_kind(args.controller))
     if args.lockstep:
         cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, lockstep=True))
     if args.zenoh or args.zenoh_connect or args.zenoh_listen:
-        from mavlink_bridge.telemetry import ZenohConfig
+        from mavlink_bridge.telemetry.publisher import ZenohConfig
 
         connect = (args.zenoh_connect,) if args.zenoh_connect else (() if args.zenoh_listen else cfg.zenoh.connect)
         listen = (args.zenoh_listen,) if args.zenoh_listen else cfg.zenoh.listen
@@ -120,14 +117,12 @@ def cmd_fly(args: argparse.Namespace) -> int:
             raise ConfigError("--zenoh-connect", exc.reason) from None
         cfg = dataclasses.replace(cfg, zenoh=z)
     mission_path = _default(args.mission, "missions/helix.toml")
-    if mission_path is None:
-        raise ConfigError("--mission", "no mission given and configs/missions/helix.toml not found")
     mission_cfg = load_mission(mission_path)
     try:
         Mission(mission_cfg).validate(cfg.geofence, cfg.controller.model.gravity_m_s2, cfg.controller.limits.tilt_max_deg)
     except ConfigError as exc:
         raise exc.within(file=str(mission_path)) from None
-    from mavlink_bridge.connection import parse_connection
+    from mavlink_bridge.mavlink.connection import parse_connection
     try:
         spec = parse_connection(args.connect or cfg.link.connection)
     except ValueError as exc:
@@ -148,7 +143,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"companion: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     except LinkError as exc:
-        from .offboard import EXIT_LINK_LOST
+        from companion.flight.offboard import EXIT_LINK_LOST
 
         print(f"companion: error: {exc}", file=sys.stderr)
         return EXIT_LINK_LOST
@@ -172,7 +167,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """Start the SITL (lockstep unless --realtime) with the disturbed scenario and fly the helix with bsnn."""
     import subprocess
 
-    from mavlink_bridge.wire import free_port
+    from mavlink_bridge.mavlink.wire import free_port
 
     port = free_port()
     out = Path(args.report)
@@ -181,8 +176,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     zenoh = [] if args.no_zenoh else ["--zenoh-connect", args.zenoh_endpoint]
     sitl_cmd = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", *speed,
                 "--log-level", "WARNING", "--duration", "600", *zenoh]
-    if scenario is not None:
-        sitl_cmd += ["--scenario", str(scenario)]
+    sitl_cmd += ["--scenario", str(scenario)]
     sitl = subprocess.Popen(sitl_cmd)
     try:
         fly_args = ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--controller", args.controller,
@@ -199,7 +193,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from .report import log_from_tlog, plot_log
+    from companion.offline.report import log_from_tlog, plot_log
 
     path = Path(args.tlog)
     if not path.is_file():

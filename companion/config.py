@@ -1,27 +1,29 @@
-"""The companion's configuration file: ``[controller]`` (see :mod:`companion.control.config`).
+"""The companion's configuration file: ``[controller]`` (see :mod:`companion.control.config`), ``[thrust_map]``,
+``[link]``, ``[offboard]``, ``[geofence]``, ``[zenoh]``; and its mission files.
 
-Only this module (and :mod:`mavlink_bridge.configfile`) reads config files in the companion.
+A companion file is an overlay on the bundled ``companion/default.toml``: it lists only what differs
+(``px4_sitl.toml`` changes the horizontal channels). This module imports nothing of ``sitl``: the flight
+path never reads a vehicle's truth (:mod:`companion.offline.configs` does, for the simulator).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
 
-from mavlink_bridge.configfile import load
-from mavlink_bridge.schema import ConfigError, build, param
-from mavlink_bridge.telemetry import ZenohConfig
-from sitl.scenario import ScenarioConfig, load_scenario
-from sitl.vehicle import VehicleConfig
+from companion.control.config import ControllerConfig
+from companion.flight.offboard import OffboardConfig
+from companion.guidance.mission import GeofenceConfig, MissionConfig
+from mavlink_bridge.common.configfile import builtin_config, load
+from mavlink_bridge.common.schema import param
+from mavlink_bridge.telemetry.publisher import ZenohConfig
 
-from .control.config import ControllerConfig
-from .mission import GeofenceConfig, MissionConfig
-from .offboard import OffboardConfig
-from .trajectory import TrajectoryConfig
+__all__ = ["CompanionConfig", "ThrustMapConfig", "LinkConfig", "load_mission", "load_companion", "DEFAULT_CONFIG",
+           "FLIGHT_CONFIG"]
 
-__all__ = ["CompanionConfig", "ThrustMapConfig", "LinkConfig", "load_mission", "load_companion", "load_vehicle", "load_scenario_with_reference", "CONFIG_DIR"]
-
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-"""The repository's ``configs/`` folder (for defaults when run from a checkout)."""
+DEFAULT_CONFIG = "companion/default.toml"
+"""The bundled base of every companion config (the offline six-channel scheme)."""
+FLIGHT_CONFIG = "companion/px4_sitl.toml"
+"""The bundled overlay that ``companion fly`` and ``demo`` use (behind the SITL's PX4-style attitude loop)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,24 +74,6 @@ def load_mission(path: str | Path) -> MissionConfig:
 
 
 def load_companion(path: str | Path | None) -> CompanionConfig:
-    """Load a companion config; ``None`` gives the built-in defaults (validated the same way)."""
-    if path is None:
-        return build(CompanionConfig, {})
-    return load(CompanionConfig, path)
-
-
-def load_vehicle(path: str | Path | None) -> VehicleConfig:
-    """Load a vehicle truth file for the simulator (the SITL side); ``None`` gives the defaults."""
-    if path is None:
-        return build(VehicleConfig, {})
-    return load(VehicleConfig, path)
-
-
-def load_scenario_with_reference(path: str | Path) -> tuple[ScenarioConfig, TrajectoryConfig]:
-    """A scenario and its ``[reference]`` trajectory (validated here: it is the companion's table)."""
-    scenario, tables = load_scenario(path)
-    try:
-        reference = build(TrajectoryConfig, tables.get("reference", {}), prefix="reference")
-    except ConfigError as exc:
-        raise exc.within(file=str(path)) from None
-    return scenario, reference
+    """Load a companion config as an overlay on the bundled ``default.toml``; ``None`` gives that default."""
+    base = builtin_config(DEFAULT_CONFIG)
+    return load(CompanionConfig, base if path is None else path, base=base)

@@ -15,10 +15,11 @@ import sys
 import time
 from pathlib import Path
 
-from .client import VehicleLink
-from .keys import SCHEMA
-from .telemetry import TelemetryPublisher, ZenohConfig
-from .wire import free_port, mavlink as M
+from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.wire import free_port
+from mavlink_bridge.mavlink.wire import mavlink as M
+from mavlink_bridge.telemetry.keys import SCHEMA
+from mavlink_bridge.telemetry.publisher import TelemetryPublisher, ZenohConfig
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -30,7 +31,7 @@ def sink(port: int, seconds: float) -> None:
     prints one JSON line at the end."""
     import threading
 
-    from .telemetry import open_session
+    from mavlink_bridge.telemetry.publisher import open_session
 
     lock = threading.Lock()
     lat_ms: list[float] = []

@@ -18,11 +18,11 @@ import sys
 import time
 from pathlib import Path
 
-from .client import VehicleLink
-from .connection import parse_connection
-from .schema import ConfigError
-from .telemetry import TelemetryPublisher, ZenohConfig
-from .wire import mavlink as M
+from mavlink_bridge.common.schema import ConfigError
+from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.connection import parse_connection
+from mavlink_bridge.mavlink.wire import mavlink as M
+from mavlink_bridge.telemetry.publisher import TelemetryPublisher, ZenohConfig
 
 log = logging.getLogger("bridge")
 
@@ -78,8 +78,8 @@ def _zenoh_cfg(args) -> ZenohConfig:
 
 def _subscribe(args, on_sample):
     """Open a session and subscribe ``args.key_expr`` (validated); returns the session and subscriber."""
-    from .keys import check_key_expr
-    from .telemetry import open_session
+    from mavlink_bridge.telemetry.keys import check_key_expr
+    from mavlink_bridge.telemetry.publisher import open_session
 
     try:
         expr = check_key_expr(args.key_expr)
@@ -127,7 +127,7 @@ def cmd_monitor(args) -> int:
     from rich.console import Console
     from rich.live import Live
 
-    from .monitor import MonitorState, render
+    from mavlink_bridge.telemetry.monitor import MonitorState, render
 
     state = MonitorState()
     console = Console()
@@ -151,7 +151,7 @@ def cmd_monitor(args) -> int:
 
 
 def cmd_record(args) -> int:
-    from .recorder import McapRecorder
+    from mavlink_bridge.telemetry.recorder import McapRecorder
 
     rec = McapRecorder(args.out)
 
@@ -172,8 +172,8 @@ def cmd_record(args) -> int:
 def cmd_plot(args) -> int:
     import numpy as np
 
-    from .plots import plot_log
-    from .recorder import read_mcap
+    from mavlink_bridge.plots import plot_log
+    from mavlink_bridge.telemetry.recorder import read_mcap
 
     path = Path(args.mcap)
     if not path.is_file():
@@ -201,7 +201,7 @@ def cmd_plot(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import run
+    from mavlink_bridge.bench import run
 
     print(run(args.out))
     return 0

@@ -18,15 +18,16 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from mavlink_bridge.client import VehicleLink
-from mavlink_bridge.wire import free_port, mavlink as M
+from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.wire import free_port
+from mavlink_bridge.mavlink.wire import mavlink as M
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 def echo_server(port: int, idle_timeout_s: float = 5.0) -> None:
     """The bare ping-pong's other end: answer every valid frame with one LOCAL_POSITION_NED."""
-    from mavlink_bridge.wire import Codec
+    from mavlink_bridge.mavlink.wire import Codec
 
     codec = Codec(1, 1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -38,7 +39,7 @@ def echo_server(port: int, idle_timeout_s: float = 5.0) -> None:
             data, addr = sock.recvfrom(2048)
             if codec.decode(data):
                 sock.sendto(reply, addr)
-    except socket.timeout:
+    except TimeoutError:
         pass
     finally:
         sock.close()

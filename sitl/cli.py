@@ -13,19 +13,17 @@ import signal
 import sys
 from pathlib import Path
 
-from mavlink_bridge.configfile import load
-from mavlink_bridge.connection import parse_connection
-from mavlink_bridge.schema import ConfigError, build
-from mavlink_bridge.wire import open_endpoint
-
-from .autopilot import AutopilotConfig
-from .scenario import ScenarioConfig, load_scenario
-from .shell import LOCKSTEP, MavlinkShell
-from .simulation import SimulatedVehicle
-from .vehicle import VehicleConfig
+from mavlink_bridge.common.configfile import builtin_config, load
+from mavlink_bridge.common.schema import ConfigError, build
+from mavlink_bridge.mavlink.connection import parse_connection
+from mavlink_bridge.mavlink.wire import open_endpoint
+from sitl.autopilot.modes import AutopilotConfig
+from sitl.physics.airframe import VehicleConfig
+from sitl.scenario import ScenarioConfig, load_scenario
+from sitl.shell import LOCKSTEP, MavlinkShell
+from sitl.simulation import SimulatedVehicle
 
 DEFAULT_LINKS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
 def _speed(text: str) -> float | str:
@@ -88,7 +86,7 @@ def _autopilot_config(args) -> AutopilotConfig:
 
 def cmd_run(args) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s sitl %(levelname)s %(message)s")
-    vehicle_path = args.vehicle or CONFIG_DIR / "vehicles" / "os4_plus.toml"
+    vehicle_path = args.vehicle or builtin_config("vehicles/os4_plus.toml")
     vehicle = load(VehicleConfig, vehicle_path) if Path(vehicle_path).exists() or args.vehicle else build(VehicleConfig, {})
     scenario = load_scenario(args.scenario)[0] if args.scenario else build(ScenarioConfig, {})
     ap = _autopilot_config(args)
@@ -122,7 +120,7 @@ def cmd_run(args) -> int:
                 raise ConfigError("--mavlink", str(exc)) from None
         sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start)  # type: ignore[arg-type]
         if args.zenoh_connect:
-            from mavlink_bridge.telemetry import TelemetryPublisher, ZenohConfig
+            from mavlink_bridge.telemetry.publisher import TelemetryPublisher, ZenohConfig
 
             zc = ZenohConfig(connect=(args.zenoh_connect,))
             try:
@@ -152,7 +150,7 @@ def cmd_run(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "bench":
-        from .bench import run
+        from sitl.bench import run
 
         print(run(args.out))
         return 0

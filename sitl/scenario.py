@@ -8,10 +8,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from mavlink_bridge.configfile import read_table
-from mavlink_bridge.schema import ConfigError, build, param
-
-from .disturbance import DisturbanceConfig, PayloadConfig, SensorNoiseConfig
+from mavlink_bridge.common.configfile import read_table
+from mavlink_bridge.common.schema import ConfigError, build, param
+from sitl.physics.disturbance import DisturbanceConfig, PayloadConfig, SensorNoiseConfig
 
 __all__ = ["ScenarioConfig", "load_scenario", "COMPANION_TABLES"]
 

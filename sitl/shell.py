@@ -18,14 +18,17 @@ import select
 import time
 from dataclasses import dataclass, field
 
-from mavlink_bridge.frames import euler_from_quat
-from mavlink_bridge.keys import SCHEMA, truth_key
-from mavlink_bridge.messages import heading_cdeg, ned_to_geodetic, sensor_bits
-from mavlink_bridge.modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED
-from mavlink_bridge.wire import Codec, Endpoint, mavlink
-
-from .autopilot import MavCmd, MavResult
-from .simulation import SimulatedVehicle
+from mavlink_bridge.common.frames import euler_from_quat
+from mavlink_bridge.mavlink.messages import heading_cdeg, ned_to_geodetic, sensor_bits
+from mavlink_bridge.mavlink.modes import (
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    MavCmd,
+    MavResult,
+)
+from mavlink_bridge.mavlink.wire import Codec, Endpoint, mavlink
+from mavlink_bridge.telemetry.keys import SCHEMA, truth_key
+from sitl.simulation import SimulatedVehicle
 
 __all__ = ["MavlinkShell", "ShellStats", "DEFAULT_RATES_HZ", "LOCKSTEP"]
 

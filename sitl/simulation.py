@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from mavlink_bridge.frames import euler_from_quat, quat_from_euler
-
-from .autopilot import Autopilot, AutopilotConfig, Estimate
-from .disturbance import Disturbances, SensorNoise
-from .mixer import Mixer, MixerOutput
-from .plant import Plant
-from .scenario import ScenarioConfig
-from .vehicle import VehicleConfig
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
+from sitl.autopilot.control import Estimate
+from sitl.autopilot.modes import Autopilot, AutopilotConfig
+from sitl.physics.airframe import VehicleConfig
+from sitl.physics.disturbance import Disturbances, SensorNoise
+from sitl.physics.mixer import Mixer, MixerOutput
+from sitl.physics.plant import Plant
+from sitl.scenario import ScenarioConfig
 
 __all__ = ["SimulatedVehicle"]
 

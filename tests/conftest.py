@@ -23,7 +23,7 @@ def base_controller():
 
 @pytest.fixture(scope="session")
 def vehicle():
-    from companion.config import load_vehicle
+    from companion.offline.configs import load_vehicle
 
     return load_vehicle(CONFIGS / "vehicles" / "os4_plus.toml")
 
@@ -31,8 +31,8 @@ def vehicle():
 @pytest.fixture(scope="session")
 def fly(vehicle, base_controller):
     """``fly(scenario_name, kind, **overrides)`` → SimResult, cached per arguments for the session."""
-    from companion.config import load_scenario_with_reference
-    from companion.sim import simulate
+    from companion.offline.configs import load_scenario_with_reference
+    from companion.offline.sim import simulate
 
     cache: dict = {}
 

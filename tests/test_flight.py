@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from mavlink_bridge.client import VehicleLink
-from mavlink_bridge.wire import free_port, mavlink as M
-
-from .sitl.conftest import REPO, free_udp_port
+from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.wire import free_port
+from mavlink_bridge.mavlink.wire import mavlink as M
+from tests.sitl.conftest import REPO, free_udp_port
 
 
 class Flight:
@@ -390,7 +390,7 @@ def test_a_vehicle_of_another_type_is_refused_before_arming(tmp_path):
     stop = threading.Event()
 
     def plane() -> None:  # a minimal "vehicle" that announces itself as a fixed wing
-        from mavlink_bridge.wire import Codec
+        from mavlink_bridge.mavlink.wire import Codec
 
         codec = Codec(1, 1)
         hb = codec.encode(codec.mav.heartbeat_encode(M.MAV_TYPE_FIXED_WING, M.MAV_AUTOPILOT_PX4, 1, 0, 3))

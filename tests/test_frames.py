@@ -6,8 +6,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mavlink_bridge.frames import (body_rates_to_euler_rates, euler_from_quat, euler_rates_to_body_rates,
-                                   quat_conjugate, quat_from_euler, quat_multiply, quat_rotate, wrap_pi)
+from mavlink_bridge.common.frames import (
+    body_rates_to_euler_rates,
+    euler_from_quat,
+    euler_rates_to_body_rates,
+    quat_conjugate,
+    quat_from_euler,
+    quat_multiply,
+    quat_rotate,
+    wrap_pi,
+)
 
 angle = st.floats(-math.pi, math.pi)
 tilt = st.floats(-1.4, 1.4)  # away from ±90° pitch

@@ -34,7 +34,7 @@ def test_pure_cores_import_no_io():
 
 
 def test_pure_cores_pull_in_no_io_at_runtime():
-    code = ("import sys, companion.control, companion.trajectory, sitl.plant, sitl.mixer, sitl.disturbance;"
+    code = ("import sys, companion.control, companion.guidance.trajectory, sitl.physics.plant, sitl.physics.mixer, sitl.physics.disturbance;"
             "print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))")
     mods = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                               cwd=REPO).stdout.split())

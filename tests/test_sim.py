@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.sim import CHANNELS
+from companion.offline.sim import CHANNELS
 
 KINDS = ("pid", "ladrc", "bsnn")
 
@@ -115,7 +115,7 @@ def test_metrics_schema(fly):
 def test_report_writes_metrics_and_plots(fly, tmp_path):
     import json
 
-    from companion.report import PLOT_FILES, write_report
+    from companion.offline.report import PLOT_FILES, write_report
 
     res = fly("helix_disturbed", "bsnn", duration_s=5.0)
     out = write_report(res.log, res.metrics, tmp_path / "r", "test")

@@ -9,9 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from mavlink_bridge.wire import free_port
-
-from .sitl.conftest import REPO, free_udp_port
+from mavlink_bridge.mavlink.wire import free_port
+from tests.sitl.conftest import REPO, free_udp_port
 
 pytestmark = pytest.mark.timeout(240)
 

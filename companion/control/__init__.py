@@ -4,16 +4,30 @@ B-spline networks compute each channel's PID gains on-line; a linear extended st
 estimates and cancels the lumped disturbance (Yañez-Badillo, Tapia-Olvera, Beltran-Carbajal,
 "Adaptive Neural Motion Control of a Quadrotor UAV", Vehicles 2020, 2, 468–490; CONTROL.md fills
 what the stored text leaves out). The only non-numpy import is the pure frame math of
-:mod:`mavlink_bridge.frames` and the schema of :mod:`mavlink_bridge.schema` (both stdlib only).
+:mod:`mavlink_bridge.common.frames` and the schema of :mod:`mavlink_bridge.common.schema` (both stdlib only).
 
 Frames: NED world, FRD body, Hamilton scalar-first quaternions ``q_nb`` (body → NED).
 """
 import dataclasses
 
-from .config import (BsnnConfig, ChannelConfig, ControllerConfig, LimitsConfig, ModelConfig,
-                     CONTROLLER_KINDS)
-from .controller import (ControllerStatus, PaperController, Reference, ThrustAttitudeController,
-                         ThrustAttitudeSetpoint, TorqueCommand, VehicleState, hover_reference)
+from companion.control.config import (
+    CONTROLLER_KINDS,
+    BsnnConfig,
+    ChannelConfig,
+    ControllerConfig,
+    LimitsConfig,
+    ModelConfig,
+)
+from companion.control.controller import (
+    ControllerStatus,
+    PaperController,
+    Reference,
+    ThrustAttitudeController,
+    ThrustAttitudeSetpoint,
+    TorqueCommand,
+    VehicleState,
+    hover_reference,
+)
 
 __all__ = ["BsnnConfig", "ChannelConfig", "ControllerConfig", "LimitsConfig", "ModelConfig",
            "CONTROLLER_KINDS", "ControllerStatus", "PaperController", "Reference",

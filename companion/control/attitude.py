@@ -17,8 +17,8 @@ rates, as the paper assumes before eq. 7 (``φ̇ ≈ ω_x, θ̇ ≈ ω_y, ψ̇ �
 """
 from __future__ import annotations
 
-from .config import ControllerConfig
-from .position import make_channel
+from companion.control.config import ControllerConfig
+from companion.control.position import make_channel
 
 __all__ = ["AttitudeStage"]
 

@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import math
 
-from .bspline import UniformBSplineBasis
-from .config import BsnnConfig
+from companion.control.bspline import UniformBSplineBasis
+from companion.control.config import BsnnConfig
 
 __all__ = ["LearningRule", "FilteredErrorRule", "ErrorGradientRule", "GainNetworks", "make_rule"]
 

@@ -20,11 +20,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mavlink_bridge.frames import wrap_pi
-
-from .bsnn import GainNetworks
-from .config import BsnnConfig, ChannelConfig
-from .leso import Leso
+from companion.control.bsnn import GainNetworks
+from companion.control.config import BsnnConfig, ChannelConfig
+from companion.control.leso import Leso
+from mavlink_bridge.common.frames import wrap_pi
 
 __all__ = ["AdaptivePidChannel", "ChannelStatus"]
 

@@ -1,6 +1,6 @@
 """Configuration of the control core: frozen dataclasses, validated when built.
 
-Every field carries a unit and bounds (see :func:`mavlink_bridge.schema.param`). The three
+Every field carries a unit and bounds (see :func:`mavlink_bridge.common.schema.param`). The three
 controllers of the comparison (CONTROL.md §7) are *the same blocks* configured three ways:
 
 ======== ============== =========== ======================================
@@ -20,7 +20,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from mavlink_bridge.schema import ConfigError, param
+from mavlink_bridge.common.schema import ConfigError, param
 
 CONTROLLER_KINDS = ("pid", "ladrc", "bsnn")
 
@@ -175,7 +175,7 @@ class ControllerConfig:
                     name, f"gain box corner k_d*k_p <= k_i (not Hurwitz): {worst:.3g}; "
                     "narrow bsnn bounds or change pole_ratio")
 
-    def with_kind(self, kind: str) -> "ControllerConfig":
+    def with_kind(self, kind: str) -> ControllerConfig:
         """The same configuration with another controller kind (same gains, same observer)."""
         if kind not in CONTROLLER_KINDS:
             raise ConfigError("kind", f"must be one of {', '.join(CONTROLLER_KINDS)}; got {kind!r}")

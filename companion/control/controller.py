@@ -21,13 +21,18 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from mavlink_bridge.frames import (Quaternion, Vector3, euler_from_quat, euler_rates_to_body_rates,
-                                   quat_from_euler, wrap_pi)
-
-from .attitude import AttitudeStage
-from .channel import ChannelStatus
-from .config import ControllerConfig
-from .position import PositionStage
+from companion.control.attitude import AttitudeStage
+from companion.control.channel import ChannelStatus
+from companion.control.config import ControllerConfig
+from companion.control.position import PositionStage
+from mavlink_bridge.common.frames import (
+    Quaternion,
+    Vector3,
+    euler_from_quat,
+    euler_rates_to_body_rates,
+    quat_from_euler,
+    wrap_pi,
+)
 
 __all__ = ["ReferenceModel", "VehicleState", "Reference", "ThrustAttitudeSetpoint", "TorqueCommand", "ControllerStatus",
            "ThrustAttitudeController", "PaperController", "hover_reference"]

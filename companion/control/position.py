@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import math
 
-from .channel import AdaptivePidChannel
-from .config import ControllerConfig
+from companion.control.channel import AdaptivePidChannel
+from companion.control.config import ControllerConfig
 
 __all__ = ["PositionStage", "make_channel"]
 

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from companion.control.bsnn import ErrorGradientRule, FilteredErrorRule, GainNetworks
 from companion.control.channel import AdaptivePidChannel
 from companion.control.config import BsnnConfig, ChannelConfig, ControllerConfig
-from mavlink_bridge.schema import ConfigError
+from mavlink_bridge.common.schema import ConfigError
 
 NOMINAL = ChannelConfig().gains
 SLOW = ChannelConfig(omega_c_rad_s=2.0)
@@ -98,7 +98,7 @@ def test_rules_differ_where_the_filtered_error_is_zero():
 
 
 def test_non_hurwitz_gain_box_is_refused_at_load():
-    from mavlink_bridge.schema import build
+    from mavlink_bridge.common.schema import build
 
     bad = {"bsnn": {"kp_bounds": [0.2, 1.25], "kd_bounds": [0.2, 1.25], "ki_bounds": [0.5, 3.0]},
            "position_xy": {"pole_ratio": 5.0}}
@@ -108,7 +108,7 @@ def test_non_hurwitz_gain_box_is_refused_at_load():
 
 
 def test_bounds_must_contain_the_nominal_gain():
-    from mavlink_bridge.schema import build
+    from mavlink_bridge.common.schema import build
 
     with pytest.raises(ConfigError) as exc:
         build(ControllerConfig, {"bsnn": {"kp_bounds": [1.1, 1.3]}})

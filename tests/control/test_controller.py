@@ -6,9 +6,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.control import (CONTROLLER_KINDS, ControllerConfig, PaperController, Reference,
-                               ThrustAttitudeController, VehicleState, controller_for_mass, hover_reference)
-from mavlink_bridge.frames import euler_from_quat, quat_from_euler
+from companion.control import (
+    CONTROLLER_KINDS,
+    ControllerConfig,
+    PaperController,
+    Reference,
+    ThrustAttitudeController,
+    VehicleState,
+    controller_for_mass,
+    hover_reference,
+)
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from mavlink_bridge.client import VehicleLink
-from mavlink_bridge.wire import free_port
+from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.wire import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 

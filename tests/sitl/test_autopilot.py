@@ -1,11 +1,11 @@
 """The autopilot core without sockets: ArduCopter's GUIDED_NOGPS thrust semantics, PX4 mode logic."""
 import pytest
 
-from mavlink_bridge.modes import CopterMode
-from sitl.autopilot import AutopilotConfig, MavCmd, MavResult, Mode
+from mavlink_bridge.mavlink.modes import CopterMode, MavCmd, MavResult
+from sitl.autopilot.modes import AutopilotConfig, Mode
+from sitl.physics.airframe import VehicleConfig
 from sitl.scenario import ScenarioConfig
 from sitl.simulation import SimulatedVehicle
-from sitl.vehicle import VehicleConfig
 
 
 def _guided_nogps(guid_options: int) -> SimulatedVehicle:

@@ -4,10 +4,10 @@ import os
 
 import pytest
 
-from mavlink_bridge.client import CommandError
-from mavlink_bridge.frames import euler_from_quat, quat_from_euler
-from mavlink_bridge.modes import CopterMode, Px4AutoSub, Px4Main, px4_custom_mode
-from mavlink_bridge.wire import mavlink as M
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
+from mavlink_bridge.mavlink.client import CommandError
+from mavlink_bridge.mavlink.modes import CopterMode, Px4AutoSub, Px4Main, px4_custom_mode
+from mavlink_bridge.mavlink.wire import mavlink as M
 
 OFFBOARD = px4_custom_mode(Px4Main.OFFBOARD)
 HOLD = px4_custom_mode(Px4Main.AUTO, Px4AutoSub.LOITER)
@@ -298,7 +298,7 @@ def test_bad_sitl_arguments_exit_2_with_the_reason(args, key, reason):
     import subprocess
     import sys
 
-    from .conftest import REPO
+    from tests.sitl.conftest import REPO
 
     r = subprocess.run([sys.executable, "-m", "sitl.cli", "run", *args, "--duration", "1"], capture_output=True,
                        text=True, cwd=REPO, timeout=60)

@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl.disturbance import DisturbanceConfig, Disturbances, PayloadConfig, SensorNoise, SensorNoiseConfig
-from sitl.mixer import Mixer
-from sitl.plant import Plant
-from sitl.vehicle import VehicleConfig
+from sitl.physics.airframe import VehicleConfig
+from sitl.physics.disturbance import DisturbanceConfig, Disturbances, PayloadConfig, SensorNoise, SensorNoiseConfig
+from sitl.physics.mixer import Mixer
+from sitl.physics.plant import Plant
 
 MODELS = ("paper", "rigid_body")
 

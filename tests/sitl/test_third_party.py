@@ -9,10 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from mavlink_bridge.client import VehicleLink
-from mavlink_bridge.wire import mavlink as M
-
-from .conftest import REPO, free_udp_port
+from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.wire import mavlink as M
+from tests.sitl.conftest import REPO, free_udp_port
 
 
 class Events:

@@ -9,7 +9,7 @@ import json
 import time
 from pathlib import Path
 
-from .keys import SCHEMA
+from mavlink_bridge.telemetry.keys import SCHEMA
 
 __all__ = ["McapRecorder", "read_mcap"]
 

@@ -26,8 +26,8 @@ def log_from_tlog(path: str | Path) -> dict[str, np.ndarray]:
     """Rebuild a flight log from a companion ``.tlog``: the vehicle's LOCAL_POSITION_NED and
     ATTITUDE_QUATERNION, the companion's SET_ATTITUDE_TARGET and its recorded reference
     (POSITION_TARGET_LOCAL_NED), joined on the vehicle's ``time_boot_ms``."""
-    from mavlink_bridge.frames import euler_from_quat
-    from mavlink_bridge.tlog import read_tlog
+    from mavlink_bridge.common.frames import euler_from_quat
+    from mavlink_bridge.mavlink.tlog import read_tlog
 
     refs: dict[int, tuple] = {}
     sps: dict[int, tuple] = {}

@@ -1,7 +1,7 @@
 """Missions: take-off, a chain of trajectory segments, landing; one reference over the whole flight.
 
 A mission TOML has ``takeoff_altitude_m``, ``takeoff_time_s``, a list of ``[[segment]]`` tables (each a
-:class:`~companion.trajectory.TrajectoryConfig` plus ``duration_s``; each segment starts where the last
+:class:`~companion.guidance.trajectory.TrajectoryConfig` plus ``duration_s``; each segment starts where the last
 one ended, so ``center_ned_m`` and ``altitude_m`` are filled in) and ``land_speed_m_s``. Take-off and
 landing are minimum-jerk vertical moves (peak speed 1.875× the mean). Pure; validated against the
 companion's geofence and speed/tilt limits before anything is armed.
@@ -12,10 +12,9 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from mavlink_bridge.schema import ConfigError, param
-
-from .control.controller import Reference
-from .trajectory import Trajectory, TrajectoryConfig
+from companion.control.controller import Reference
+from companion.guidance.trajectory import Trajectory, TrajectoryConfig
+from mavlink_bridge.common.schema import ConfigError, param
 
 __all__ = ["SegmentConfig", "MissionConfig", "Mission", "GeofenceConfig"]
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mavlink_bridge.schema import ConfigError, param
+from mavlink_bridge.common.schema import ConfigError, param
 
 __all__ = ["DisturbanceConfig", "PayloadConfig", "SensorNoiseConfig", "Disturbances", "SensorNoise", "AXES"]
 

@@ -13,9 +13,8 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from mavlink_bridge.wire import free_port
-
-from .config import CONFIG_DIR
+from mavlink_bridge.common.configfile import builtin_config_dir
+from mavlink_bridge.mavlink.wire import free_port
 
 __all__ = ["run_flight_bench", "fly_once"]
 
@@ -28,20 +27,21 @@ def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: 
     """One flight; returns its metrics.json (with ``exit_code``)."""
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="bench-flight-"))
-    cfg = (CONFIG_DIR / "companion" / "px4_sitl.toml").read_text().replace(
-        "loop_rate_hz = 100.0", f"loop_rate_hz = {loop_rate_hz}")
-    (tmp / "c.toml").write_text(cfg)
+    overlay = (builtin_config_dir() / "companion" / "px4_sitl.toml").read_text()
+    if "[link]" in overlay:
+        raise ValueError("px4_sitl.toml has a [link] table: set loop_rate_hz another way")
+    (tmp / "c.toml").write_text(overlay + f"\n[link]\nloop_rate_hz = {loop_rate_hz}\n")
     period = 1.0 / loop_rate_hz
     sitl = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", "--log-level",
             "WARNING", "--duration", "600"] + (["--speed", "lockstep", "--lockstep-period", str(period)]
                                                if lockstep else ["--speed", "1"])
     if scenario:
-        sitl += ["--scenario", str(CONFIG_DIR / "scenarios" / f"{scenario}.toml")]
+        sitl += ["--scenario", str(builtin_config_dir() / "scenarios" / f"{scenario}.toml")]
     proc = subprocess.Popen(sitl, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
                         "--controller", kind, "--config", str(tmp / "c.toml"), "--mission",
-                        str(CONFIG_DIR / "missions" / f"{mission}.toml"), "--report", str(tmp / "r"), "--quiet"]
+                        str(builtin_config_dir() / "missions" / f"{mission}.toml"), "--report", str(tmp / "r"), "--quiet"]
                        + (["--lockstep"] if lockstep else []), cwd=REPO, capture_output=True, timeout=600)
         return json.loads((tmp / "r" / "metrics.json").read_text())
     finally:
@@ -50,14 +50,15 @@ def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: 
 
 
 def _offline_rmse() -> dict:
-    from .config import load_companion, load_scenario_with_reference, load_vehicle
-    from .sim import simulate
+    from companion.config import load_companion
+    from companion.offline.configs import load_scenario_with_reference, load_vehicle
+    from companion.offline.sim import simulate
 
-    base = load_companion(CONFIG_DIR / "companion" / "default.toml").controller
-    vehicle = load_vehicle(CONFIG_DIR / "vehicles" / "os4_plus.toml")
+    base = load_companion(builtin_config_dir() / "companion" / "default.toml").controller
+    vehicle = load_vehicle(builtin_config_dir() / "vehicles" / "os4_plus.toml")
     out = {}
     for name in SCENARIOS:
-        scenario, ref = load_scenario_with_reference(CONFIG_DIR / "scenarios" / f"{name}.toml")
+        scenario, ref = load_scenario_with_reference(builtin_config_dir() / "scenarios" / f"{name}.toml")
         for kind in ("pid", "ladrc", "bsnn"):
             out[(name, kind)] = simulate(vehicle, base.with_kind(kind), scenario, ref).metrics["rmse_position_m"]
     return out

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from .connection import ConnectionSpec
+from mavlink_bridge.mavlink.connection import ConnectionSpec
 
 __all__ = ["mavlink", "Codec", "WireStats", "UdpEndpoint", "TcpEndpoint", "Endpoint", "open_endpoint", "free_port"]
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import struct
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 __all__ = ["TlogWriter", "read_tlog"]
 

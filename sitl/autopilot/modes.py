@@ -1,5 +1,5 @@
-"""The autopilot core of the SITL vehicle: modes, arming, the offboard protocol, failsafe, landing, and
-its own controllers. Pure: state and time in, commands and events out (no sockets, no clocks).
+"""The autopilot core of the SITL vehicle: modes, arming, the offboard protocol, failsafe, landing (its
+controllers are :mod:`sitl.autopilot.control`). Pure: state and time in, commands and events out (no sockets, no clocks).
 
 Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wire.md):
 
@@ -27,33 +27,22 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-from mavlink_bridge.frames import (quat_conjugate, quat_from_euler, quat_multiply, quat_normalize,
-                                   euler_from_quat)
-from mavlink_bridge.modes import CopterMode, Px4AutoSub, Px4Main, px4_custom_mode
-from mavlink_bridge.schema import param
-
-from .vehicle import VehicleConfig
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler, quat_normalize
+from mavlink_bridge.common.schema import param
+from mavlink_bridge.mavlink.modes import (
+    CopterMode,
+    LandedState,
+    MavCmd,
+    MavResult,
+    Px4AutoSub,
+    Px4Main,
+    px4_custom_mode,
+)
+from sitl.autopilot.control import Estimate, InnerLoops
+from sitl.physics.airframe import VehicleConfig
 
 __all__ = ["AutopilotConfig", "Autopilot", "Mode", "LandedState", "Estimate", "CommandResult", "MavResult",
            "MavCmd"]
-
-
-class MavResult:
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-
-
-class MavCmd:
-    NAV_LAND = 21
-    NAV_TAKEOFF = 22
-    DO_SET_MODE = 176
-    COMPONENT_ARM_DISARM = 400
-    SET_MESSAGE_INTERVAL = 511
-    REQUEST_MESSAGE = 512
-    REQUEST_AUTOPILOT_CAPABILITIES = 520
 
 
 class Mode(Enum):
@@ -64,16 +53,6 @@ class Mode(Enum):
     TAKEOFF = "TAKEOFF"
     STABILIZE = "STABILIZE"
     ALT_HOLD = "ALT_HOLD"
-
-
-class LandedState:
-    """MAV_LANDED_STATE."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,16 +82,6 @@ class AutopilotConfig:
     home_lat_deg: float = param(47.397742, unit="deg", min=-90.0, max=90.0, doc="PX4 SITL's default home")
     home_lon_deg: float = param(8.545594, unit="deg", min=-180.0, max=180.0)
     home_alt_m: float = param(488.0, unit="m AMSL", min=-500.0, max=9000.0)
-
-
-@dataclass(frozen=True, slots=True)
-class Estimate:
-    """What the autopilot knows of the vehicle: NED position (m), velocity (m/s), ``q_nb``, FRD rates (rad/s)."""
-
-    position_ned_m: tuple[float, float, float]
-    velocity_ned_m_s: tuple[float, float, float]
-    q_nb: tuple[float, float, float, float]
-    rates_frd_rad_s: tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,8 +132,7 @@ class Autopilot:
         self._hold = (0.0, 0.0, 0.0)
         self._hold_yaw = 0.0
         self._takeoff_alt = config.takeoff_altitude_m
-        self._vel_int = [0.0, 0.0, 0.0]
-        self._rate_int = [0.0, 0.0, 0.0]
+        self.loops = InnerLoops(vehicle, config)
         self._touchdown_since: float | None = None
         self._last_estimate: Estimate | None = None
         self._ground_since: float | None = -math.inf  # on the ground since boot
@@ -292,8 +260,7 @@ class Autopilot:
             result = MavResult.DENIED if self.px4 else MavResult.FAILED
             return CommandResult(result, prefix + reason)
         self.armed = True
-        self._vel_int = [0.0, 0.0, 0.0]
-        self._rate_int = [0.0, 0.0, 0.0]
+        self.loops.reset()
         if self._last_estimate is not None:
             self._set_hold(self._last_estimate)
         self._say(6, "Armed")
@@ -357,7 +324,7 @@ class Autopilot:
             return 0.0, (0.0, 0.0, 0.0)
         q_sp, thrust_norm, rates_ff = self._attitude_thrust_setpoint(now, dt, est)
         self.attitude_target = (q_sp, thrust_norm)
-        return thrust_norm * self.vehicle.max_thrust_n, self._attitude_control(est, q_sp, rates_ff, dt)
+        return thrust_norm * self.vehicle.max_thrust_n, self.loops.attitude(est, q_sp, rates_ff, dt, self.landed)
 
     def _update_landed(self, now: float, est: Estimate) -> None:
         alt = -est.position_ned_m[2]
@@ -406,7 +373,7 @@ class Autopilot:
             if not self.px4 and not int(self.params.get("GUID_OPTIONS", 0)) & 8:
                 # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude
                 climb = (thrust - 0.5) * 2.0 * self.config.climb_rate_max_m_s
-                _, thrust = self._velocity_control((0.0, 0.0, -climb), est, dt, vertical_only=True, q_sp=sp.q_nb)
+                _, thrust = self.loops.velocity((0.0, 0.0, -climb), est, dt, vertical_only=True, q_sp=sp.q_nb)
             return sp.q_nb, thrust, rates
         if mode is Mode.TAKEOFF:
             alt = -est.position_ned_m[2]
@@ -415,71 +382,16 @@ class Autopilot:
                 self._enter(Mode.HOLD, now)
                 self._hold = target
             vz = -min(self.config.takeoff_speed_m_s, max(0.2, 1.5 * (self._takeoff_alt - alt)))
-            vel = self._position_velocity(target, est)
-            q, thr = self._velocity_control((vel[0], vel[1], vz), est, dt)
+            vel = self.loops.position(target, est)
+            q, thr = self.loops.velocity((vel[0], vel[1], vz), est, dt, yaw=self._hold_yaw)
             return q, thr, (0.0, 0.0, 0.0)
         if mode is Mode.LAND:
-            vel = self._position_velocity(self._hold, est)
-            q, thr = self._velocity_control((vel[0], vel[1], self.config.land_speed_m_s), est, dt)
+            vel = self.loops.position(self._hold, est)
+            q, thr = self.loops.velocity((vel[0], vel[1], self.config.land_speed_m_s), est, dt, yaw=self._hold_yaw)
             if self.landed:
                 thr = 0.0
             return q, thr, (0.0, 0.0, 0.0)
         if self.landed and self._hold[2] >= -0.05:  # sitting on the ground in a hold mode: idle
             return quat_from_euler(0.0, 0.0, self._hold_yaw), 0.0, (0.0, 0.0, 0.0)
-        q, thr = self._velocity_control(self._position_velocity(self._hold, est), est, dt)
+        q, thr = self.loops.velocity(self.loops.position(self._hold, est), est, dt, yaw=self._hold_yaw)
         return q, thr, (0.0, 0.0, 0.0)
-
-    def _position_velocity(self, target: tuple[float, float, float], est: Estimate) -> tuple[float, float, float]:
-        kp, vmax = self.config.position_p, self.config.speed_max_m_s
-        v = [kp * (t - p) for t, p in zip(target, est.position_ned_m)]
-        n = math.sqrt(sum(x * x for x in v))
-        if n > vmax:
-            v = [x * vmax / n for x in v]
-        return v[0], v[1], v[2]
-
-    def _velocity_control(self, vel_sp, est: Estimate, dt: float, vertical_only: bool = False, q_sp=None):
-        """Velocity PI → NED acceleration → (attitude, normalised thrust), PX4 PositionControl style."""
-        c, veh = self.config, self.vehicle
-        acc = [0.0, 0.0, 0.0]
-        for i in range(3):
-            err = vel_sp[i] - est.velocity_ned_m_s[i]
-            self._vel_int[i] = min(max(self._vel_int[i] + err * dt, -2.0), 2.0)
-            acc[i] = c.velocity_p * err + c.velocity_i * self._vel_int[i]
-        g = veh.gravity_m_s2
-        if vertical_only:
-            roll, pitch, _ = euler_from_quat(q_sp)
-            tilt = max(math.cos(roll) * math.cos(pitch), 0.3)
-            thrust_n = veh.mass_kg * (g - acc[2]) / tilt
-            return q_sp, min(max(thrust_n / veh.max_thrust_n, 0.0), 1.0)
-        # thrust vector (NED, N) = m (a − g e3); attitude points body −z along it
-        f = (veh.mass_kg * acc[0], veh.mass_kg * acc[1], veh.mass_kg * (acc[2] - g))
-        fz = min(f[2], -0.1 * veh.mass_kg * g)
-        tmax = math.tan(math.radians(c.tilt_max_deg))
-        fh = math.hypot(f[0], f[1])
-        scale = min(1.0, tmax * -fz / fh) if fh > 1e-9 else 1.0
-        fx, fy = f[0] * scale, f[1] * scale
-        yaw = self._hold_yaw
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        ff, fr = cy * fx + sy * fy, -sy * fx + cy * fy  # heading frame
-        # body −z in NED is (−cos φ sin θ, sin φ, −cos φ cos θ): forward force needs θ < 0
-        pitch = math.atan2(-ff, -fz)
-        roll = math.atan2(fr, math.hypot(ff, fz))
-        thrust_n = math.sqrt(fx * fx + fy * fy + fz * fz)
-        return quat_from_euler(roll, pitch, yaw), min(max(thrust_n / veh.max_thrust_n, 0.0), 1.0)
-
-    def _attitude_control(self, est: Estimate, q_sp, rates_ff, dt: float) -> tuple[float, float, float]:
-        """Attitude-error quaternion → rate setpoint → rate PI → torques (N·m)."""
-        c, veh = self.config, self.vehicle
-        qe = quat_multiply(quat_conjugate(est.q_nb), q_sp)  # rotation from the body to the setpoint
-        sgn = 1.0 if qe[0] >= 0.0 else -1.0
-        torques = []
-        for i in range(3):
-            rate_sp = 2.0 * sgn * qe[i + 1] * c.attitude_p[i] + rates_ff[i]
-            lim = c.rate_max_rad_s[i]
-            rate_sp = min(max(rate_sp, -lim), lim)
-            err = rate_sp - est.rates_frd_rad_s[i]
-            if not self.landed:
-                self._rate_int[i] = min(max(self._rate_int[i] + err * dt, -0.5), 0.5)
-            acc = c.rate_p[i] * err + c.rate_i[i] * self._rate_int[i]
-            torques.append(veh.inertia_kg_m2[i] * acc)
-        return torques[0], torques[1], torques[2]

@@ -13,9 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mavlink_bridge.schema import ConfigError, param
-
-from .control.controller import Reference
+from companion.control.controller import Reference
+from mavlink_bridge.common.schema import ConfigError, param
 
 __all__ = ["TrajectoryConfig", "Trajectory", "TRAJECTORY_KINDS"]
 

@@ -19,8 +19,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from .keys import SCHEMA, alive_key, mavlink_key, mavlink_record, stats_key
-from .schema import ConfigError, param
+from mavlink_bridge.common.schema import ConfigError, param
+from mavlink_bridge.telemetry.keys import SCHEMA, alive_key, mavlink_key, mavlink_record, stats_key
 
 __all__ = ["ZenohConfig", "TelemetryPublisher", "open_session", "zenoh_config"]
 

@@ -19,20 +19,19 @@ attitude lag, and the external wrench).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
-from mavlink_bridge.frames import quat_from_euler
-from sitl.disturbance import Disturbances, SensorNoise
-from sitl.mixer import Mixer
-from sitl.plant import Plant
+from companion.control import ControllerConfig, PaperController, VehicleState
+from companion.guidance.trajectory import Trajectory, TrajectoryConfig
+from mavlink_bridge.common.frames import quat_from_euler
+from sitl.physics.airframe import VehicleConfig
+from sitl.physics.disturbance import Disturbances, SensorNoise
+from sitl.physics.mixer import Mixer
+from sitl.physics.plant import Plant
 from sitl.scenario import ScenarioConfig
-from sitl.vehicle import VehicleConfig
-
-from .control import ControllerConfig, PaperController, VehicleState
-from .trajectory import Trajectory, TrajectoryConfig
 
 __all__ = ["SimResult", "simulate", "CHANNELS", "compute_metrics"]
 

@@ -31,9 +31,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mavlink_bridge.frames import euler_from_quat, euler_rates_to_body_rates, quat_from_euler
-
-from .vehicle import VehicleConfig
+from mavlink_bridge.common.frames import euler_from_quat, euler_rates_to_body_rates, quat_from_euler
+from sitl.physics.airframe import VehicleConfig
 
 __all__ = ["Plant", "PlantState", "Wrench"]
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import math
 
-from .frames import euler_from_quat
-from .wire import mavlink
+from mavlink_bridge.common.frames import euler_from_quat
+from mavlink_bridge.mavlink.wire import mavlink
 
 __all__ = ["ned_to_geodetic", "sensor_bits", "SENSOR_BITS_ALL"]
 

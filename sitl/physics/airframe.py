@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from mavlink_bridge.schema import ConfigError, param
+from mavlink_bridge.common.schema import ConfigError, param
 
 __all__ = ["VehicleConfig"]
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from .vehicle import VehicleConfig
+from sitl.physics.airframe import VehicleConfig
 
 __all__ = ["Mixer", "MixerOutput"]
 

@@ -14,15 +14,22 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from .config import CONFIG_DIR, load_companion, load_scenario_with_reference, load_vehicle
-from .control import CONTROLLER_KINDS, ControllerConfig, PaperController, ThrustAttitudeController, VehicleState
-from mavlink_bridge.frames import quat_from_euler
-
-from .control.bspline import UniformBSplineBasis
-from .control.controller import Reference
-from .control.leso import Leso
-from .sim import simulate
-from .trajectory import Trajectory
+from companion.config import load_companion
+from companion.control import (
+    CONTROLLER_KINDS,
+    ControllerConfig,
+    PaperController,
+    ThrustAttitudeController,
+    VehicleState,
+)
+from companion.control.bspline import UniformBSplineBasis
+from companion.control.controller import Reference
+from companion.control.leso import Leso
+from companion.guidance.trajectory import Trajectory
+from companion.offline.configs import load_scenario_with_reference, load_vehicle
+from companion.offline.sim import simulate
+from mavlink_bridge.common.configfile import builtin_config_dir
+from mavlink_bridge.common.frames import quat_from_euler
 
 __all__ = ["run_bench", "ablation_configs", "update_cost_us"]
 
@@ -48,7 +55,7 @@ def _recorded_flight(base: ControllerConfig, vehicle_path: Path, seconds: float 
     A constant input would wind the integrators up, saturate the outputs and gate learning off:
     it would time the cheap path. Replaying a flight times what a flight costs.
     """
-    scenario, reference = load_scenario_with_reference(CONFIG_DIR / "scenarios" / "helix_disturbed.toml")
+    scenario, reference = load_scenario_with_reference(builtin_config_dir() / "scenarios" / "helix_disturbed.toml")
     scenario = dataclasses.replace(scenario, duration_s=seconds)
     log = simulate(load_vehicle(vehicle_path), base, scenario, reference).log
     traj = Trajectory(reference)
@@ -121,8 +128,8 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     base = load_companion(config_path).controller
-    vehicle_path = vehicle_path or CONFIG_DIR / "vehicles" / "os4_plus.toml"
-    scen = scenarios or sorted((CONFIG_DIR / "scenarios").glob("*.toml"))
+    vehicle_path = vehicle_path or builtin_config_dir() / "vehicles" / "os4_plus.toml"
+    scen = scenarios or sorted((builtin_config_dir() / "scenarios").glob("*.toml"))
     cost = update_cost_us(base, Path(vehicle_path))
 
     jobs = [(kind, base.with_kind(kind), p, vehicle_path) for p in scen for kind in CONTROLLER_KINDS]
@@ -134,9 +141,9 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
         results = list(pool.map(_run_one, jobs))
     table_wall = time.perf_counter() - wall0
     # the simulator's speed, alone on the machine: the reference case at 1 kHz physics / 250 Hz control
-    ref_speed = _run_one(("bsnn", base.with_kind("bsnn"), CONFIG_DIR / "scenarios" / "helix_disturbed.toml",
+    ref_speed = _run_one(("bsnn", base.with_kind("bsnn"), builtin_config_dir() / "scenarios" / "helix_disturbed.toml",
                           vehicle_path))["sim_speed_x"]
-    pid_speed = _run_one(("pid", base.with_kind("pid"), CONFIG_DIR / "scenarios" / "helix_disturbed.toml",
+    pid_speed = _run_one(("pid", base.with_kind("pid"), builtin_config_dir() / "scenarios" / "helix_disturbed.toml",
                           vehicle_path))["sim_speed_x"]
 
     by = {(r["scenario"], r["variant"]): r for r in results}

@@ -2,7 +2,7 @@
 
 One loop, never blocking on a command: telemetry in (LOCAL_POSITION_NED for position and velocity,
 ATTITUDE_QUATERNION for ``q_nb`` and FRD rates, HEARTBEAT, EXTENDED_SYS_STATE), the
-:class:`~companion.offboard.OffboardMachine` decides, :class:`~companion.control.ThrustAttitudeController`
+:class:`~companion.flight.offboard.OffboardMachine` decides, :class:`~companion.control.ThrustAttitudeController`
 computes thrust and attitude, SET_ATTITUDE_TARGET goes out. In lockstep (``link.lockstep``) the loop is
 driven by telemetry arrival, in real time by its own monotonic clock; dt comes from the vehicle's
 timestamps, clamped by the controller. Every frame in and out is written to a ``.tlog`` (pymavlink's
@@ -14,25 +14,23 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from mavlink_bridge.client import VehicleLink
-from mavlink_bridge.frames import euler_from_quat, quat_from_euler
-from mavlink_bridge.modes import CopterMode, Px4Main, px4_decode
-from mavlink_bridge.monitor import mode_name
-from mavlink_bridge.keys import SCHEMA, companion_key
-from mavlink_bridge.telemetry import TelemetryPublisher
-from mavlink_bridge.tlog import TlogWriter
-from mavlink_bridge.wire import mavlink as M
-
-from .config import CompanionConfig
-from .control import ThrustAttitudeController, VehicleState
-from .mission import Mission, MissionConfig
-from .offboard import OffboardMachine, Phase, VehicleView
+from companion.config import CompanionConfig
+from companion.control import ThrustAttitudeController, VehicleState
+from companion.flight.offboard import OffboardMachine, Phase, VehicleView
+from companion.guidance.mission import Mission, MissionConfig
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
+from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.modes import CopterMode, Px4Main, mode_name, px4_decode
+from mavlink_bridge.mavlink.tlog import TlogWriter
+from mavlink_bridge.mavlink.wire import mavlink as M
+from mavlink_bridge.telemetry.keys import SCHEMA, companion_key
+from mavlink_bridge.telemetry.publisher import TelemetryPublisher
 
 __all__ = ["fly", "FlightResult", "FlightError", "LinkError"]
 

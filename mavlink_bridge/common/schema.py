@@ -6,7 +6,7 @@ into the dataclass and refuses unknown keys, wrong types and values out of range
 path (``bsnn.learning_rate_per_s``) and the reason. Cross-field rules live in a ``check()`` method
 on the dataclass that raises :class:`ConfigError` with a key path relative to that table.
 
-This module does no file I/O (see :mod:`mavlink_bridge.configfile` for that), so pure cores may
+This module does no file I/O (see :mod:`mavlink_bridge.common.configfile` for that), so pure cores may
 declare their configs with it.
 """
 from __future__ import annotations
@@ -44,7 +44,7 @@ class ConfigError(ValueError):
         key = f"{self.key}: " if self.key else ""
         return f"{where}{key}{self.reason}"
 
-    def within(self, prefix: str = "", file: str | None = None) -> "ConfigError":
+    def within(self, prefix: str = "", file: str | None = None) -> ConfigError:
         """The same error with ``prefix`` put in front of the key path and ``file`` filled in."""
         key = ".".join(p for p in (prefix, self.key) if p)
         return ConfigError(key, self.reason, self.file or file)

@@ -10,11 +10,11 @@ import math
 import select
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
-from .connection import parse_connection
-from .wire import Codec, mavlink, open_endpoint
+from mavlink_bridge.mavlink.connection import parse_connection
+from mavlink_bridge.mavlink.wire import Codec, mavlink, open_endpoint
 
 __all__ = ["VehicleLink", "CommandError", "CommandOutcome"]
 

@@ -11,22 +11,11 @@ import json
 import math
 from dataclasses import dataclass, field
 
-from .modes import PX4_MODE_NAMES, CopterMode, px4_decode
+from mavlink_bridge.mavlink.modes import mode_name
 
-__all__ = ["MonitorState", "render", "mode_name"]
+__all__ = ["MonitorState", "render"]
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_STATE_CRITICAL = 5
-
-
-def mode_name(autopilot: int, custom_mode: int) -> str:
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-        try:
-            return CopterMode(custom_mode).name
-        except ValueError:
-            return f"mode {custom_mode}"
-    main, sub = px4_decode(custom_mode)
-    return PX4_MODE_NAMES.get((main, sub)) or PX4_MODE_NAMES.get((main, 0)) or f"{main}/{sub}"
 
 
 @dataclass

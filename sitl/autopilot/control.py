@@ -1,0 +1,117 @@
+"""The SITL autopilot's own controllers, PX4-style and pure (the mode logic is :mod:`sitl.autopilot.modes`).
+
+Attitude (Brescianini et al. 2013 as in PX4's AttitudeControl): attitude-error quaternion → body-rate
+setpoint (P, ``attitude_p``) → rate PI → angular acceleration × J → FRD torques (N·m). HOLD, TAKEOFF and
+LAND use a position P → velocity PI → NED acceleration → tilt and normalised thrust cascade (PX4's
+PositionControl in miniature).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+from mavlink_bridge.common.frames import (
+    Quaternion,
+    Vector3,
+    euler_from_quat,
+    quat_conjugate,
+    quat_from_euler,
+    quat_multiply,
+)
+from sitl.physics.airframe import VehicleConfig
+
+if TYPE_CHECKING:
+    from sitl.autopilot.modes import AutopilotConfig
+
+__all__ = ["Estimate", "InnerLoops"]
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """What the autopilot knows of the vehicle: NED position (m), velocity (m/s), ``q_nb``, FRD rates (rad/s)."""
+
+    position_ned_m: tuple[float, float, float]
+    velocity_ned_m_s: tuple[float, float, float]
+    q_nb: tuple[float, float, float, float]
+    rates_frd_rad_s: tuple[float, float, float]
+
+
+
+class InnerLoops:
+    """Velocity and attitude loops with their integrators (module docstring).
+
+    Parameters
+    ----------
+    vehicle : VehicleConfig
+        The vehicle's truth (mass, inertia, thrust limit: the autopilot is tuned for its vehicle).
+    config : AutopilotConfig
+        Gains and limits (``attitude_p``, ``rate_p``, ``rate_i``, ``velocity_p``, ...).
+    """
+
+    def __init__(self, vehicle: VehicleConfig, config: AutopilotConfig) -> None:
+        self.vehicle = vehicle
+        self.config = config
+        self._vel_int = [0.0, 0.0, 0.0]
+        self._rate_int = [0.0, 0.0, 0.0]
+
+    def reset(self) -> None:
+        """Zero the integrators (at arming)."""
+        self._vel_int = [0.0, 0.0, 0.0]
+        self._rate_int = [0.0, 0.0, 0.0]
+
+    def position(self, target: tuple[float, float, float], est: Estimate) -> tuple[float, float, float]:
+        """Position P → NED velocity setpoint (m/s), limited to ``speed_max_m_s``."""
+        kp, vmax = self.config.position_p, self.config.speed_max_m_s
+        v = [kp * (t - p) for t, p in zip(target, est.position_ned_m)]
+        n = math.sqrt(sum(x * x for x in v))
+        if n > vmax:
+            v = [x * vmax / n for x in v]
+        return v[0], v[1], v[2]
+
+    def velocity(self, vel_sp: tuple[float, float, float], est: Estimate, dt: float, vertical_only: bool = False,
+                 q_sp: Quaternion = (1.0, 0.0, 0.0, 0.0), yaw: float = 0.0) -> tuple[Quaternion, float]:
+        """Velocity PI → NED acceleration → (attitude, normalised thrust), PX4 PositionControl style."""
+        c, veh = self.config, self.vehicle
+        acc = [0.0, 0.0, 0.0]
+        for i in range(3):
+            err = vel_sp[i] - est.velocity_ned_m_s[i]
+            self._vel_int[i] = min(max(self._vel_int[i] + err * dt, -2.0), 2.0)
+            acc[i] = c.velocity_p * err + c.velocity_i * self._vel_int[i]
+        g = veh.gravity_m_s2
+        if vertical_only:
+            roll, pitch, _ = euler_from_quat(q_sp)
+            tilt = max(math.cos(roll) * math.cos(pitch), 0.3)
+            thrust_n = veh.mass_kg * (g - acc[2]) / tilt
+            return q_sp, min(max(thrust_n / veh.max_thrust_n, 0.0), 1.0)
+        # thrust vector (NED, N) = m (a − g e3); attitude points body −z along it
+        f = (veh.mass_kg * acc[0], veh.mass_kg * acc[1], veh.mass_kg * (acc[2] - g))
+        fz = min(f[2], -0.1 * veh.mass_kg * g)
+        tmax = math.tan(math.radians(c.tilt_max_deg))
+        fh = math.hypot(f[0], f[1])
+        scale = min(1.0, tmax * -fz / fh) if fh > 1e-9 else 1.0
+        fx, fy = f[0] * scale, f[1] * scale
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        ff, fr = cy * fx + sy * fy, -sy * fx + cy * fy  # heading frame
+        # body −z in NED is (−cos φ sin θ, sin φ, −cos φ cos θ): forward force needs θ < 0
+        pitch = math.atan2(-ff, -fz)
+        roll = math.atan2(fr, math.hypot(ff, fz))
+        thrust_n = math.sqrt(fx * fx + fy * fy + fz * fz)
+        return quat_from_euler(roll, pitch, yaw), min(max(thrust_n / veh.max_thrust_n, 0.0), 1.0)
+
+    def attitude(self, est: Estimate, q_sp: Quaternion, rates_ff: Vector3, dt: float, landed: bool) -> Vector3:
+        """Attitude-error quaternion → rate setpoint → rate PI → torques (N·m)."""
+        c, veh = self.config, self.vehicle
+        qe = quat_multiply(quat_conjugate(est.q_nb), q_sp)  # rotation from the body to the setpoint
+        sgn = 1.0 if qe[0] >= 0.0 else -1.0
+        torques = []
+        for i in range(3):
+            rate_sp = 2.0 * sgn * qe[i + 1] * c.attitude_p[i] + rates_ff[i]
+            lim = c.rate_max_rad_s[i]
+            rate_sp = min(max(rate_sp, -lim), lim)
+            err = rate_sp - est.rates_frd_rad_s[i]
+            if not landed:  # no integration on the ground
+                self._rate_int[i] = min(max(self._rate_int[i] + err * dt, -0.5), 0.5)
+            acc = c.rate_p[i] * err + c.rate_i[i] * self._rate_int[i]
+            torques.append(veh.inertia_kg_m2[i] * acc)
+        return torques[0], torques[1], torques[2]
