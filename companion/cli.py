@@ -12,11 +12,13 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
 from companion.config import DEFAULT_CONFIG, FLIGHT_CONFIG, load_companion
 from mavlink_bridge.common.configfile import builtin_config
+from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.common.schema import ConfigError
 
 EXIT_CONFIG = 2
@@ -97,7 +99,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from companion.flight.shell import FlightError, LinkError, fly
     from companion.guidance.mission import Mission
     from companion.offline.report import write_report
-    from companion.offline.sim import compute_metrics
+    from companion.offline.metrics import compute_metrics
 
     cfg = load_companion(_default(args.config, FLIGHT_CONFIG))
     if args.controller:
@@ -148,10 +150,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"companion: error: {exc}", file=sys.stderr)
         return EXIT_LINK_LOST
     metrics = {"controller": cfg.controller.kind, "mission": mission_cfg.name, "exit_code": res.exit_code,
-               "result": res.message, **res.stats}
-    if res.log:
+               "result": res.message, **res.stats.as_dict()}
+    if res.log is not None:
         in_mission = res.log["in_mission"]
-        part = {k: v[in_mission] for k, v in res.log.items()} if in_mission.sum() > 10 else res.log
+        part = _rows(res.log, in_mission) if in_mission.sum() > 10 else res.log
         metrics.update(compute_metrics(part, t_step=None))
         metrics["duration_s"] = float(part["t_s"][-1] - part["t_s"][0])
         write_report(res.log, metrics, out, f"{mission_cfg.name} · {cfg.controller.kind} (MAVLink)")
@@ -161,6 +163,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
     print(f"companion: {res.message or 'finished'} (exit {res.exit_code})"
           + (f"; mission RMSE {rmse:.3f} m" if rmse is not None else "") + f"; report: {out}/")
     return res.exit_code
+
+
+def _rows(log: FlightLog, keep: np.ndarray) -> FlightLog:
+    """The rows of ``log`` where ``keep`` is True (every column)."""
+    return cast(FlightLog, {k: v[keep] for k, v in log.items()})
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

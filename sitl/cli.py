@@ -16,7 +16,7 @@ from pathlib import Path
 from mavlink_bridge.common.configfile import builtin_config, load
 from mavlink_bridge.common.schema import ConfigError, build
 from mavlink_bridge.mavlink.connection import parse_connection
-from mavlink_bridge.mavlink.wire import open_endpoint
+from mavlink_bridge.mavlink.endpoints import open_endpoint
 from sitl.autopilot.modes import AutopilotConfig
 from sitl.physics.airframe import VehicleConfig
 from sitl.scenario import ScenarioConfig, load_scenario

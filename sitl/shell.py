@@ -26,7 +26,8 @@ from mavlink_bridge.mavlink.modes import (
     MavCmd,
     MavResult,
 )
-from mavlink_bridge.mavlink.wire import Codec, Endpoint, mavlink
+from mavlink_bridge.mavlink.endpoints import Endpoint
+from mavlink_bridge.mavlink.wire import Codec, mavlink
 from mavlink_bridge.telemetry.keys import SCHEMA, truth_key
 from sitl.simulation import SimulatedVehicle
 

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 from sitl.autopilot.control import Estimate
 from sitl.autopilot.modes import Autopilot, AutopilotConfig
 from sitl.physics.airframe import VehicleConfig
 from sitl.physics.disturbance import Disturbances, SensorNoise
 from sitl.physics.mixer import Mixer, MixerOutput
 from sitl.physics.plant import Plant
+from sitl.physics.stepping import advance_plant, measure
 from sitl.scenario import ScenarioConfig
 
 __all__ = ["SimulatedVehicle"]
@@ -53,6 +53,7 @@ class SimulatedVehicle:
         self.saturated_steps = 0
         self.steps = 0
         self._pending = 0.0
+        self.wrench = (0.0,) * 6  # the external wrench of the last autopilot period (mean), N and N m
 
     def estimate(self) -> Estimate:
         p = self.plant
@@ -76,21 +77,11 @@ class SimulatedVehicle:
             self.mix_out = out
             self.steps += 1
             self.saturated_steps += out.saturated
-            for j in range(self._n_sub):
-                tp = self.t + j * self._dt_p
-                plant.mass_kg = self._m0 + dist.extra_mass_kg(tp)
-                plant.step(self._dt_p, cmd, dist.sample(tp + 0.5 * self._dt_p))
+            self.wrench = advance_plant(plant, cmd, dist, self.t, self._n_sub, self._dt_p, self._m0)
             self.t += self._dt_ap
 
     def measured(self) -> tuple[tuple[float, float, float], tuple[float, float, float],
                                 tuple[float, float, float, float], tuple[float, float, float]]:
         """What the telemetry reports: position, velocity, ``q_nb``, FRD rates, with sensor noise."""
         est = self.estimate()
-        if not self.noise.enabled:
-            return est.position_ned_m, est.velocity_ned_m_s, est.q_nb, est.rates_frd_rad_s
-        n = self.noise.draw()
-        p, v = est.position_ned_m, est.velocity_ned_m_s
-        r, pi, y = euler_from_quat(est.q_nb)
-        w = est.rates_frd_rad_s
-        return ((p[0] + n[0], p[1] + n[1], p[2] + n[2]), (v[0] + n[3], v[1] + n[4], v[2] + n[5]),
-                quat_from_euler(r + n[6], pi + n[7], y + n[8]), (w[0] + n[9], w[1] + n[10], w[2] + n[11]))
+        return measure(self.noise, est.position_ned_m, est.velocity_ned_m_s, est.q_nb, est.rates_frd_rad_s)

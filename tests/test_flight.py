@@ -96,13 +96,17 @@ def test_calm_hover_mission(flight):
     assert r.returncode == 0 and m["rmse_position_m"] < 0.02 and m["max_error_position_m"] < 0.08
 
 
-@pytest.mark.parametrize("old,new", [("[controller.model]\nmass_kg = 0.65", "[controller.model]\nmass_kg = 0.455"),
-                                     ("max_thrust_n = 20.0", "max_thrust_n = 26.0")], ids=["mass-30%", "thrust-map+30%"])
-def test_wrong_mass_or_thrust_map_in_the_companion_config_is_absorbed(flight, tmp_path, old, new):
+def flight_overlay(path: Path, extra: str) -> Path:
+    """The bundled flight overlay (px4_sitl.toml) with ``extra`` tables added; returns ``path``."""
+    path.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text() + "\n" + extra + "\n")
+    return path
+
+
+@pytest.mark.parametrize("extra", ["[controller.model]\nmass_kg = 0.455", "[thrust_map]\nmax_thrust_n = 26.0"],
+                         ids=["mass-30%", "thrust-map+30%"])
+def test_wrong_mass_or_thrust_map_in_the_companion_config_is_absorbed(flight, tmp_path, extra):
     """30 % wrong: the observer absorbs it (ξ_z ≈ 4 m/s², inside the channel's 6 m/s² limit)."""
-    cfg = tmp_path / "wrong.toml"
-    cfg.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text().replace(old, new))
-    assert new in cfg.read_text()
+    cfg = flight_overlay(tmp_path / "wrong.toml", extra)
     f = flight(scenario="helix_calm")
     r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet")
     assert r.returncode == 0, r.stdout + r.stderr
@@ -112,9 +116,7 @@ def test_wrong_mass_or_thrust_map_in_the_companion_config_is_absorbed(flight, tm
 def test_a_model_error_beyond_the_channel_limit_fails_honestly(flight, tmp_path):
     """−30 % mass belief plus the disturbed scenario's payload: ξ_z ≈ 7.4 m/s² > the 6 m/s² limit. The
     vehicle sinks to the ground mid-mission; that is reported as a failure (exit 6), after a landing."""
-    cfg = tmp_path / "wrong.toml"
-    cfg.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text()
-                   .replace("[controller.model]\nmass_kg = 0.65", "[controller.model]\nmass_kg = 0.455"))
+    cfg = flight_overlay(tmp_path / "wrong.toml", "[controller.model]\nmass_kg = 0.455")
     f = flight()
     r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet")
     assert r.returncode == 6, r.stdout + r.stderr
@@ -203,9 +205,7 @@ def test_companion_killed_mid_flight_the_vehicle_fails_safe_lands_and_disarms(fl
 
 
 def test_arming_denied_bounded_retries_then_a_clear_failure(flight, tmp_path):
-    text = (REPO / "configs" / "companion" / "px4_sitl.toml").read_text()
-    cfg = tmp_path / "short_arm.toml"
-    cfg.write_text(text.replace("arm_max_wait_s = 30.0", "arm_max_wait_s = 3.0"))
+    cfg = flight_overlay(tmp_path / "short_arm.toml", "[offboard]\narm_max_wait_s = 3.0")
     f = flight("--personality", "ardupilot", "--imu-warmup", "600", scenario=None)
     r, m = f.fly("--controller", "pid", "--config", str(cfg), mission="hover", timeout=120)
     assert r.returncode == 5, r.stdout + r.stderr
@@ -372,9 +372,7 @@ def test_companion_report_rebuilds_the_plots_from_the_tlog(disturbed_flights, tm
 
 
 def test_an_unreachable_vehicle_ends_with_a_clear_message(tmp_path):
-    cfg = tmp_path / "short.toml"
-    cfg.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text()
-                   .replace("connect_timeout_s = 30.0", "connect_timeout_s = 2.0"))
+    cfg = flight_overlay(tmp_path / "short.toml", "[offboard]\nconnect_timeout_s = 2.0")
     r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{free_udp_port()}",
                         "--config", str(cfg), "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True,
                        text=True, timeout=60)
@@ -433,9 +431,7 @@ def test_a_full_mission_over_tcp(tmp_path):
 
 def test_a_tcp_vehicle_that_never_listens_ends_with_a_clear_message(tmp_path):
     port = free_port("tcp")  # nothing listens there
-    cfg = tmp_path / "short.toml"
-    cfg.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text()
-                   .replace("connect_timeout_s = 30.0", "connect_timeout_s = 1.0"))
+    cfg = flight_overlay(tmp_path / "short.toml", "[offboard]\nconnect_timeout_s = 1.0")
     r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"tcp:127.0.0.1:{port}",
                         "--config", str(cfg), "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True,
                        text=True, timeout=60)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.offline.sim import CHANNELS
+from mavlink_bridge.common.records import CHANNELS
 
 KINDS = ("pid", "ladrc", "bsnn")
 

@@ -18,19 +18,22 @@ is closed: disarmed, landed, or ``dt`` out of range.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from companion.control.bsnn import GainNetworks
 from companion.control.config import BsnnConfig, ChannelConfig
 from companion.control.leso import Leso
 from mavlink_bridge.common.frames import wrap_pi
 
-__all__ = ["AdaptivePidChannel", "ChannelStatus"]
+__all__ = ["AdaptivePidChannel", "ChannelStatus", "STATUS_INDEX"]
 
 
-@dataclass(frozen=True, slots=True)
-class ChannelStatus:
-    """What one channel did in its last step (units of the channel: m or rad, per s, per s²)."""
+class ChannelStatus(NamedTuple):
+    """What one channel did in its last step (units of the channel: m or rad, per s, per s²).
+
+    A NamedTuple: the step builds it without a Python-level constructor call (``tuple.__new__``), and a
+    run's statuses stack into one numpy array whose last axis is indexed by :data:`STATUS_INDEX`.
+    """
 
     error: float
     error_rate: float
@@ -44,6 +47,11 @@ class ChannelStatus:
     command: float
     saturated: bool
     adapting: bool
+
+
+STATUS_INDEX = {name: i for i, name in enumerate(ChannelStatus._fields)}
+"""Column of each :class:`ChannelStatus` field in a stacked array of statuses."""
+_new_status = tuple.__new__
 
 
 class AdaptivePidChannel:
@@ -96,7 +104,7 @@ class AdaptivePidChannel:
         self._ilimit = config.integral_limit
         self._escale = config.error_scale
         self._omega_c = config.omega_c_rad_s
-        self._last: tuple = (0.0,) * 10 + (False, False)
+        self._last = ChannelStatus(0.0, 0.0, 0.0, *self.nominal, 0.0, 0.0, 0.0, 0.0, False, False)
 
     def reset(self, measured: float, measured_rate: float) -> None:
         """Restart from the measurement: observer at ``(γ, γ̇, 0)``, zero integral and input."""
@@ -177,13 +185,14 @@ class AdaptivePidChannel:
                        1.0 if sig_i > 1.0 else (-1.0 if sig_i < -1.0 else sig_i), dt)
         self.saturated = sat
         self.v_applied = v
-        self._last = (e, de, self.integral, kp, kd, ki, pos_est, rate_est, xi_hat, v, sat, adapting)
+        self._last = _new_status(ChannelStatus, (e, de, self.integral, kp, kd, ki, pos_est, rate_est, xi_hat, v, sat,
+                                                 adapting))
         return v
 
     @property
     def status(self) -> ChannelStatus:
-        """The record of the last step (built on demand; the step itself keeps a tuple)."""
-        return ChannelStatus(*self._last)
+        """The record of the last step."""
+        return self._last
 
     def apply(self, v_applied: float) -> None:
         """Report the input actually applied after downstream limits (thrust, tilt, rotors).

@@ -1,15 +1,9 @@
 """Configuration of the control core: frozen dataclasses, validated when built.
 
-Every field carries a unit and bounds (see :func:`mavlink_bridge.common.schema.param`). The three
-controllers of the comparison (CONTROL.md §7) are *the same blocks* configured three ways:
-
-======== ============== =========== ======================================
-kind     gains           observer    what it is
-======== ============== =========== ======================================
-``pid``  fixed nominal   none        PID with feed-forward, ξ̂ = 0
-``ladrc`` fixed nominal  LESO        linear ADRC (paper ref. [25])
-``bsnn`` B-spline nets   LESO        the paper's adaptive neural scheme
-======== ============== =========== ======================================
+Every field carries a unit and bounds (see :func:`mavlink_bridge.common.schema.param`). ``kind`` names a
+registered :class:`~companion.control.registry.ControllerKind`: the three controllers of the comparison
+(CONTROL.md §7) are *the same blocks* configured three ways (the table is in
+:mod:`companion.control.registry`).
 
 Nominal model parameters live here, apart from the vehicle's truth (which the companion never reads):
 a wrong mass or inertia here is a real model error that the observer has to absorb.
@@ -20,9 +14,11 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from companion.control.registry import controller_kind, controller_kinds
 from mavlink_bridge.common.schema import ConfigError, param
 
 CONTROLLER_KINDS = ("pid", "ladrc", "bsnn")
+"""The three controllers of every comparison (CONTROL.md §7); :func:`controller_kinds` lists all registered."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,7 +122,7 @@ def _attitude_yaw() -> ChannelConfig:
 class ControllerConfig:
     """Everything the controller needs; ``kind`` picks which blocks are active (module docstring)."""
 
-    kind: str = param("bsnn", choices=CONTROLLER_KINDS, doc="pid | ladrc | bsnn")
+    kind: str = param("bsnn", choices=controller_kinds, doc="a registered controller kind: pid | ladrc | bsnn")
     feedback: str = param("measured", choices=("measured", "observer"),
                           doc="feed back measured γ, γ̇ (default) or the observer's ẑ1, ẑ2")
     observer_extension: int = param(1, min=1, max=2, doc="LESO extension order: 1 (ξ) or 2 (ξ, ξ̇)")
@@ -142,18 +138,18 @@ class ControllerConfig:
 
     @property
     def use_observer(self) -> bool:
-        """Whether the LESO runs and ξ̂ is cancelled (``ladrc``, ``bsnn``, or observer feedback)."""
-        return self.kind != "pid" or self.feedback == "observer"
+        """Whether the LESO runs (the kind cancels ξ̂, or the feedback is the observer's)."""
+        return controller_kind(self.kind).observer or self.feedback == "observer"
 
     @property
     def compensate_disturbance(self) -> bool:
         """Whether ξ̂ is subtracted from the channel law (not for ``pid``)."""
-        return self.kind != "pid"
+        return controller_kind(self.kind).observer
 
     @property
     def adaptive(self) -> bool:
-        """Whether the B-spline networks schedule the gains (``bsnn`` only)."""
-        return self.kind == "bsnn"
+        """Whether the B-spline networks schedule the gains (``bsnn``)."""
+        return controller_kind(self.kind).adaptive
 
     @property
     def tilt_max_rad(self) -> float:
@@ -161,8 +157,10 @@ class ControllerConfig:
 
     def check(self) -> None:
         """Refuse a gain box with any corner whose cubic is not Hurwitz (CONTROL.md §6)."""
-        if self.kind == "pid" and self.feedback == "observer":
-            raise ConfigError("feedback", "pid has no observer; use feedback = \"measured\"")
+        if self.kind not in controller_kinds():
+            raise ConfigError("kind", f"must be one of {', '.join(controller_kinds())}; got {self.kind!r}")
+        if not controller_kind(self.kind).observer and self.feedback == "observer":
+            raise ConfigError("feedback", f"{self.kind} has no observer; use feedback = \"measured\"")
         if self.feedback == "observer" and self.observer_output != "position":
             raise ConfigError("feedback", "observer feedback needs observer_output = \"position\" "
                               "(the velocity-output observer does not estimate γ)")
@@ -177,9 +175,9 @@ class ControllerConfig:
 
     def with_kind(self, kind: str) -> ControllerConfig:
         """The same configuration with another controller kind (same gains, same observer)."""
-        if kind not in CONTROLLER_KINDS:
-            raise ConfigError("kind", f"must be one of {', '.join(CONTROLLER_KINDS)}; got {kind!r}")
-        feedback = "measured" if kind == "pid" else self.feedback
+        if kind not in controller_kinds():
+            raise ConfigError("kind", f"must be one of {', '.join(controller_kinds())}; got {kind!r}")
+        feedback = self.feedback if controller_kind(kind).observer else "measured"
         cfg = dataclasses.replace(self, kind=kind, feedback=feedback)
         cfg.check()
         return cfg

@@ -26,6 +26,7 @@ from companion.control.channel import ChannelStatus
 from companion.control.config import ControllerConfig
 from companion.control.position import PositionStage
 from mavlink_bridge.common.frames import (
+    TILT_COSINE_FLOOR,
     Quaternion,
     Vector3,
     euler_from_quat,
@@ -178,6 +179,16 @@ class ThrustAttitudeController:
                                             (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0, 0.0, 0.0, True)
         self._started = False
 
+    @property
+    def started(self) -> bool:
+        """Whether a first valid step has reset the channels from a measurement."""
+        return self._started
+
+    @property
+    def attitude_reference_derivatives(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The shaped roll/pitch references' rates (rad/s) and accelerations (rad/s²) of the last step."""
+        return (self._roll_ref.v, self._pitch_ref.v), self._ref_accel
+
     def reset(self, state: VehicleState) -> None:
         """Restart every channel from the measured state (observers at the measurement, ξ̂ = 0)."""
         roll, pitch, _ = euler_from_quat(state.q_nb)
@@ -254,21 +265,42 @@ class ThrustAttitudeController:
                                 self.dt_out_of_range_events)
 
 
-class PaperController(ThrustAttitudeController):
-    """The paper's full scheme: the position stage plus φ, θ, ψ channels and the torque law of eq. 11.
+class PaperController:
+    """The paper's full scheme: a :class:`ThrustAttitudeController` for the position stage, composed with
+    φ, θ, ψ channels and the torque law of eq. 11.
 
     ``update`` returns a :class:`TorqueCommand` (thrust in N, FRD torques in N·m). Report what the
     mixer could produce with :meth:`apply_actuation` so that observers and integrators see the truth.
     """
 
     def __init__(self, config: ControllerConfig, dt: float) -> None:
-        super().__init__(config, dt)
+        self.outer = ThrustAttitudeController(config, dt)
+        self.config = config
         self.attitude = AttitudeStage(config, dt)
-        self._yaw_unwrapped: float | None = None
-        self._last_cmd = TorqueCommand(self._last.thrust_n, (0.0, 0.0, 0.0), self._last)
+        lim = config.limits
+        self._dt_min, self._dt_max = lim.dt_min_s, lim.dt_max_s
+        self._yaw_unwrapped = 0.0
+        last = self.outer._held()
+        self._last_cmd = TorqueCommand(last.thrust_n, (0.0, 0.0, 0.0), last)
+
+    @property
+    def position(self) -> PositionStage:
+        return self.outer.position
+
+    @property
+    def invalid_input_events(self) -> int:
+        return self.outer.invalid_input_events
+
+    @property
+    def nonfinite_output_events(self) -> int:
+        return self.outer.nonfinite_output_events
+
+    @property
+    def dt_out_of_range_events(self) -> int:
+        return self.outer.dt_out_of_range_events
 
     def reset(self, state: VehicleState) -> None:
-        super().reset(state)
+        self.outer.reset(state)
         roll, pitch, yaw = euler_from_quat(state.q_nb)
         rates = state.angular_velocity_frd_rad_s  # φ̇ ≈ ω_x, θ̇ ≈ ω_y, ψ̇ ≈ ω_z (paper, before eq. 7)
         self._yaw_unwrapped = yaw
@@ -276,33 +308,30 @@ class PaperController(ThrustAttitudeController):
                                    (roll, pitch, yaw), rates):
             ch.reset(angle, rate)
 
-    def update(self, t: float, state: VehicleState, reference: Reference, dt: float) -> TorqueCommand:  # type: ignore[override]
+    def update(self, t: float, state: VehicleState, reference: Reference, dt: float) -> TorqueCommand:
         """One six-channel step; returns thrust and torques (the last safe ones on invalid input)."""
-        if not self._finite_inputs(state, reference, dt):
-            self.invalid_input_events += 1
-            return self._held_cmd()
-        if not self._started:
+        outer = self.outer
+        if not outer.started and outer._finite_inputs(state, reference, dt):
             self.reset(state)
-        roll, pitch, yaw = euler_from_quat(state.q_nb)
-        sp = self._position_step(t, state, reference, dt, roll, pitch)
-        if sp is None:
+        sp = outer.update(t, state, reference, dt)
+        if sp.held:  # invalid input or a non-finite position-stage output (counted there)
             return self._held_cmd()
+        roll, pitch, yaw = euler_from_quat(state.q_nb)
         dt_c = min(max(dt, self._dt_min), self._dt_max)
         adapt = self._dt_min <= dt <= self._dt_max and state.armed and not state.landed
-        yaw_c = self._yaw_unwrapped + wrap_pi(yaw - self._yaw_unwrapped)  # type: ignore[operator]
+        yaw_c = self._yaw_unwrapped + wrap_pi(yaw - self._yaw_unwrapped)
         self._yaw_unwrapped = yaw_c
         # The paper's assumption before eq. 7: φ̇ ≈ ω_x, θ̇ ≈ ω_y, ψ̇ ≈ ω_z. Exact Euler rates (W_η⁻¹ ω)
         # put roll/pitch activity into the yaw channel's "acceleration" (q̇ sin φ, ...), which its
         # observer then cancelled with more yaw torque than the rotors have (30 % saturation in turbulence).
         rates = state.angular_velocity_frd_rad_s
-        ref_rates = (self._roll_ref.v, self._pitch_ref.v, reference.yaw_rate_rad_s)
-        ref_accels = (self._ref_accel[0], self._ref_accel[1], 0.0)
+        (droll, dpitch), (ddroll, ddpitch) = outer.attitude_reference_derivatives
         tau = self.attitude.update((roll, pitch, yaw_c), rates, (sp.roll_rad, sp.pitch_rad, sp.yaw_rad),
-                                   ref_rates, ref_accels, state.rotor_speed_sum_rad_s, dt_c, adapt)
+                                   (droll, dpitch, reference.yaw_rate_rad_s), (ddroll, ddpitch, 0.0),
+                                   state.rotor_speed_sum_rad_s, dt_c, adapt)
         if not math.isfinite(tau[0] + tau[1] + tau[2]):
-            self.nonfinite_output_events += 1
+            outer.nonfinite_output_events += 1
             return self._held_cmd()
-        self._last = sp
         cmd = TorqueCommand(sp.thrust_n, tau, sp)
         self._last_cmd = cmd
         return cmd
@@ -313,16 +342,17 @@ class PaperController(ThrustAttitudeController):
         if abs(thrust_n - cmd.thrust_n) > 1e-6 * (1.0 + cmd.thrust_n):
             pos = self.position
             pos.thrust_saturated = True
-            ctilt = max(math.cos(roll_rad) * math.cos(pitch_rad), 0.3)
+            ctilt = max(math.cos(roll_rad) * math.cos(pitch_rad), TILT_COSINE_FLOOR)
             pos.z.apply(pos.g - thrust_n * ctilt / pos.mass)
         self.attitude.apply(torque_frd_n_m)
 
     def _held_cmd(self) -> TorqueCommand:
         last = self._last_cmd
-        return TorqueCommand(last.thrust_n, (0.0, 0.0, 0.0), self._held())
+        return TorqueCommand(last.thrust_n, (0.0, 0.0, 0.0), self.outer._held())
 
-    def _channels(self) -> dict[str, ChannelStatus]:
-        ch = super()._channels()
+    def status(self) -> ControllerStatus:
+        """The status record of the last step: the position stage's, with the attitude channels added."""
+        st = self.outer.status()
         att = self.attitude
-        ch.update(roll=att.roll.status, pitch=att.pitch.status, yaw=att.yaw.status)
-        return ch
+        st.channels.update(roll=att.roll.status, pitch=att.pitch.status, yaw=att.yaw.status)
+        return st

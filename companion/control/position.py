@@ -19,19 +19,18 @@ from __future__ import annotations
 
 import math
 
-from companion.control.channel import AdaptivePidChannel
 from companion.control.config import ControllerConfig
+from mavlink_bridge.common.frames import TILT_COSINE_FLOOR
+from companion.control.registry import controller_kind
+from companion.control.template import Channel
 
 __all__ = ["PositionStage", "make_channel"]
 
 
-def make_channel(config: ControllerConfig, name: str, dt: float, wrap: bool = False) -> AdaptivePidChannel:
-    """The channel ``name`` (a :class:`ControllerConfig` field) configured for ``config.kind``."""
-    return AdaptivePidChannel(
-        getattr(config, name), config.bsnn if config.adaptive else None,
-        use_observer=config.use_observer, compensate=config.compensate_disturbance,
-        feedback_observer=config.feedback == "observer", extension=config.observer_extension,
-        dt=dt, wrap=wrap, observer_output=config.observer_output)
+def make_channel(config: ControllerConfig, name: str, dt: float, wrap: bool = False) -> Channel:
+    """The channel ``name`` (a :class:`ControllerConfig` field) built by the registered ``config.kind``."""
+    kind = controller_kind(config.kind)
+    return kind.make_channel(kind, config, getattr(config, name), dt, wrap)
 
 
 class PositionStage:
@@ -74,10 +73,11 @@ class PositionStage:
             gz = self.gz_min
         cphi = math.cos(roll)
         ctilt = cphi * math.cos(pitch)
-        if ctilt < 0.3:  # far from level: do not let 1/cos blow the thrust demand up
-            ctilt = 0.3
-        if cphi < 0.3:
-            cphi = 0.3
+        floor = TILT_COSINE_FLOOR  # far from level: do not let 1/cos blow the thrust demand up
+        if ctilt < floor:
+            ctilt = floor
+        if cphi < floor:
+            cphi = floor
         pitch_ref = math.atan(-v_f * cphi / gz)
         roll_ref = math.atan(v_r / gz)
         tmax = self.tilt_max

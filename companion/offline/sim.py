@@ -25,17 +25,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.control import ControllerConfig, PaperController, VehicleState
+from companion.control.channel import STATUS_INDEX
 from companion.guidance.trajectory import Trajectory, TrajectoryConfig
-from mavlink_bridge.common.frames import quat_from_euler
+from companion.offline.metrics import compute_metrics
 from sitl.physics.airframe import VehicleConfig
 from sitl.physics.disturbance import Disturbances, SensorNoise
 from sitl.physics.mixer import Mixer
 from sitl.physics.plant import Plant
+from sitl.physics.stepping import advance_plant, measure
 from sitl.scenario import ScenarioConfig
 
-__all__ = ["SimResult", "simulate", "CHANNELS", "compute_metrics"]
-
-CHANNELS = ("x", "y", "z", "roll", "pitch", "yaw")
+__all__ = ["SimResult", "simulate", "compute_metrics"]
 
 
 @dataclass
@@ -44,58 +44,6 @@ class SimResult:
 
     log: dict[str, np.ndarray]
     metrics: dict = field(default_factory=dict)
-
-
-def _settle_time(t: np.ndarray, err: np.ndarray, t_step: float | None, band_m: float) -> tuple[float | None, bool]:
-    """Time after ``t_step`` from which ``err`` stays below ``band_m`` to the end; (None, True) without a step."""
-    if t_step is None:
-        return None, True
-    after = t >= t_step
-    if not after.any():
-        return None, True
-    e, ta = err[after], t[after]
-    outside = np.nonzero(e > band_m)[0]
-    if len(outside) == 0:
-        return 0.0, True
-    last = outside[-1]
-    if last == len(e) - 1:
-        return float(ta[-1] - t_step), False
-    return float(ta[last + 1] - t_step), True
-
-
-def compute_metrics(log: dict[str, np.ndarray], *, t_step: float | None, settle_band_m: float = 0.1) -> dict:
-    """The metrics of a run from its log (the schema shared with the MAVLink flight report)."""
-    t = log["t_s"]
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-    e = log["position_ned_m"] - log["reference_ned_m"]
-    en = np.linalg.norm(e, axis=1)
-    d_yaw = log["euler_rad"][:, 2] - log["reference_euler_rad"][:, 2]
-    yaw_err = (d_yaw + np.pi) % (2.0 * np.pi) - np.pi  # wrap_pi, on arrays
-    settle, settled = _settle_time(t, en, t_step, settle_band_m)
-    m: dict = {
-        "rmse_position_m": float(np.sqrt(np.mean(en ** 2))),
-        "max_error_position_m": float(en.max()),
-        "rmse_position_axis_m": {a: float(np.sqrt(np.mean(e[:, i] ** 2))) for i, a in enumerate("xyz")},
-        "rmse_yaw_rad": float(np.sqrt(np.mean(yaw_err ** 2))),
-        "settle_time_after_disturbance_s": settle,
-        "settled_after_disturbance": settled,
-        "settle_band_m": settle_band_m,
-        "control_effort_n2s": float(np.sum(log["thrust_n"] ** 2) * dt),
-        "rotor_saturation_fraction": float(np.mean(log["mixer_saturated"])) if "mixer_saturated" in log else None,
-    }
-    if "xi_lumped" in log:
-        xi_hat, xi_true, xi_ext = log["xi_hat"], log["xi_lumped"], log["xi_external"]
-        ok = np.isfinite(xi_true).all(axis=1)
-        m["disturbance_estimate_rmse"] = {
-            c: float(np.sqrt(np.mean((xi_hat[ok, i] - xi_true[ok, i]) ** 2))) for i, c in enumerate(CHANNELS)}
-        m["external_disturbance_estimate_rmse"] = {
-            c: float(np.sqrt(np.mean((xi_hat[ok, i] - xi_ext[ok, i]) ** 2))) for i, c in enumerate(CHANNELS)}
-        m["disturbance_estimate_units"] = "m/s^2 (x, y, z), rad/s^2 (roll, pitch, yaw)"
-    if "gains_rel" in log:
-        g = log["gains_rel"]
-        m["gain_range_rel"] = {c: [float(g[:, i, :].min()), float(g[:, i, :].max())]
-                               for i, c in enumerate(CHANNELS[:g.shape[1]])}
-    return m
 
 
 def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: ScenarioConfig,
@@ -133,34 +81,20 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
              ctl.attitude.yaw)
     nominal = [ch.nominal for ch in chans]
     tick = max(1, n // 100)
-    inv_sub = 1.0 / n_sub
     append = {k: v.append for k, v in rows.items()}
     for k in range(n):
         t = k * dt_c
         q, euler, rates_b = plant.attitude()
         x = plant.x
         pos, vel = (x[0], x[1], x[2]), (x[3], x[4], x[5])
-        if noise.enabled:
-            nz = noise.draw()
-            pos_m = (pos[0] + nz[0], pos[1] + nz[1], pos[2] + nz[2])
-            vel_m = (vel[0] + nz[3], vel[1] + nz[4], vel[2] + nz[5])
-            q_m = quat_from_euler(euler[0] + nz[6], euler[1] + nz[7], euler[2] + nz[8])
-            rates_m = (rates_b[0] + nz[9], rates_b[1] + nz[10], rates_b[2] + nz[11])
-        else:
-            pos_m, vel_m, q_m, rates_m = pos, vel, q, rates_b
+        pos_m, vel_m, q_m, rates_m = measure(noise, pos, vel, q, rates_b)
         rot = plant.rotors
         state = VehicleState(pos_m, vel_m, q_m, rates_m, True, False, rot[0] - rot[1] + rot[2] - rot[3])
         ref = traj.sample(t)
         cmd = ctl.update(t, state, ref, dt_c)
         mix = mixer.mix(cmd.thrust_n, cmd.torque_frd_n_m)
         ctl.apply_actuation(mix.thrust_n, mix.torque_frd_n_m, euler[0], euler[1])
-        w0 = w1 = w2 = w3 = w4 = w5 = 0.0
-        for j in range(n_sub):
-            tp = t + j * dt_p
-            plant.mass_kg = m0 + dist.extra_mass_kg(tp)
-            w = dist.sample(tp + 0.5 * dt_p)
-            plant.step(dt_p, mix.rotor_speed_rad_s, w)
-            w0 += w[0]; w1 += w[1]; w2 += w[2]; w3 += w[3]; w4 += w[4]; w5 += w[5]  # noqa: E702
+        w0, w1, w2, w3, w4, w5 = advance_plant(plant, mix.rotor_speed_rad_s, dist, t, n_sub, dt_p, m0)
         m_now = plant.mass_kg
         sp = cmd.setpoint
         append["t_s"](t)
@@ -175,10 +109,9 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
         append["torque_frd_n_m"](mix.torque_frd_n_m)
         append["rotor_speed_cmd_rad_s"](mix.rotor_speed_rad_s)
         append["mixer_saturated"](mix.saturated)
-        w0 *= inv_sub; w1 *= inv_sub; w2 *= inv_sub; w3 *= inv_sub; w4 *= inv_sub; w5 *= inv_sub  # noqa: E702
         append["wrench_applied"]((w0, w1, w2, w3, w4, w5))
         append["xi_external"]((w0 / m_now, w1 / m_now, w2 / m_now, w3 / jx, w4 / jy, w5 / jz))
-        append["channel_status"]([ch._last for ch in chans])  # unpacked with numpy after the loop
+        append["channel_status"]([ch.status for ch in chans])  # unpacked with numpy after the loop
         append["v_applied"]([ch.v_applied for ch in chans])
         if progress is not None and k % tick == 0:
             progress(k / n)
@@ -186,8 +119,9 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
         progress(1.0)
     status = np.asarray(rows.pop("channel_status"), dtype=float)  # (n, 6, 12): ChannelStatus fields
     log = {k: np.asarray(v, dtype=bool if k == "mixer_saturated" else float) for k, v in rows.items()}
-    log["xi_hat"] = status[:, :, 8]
-    log["gains_rel"] = status[:, :, 3:6] / np.asarray(nominal)[None, :, :]
+    log["xi_hat"] = status[:, :, STATUS_INDEX["disturbance_estimate"]]
+    gains = [STATUS_INDEX["kp"], STATUS_INDEX["kd"], STATUS_INDEX["ki"]]
+    log["gains_rel"] = status[:, :, gains] / np.asarray(nominal)[None, :, :]
     # lumped disturbance over each period: ξ = mean γ̈_true − v_applied (the last period has no successor)
     gamma_dot = np.hstack([log["velocity_ned_m_s"], log["rates_frd_rad_s"]])  # what the channels see
     lumped = np.full((n, 6), np.nan)

@@ -21,6 +21,11 @@ QUATERNION_IDENTITY: Quaternion = (1.0, 0.0, 0.0, 0.0)
 TWO_PI = 2.0 * math.pi
 
 
+TILT_COSINE_FLOOR = 0.3
+"""cos(tilt) floor (≈ 72.5° of tilt) below which a thrust demand is no longer divided by cos(tilt): far from
+level, 1/cos would blow the demand up. Shared by the companion's position stage and the SITL's loops."""
+
+
 def wrap_pi(angle_rad: float) -> float:
     """Wrap an angle to [−π, π), radians."""
     return (angle_rad + math.pi) % TWO_PI - math.pi

@@ -59,13 +59,13 @@ def param(
     max: float | None = None,  # noqa: A002
     gt: float | None = None,
     lt: float | None = None,
-    choices: tuple[Any, ...] | None = None,
+    choices: tuple[Any, ...] | typing.Callable[[], tuple[Any, ...]] | None = None,
     default_factory: Any = dataclasses.MISSING,
 ) -> Any:
     """A dataclass field with schema metadata.
 
     ``min``/``max`` are inclusive bounds, ``gt``/``lt`` exclusive ones; for tuples they apply to
-    every element.
+    every element. ``choices`` is a tuple, or a function that returns one (a registry's names).
     """
     meta = {"unit": unit, "doc": doc, "min": min, "max": max, "gt": gt, "lt": lt, "choices": choices}
     if default_factory is not dataclasses.MISSING:
@@ -133,6 +133,8 @@ def _convert(tp: Any, value: Any, meta: dict[str, Any], key: str, base: Any = No
         if not isinstance(value, str):
             raise ConfigError(key, f"must be a string, got {value!r}")
         choices = meta.get("choices")
+        if callable(choices):  # a registry's names, read when the value is checked
+            choices = choices()
         if choices is not None and value not in choices:
             raise ConfigError(key, f"must be one of {', '.join(map(str, choices))}; got {value!r}")
         return value

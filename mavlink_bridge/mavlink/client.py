@@ -1,5 +1,6 @@
-"""A MAVLink client link: talk to one vehicle over UDP, wait for messages by deadline, send commands
-with ACK and retry (PX4/MAVSDK timing: 0.5 s per try, 3 retries; px4-offboard-wire.md R6.8).
+"""A MAVLink client link: talk to one vehicle over any :class:`~mavlink_bridge.mavlink.endpoints.Endpoint`,
+wait for messages by deadline, send commands with ACK and retry (PX4/MAVSDK timing: 0.5 s per try, 3
+retries; px4-offboard-wire.md R6.8).
 
 Used by the companion and by the tests; it never sleeps blindly: every wait polls the socket until a
 deadline.
@@ -11,10 +12,11 @@ import select
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 
 from mavlink_bridge.mavlink.connection import parse_connection
-from mavlink_bridge.mavlink.wire import Codec, mavlink, open_endpoint
+from mavlink_bridge.mavlink.commands import CommandOutcome, CommandTracker, ack_test
+from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
+from mavlink_bridge.mavlink.wire import Codec, mavlink
 
 __all__ = ["VehicleLink", "CommandError", "CommandOutcome"]
 
@@ -28,21 +30,15 @@ class CommandError(RuntimeError):
         super().__init__(f"command {command}: {what}" + (f" ({text})" if text else ""))
 
 
-@dataclass(frozen=True, slots=True)
-class CommandOutcome:
-    result: int
-    tries: int
-    text: str
-
-
 class VehicleLink:
     """One link to a vehicle. ``connection`` is a connection string (``udpout:`` sends first,
-    ``udpin:`` waits for the vehicle, ``tcp:`` connects to a TCP server), ``system``/``component`` our
-    identity (a GCS by default)."""
+    ``udpin:`` waits for the vehicle, ``tcp:`` connects to a TCP server) or an open
+    :class:`~mavlink_bridge.mavlink.endpoints.Endpoint`; ``system``/``component`` our identity (a GCS by
+    default)."""
 
-    def __init__(self, connection: str, system: int = 245, component: int = 190, target_system: int = 1,
+    def __init__(self, connection: str | Endpoint, system: int = 245, component: int = 190, target_system: int = 1,
                  signing_key: bytes | None = None) -> None:
-        self.endpoint = open_endpoint(parse_connection(connection))
+        self.endpoint = open_endpoint(parse_connection(connection)) if isinstance(connection, str) else connection
         self.codec = Codec(system, component, signing_key)
         self.target = target_system
         self.backlog: deque = deque(maxlen=2000)  # messages not yet consumed by a wait()
@@ -100,30 +96,32 @@ class VehicleLink:
                 on_wait: Callable[[], None] | None = None) -> CommandOutcome:
         """Send COMMAND_LONG (or COMMAND_INT) until an ACK comes; raise :class:`CommandError` unless ACCEPTED.
 
-        ``on_wait`` is called while waiting (e.g. to keep a setpoint stream alive).
+        The blocking form of :class:`~mavlink_bridge.mavlink.commands.CommandTracker`: it polls the link
+        until the tracker has an outcome. ``on_wait`` is called while waiting (e.g. to keep a setpoint
+        stream alive).
         """
         p = list(params) + [math.nan] * (7 - len(params))
+        if use_int:
+            msg = self.mav.command_int_encode(self.target, target_component, 0, command, 0, 0, *p[:4],
+                                              int(0 if math.isnan(p[4]) else p[4]),
+                                              int(0 if math.isnan(p[5]) else p[5]), p[6])
+        else:
+            msg = self.mav.command_long_encode(self.target, target_component, command, 0, *p)
         text_mark = len(self.texts)
-        for attempt in range(retries + 1):
-            if use_int:
-                msg = self.mav.command_int_encode(self.target, target_component, 0, command, 0, 0, *p[:4],
-                                                  int(0 if math.isnan(p[4]) else p[4]),
-                                                  int(0 if math.isnan(p[5]) else p[5]), p[6])
-            else:
-                msg = self.mav.command_long_encode(self.target, target_component, command, attempt, *p)
-            self.send(msg)
-            deadline = time.monotonic() + timeout_s
-            while time.monotonic() < deadline:
-                if on_wait is not None:
-                    on_wait()
-                for m in self.poll(0.01):
-                    if m.get_type() == "COMMAND_ACK" and m.command == command:
-                        self.backlog.remove(m)
-                        text = " ".join(self.texts[text_mark:])
-                        if m.result == mavlink.MAV_RESULT_ACCEPTED:
-                            return CommandOutcome(m.result, attempt + 1, text)
-                        raise CommandError(command, m.result, text)
-        raise CommandError(command, None, " ".join(self.texts[text_mark:]))
+        tracker = CommandTracker(self.send, timeout_s, retries)
+        tracker.start(str(command), time.monotonic(), [msg], ack_test(command))
+        while True:
+            if on_wait is not None:
+                on_wait()
+            outcome = tracker.check(time.monotonic(), self.poll(0.01))
+            if outcome is None:
+                continue
+            text = " ".join(self.texts[text_mark:])
+            if outcome.reply is not None:
+                self.backlog.remove(outcome.reply)
+            if outcome.accepted:
+                return outcome
+            raise CommandError(command, outcome.result, text)
 
     def connect(self, timeout_s: float = 10.0, hello_period_s: float = 0.2):
         """Send GCS heartbeats until the autopilot's HEARTBEAT (component 1) arrives; returns it or None."""

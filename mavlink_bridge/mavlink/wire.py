@@ -1,4 +1,5 @@
-"""MAVLink on the wire: encoding and decoding with pymavlink, counters, optional signing, UDP endpoints.
+"""MAVLink on the wire: encoding and decoding with pymavlink, counters, optional signing (transports:
+:mod:`mavlink_bridge.mavlink.endpoints`).
 
 Datagrams are decoded whole (a fresh parse per datagram: a truncated frame cannot swallow the next
 datagram); anything that is not a valid frame is counted by reason and dropped, never raised.
@@ -6,16 +7,13 @@ Measured (DESIGN.md): pack a SET_ATTITUDE_TARGET ≈ 4 µs, decode an ATTITUDE_Q
 """
 from __future__ import annotations
 
-import errno
 import socket
-import time
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mavlink_bridge.mavlink.connection import ConnectionSpec
 
-__all__ = ["mavlink", "Codec", "WireStats", "UdpEndpoint", "TcpEndpoint", "Endpoint", "open_endpoint", "free_port"]
+__all__ = ["mavlink", "Codec", "WireStats", "free_port"]
 
 
 def free_port(kind: str = "udp") -> int:
@@ -111,158 +109,3 @@ class Codec:
             st.bad_signature += 1  # pymavlink drops unsigned frames silently when signing is on
         st.messages += len(out)
         return out
-
-
-class UdpEndpoint:
-    """One UDP endpoint. ``udpin`` binds and answers every peer that has spoken (each remembered);
-    ``udpout`` sends to a fixed address from an ephemeral port and hears the replies.
-
-    Non-blocking; :meth:`recv` returns ``(data, addr)`` datagrams until none is waiting.
-    """
-
-    stream = False
-
-    def __init__(self, spec: ConnectionSpec, recv_buffer_bytes: int = 4 << 20) -> None:
-        if spec.kind not in ("udpin", "udpout"):
-            raise ValueError(f"{spec}: only udpin and udpout endpoints are supported here")
-        self.spec = spec
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, recv_buffer_bytes)
-        except OSError:
-            pass
-        if spec.kind == "udpin":
-            self.sock.bind((spec.host, spec.port))
-            self.peers: dict[tuple[str, int], float] = {}
-        else:
-            self.sock.bind(("127.0.0.1" if spec.host.startswith("127.") else "0.0.0.0", 0))
-            self.peers = {(spec.host, spec.port): time.monotonic()}
-        self.sock.setblocking(False)
-
-    def selectables(self) -> list[socket.socket]:
-        return [self.sock]
-
-    def recv(self, max_datagrams: int = 256) -> list[tuple[bytes, tuple[str, int]]]:
-        out = []
-        for _ in range(max_datagrams):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:  # e.g. ECONNREFUSED from an ICMP for an earlier send
-                if exc.errno in (errno.ECONNREFUSED, errno.ECONNRESET):
-                    continue
-                raise
-            if self.spec.kind == "udpin":
-                self.peers[addr] = time.monotonic()
-            out.append((data, addr))
-        return out
-
-    def send(self, data: bytes, stats: WireStats | None = None) -> None:
-        """Send to every known peer (a ``udpin`` endpoint with no peer yet sends nowhere)."""
-        for addr in self.peers:
-            try:
-                self.sock.sendto(data, addr)
-                if stats is not None:
-                    stats.sent += 1
-            except OSError:
-                if stats is not None:
-                    stats.send_errors += 1
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class TcpEndpoint:
-    """A MAVLink byte stream over TCP: ``tcp`` connects to a server, ``tcpin`` listens and serves one
-    client at a time (a new client replaces the old one, as pymavlink's tcpin does). Same interface as
-    :class:`UdpEndpoint`; ``stream`` tells the decoder to keep partial frames between chunks."""
-
-    stream = True
-
-    def __init__(self, spec: ConnectionSpec, connect_timeout_s: float = 5.0) -> None:
-        if spec.kind not in ("tcp", "tcpin"):
-            raise ValueError(f"{spec}: not a TCP connection")
-        self.spec = spec
-        self.listener: socket.socket | None = None
-        self.conn: socket.socket | None = None
-        if spec.kind == "tcpin":
-            self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.listener.bind((spec.host, spec.port))
-            self.listener.listen(1)
-            self.listener.setblocking(False)
-        else:
-            self.conn = socket.create_connection((spec.host, spec.port), timeout=connect_timeout_s)
-            self._setup(self.conn)
-
-    @staticmethod
-    def _setup(sock: socket.socket) -> None:
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.setblocking(False)
-
-    @property
-    def sock(self) -> socket.socket:
-        """The socket to wait on: the client connection, else the listener."""
-        return self.conn if self.conn is not None else self.listener  # type: ignore[return-value]
-
-    def selectables(self) -> list[socket.socket]:
-        return [s for s in (self.listener, self.conn) if s is not None]
-
-    @property
-    def peers(self) -> dict:
-        return {self.spec.host: 0.0} if self.conn is not None else {}
-
-    def recv(self, max_chunks: int = 64) -> list[tuple[bytes, tuple[str, int]]]:
-        if self.listener is not None:
-            try:
-                conn, _addr = self.listener.accept()
-                if self.conn is not None:
-                    self.conn.close()
-                self.conn = conn
-                self._setup(conn)
-            except (BlockingIOError, InterruptedError):
-                pass
-        out = []
-        for _ in range(max_chunks):
-            if self.conn is None:
-                break
-            try:
-                data = self.conn.recv(65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                data = b""
-            if not data:  # the peer closed
-                self.conn.close()
-                self.conn = None
-                break
-            out.append((data, (self.spec.host, self.spec.port)))
-        return out
-
-    def send(self, data: bytes, stats: WireStats | None = None) -> None:
-        if self.conn is None:
-            return
-        try:
-            self.conn.sendall(data)
-            if stats is not None:
-                stats.sent += 1
-        except (BlockingIOError, OSError):
-            if stats is not None:
-                stats.send_errors += 1
-
-    def close(self) -> None:
-        for s in self.selectables():
-            s.close()
-
-
-Endpoint = UdpEndpoint | TcpEndpoint
-
-
-def open_endpoint(spec: ConnectionSpec) -> Endpoint:
-    """The endpoint for a parsed connection (UDP or TCP; serial is not implemented)."""
-    if spec.kind in ("udpin", "udpout"):
-        return UdpEndpoint(spec)
-    if spec.kind in ("tcp", "tcpin"):
-        return TcpEndpoint(spec)
-    raise ValueError(f"{spec}: serial links are not implemented; use UDP or TCP")

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from mavlink_bridge.common.frames import (
+    TILT_COSINE_FLOOR,
     Quaternion,
     Vector3,
     euler_from_quat,
@@ -81,7 +82,7 @@ class InnerLoops:
         g = veh.gravity_m_s2
         if vertical_only:
             roll, pitch, _ = euler_from_quat(q_sp)
-            tilt = max(math.cos(roll) * math.cos(pitch), 0.3)
+            tilt = max(math.cos(roll) * math.cos(pitch), TILT_COSINE_FLOOR)
             thrust_n = veh.mass_kg * (g - acc[2]) / tilt
             return q_sp, min(max(thrust_n / veh.max_thrust_n, 0.0), 1.0)
         # thrust vector (NED, N) = m (a − g e3); attitude points body −z along it

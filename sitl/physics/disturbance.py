@@ -13,27 +13,69 @@ north/east/down in N, or torque about roll/pitch/yaw in N·m):
 A ``[payload]`` adds ``mass_kg`` at ``t0_s`` (inertia unchanged); ``[sensor_noise]`` adds white
 Gaussian noise to what the controller sees (never to the truth). All randomness comes from one
 ``numpy.random.Generator`` seeded by the scenario, so runs are repeatable.
+
+The :class:`Disturbance` contract, stated once: built from its ``[[disturbance]]`` entry and the
+scenario's generator (``from_config``), it has an ``axis`` (index into :data:`AXES`), ``value(t)`` its
+contribution in N or N·m at simulated time ``t`` (s; sampled at increasing times, each time once per
+physics sub-step), and ``step_time_s`` (when a step-like event happens, for settling time; None if
+none). ``check(entry)`` refuses an entry it cannot use, naming the key. Adding a kind: one class with
+``@register_disturbance("name")``; the config's ``kind`` choices, the checks and :class:`Disturbances`
+find it there (the contract test in ``tests/sitl/test_disturbance_contract.py`` runs every kind).
 """
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import ClassVar, Protocol, TypeVar
 
 import numpy as np
 
 from mavlink_bridge.common.schema import ConfigError, param
 
-__all__ = ["DisturbanceConfig", "PayloadConfig", "SensorNoiseConfig", "Disturbances", "SensorNoise", "AXES"]
+__all__ = ["DisturbanceConfig", "PayloadConfig", "SensorNoiseConfig", "Disturbances", "SensorNoise", "AXES",
+           "Disturbance", "register_disturbance", "DISTURBANCE_KINDS", "disturbance_kinds"]
 
 AXES = ("north", "east", "down", "roll", "pitch", "yaw")
-KINDS = ("constant", "step", "sinusoids", "gust", "turbulence")
+
+
+class Disturbance(Protocol):
+    """One disturbance on one axis (module docstring)."""
+
+    axis: int
+    step_time_s: float | None
+
+    def value(self, t: float) -> float: ...
+
+
+DISTURBANCE_KINDS: dict[str, type[_Kind]] = {}
+
+
+def disturbance_kinds() -> tuple[str, ...]:
+    """The registered ``kind`` names."""
+    return tuple(DISTURBANCE_KINDS)
+
+
+K = TypeVar("K", bound="type[_Kind]")
+
+
+def register_disturbance(name: str) -> Callable[[K], K]:
+    """Class decorator: the disturbance of ``kind = name``."""
+
+    def register(cls: K) -> K:
+        if name in DISTURBANCE_KINDS:
+            raise ValueError(f"disturbance kind {name!r} is registered already")
+        DISTURBANCE_KINDS[name] = cls
+        return cls
+
+    return register
 
 
 @dataclass(frozen=True, slots=True)
 class DisturbanceConfig:
     """One disturbance on one axis (module docstring); ``value`` in N (forces) or N·m (torques)."""
 
-    kind: str = param(choices=KINDS)
+    kind: str = param(choices=disturbance_kinds)
     axis: str = param(choices=AXES)
     value: float = param(0.0, unit="N or N m", doc="level, step size, gust peak, or turbulence std")
     t0_s: float = param(0.0, unit="s", min=0.0, doc="start time")
@@ -44,13 +86,7 @@ class DisturbanceConfig:
     tau_s: float = param(1.0, unit="s", gt=0.0, doc="turbulence correlation time")
 
     def check(self) -> None:
-        if self.kind == "sinusoids":
-            if not self.amplitudes or len(self.amplitudes) != len(self.frequencies_hz):
-                raise ConfigError("frequencies_hz", "needs as many entries as amplitudes (and at least one)")
-            if self.phases_deg and len(self.phases_deg) != len(self.amplitudes):
-                raise ConfigError("phases_deg", "needs as many entries as amplitudes, or none")
-        if self.kind == "turbulence" and self.value < 0.0:
-            raise ConfigError("value", "turbulence std must be >= 0")
+        DISTURBANCE_KINDS[self.kind].check(self)
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,29 +107,115 @@ class SensorNoiseConfig:
     rate_rad_s: float = param(0.0, unit="rad/s", min=0.0)
 
 
-class _Turbulence:
-    """``x_{k+1} = a x_k + σ √(1 − a²) w_k``, ``a = e^{−dt/τ}``: stationary std σ, correlation time τ."""
+class _Kind:
+    """Shared parts of the registered kinds: the axis, the start time, no step by default."""
 
-    __slots__ = ("sigma", "tau", "x", "rng", "_buf", "_i", "_dt", "_a", "_b")
+    step_time_s: float | None = None
+    kind: ClassVar[str] = ""
 
-    def __init__(self, sigma: float, tau: float, rng: np.random.Generator) -> None:
-        self.sigma, self.tau, self.rng = sigma, tau, rng
-        self.x = sigma * float(rng.standard_normal())
+    def __init__(self, entry: DisturbanceConfig, rng: np.random.Generator) -> None:
+        self.axis = AXES.index(entry.axis)
+        self.t0 = entry.t0_s
+        self.level = entry.value
+
+    @classmethod
+    def check(cls, entry: DisturbanceConfig) -> None:
+        """Refuse an entry this kind cannot use (:class:`ConfigError` naming the key)."""
+
+    def value(self, t: float) -> float:
+        raise NotImplementedError
+
+
+@register_disturbance("constant")
+class Constant(_Kind):
+    """``value`` from ``t0_s`` on (``t0_s = 0``: always): a steady wind force."""
+
+    def value(self, t: float) -> float:
+        return self.level if t >= self.t0 else 0.0
+
+
+@register_disturbance("step")
+class Step(Constant):
+    """``value`` from ``t0_s`` on: the case settling time is measured on."""
+
+    def __init__(self, entry: DisturbanceConfig, rng: np.random.Generator) -> None:
+        super().__init__(entry, rng)
+        self.step_time_s = entry.t0_s
+
+
+@register_disturbance("sinusoids")
+class Sinusoids(_Kind):
+    """``Σ a_k sin(2π f_k (t − t0) + φ_k)`` from ``t0_s`` on."""
+
+    def __init__(self, entry: DisturbanceConfig, rng: np.random.Generator) -> None:
+        super().__init__(entry, rng)
+        phases = entry.phases_deg or (0.0,) * len(entry.amplitudes)
+        self.terms = [(a, 2.0 * math.pi * f, math.radians(ph))
+                      for a, f, ph in zip(entry.amplitudes, entry.frequencies_hz, phases)]
+
+    @classmethod
+    def check(cls, entry: DisturbanceConfig) -> None:
+        if not entry.amplitudes or len(entry.amplitudes) != len(entry.frequencies_hz):
+            raise ConfigError("frequencies_hz", "needs as many entries as amplitudes (and at least one)")
+        if entry.phases_deg and len(entry.phases_deg) != len(entry.amplitudes):
+            raise ConfigError("phases_deg", "needs as many entries as amplitudes, or none")
+
+    def value(self, t: float) -> float:
+        if t < self.t0:
+            return 0.0
+        tau = t - self.t0
+        sin = math.sin
+        return sum(a * sin(omega * tau + ph) for a, omega, ph in self.terms)
+
+
+@register_disturbance("gust")
+class Gust(_Kind):
+    """The ``1 − cos`` discrete gust: ``value/2 · (1 − cos(2π (t − t0)/T))`` for ``t0 ≤ t ≤ t0 + T``."""
+
+    def __init__(self, entry: DisturbanceConfig, rng: np.random.Generator) -> None:
+        super().__init__(entry, rng)
+        self.duration = entry.duration_s
+
+    def value(self, t: float) -> float:
+        if not self.t0 <= t <= self.t0 + self.duration:
+            return 0.0
+        return 0.5 * self.level * (1.0 - math.cos(2.0 * math.pi * (t - self.t0) / self.duration))
+
+
+@register_disturbance("turbulence")
+class Turbulence(_Kind):
+    """First-order Gauss–Markov noise: ``x_{k+1} = a x_k + σ √(1 − a²) w_k``, ``a = e^{−dt/τ}``
+    (stationary std σ = ``value``, correlation time τ = ``tau_s``), advanced at every sample from the
+    start of the run so that its state at ``t0_s`` is already stationary."""
+
+    def __init__(self, entry: DisturbanceConfig, rng: np.random.Generator) -> None:
+        super().__init__(entry, rng)
+        self.sigma, self.tau, self.rng = entry.value, entry.tau_s, rng
+        self.x = self.sigma * float(rng.standard_normal())
         self._buf = rng.standard_normal(4096)
         self._i = 0
         self._dt, self._a, self._b = -1.0, 0.0, 0.0
+        self._last_t = 0.0
 
-    def advance(self, dt: float) -> float:
-        if dt != self._dt:
-            self._dt = dt
-            self._a = math.exp(-dt / self.tau)
-            self._b = self.sigma * math.sqrt(1.0 - self._a * self._a)
-        if self._i >= len(self._buf):
-            self._buf = self.rng.standard_normal(4096)
-            self._i = 0
-        self.x = self._a * self.x + self._b * float(self._buf[self._i])
-        self._i += 1
-        return self.x
+    @classmethod
+    def check(cls, entry: DisturbanceConfig) -> None:
+        if entry.value < 0.0:
+            raise ConfigError("value", "turbulence std must be >= 0")
+
+    def value(self, t: float) -> float:
+        dt = t - self._last_t
+        self._last_t = t
+        if dt > 0.0:
+            if dt != self._dt:
+                self._dt = dt
+                self._a = math.exp(-dt / self.tau)
+                self._b = self.sigma * math.sqrt(1.0 - self._a * self._a)
+            if self._i >= len(self._buf):
+                self._buf = self.rng.standard_normal(4096)
+                self._i = 0
+            self.x = self._a * self.x + self._b * float(self._buf[self._i])
+            self._i += 1
+        return self.x if t >= self.t0 else 0.0
 
 
 class Disturbances:
@@ -104,36 +226,19 @@ class Disturbances:
     entries : sequence of DisturbanceConfig
     payload : PayloadConfig
     rng : numpy.random.Generator
-        Seeded generator for the turbulence.
+        Seeded generator (the turbulence draws from it, in the order of the entries).
     """
 
     def __init__(self, entries: tuple[DisturbanceConfig, ...], payload: PayloadConfig,
                  rng: np.random.Generator) -> None:
         self.entries = entries
         self.payload = payload
-        # flattened for the per-physics-step evaluation: (axis, value, t0), (axis, a, 2πf, phase, t0), ...
-        self._levels: list[tuple[int, float, float]] = []
-        self._sines: list[tuple[int, float, float, float, float]] = []
-        self._gusts: list[tuple[int, float, float, float]] = []
-        self._turb: list[tuple[int, _Turbulence, float]] = []
-        for d in entries:
-            axis = AXES.index(d.axis)
-            if d.kind == "turbulence":
-                self._turb.append((axis, _Turbulence(d.value, d.tau_s, rng), d.t0_s))
-            elif d.kind in ("constant", "step"):
-                self._levels.append((axis, d.value, d.t0_s))
-            elif d.kind == "sinusoids":
-                phases = d.phases_deg or (0.0,) * len(d.amplitudes)
-                for a, f, ph in zip(d.amplitudes, d.frequencies_hz, phases):
-                    self._sines.append((axis, a, 2.0 * math.pi * f, math.radians(ph), d.t0_s))
-            else:
-                self._gusts.append((axis, d.value, d.t0_s, d.duration_s))
-        self._last_t = 0.0
+        self.parts: list[Disturbance] = [DISTURBANCE_KINDS[d.kind](d, rng) for d in entries]
 
     @property
     def step_time_s(self) -> float | None:
         """When the first step-like event (a ``step`` disturbance or a payload change) happens, if any."""
-        times = [d.t0_s for d in self.entries if d.kind == "step"]
+        times = [p.step_time_s for p in self.parts if p.step_time_s is not None]
         if self.payload.mass_kg != 0.0:
             times.append(self.payload.t0_s)
         return min(times) if times else None
@@ -143,25 +248,10 @@ class Disturbances:
         return self.payload.mass_kg if t >= self.payload.t0_s and self.payload.mass_kg != 0.0 else 0.0
 
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
-        """The wrench at ``t`` (s): NED force (N) and torque (N·m). Advances the turbulence to ``t``."""
+        """The wrench at ``t`` (s): NED force (N) and torque (N·m)."""
         w = [0.0] * 6
-        for axis, value, t0 in self._levels:
-            if t >= t0:
-                w[axis] += value
-        sin = math.sin
-        for axis, a, omega, ph, t0 in self._sines:
-            if t >= t0:
-                w[axis] += a * sin(omega * (t - t0) + ph)
-        for axis, value, t0, dur in self._gusts:
-            if t0 <= t <= t0 + dur:
-                w[axis] += 0.5 * value * (1.0 - math.cos(2.0 * math.pi * (t - t0) / dur))
-        if self._turb:
-            dt = t - self._last_t
-            for axis, turb, t0 in self._turb:
-                x = turb.advance(dt) if dt > 0.0 else turb.x
-                if t >= t0:
-                    w[axis] += x
-        self._last_t = t
+        for p in self.parts:
+            w[p.axis] += p.value(t)
         return w[0], w[1], w[2], w[3], w[4], w[5]
 
 

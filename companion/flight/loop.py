@@ -1,0 +1,373 @@
+"""The companion's flight loop, one :meth:`FlightLoop.tick` at a time, on an injected clock.
+
+Each tick takes the messages that arrived since the last one and
+
+1. updates the :class:`~companion.flight.view.VehicleTelemetry` (only the locked vehicle's messages
+   count) and the :class:`~mavlink_bridge.mavlink.commands.CommandTracker` (ACKs, retries);
+2. paces itself: in real time every ``1/loop_rate_hz`` on its clock; in lockstep on each new
+   LOCAL_POSITION_NED (the vehicle's time drives the loop and dt), resending the last setpoint when the
+   vehicle has been quiet for 40 ms while streaming (a lost setpoint stalls a lockstep vehicle);
+3. asks the :class:`~companion.flight.offboard.OffboardMachine` what to do (stream, command, end);
+4. computes thrust and attitude with the :class:`~companion.control.ThrustAttitudeController` on the
+   mission reference (measured NED position and velocity, ``q_nb``, FRD rates in; dt from the
+   vehicle's timestamps, clamped by the controller), or a level setpoint (hold, idle), and sends
+   SET_ATTITUDE_TARGET through the :class:`~companion.flight.profiles.Profile`;
+5. records everything through the :class:`~companion.flight.recorder.FlightRecorder`.
+
+The loop never blocks and never reads a clock of its own: :class:`WallClock` (real time) and
+:class:`LockstepClock` (the vehicle's time, running on with the wall clock once the vehicle stops
+answering) are injected, and so is the link (any
+:class:`~mavlink_bridge.mavlink.endpoints.Endpoint`, an in-memory one in the unit tests). The shell
+(:mod:`companion.flight.shell`) waits on the socket for :meth:`FlightLoop.wait_s` between ticks.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from companion.config import CompanionConfig
+from companion.control import Reference, ThrustAttitudeController
+from companion.flight.offboard import Decision, OffboardMachine, Phase
+from companion.flight.profiles import TYPE_MASK_IGNORE_RATES, Profile, Px4Profile
+from companion.flight.recorder import FlightRecorder
+from companion.flight.view import VehicleTelemetry
+from companion.guidance.mission import Mission, MissionConfig
+from mavlink_bridge.common.frames import quat_from_euler
+from mavlink_bridge.common.records import FlightLog
+from mavlink_bridge.mavlink.commands import CommandTracker
+from mavlink_bridge.mavlink.modes import mode_name
+
+__all__ = ["FlightLoop", "FlightResult", "FlightStats", "Clock", "WallClock", "LockstepClock",
+           "LOCKSTEP_RESEND_AFTER_S", "LOCKSTEP_FALLBACK_S"]
+
+LOCKSTEP_RESEND_AFTER_S = 0.04
+"""Lockstep: resend the last setpoint after this much wall time without new telemetry while streaming."""
+LOCKSTEP_FALLBACK_S = 0.5
+"""Lockstep: a vehicle quiet for this long (wall s) no longer paces the loop; it ticks on the clock."""
+LOCKSTEP_CLOCK_GRACE_S = 0.2
+"""Lockstep: the clock runs on with the wall clock this long after the vehicle's last telemetry."""
+LOCKSTEP_POLL_S = 0.01
+
+
+class Clock(Protocol):
+    """The loop's clock: ``now()`` is the time the machine and the ages run on (s); ``wall()`` is real
+    monotonic time (loop periods, the wall-clock limit, lockstep resend timing)."""
+
+    def now(self) -> float: ...
+
+    def wall(self) -> float: ...
+
+    def observe(self, vehicle_time_s: float) -> None: ...
+
+    def quiet_s(self) -> float: ...
+
+
+class WallClock:
+    """Real time: ``now`` is the monotonic clock."""
+
+    def __init__(self, wall: Callable[[], float] = time.monotonic) -> None:
+        self.wall = wall
+        self._last_wall = -math.inf
+
+    def now(self) -> float:
+        return self.wall()
+
+    def observe(self, vehicle_time_s: float) -> None:
+        self._last_wall = self.wall()
+
+    def quiet_s(self) -> float:
+        return self.wall() - self._last_wall
+
+
+class LockstepClock:
+    """The vehicle's time (so that a lockstep flight is deterministic), running on with the wall clock
+    ``LOCKSTEP_CLOCK_GRACE_S`` after the vehicle's newest telemetry; wall time before any."""
+
+    def __init__(self, wall: Callable[[], float] = time.monotonic) -> None:
+        self.wall = wall
+        self._vehicle_s = 0.0
+        self._at_wall = -math.inf
+
+    def observe(self, vehicle_time_s: float) -> None:
+        self._vehicle_s, self._at_wall = vehicle_time_s, self.wall()
+
+    def quiet_s(self) -> float:
+        """Wall time since the vehicle's newest telemetry, s."""
+        return self.wall() - self._at_wall
+
+    def now(self) -> float:
+        if self._at_wall == -math.inf:
+            return self.wall()
+        return self._vehicle_s + max(0.0, self.wall() - self._at_wall - LOCKSTEP_CLOCK_GRACE_S)
+
+
+@dataclass
+class FlightStats:
+    """How the flight went, beside the log (``metrics.json`` of a flight merges these)."""
+
+    setpoints_sent: int = 0
+    setpoint_retransmits: int = 0
+    achieved_loop_rate_hz: float | None = None
+    dt_p50_s: float = 0.0
+    dt_p99_s: float = 0.0
+    telemetry_gap_max_s: float = 0.0
+    loop_period_wall_p50_s: float | None = None
+    loop_period_wall_p99_s: float | None = None
+    command_retries: int = 0
+    offboard_requests: int = 0
+    arm_requests: int = 0
+    mode_changes: int = 0
+    stale_telemetry_events: int = 0
+    link_losses: int = 0
+    foreign_messages: int = 0
+    nan_events: int = 0
+    wall_time_s: float = 0.0
+    flight_time_s: float = 0.0
+    sim_speed_x: float | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class FlightResult:
+    """The exit code (see :mod:`companion.flight.offboard`), why, the log and the stats."""
+
+    exit_code: int
+    message: str
+    log: FlightLog | None
+    stats: FlightStats = field(default_factory=FlightStats)
+
+
+class FlightLoop:
+    """The flight, one tick at a time (module docstring).
+
+    Parameters
+    ----------
+    config : CompanionConfig
+    mission_config : MissionConfig
+    link : VehicleLink-like
+        ``codec`` (encodes our frames), ``mav``, ``target`` (set to the locked vehicle), ``send_bytes``.
+    clock : Clock
+    recorder : FlightRecorder
+    stop : callable
+        True once the user asked to stop (Ctrl-C): the machine lands first when flying.
+    progress : callable or None
+        Receives a line of text on each new message and once a second of flight.
+    wall_timeout_s : float
+        Wall-clock limit of the whole flight: the machine is interrupted (lands) when it is reached.
+    """
+
+    def __init__(self, config: CompanionConfig, mission_config: MissionConfig, link: Any, clock: Clock,
+                 recorder: FlightRecorder, *, stop: Callable[[], bool] = lambda: False,
+                 progress: Callable[[str], None] | None = None, wall_timeout_s: float = 600.0) -> None:
+        self.config = config
+        self.mission_config = mission_config
+        self.link = link
+        self.clock = clock
+        self.recorder = recorder
+        self.stop = stop
+        self.progress = progress
+        self.wall_timeout_s = wall_timeout_s
+        lc = config.link
+        self.lockstep = lc.lockstep
+        self.rate_hz = lc.loop_rate_hz
+        self.dt_nominal = 1.0 / lc.loop_rate_hz
+        self.telemetry = VehicleTelemetry(lc.profile)
+        self.commands = CommandTracker(self._send, lc.command_timeout_s, lc.command_retries)
+        self.machine = OffboardMachine(config.offboard)
+        self.controller = ThrustAttitudeController(config.controller, self.dt_nominal)
+        pos = self.controller.position
+        self._channels = (pos.x, pos.y, pos.z)
+        self._nominals = tuple(ch.nominal for ch in self._channels)
+        m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
+        self._hover_normalized = config.thrust_map.normalise(m_kg * g, m_kg, g)  # holds m g
+        self.mission: Mission | None = None
+        self._descent: Callable[[float], Reference] | None = None  # an early landing's reference
+        self._flight_t0_ms: int | None = None
+        self._last_control_ms: int | None = None
+        self._streaming = False
+        self._last_setpoint: Any = None
+        self._last_sent_wall = -math.inf
+        self._next_tick = clock.now()
+        self._t_wall0 = clock.wall()
+        self._message = ""
+        self._interrupted = False
+        self._sent = 0
+        self._retransmits = 0
+        self._dts: list[float] = []
+        self._send_walls: list[float] = []
+
+    # -- the shell's view of the loop -------------------------------------------------------------
+
+    def wait_s(self) -> float:
+        """How long the shell may wait for data before the next tick, s."""
+        if self.lockstep:
+            return LOCKSTEP_POLL_S
+        return max(0.0, self._next_tick - self.clock.now())
+
+    @property
+    def profile(self) -> Profile:
+        return self.telemetry.profile or _FALLBACK_PROFILE
+
+    def _send(self, msg: Any) -> None:
+        data = self.link.codec.encode(msg)
+        self.recorder.frame(data)
+        self.link.send_bytes(data)
+
+    # -- one tick ---------------------------------------------------------------------------------
+
+    def tick(self, msgs: list[Any]) -> FlightResult | None:
+        """Process ``msgs`` (decoded, in arrival order); the result once the flight has ended."""
+        clock, machine, tel = self.clock, self.machine, self.telemetry
+        now = clock.now()
+        if clock.wall() - self._t_wall0 > self.wall_timeout_s:
+            self._message = f"wall-clock limit of {self.wall_timeout_s:.0f} s reached"
+            machine.interrupt()
+        if self.stop() and not self._interrupted:
+            self._interrupted = True
+            machine.interrupt()
+        new_position = tel.ingest(msgs, now)
+        if tel.system_id is not None:
+            self.link.target = tel.system_id
+            machine.needs_params = self.profile.needs_params
+        if new_position:
+            clock.observe(tel.vehicle_time_s)
+            self.recorder.vehicle_time_s = tel.vehicle_time_s
+        now = clock.now()
+        outcome = self.commands.check(now, msgs)
+        if outcome is not None:
+            machine.on_result(now, outcome.name, outcome.accepted)
+        if not self._due(now, new_position):
+            return None
+        return self._control(now, machine.update(now, self._view(now)))
+
+    def _due(self, now: float, new_position: bool) -> bool:
+        if self.lockstep:
+            quiet = self.clock.quiet_s()
+            if not new_position and self.machine.phase is not Phase.CONNECTING and quiet < LOCKSTEP_FALLBACK_S:
+                wall = self.clock.wall()
+                if (self._streaming and quiet > LOCKSTEP_RESEND_AFTER_S and self._last_setpoint is not None
+                        and wall - self._last_sent_wall > LOCKSTEP_RESEND_AFTER_S):
+                    self._send(self._last_setpoint)  # a lost setpoint stalls a lockstep vehicle
+                    self._retransmits += 1
+                    self._last_sent_wall = wall
+                return False
+        elif now < self._next_tick:
+            return False
+        self._next_tick = max(self._next_tick + self.dt_nominal, now - self.dt_nominal)
+        return True
+
+    def _t_flight(self) -> float:
+        ms = self.telemetry.position_ms
+        if self._flight_t0_ms is None or ms is None:
+            return 0.0
+        return (ms - self._flight_t0_ms) / 1000.0
+
+    def _mission_phase(self) -> str:
+        if self.mission is None or self._flight_t0_ms is None:
+            return "takeoff"
+        return self.mission.phase(self._t_flight())
+
+    def _view(self, now: float) -> Any:
+        tel = self.telemetry
+        if self.machine.phase is Phase.TAKEOFF and self._flight_t0_ms is None:
+            self._flight_t0_ms = tel.position_ms or 0
+        p = tel.position
+        if self.mission is None and p is not None:
+            self.mission = Mission(self.mission_config, (p.x, p.y, 0.0), tel.yaw_rad())
+        return tel.view(now, self._mission_phase())
+
+    def _control(self, now: float, d: Decision) -> FlightResult | None:
+        self._streaming = d.stream
+        if d.message and d.message != self._message:
+            self._message = d.message
+            if self.progress:
+                self.progress(d.message)
+        if d.exit_code is not None:
+            return self._result(d.exit_code, d.message or "")
+        tel = self.telemetry
+        if d.command is not None and not self.commands.busy:
+            frames, accept = self.profile.command(d.command, self.link.mav, self.link.target, self.rate_hz)
+            self.commands.start(d.command, now, frames, accept)
+        state = tel.state()
+        if not d.stream or state is None:
+            return None
+        pos_ms = tel.position_ms or 0
+        if self._last_control_ms is not None and pos_ms > self._last_control_ms:
+            dt = (pos_ms - self._last_control_ms) / 1000.0
+            self._dts.append(dt)
+        else:
+            dt = self.dt_nominal
+        self._last_control_ms = pos_ms
+        yaw_now = tel.yaw_rad()
+        mission_phase = self._mission_phase()
+        error_m: float | None = None
+        if d.control == "fly" and self.mission is not None:
+            t_flight = self._t_flight()
+            if (self.machine.phase is Phase.LANDING and mission_phase in ("takeoff", "mission")
+                    and self._descent is None):  # an early landing descends from where it is
+                self._descent = self.mission.descent_from(state.position_ned_m, t_flight, yaw_now)
+            ref = self._descent(t_flight) if self._descent is not None else self.mission.sample(t_flight)
+            self.recorder.reference(pos_ms, ref)
+            sp = self.controller.update(t_flight, state, ref, dt)
+            m_kg, g = self.config.controller.model.mass_kg, self.config.controller.model.gravity_m_s2
+            q_sp, rates_ff = sp.q_nb, sp.body_rate_ff_frd_rad_s
+            thrust_normalized = self.config.thrust_map.normalise(sp.thrust_n, m_kg, g)
+            type_mask = 0
+            self.recorder.step(t_flight, state, ref, sp, thrust_normalized, [ch.status for ch in self._channels],
+                               self._nominals, mission_phase, self.link.target)
+            error_m = math.dist(state.position_ned_m, ref.position_ned_m)
+        else:  # level at the heading it has: at the hover thrust estimate ("hold_level"), or idle
+            q_sp, rates_ff, type_mask = quat_from_euler(0.0, 0.0, yaw_now), (0.0, 0.0, 0.0), TYPE_MASK_IGNORE_RATES
+            thrust_normalized = self._hover_normalized if d.control == "hold_level" else 0.0
+        frame = self.profile.setpoint(self.link.mav, pos_ms, self.link.target, q_sp, rates_ff, thrust_normalized,
+                                      type_mask)
+        self._last_setpoint = frame
+        self._send(frame)
+        self._last_sent_wall = self.clock.wall()
+        self._send_walls.append(self._last_sent_wall)
+        self._sent += 1
+        rec = self.recorder
+        rec.setpoint(self.link.target, q_sp, thrust_normalized, rates_ff, d.control)
+        if self._sent % int(self.rate_hz) == 0:
+            hb = tel.heartbeat
+            rec.status(self.link.target, self.machine.phase.value, hb.custom_mode if hb else None, tel.armed,
+                       self._sent, self._retransmits, self.controller.invalid_input_events)
+            if self.progress:
+                mode = mode_name(hb.autopilot, hb.custom_mode) if hb else "?"
+                err = f"{error_m:5.3f} m" if error_m is not None else "  —  "
+                self.progress(f"{self.machine.phase.value:<12} {mode:<9} {'armed' if tel.armed else 'disarmed':<8} "
+                              f"alt {-state.position_ned_m[2]:5.2f} m  error {err}")
+        return None
+
+    def _result(self, code: int, message: str) -> FlightResult:
+        log = self.recorder.log()
+        d = np.asarray(self._dts) if self._dts else np.zeros(1)
+        flight_s = float(log["t_s"][-1] - log["t_s"][0]) if log is not None else 0.0
+        n_rows = len(log["t_s"]) if log is not None else 0
+        wall = self.clock.wall() - self._t_wall0
+        periods = np.diff(self._send_walls) if len(self._send_walls) > 2 else None
+        c = self.machine.counters
+        stats = FlightStats(
+            setpoints_sent=self._sent, setpoint_retransmits=self._retransmits,
+            achieved_loop_rate_hz=(n_rows - 1) / flight_s if flight_s > 0 else None,
+            dt_p50_s=float(np.percentile(d, 50)), dt_p99_s=float(np.percentile(d, 99)),
+            telemetry_gap_max_s=float(d.max()),
+            loop_period_wall_p50_s=float(np.percentile(periods, 50)) if periods is not None else None,
+            loop_period_wall_p99_s=float(np.percentile(periods, 99)) if periods is not None else None,
+            command_retries=self.commands.total_retries, offboard_requests=c.offboard_requests,
+            arm_requests=c.arm_requests, mode_changes=self.telemetry.counters.mode_changes,
+            stale_telemetry_events=c.stale_events, link_losses=c.link_losses,
+            foreign_messages=self.telemetry.counters.foreign_messages,
+            nan_events=self.controller.invalid_input_events + self.controller.nonfinite_output_events,
+            wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
+        return FlightResult(code, message, log, stats)
+
+
+_FALLBACK_PROFILE = Px4Profile()

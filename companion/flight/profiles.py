@@ -1,0 +1,114 @@
+"""What differs between autopilots on the wire: one :class:`Profile` per flight stack.
+
+A profile knows how its autopilot reports the companion's mode (PX4: main mode OFFBOARD in
+``custom_mode``; ArduCopter: mode number GUIDED_NOGPS), how to ask for it, whether a parameter must be
+set first (ArduCopter's GUID_OPTIONS bit 3 makes the setpoint's thrust raw throttle instead of a
+climb-rate demand), and builds the frames of every command the offboard machine asks for. The
+setpoint itself (SET_ATTITUDE_TARGET: ``q_nb``, FRD body-rate feed-forward, normalised thrust) is the
+same message for both.
+
+Adding a flight stack: subclass :class:`Profile`, fill in its mode facts, and register it in
+:data:`PROFILES` under the name that ``link.profile`` selects and :data:`AUTOPILOT_PROFILES` under its
+MAV_AUTOPILOT for ``profile = "auto"``.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from mavlink_bridge.mavlink.commands import AcceptTest, ack_test
+from mavlink_bridge.mavlink.modes import CopterMode, MavAutopilot, MavCmd, Px4Main, px4_decode
+from mavlink_bridge.mavlink.wire import mavlink as M
+
+__all__ = ["Profile", "Px4Profile", "ArduCopterProfile", "PROFILES", "AUTOPILOT_PROFILES", "profile_for",
+           "TYPE_MASK_IGNORE_RATES"]
+
+TYPE_MASK_IGNORE_RATES = 0b111
+"""SET_ATTITUDE_TARGET type_mask bits 0–2: ignore the body-rate feed-forward (level and idle setpoints)."""
+GUID_OPTIONS_THRUST_IS_THROTTLE = 8
+"""ArduCopter GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is throttle, not a climb-rate demand."""
+
+
+class Profile:
+    """The wire facts of one autopilot family (module docstring). ``mav`` is the link's pymavlink encoder."""
+
+    name = "generic"
+    offboard_mode: int = 0
+    needs_params = False
+
+    def is_offboard(self, custom_mode: int) -> bool:
+        raise NotImplementedError
+
+    def setpoint(self, mav: Any, time_boot_ms: int, target: int, q_nb: tuple[float, float, float, float],
+                 rates_frd_rad_s: tuple[float, float, float], thrust_normalized: float, type_mask: int) -> Any:
+        """SET_ATTITUDE_TARGET to the autopilot (component 1) of system ``target``."""
+        return mav.set_attitude_target_encode(time_boot_ms, target, 1, type_mask, list(q_nb), rates_frd_rad_s[0],
+                                              rates_frd_rad_s[1], rates_frd_rad_s[2], thrust_normalized)
+
+    def command(self, name: str, mav: Any, target: int, loop_rate_hz: float) -> tuple[list[Any], AcceptTest]:
+        """The frames of the offboard machine's command ``name`` and the test that accepts its answer."""
+
+        def long(cmd: int, *p: float) -> Any:
+            args = list(p) + [0.0] * (7 - len(p))
+            return mav.command_long_encode(target, 1, cmd, 0, *args)
+
+        if name == "intervals":  # the control telemetry at the loop rate
+            interval_us = 1e6 / loop_rate_hz
+            frames = [long(MavCmd.SET_MESSAGE_INTERVAL, mid, interval_us)
+                      for mid in (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
+            return frames, ack_test(MavCmd.SET_MESSAGE_INTERVAL, needed=2)
+        if name == "offboard":
+            return [long(MavCmd.DO_SET_MODE, 1, self.offboard_mode)], ack_test(MavCmd.DO_SET_MODE)
+        if name == "arm":
+            return [long(MavCmd.COMPONENT_ARM_DISARM, 1)], ack_test(MavCmd.COMPONENT_ARM_DISARM)
+        if name == "land":
+            nan = math.nan
+            return [long(MavCmd.NAV_LAND, 0, 0, 0, nan, nan, nan, nan)], ack_test(MavCmd.NAV_LAND)
+        if name == "params":
+            return self.param_command(mav, target)
+        raise ValueError(f"unknown command {name!r}")
+
+    def param_command(self, mav: Any, target: int) -> tuple[list[Any], AcceptTest]:
+        raise ValueError(f"the {self.name} profile sets no parameters")
+
+
+class Px4Profile(Profile):
+    """PX4: OFFBOARD is main mode 6 of ``custom_mode`` (px4-offboard-wire.md R2.4)."""
+
+    name = "px4"
+    offboard_mode = Px4Main.OFFBOARD
+
+    def is_offboard(self, custom_mode: int) -> bool:
+        return px4_decode(custom_mode)[0] == Px4Main.OFFBOARD
+
+
+class ArduCopterProfile(Profile):
+    """ArduCopter: GUIDED_NOGPS (mode 20), with GUID_OPTIONS bit 3 so that thrust is throttle."""
+
+    name = "ardupilot"
+    offboard_mode = CopterMode.GUIDED_NOGPS
+    needs_params = True
+
+    def is_offboard(self, custom_mode: int) -> bool:
+        return custom_mode == CopterMode.GUIDED_NOGPS
+
+    def param_command(self, mav: Any, target: int) -> tuple[list[Any], AcceptTest]:
+        """PARAM_SET GUID_OPTIONS, confirmed by the PARAM_VALUE that echoes it."""
+        frame = mav.param_set_encode(target, 1, b"GUID_OPTIONS", float(GUID_OPTIONS_THRUST_IS_THROTTLE),
+                                     M.MAV_PARAM_TYPE_INT32)
+
+        def accept(m: Any) -> bool | None:
+            if m.get_type() != "PARAM_VALUE" or m.param_id != "GUID_OPTIONS":
+                return None
+            return int(m.param_value) & GUID_OPTIONS_THRUST_IS_THROTTLE == GUID_OPTIONS_THRUST_IS_THROTTLE
+
+        return [frame], accept
+
+
+PROFILES: dict[str, type[Profile]] = {"px4": Px4Profile, "ardupilot": ArduCopterProfile}
+AUTOPILOT_PROFILES: dict[int, str] = {MavAutopilot.PX4: "px4", MavAutopilot.ARDUPILOTMEGA: "ardupilot"}
+
+
+def profile_for(name: str) -> Profile:
+    """The profile registered as ``name`` (``px4``, ``ardupilot``)."""
+    return PROFILES[name]()

@@ -1,0 +1,164 @@
+"""The vehicle as its telemetry tells it: the message cache, the clocks of what arrived, the profile.
+
+:class:`VehicleTelemetry` takes the decoded messages of each tick and keeps the newest HEARTBEAT,
+LOCAL_POSITION_NED (NED position and velocity), ATTITUDE_QUATERNION (``q_nb`` and FRD body rates) and
+EXTENDED_SYS_STATE (landed state) *of one vehicle*: it locks on at the first autopilot HEARTBEAT
+(component 1) and counts everything from other systems or components as foreign, never letting it
+change the flight. A position that is not finite, or an attitude that is not a unit quaternion, is
+counted and dropped (the last good one stays), so nothing non-finite reaches the controller. From the cache it builds the offboard machine's
+:class:`~companion.flight.offboard.VehicleView` and the controller's
+:class:`~companion.control.VehicleState`. No sockets: the loop feeds it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from companion.control import VehicleState
+from companion.flight.offboard import VehicleView
+from companion.flight.profiles import AUTOPILOT_PROFILES, Profile, profile_for
+from mavlink_bridge.common.frames import euler_from_quat
+from mavlink_bridge.mavlink.modes import MAV_MODE_FLAG_SAFETY_ARMED, LandedState, MavType
+
+__all__ = ["VehicleTelemetry", "FlightError", "AUTOPILOT_COMPONENT"]
+
+AUTOPILOT_COMPONENT = 1
+"""MAV_COMP_ID_AUTOPILOT1: the component whose HEARTBEAT is the vehicle's."""
+
+
+QUATERNION_NORM_TOLERANCE = 0.01
+"""|‖q‖ − 1| beyond this is not an attitude (an autopilot sends unit quaternions to float precision)."""
+
+
+def _finite(*values: float) -> bool:
+    return math.isfinite(sum(values))
+
+
+def _unit_quaternion(w: float, x: float, y: float, z: float) -> bool:
+    n2 = w * w + x * x + y * y + z * z
+    return math.isfinite(n2) and abs(math.sqrt(n2) - 1.0) <= QUATERNION_NORM_TOLERANCE
+
+
+class FlightError(RuntimeError):
+    """A refusal before arming (a vehicle of another type, an autopilot with no profile): exit status 2."""
+
+
+@dataclass
+class TelemetryCounters:
+    """What the telemetry view saw besides the vehicle's state."""
+
+    mode_changes: int = 0
+    foreign_messages: int = 0  # from a system or component other than the locked vehicle's autopilot
+    rejected_messages: int = 0  # the vehicle's, but not finite or not a rotation: dropped, the last kept
+
+
+class VehicleTelemetry:
+    """The newest state of the locked vehicle (module docstring).
+
+    Parameters
+    ----------
+    profile : str
+        ``auto`` (from the HEARTBEAT's autopilot type), ``px4`` or ``ardupilot``.
+    """
+
+    def __init__(self, profile: str = "auto") -> None:
+        self.profile: Profile | None = None if profile == "auto" else profile_for(profile)
+        self.system_id: int | None = None  # the locked vehicle
+        self.heartbeat: Any = None
+        self.position: Any = None   # LOCAL_POSITION_NED
+        self.attitude: Any = None   # ATTITUDE_QUATERNION
+        self.extended: Any = None   # EXTENDED_SYS_STATE
+        self.heartbeat_clock = -math.inf  # the loop clock's time of the newest HEARTBEAT, s
+        self.position_clock = -math.inf   # ... of the newest LOCAL_POSITION_NED
+        self.position_ms: int | None = None  # its time_boot_ms (the vehicle's clock)
+        self.counters = TelemetryCounters()
+
+    def ingest(self, msgs: list[Any], now: float) -> bool:
+        """Take a tick's messages (``now`` on the loop's clock, s); True when a newer position arrived.
+
+        Raises :class:`FlightError` for a vehicle that is not a quadrotor or an autopilot with no profile.
+        """
+        new_position = False
+        for m in msgs:
+            src, comp = m.get_srcSystem(), m.get_srcComponent()
+            kind = m.get_type()
+            if self.system_id is None:
+                if kind != "HEARTBEAT" or comp != AUTOPILOT_COMPONENT:
+                    continue  # nothing is the vehicle's before its autopilot spoke
+                self._lock(m)
+            if src != self.system_id or comp != AUTOPILOT_COMPONENT:
+                self.counters.foreign_messages += 1
+                continue
+            if kind == "HEARTBEAT":
+                if m.type != MavType.QUADROTOR:
+                    raise FlightError(f"the vehicle is MAV_TYPE {m.type}, not a quadrotor: refusing to fly it")
+                if self.heartbeat is not None and m.custom_mode != self.heartbeat.custom_mode:
+                    self.counters.mode_changes += 1
+                self.heartbeat = m
+                self.heartbeat_clock = now
+            elif kind == "LOCAL_POSITION_NED":
+                if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
+                    self.counters.rejected_messages += 1
+                elif self.position_ms is None or m.time_boot_ms > self.position_ms:
+                    self.position = m
+                    self.position_ms = m.time_boot_ms
+                    self.position_clock = now
+                    new_position = True
+            elif kind == "ATTITUDE_QUATERNION":
+                if _unit_quaternion(m.q1, m.q2, m.q3, m.q4) and _finite(m.rollspeed, m.pitchspeed, m.yawspeed):
+                    self.attitude = m
+                else:
+                    self.counters.rejected_messages += 1
+            elif kind == "EXTENDED_SYS_STATE":
+                self.extended = m
+        return new_position
+
+    def _lock(self, hb: Any) -> None:
+        self.system_id = hb.get_srcSystem()
+        if self.profile is None:
+            name = AUTOPILOT_PROFILES.get(hb.autopilot)
+            if name is None:
+                raise FlightError(f"autopilot type {hb.autopilot} is neither PX4 nor ArduPilot: set link.profile")
+            self.profile = profile_for(name)
+
+    # -- facts ------------------------------------------------------------------------------------
+
+    @property
+    def armed(self) -> bool:
+        hb = self.heartbeat
+        return bool(hb is not None and hb.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def offboard(self) -> bool:
+        hb = self.heartbeat
+        return hb is not None and self.profile is not None and self.profile.is_offboard(hb.custom_mode)
+
+    @property
+    def landed(self) -> bool:
+        ext = self.extended
+        return bool(ext is not None and ext.landed_state == LandedState.ON_GROUND)
+
+    @property
+    def vehicle_time_s(self) -> float:
+        """The vehicle's clock at its newest position, s (0 before any)."""
+        return (self.position_ms or 0) / 1000.0
+
+    def yaw_rad(self) -> float:
+        """Measured yaw (0 before any attitude)."""
+        a = self.attitude
+        return euler_from_quat((a.q1, a.q2, a.q3, a.q4))[2] if a is not None else 0.0
+
+    def view(self, now: float, mission_phase: str) -> VehicleView:
+        """The offboard machine's input at ``now`` (the loop's clock, s)."""
+        p = self.position
+        return VehicleView(now - self.heartbeat_clock, now - self.position_clock if p is not None else math.inf,
+                           self.armed, self.offboard, self.landed, -p.z if p is not None else 0.0, mission_phase)
+
+    def state(self) -> VehicleState | None:
+        """The controller's measurement (NED position and velocity, ``q_nb``, FRD rates), once both came."""
+        p, a = self.position, self.attitude
+        if p is None or a is None:
+            return None
+        return VehicleState((p.x, p.y, p.z), (p.vx, p.vy, p.vz), (a.q1, a.q2, a.q3, a.q4),
+                            (a.rollspeed, a.pitchspeed, a.yawspeed), self.armed, self.landed)

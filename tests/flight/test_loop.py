@@ -1,0 +1,227 @@
+"""The flight loop on its own: an in-memory link carrying real pymavlink-encoded frames, a scripted
+autopilot on the other end, and a manual clock (no sockets to a vehicle, no sleeps, no subprocess)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import pytest
+
+from companion.config import CompanionConfig, load_companion, load_mission
+from companion.flight.loop import FlightLoop, FlightResult, LockstepClock, WallClock
+from companion.flight.offboard import EXIT_COMMAND_FAILED, EXIT_LEFT_OFFBOARD, Phase
+from companion.flight.recorder import FlightRecorder
+from mavlink_bridge.common.configfile import builtin_config
+from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.endpoints import MemoryEndpoint, memory_pair
+from mavlink_bridge.mavlink.modes import (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, LandedState,
+                                          MavAutopilot, MavCmd, MavResult, MavType, Px4AutoSub, Px4Main,
+                                          px4_custom_mode)
+from mavlink_bridge.mavlink.wire import Codec
+
+HOLD = px4_custom_mode(Px4Main.AUTO, Px4AutoSub.LOITER)
+OFFBOARD = px4_custom_mode(Px4Main.OFFBOARD)
+
+
+class ManualClock:
+    """``now`` and ``wall`` advanced by the test."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def wall(self) -> float:
+        return self.t
+
+
+class ScriptedAutopilot:
+    """A PX4-like autopilot reduced to its wire behaviour: answers commands by ``results``, reports its
+    mode, armed state and telemetry (the vehicle climbs to wherever the setpoints' thrust takes it is not
+    modelled: it stays at ``position_ned_m``)."""
+
+    def __init__(self, end: MemoryEndpoint, sysid: int = 1) -> None:
+        self.end = end
+        self.codec = Codec(sysid, 1)
+        self.mav = self.codec.mav
+        self.mode = HOLD
+        self.armed = False
+        self.results: dict[int, int] = {}
+        self.t_ms = 0
+        self.position_ned_m = (0.0, 0.0, 0.0)
+        self.send_position = True
+        self.received: list[Any] = []
+        self._next_hb_ms = 0
+
+    def send(self, msg: Any) -> None:
+        self.end.send(self.codec.encode(msg))
+
+    def heartbeat(self, mode: int | None = None, sysid: int | None = None, mav_type: int = MavType.QUADROTOR) -> None:
+        base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        msg = self.mav.heartbeat_encode(mav_type, MavAutopilot.PX4, base, self.mode if mode is None else mode, 4)
+        if sysid is None:
+            self.send(msg)
+        else:  # another system on the same link
+            other = Codec(sysid, 1)
+            self.end.send(other.encode(msg))
+
+    def step(self, dt_ms: int = 10) -> None:
+        """Answer what arrived, then advance ``dt_ms`` and send the telemetry of that instant."""
+        for data, _ in self.end.recv():
+            for m in self.codec.decode(data):
+                self.received.append(m)
+                if m.get_type() == "COMMAND_LONG":
+                    result = self.results.get(m.command, MavResult.ACCEPTED)
+                    if result == MavResult.ACCEPTED:
+                        if m.command == MavCmd.DO_SET_MODE:
+                            self.mode = px4_custom_mode(int(m.param2))
+                        elif m.command == MavCmd.COMPONENT_ARM_DISARM:
+                            self.armed = m.param1 == 1.0
+                    self.send(self.mav.command_ack_encode(m.command, result))
+        self.t_ms += dt_ms
+        if self.t_ms >= self._next_hb_ms:
+            self.heartbeat()
+            landed = LandedState.ON_GROUND if self.position_ned_m[2] > -0.05 else LandedState.IN_AIR
+            self.send(self.mav.extended_sys_state_encode(0, landed))
+            self._next_hb_ms = self.t_ms + 500
+        if self.send_position:
+            n, e, d = self.position_ned_m
+            self.send(self.mav.local_position_ned_encode(self.t_ms, n, e, d, 0.0, 0.0, 0.0))
+            self.send(self.mav.attitude_quaternion_encode(self.t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+    def setpoints(self) -> list[Any]:
+        return [m for m in self.received if m.get_type() == "SET_ATTITUDE_TARGET"]
+
+    def commands(self, command: int) -> list[Any]:
+        return [m for m in self.received if m.get_type() == "COMMAND_LONG" and m.command == command]
+
+
+@pytest.fixture
+def config() -> CompanionConfig:
+    cfg = load_companion(builtin_config("companion/px4_sitl.toml"))
+    off = dataclasses.replace(cfg.offboard, arm_max_wait_s=3.0, stale_hold_s=1.0)
+    return dataclasses.replace(cfg, offboard=off, link=dataclasses.replace(cfg.link, profile="auto"))
+
+
+def make_loop(config: CompanionConfig, clock: Any) -> tuple[FlightLoop, VehicleLink, ScriptedAutopilot]:
+    ours, theirs = memory_pair()
+    link = VehicleLink(ours, config.link.system_id, config.link.component_id)
+    recorder = FlightRecorder(None, (config.link.system_id, config.link.component_id))
+    loop = FlightLoop(config, load_mission(builtin_config("missions/hover.toml")), link, clock, recorder)
+    return loop, link, ScriptedAutopilot(theirs)
+
+
+def run(loop: FlightLoop, link: VehicleLink, ap: ScriptedAutopilot, clock: ManualClock, seconds: float,
+        until: Any = None) -> FlightResult | None:
+    """Advance vehicle and clock 10 ms at a time; the loop's result, or None when time ran out or
+    ``until(loop)`` became true."""
+    for _ in range(int(seconds * 100)):
+        clock.t += 0.01
+        ap.step(10)
+        result = loop.tick(link.poll(0.0))
+        if result is not None:
+            return result
+        if until is not None and until(loop):
+            return None
+    return None
+
+
+def test_arming_refused_retries_at_its_period_then_ends_with_exit_5(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    ap.results[MavCmd.COMPONENT_ARM_DISARM] = MavResult.DENIED
+    result = run(loop, link, ap, clock, 20.0)
+    assert result is not None and result.exit_code == EXIT_COMMAND_FAILED
+    assert "arming refused" in result.message
+    arms = ap.commands(MavCmd.COMPONENT_ARM_DISARM)
+    # one try a retry period (1 s) for the 3 s the config allows: bounded, never a flood
+    assert 3 <= len(arms) <= 5, len(arms)
+    assert not ap.armed
+    assert ap.setpoints(), "the setpoint stream ran while the commands were refused"
+
+
+def test_offboard_lost_in_flight_stops_commanding_and_exits_3(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    assert loop.machine.phase is Phase.TAKEOFF and ap.armed and ap.mode == OFFBOARD
+    ap.mode = HOLD  # a failsafe or a pilot took the vehicle
+    n_before = len(ap.setpoints())
+    result = run(loop, link, ap, clock, 3.0)
+    assert result is not None and result.exit_code == EXIT_LEFT_OFFBOARD
+    assert len(ap.setpoints()) - n_before <= 60  # stopped within the heartbeat period it took to see it
+
+
+def test_a_foreign_heartbeat_does_not_change_the_flight(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    for _ in range(5):  # a second autopilot (sysid 2) in HOLD, on the same link
+        ap.heartbeat(mode=HOLD, sysid=2)
+        assert run(loop, link, ap, clock, 0.2) is None
+    assert loop.machine.phase in (Phase.TAKEOFF, Phase.MISSION)
+    assert loop.telemetry.system_id == 1 and loop.telemetry.counters.foreign_messages >= 5
+
+
+def test_stale_telemetry_holds_level_at_hover_thrust_then_asks_to_land(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    ap.send_position = False  # heartbeats go on, position and attitude stop
+    n_before = len(ap.setpoints())
+    assert run(loop, link, ap, clock, 2.5, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
+    held = ap.setpoints()[n_before:]
+    assert held, "setpoints kept coming while telemetry was stale"
+    m, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
+    hover = config.thrust_map.normalise(m * g, m, g)
+    levels = [s for s in held if s.type_mask == 7]
+    assert levels and all(abs(s.thrust - hover) < 1e-6 for s in levels)
+    assert all(abs(s.q[0] - 1.0) < 1e-6 for s in levels)  # level, at the (zero) heading
+    assert loop.machine.phase is Phase.LAND_CONFIRM
+    run(loop, link, ap, clock, 0.5)
+    assert ap.commands(MavCmd.NAV_LAND), "the vehicle was asked to land"
+    assert loop.machine.counters.stale_events == 1
+
+
+def test_lockstep_clock_ticks_on_new_positions_with_the_vehicles_dt_and_resends_a_lost_setpoint(config):
+    cfg = dataclasses.replace(config, link=dataclasses.replace(config.link, lockstep=True))
+    wall = ManualClock()
+    clock = LockstepClock(wall.wall)
+    loop, link, ap = make_loop(cfg, clock)
+    assert run(loop, link, ap, wall, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    # the loop's clock is the vehicle's: ages and phases run on simulated time
+    assert clock.now() == pytest.approx(ap.t_ms / 1000.0)
+    ap.step(0)  # collect what was sent (the same instant again: no new position for the loop)
+    n = len(ap.setpoints())
+    for _ in range(20):  # 20 positions 4 ms apart in vehicle time: 20 control steps of dt 4 ms
+        wall.t += 0.001
+        ap.step(4)
+        loop.tick(link.poll(0.0))
+    ap.step(0)  # collect what was sent
+    assert len(ap.setpoints()) - n == 20
+    assert loop._dts[-1] == pytest.approx(0.004)
+    # the vehicle goes quiet (a setpoint was lost): after 40 ms of wall time the last one is resent
+    ap.send_position = False
+    last = ap.setpoints()[-1]
+    before = loop._retransmits
+    for _ in range(10):
+        wall.t += 0.01
+        loop.tick(link.poll(0.0))
+    ap.step(0)
+    assert loop._retransmits > before
+    resent = ap.setpoints()[-1]
+    assert (resent.q, resent.thrust, resent.time_boot_ms) == (last.q, last.thrust, last.time_boot_ms)
+
+
+def test_a_nonfinite_or_zero_attitude_is_counted_and_never_reaches_the_wire(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 12.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    for q in ((math.nan, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0)):
+        clock.t += 0.01
+        ap.step(10)
+        ap.send(ap.mav.attitude_quaternion_encode(ap.t_ms, *q, 0.0, 0.0, 0.0))  # the newest attitude is bad
+        assert loop.tick(link.poll(0.0)) is None
+    assert run(loop, link, ap, clock, 0.5) is None
+    ap.step(0)
+    assert loop.telemetry.counters.rejected_messages == 2
+    assert all(math.isfinite(v) for s in ap.setpoints() for v in (*s.q, s.thrust, s.body_roll_rate))
