@@ -12,7 +12,7 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
@@ -72,9 +72,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     res.metrics["scenario"] = scenario.name
     write_report(res.log, res.metrics, out, f"{scenario.name} · {controller.kind}")
     m = res.metrics
-    print(f"{label}: RMSE {m['rmse_position_m']:.4f} m, max {m['max_error_position_m']:.3f} m, "
-          f"yaw RMSE {m['rmse_yaw_rad']:.4f} rad, rotor saturation {100 * m['rotor_saturation_fraction']:.1f} %, "
-          f"{m['sim_speed_x']:.0f}x real time")
+    print(
+        f"{label}: RMSE {m['rmse_position_m']:.4f} m, max {m['max_error_position_m']:.3f} m, "
+        f"yaw RMSE {m['rmse_yaw_rad']:.4f} rad, "
+        f"rotor saturation {100 * (m['rotor_saturation_fraction'] or 0.0):.1f} %, "
+        f"{m['sim_speed_x']:.0f}x real time"
+    )
     print(f"report: {out}/ (metrics.json and plots)")
     return 0
 
@@ -98,8 +101,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from companion.flight.offboard import EXIT_CONFIG
     from companion.flight.shell import FlightError, LinkError, fly
     from companion.guidance.mission import Mission
-    from companion.offline.report import write_report
     from companion.offline.metrics import compute_metrics
+    from companion.offline.report import write_report
 
     cfg = load_companion(_default(args.config, FLIGHT_CONFIG))
     if args.controller:
@@ -121,7 +124,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
     mission_path = _default(args.mission, "missions/helix.toml")
     mission_cfg = load_mission(mission_path)
     try:
-        Mission(mission_cfg).validate(cfg.geofence, cfg.controller.model.gravity_m_s2, cfg.controller.limits.tilt_max_deg)
+        Mission(mission_cfg).validate(cfg.geofence, cfg.controller.model.gravity_m_s2,
+                                      cfg.controller.limits.tilt_max_deg)
     except ConfigError as exc:
         raise exc.within(file=str(mission_path)) from None
     from mavlink_bridge.mavlink.connection import parse_connection
@@ -149,7 +153,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
         print(f"companion: error: {exc}", file=sys.stderr)
         return EXIT_LINK_LOST
-    metrics = {"controller": cfg.controller.kind, "mission": mission_cfg.name, "exit_code": res.exit_code,
+    metrics: dict[str, Any] = {"controller": cfg.controller.kind, "mission": mission_cfg.name,
+                               "exit_code": res.exit_code,
                "result": res.message, **res.stats.as_dict()}
     if res.log is not None:
         in_mission = res.log["in_mission"]
@@ -167,7 +172,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def _rows(log: FlightLog, keep: np.ndarray) -> FlightLog:
     """The rows of ``log`` where ``keep`` is True (every column)."""
-    return cast(FlightLog, {k: v[keep] for k, v in log.items()})
+    columns = {k: np.asarray(v)[keep] for k, v in log.items()}
+    return cast(FlightLog, columns)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -244,8 +250,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--lockstep", action="store_true", help="drive the loop by telemetry (a lockstep SITL)")
     f.add_argument("--quiet", action="store_true")
     f.add_argument("--zenoh", action="store_true", help="publish telemetry over Zenoh ([zenoh] of the config)")
-    f.add_argument("--zenoh-connect", metavar="ENDPOINT", help="publish, connecting to this endpoint (tcp/127.0.0.1:7447)")
-    f.add_argument("--zenoh-listen", metavar="ENDPOINT", help="publish, listening here for the others (the demo: :7447)")
+    f.add_argument("--zenoh-connect", metavar="ENDPOINT",
+                   help="publish, connecting to this endpoint (tcp/127.0.0.1:7447)")
+    f.add_argument("--zenoh-listen", metavar="ENDPOINT",
+                   help="publish, listening here for the others (the demo: :7447)")
     f.set_defaults(func=cmd_fly)
     d = sub.add_parser("demo", help="start the SITL and fly the default mission under disturbances (bsnn)")
     d.add_argument("--realtime", action="store_true", help="fly in real time instead of lockstep")

@@ -60,7 +60,8 @@ def _start_sink(seconds: float) -> tuple[subprocess.Popen, int]:
     port = free_port("tcp")
     proc = subprocess.Popen([sys.executable, "-c", f"from mavlink_bridge.bench import sink; sink({port}, {seconds})"],
                             cwd=REPO, stdout=subprocess.PIPE, text=True)
-    assert proc.stdout.readline().strip() == "ready"
+    if proc.stdout is None or proc.stdout.readline().strip() != "ready":
+        raise RuntimeError("the benchmark's Zenoh sink did not start")
     return proc, port
 
 
@@ -146,10 +147,14 @@ def run(out_dir: str | Path = "out/bench") -> str:
     for name, v in cost.items():
         if name.startswith("publish"):
             lines.append(f"| cost per {name} in the control loop | {v:.2f} µs |")
-    lines += [f"| flood of {thr['sent']:,} records to a subscriber process | published {thr['publish_rate_per_s']:,.0f}/s; "
-              f"received {thr['received']:,} ({100 * thr['received_fraction']:.0f} %) at {thr['receive_rate_per_s'] or 0:,.0f}/s |",
-              f"| fan-out at the demo's rates (SITL in real time) | {lat['rate_per_s']:,.0f} msgs/s; MAVLink receipt → "
-              f"subscriber p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms ({lat['received']:,} samples) |", ""]
+    lines += [
+        f"| flood of {thr['sent']:,} records to a subscriber process | published {thr['publish_rate_per_s']:,.0f}/s; "
+        f"received {thr['received']:,} ({100 * thr['received_fraction']:.0f} %) "
+        f"at {thr['receive_rate_per_s'] or 0:,.0f}/s |",
+        f"| fan-out at the demo's rates (SITL in real time) | {lat['rate_per_s']:,.0f} msgs/s; MAVLink receipt → "
+        f"subscriber p50 {lat['p50_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms ({lat['received']:,} samples) |",
+        "",
+    ]
     text = "\n".join(lines)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

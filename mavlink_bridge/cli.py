@@ -17,7 +17,9 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import cast
 
+from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.common.schema import ConfigError
 from mavlink_bridge.mavlink.client import VehicleLink
 from mavlink_bridge.mavlink.connection import parse_connection
@@ -195,7 +197,7 @@ def cmd_plot(args) -> int:
         log["gains_rel"] = np.array([[[gains[t][a][k] for k in ("kp_rel", "kd_rel", "ki_rel")] for a in "xyz"]
                                      for t in ts])
     out = Path(args.out or path.with_suffix(""))
-    files = plot_log(log, out, f"{path.stem} (from the recording)")
+    files = plot_log(cast(FlightLog, log), out, f"{path.stem} (from the recording)")
     print(f"{len(files)} plots in {out}/")
     return 0
 

@@ -15,6 +15,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mavlink_bridge.common.records import FlightLog  # noqa: E402
+
 __all__ = ["plot_log", "PLOT_FILES"]
 
 PLOT_FILES = ("position.png", "path3d.png", "tracking_error.png", "gains.png", "disturbance.png",
@@ -28,7 +30,7 @@ def _mark_saturation(ax, t: np.ndarray, sat: np.ndarray) -> None:
                         alpha=0.15, linewidth=0, label="mixer saturated")
 
 
-def plot_log(log: dict[str, np.ndarray], out_dir: Path, title: str) -> list[Path]:
+def plot_log(log: FlightLog, out_dir: Path, title: str) -> list[Path]:
     """Draw the report's PNG plots from a run log into ``out_dir``; returns the files written."""
     out_dir.mkdir(parents=True, exist_ok=True)
     t = log["t_s"]

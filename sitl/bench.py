@@ -139,14 +139,20 @@ def run(out_dir: str | Path = "out/bench") -> str:
     ls = lockstep_speed()
     jit = telemetry_jitter()
     bare_x = pp * 0.004  # sim s per wall s if each 4 ms step cost exactly one bare round trip
-    lines = ["# SITL benchmark", "",
-             "| measure | value |", "|---|---|",
-             f"| bare pymavlink ping-pong between two processes | {pp:,.0f} round trips/s (= {bare_x:.1f}× real time at 250 Hz) |",
-             f"| lockstep flight, 250 Hz client, 1 kHz physics, armed in OFFBOARD | {ls['speed_x']:.1f}× real time "
-             f"({ls['steps_per_s']:,.0f} steps/s; {ls['speed_x'] / bare_x:.2f} of the bare ping-pong) |",
-             f"| lockstep target ≥ 10× | {'met' if ls['speed_x'] >= 10 else 'NOT met'} |",
-             f"| ATTITUDE_QUATERNION at 100 Hz in real time | {jit['rate_hz']:.1f} Hz measured; interval p50 "
-             f"{jit['p50_ms']:.2f} ms, p99 {jit['p99_ms']:.2f} ms, max {jit['max_ms']:.1f} ms ({jit['messages']} msgs) |", ""]
+    lines = [
+        "# SITL benchmark",
+        "",
+        "| measure | value |",
+        "|---|---|",
+        f"| bare pymavlink ping-pong between two processes | {pp:,.0f} round trips/s "
+        f"(= {bare_x:.1f}× real time at 250 Hz) |",
+        f"| lockstep flight, 250 Hz client, 1 kHz physics, armed in OFFBOARD | {ls['speed_x']:.1f}× real time "
+        f"({ls['steps_per_s']:,.0f} steps/s; {ls['speed_x'] / bare_x:.2f} of the bare ping-pong) |",
+        f"| lockstep target ≥ 10× | {'met' if ls['speed_x'] >= 10 else 'NOT met'} |",
+        f"| ATTITUDE_QUATERNION at 100 Hz in real time | {jit['rate_hz']:.1f} Hz measured; interval p50 "
+        f"{jit['p50_ms']:.2f} ms, p99 {jit['p99_ms']:.2f} ms, max {jit['max_ms']:.1f} ms ({jit['messages']} msgs) |",
+        "",
+    ]
     text = "\n".join(lines)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

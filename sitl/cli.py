@@ -15,8 +15,8 @@ from pathlib import Path
 
 from mavlink_bridge.common.configfile import builtin_config, load
 from mavlink_bridge.common.schema import ConfigError, build
-from mavlink_bridge.mavlink.connection import parse_connection
-from mavlink_bridge.mavlink.endpoints import open_endpoint
+from mavlink_bridge.mavlink.connection import ConnectionSpec, parse_connection
+from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
 from sitl.autopilot.modes import AutopilotConfig
 from sitl.physics.airframe import VehicleConfig
 from sitl.scenario import ScenarioConfig, load_scenario
@@ -87,7 +87,9 @@ def _autopilot_config(args) -> AutopilotConfig:
 def cmd_run(args) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s sitl %(levelname)s %(message)s")
     vehicle_path = args.vehicle or builtin_config("vehicles/os4_plus.toml")
-    vehicle = load(VehicleConfig, vehicle_path) if Path(vehicle_path).exists() or args.vehicle else build(VehicleConfig, {})
+    vehicle = (
+        load(VehicleConfig, vehicle_path) if Path(vehicle_path).exists() or args.vehicle else build(VehicleConfig, {})
+    )
     scenario = load_scenario(args.scenario)[0] if args.scenario else build(ScenarioConfig, {})
     ap = _autopilot_config(args)
     if not 1 <= args.sysid <= 255:
@@ -102,23 +104,25 @@ def cmd_run(args) -> int:
             raise ConfigError("--signing-key", "must be 64 hex digits") from None
         if len(key) != 32:
             raise ConfigError("--signing-key", f"must be 64 hex digits (32 bytes), got {len(key)} bytes")
-    start = (0.0, 0.0, 0.0)
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     if args.start_ned:
         try:
-            start = tuple(float(x) for x in args.start_ned.split(","))
-            assert len(start) == 3
-        except (ValueError, AssertionError):
+            n, e, d = (float(x) for x in args.start_ned.split(","))
+            start = (n, e, d)
+        except ValueError:
             raise ConfigError("--start-ned", f"must be N,E,D in metres, got {args.start_ned!r}") from None
-    endpoints = []
+    endpoints: list[Endpoint] = []
+    specs: list[ConnectionSpec] = []
     telemetry = None
     try:
         for text in args.mavlink or DEFAULT_LINKS:
             try:
                 spec = parse_connection(text)
                 endpoints.append(open_endpoint(spec))
+                specs.append(spec)
             except (ValueError, OSError) as exc:
                 raise ConfigError("--mavlink", str(exc)) from None
-        sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start)  # type: ignore[arg-type]
+        sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start)
         if args.zenoh_connect:
             from mavlink_bridge.telemetry.publisher import TelemetryPublisher, ZenohConfig
 
@@ -134,7 +138,7 @@ def cmd_run(args) -> int:
         signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
         logging.getLogger("sitl").info("%s vehicle %s, sysid %d, speed %s, links %s", ap.personality,
                                        vehicle.name, args.sysid, args.speed,
-                                       ", ".join(str(e.spec) for e in endpoints))
+                                       ", ".join(str(s) for s in specs))
         try:
             shell.run(stop=lambda: bool(stopping), wall_timeout_s=args.duration)
         except KeyboardInterrupt:

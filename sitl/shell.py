@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass, field
 
 from mavlink_bridge.common.frames import euler_from_quat
+from mavlink_bridge.mavlink.endpoints import Endpoint
 from mavlink_bridge.mavlink.messages import heading_cdeg, ned_to_geodetic, sensor_bits
 from mavlink_bridge.mavlink.modes import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -26,7 +27,6 @@ from mavlink_bridge.mavlink.modes import (
     MavCmd,
     MavResult,
 )
-from mavlink_bridge.mavlink.endpoints import Endpoint
 from mavlink_bridge.mavlink.wire import Codec, mavlink
 from mavlink_bridge.telemetry.keys import SCHEMA, truth_key
 from sitl.simulation import SimulatedVehicle
@@ -251,7 +251,9 @@ class MavlinkShell:
             self._command(msg, kind, endpoint)
         elif kind == "PING":
             if msg.target_system == 0:
-                self.send(mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), endpoint)
+                self.send(
+                    mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), endpoint
+                )
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
                 self.send(mav.timesync_encode(int(self.sim.t * 1e9), msg.ts1), endpoint)
@@ -285,7 +287,7 @@ class MavlinkShell:
             result = MavResult.ACCEPTED if follow is not None else MavResult.UNSUPPORTED
         else:
             res = self.sim.autopilot.command(self.sim.t, cmd, params)
-            result, text = res.result, res.text
+            result, text = MavResult(res.result), res.text
         if text and result != MavResult.ACCEPTED:  # the reason first, so it is there when the ACK is
             self.send(self.codec.mav.statustext_encode(M.MAV_SEVERITY_WARNING, text[:50].encode()), endpoint)
             log.info("%s", text)

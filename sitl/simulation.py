@@ -33,8 +33,14 @@ class SimulatedVehicle:
     position_ned_m : initial position on the ground (``d = 0``) or in the air.
     """
 
-    def __init__(self, vehicle: VehicleConfig, autopilot: AutopilotConfig, scenario: ScenarioConfig,
-                 autopilot_rate_hz: float = 500.0, position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+    def __init__(
+        self,
+        vehicle: VehicleConfig,
+        autopilot: AutopilotConfig,
+        scenario: ScenarioConfig,
+        autopilot_rate_hz: float = 500.0,
+        position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
         self.vehicle = vehicle
         self.scenario = scenario
         rng = np.random.default_rng(scenario.seed)

@@ -14,6 +14,8 @@ from mavlink_bridge.mavlink.wire import free_port
 from mavlink_bridge.mavlink.wire import mavlink as M
 from tests.sitl.conftest import REPO, free_udp_port
 
+pytestmark = pytest.mark.slow  # flights of the companion against the SITL over UDP, each a subprocess pair
+
 
 class Flight:
     """A SITL (lockstep, sending to the companion's port, plus an observer port) and a companion run."""
@@ -165,6 +167,7 @@ def test_vehicle_forced_out_of_offboard_companion_stops_and_exits_3(flight):
     proc = subprocess.Popen(f.companion_args("--controller", "ladrc"), cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     try:
+        assert proc.stdout is not None
         for line in proc.stdout:  # wait until it flies the mission
             if line.startswith("companion: mission"):
                 break
@@ -188,6 +191,7 @@ def test_companion_killed_mid_flight_the_vehicle_fails_safe_lands_and_disarms(fl
     f = flight()
     proc = subprocess.Popen(f.companion_args("--controller", "bsnn"), cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
     for line in proc.stdout:
         if line.startswith("companion: mission"):
             break
@@ -198,7 +202,9 @@ def test_companion_killed_mid_flight_the_vehicle_fails_safe_lands_and_disarms(fl
     assert obs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == (4 << 16 | 6 << 24), 10) is not None
     assert any("Failsafe" in t for t in obs.texts) or obs.wait(
         lambda m: m.get_type() == "STATUSTEXT" and "Failsafe" in m.text, 1) is None
-    ext = obs.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 30)
+    ext = obs.wait(
+        lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 30
+    )
     assert ext is not None
     assert obs.wait(lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 10)
     obs.close()
@@ -270,7 +276,7 @@ class Relay:
                 if sock is self.a:
                     self.vehicle = addr
                     lost = self.blackout.is_set() or self.rng.random() < self.drop
-                    target = self.forward
+                    target: tuple[str, int] | None = self.forward
                 else:
                     lost = self.rng.random() < self.drop
                     target = self.vehicle
@@ -314,11 +320,13 @@ def test_telemetry_blackout_runs_the_stale_path_and_the_flight_goes_on(flight):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         lines = []
+        assert proc.stdout is not None
         for line in proc.stdout:
             lines.append(line)
             if line.startswith("companion: mission"):
                 break
         relay.blackout.set()  # nothing from the vehicle for ~1 s of wall time
+        assert proc.stdout is not None
         for line in proc.stdout:
             lines.append(line)
             if "telemetry stale" in line:
@@ -341,6 +349,7 @@ def test_ctrl_c_lands_the_vehicle_before_exiting(flight):
     proc = subprocess.Popen(f.companion_args("--controller", "pid", mission="helix"), cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
+        assert proc.stdout is not None
         for line in proc.stdout:
             if line.startswith("companion: mission"):
                 break

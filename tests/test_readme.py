@@ -9,7 +9,9 @@ README = (REPO / "README.md").read_text()
 
 
 def test_api_example_runs():
-    block = re.search(r"## Use the controller.*?```python\n(.*?)```", README, re.S).group(1)
+    found = re.search(r"## Use the controller.*?```python\n(.*?)```", README, re.S)
+    assert found, "the README has no API example"
+    block = found.group(1)
     r = subprocess.run([sys.executable, "-c", block], capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 0, r.stderr
     thrust = float(r.stdout.split()[0])
@@ -17,7 +19,9 @@ def test_api_example_runs():
 
 
 def test_quick_start_gives_exactly_two_commands():
-    block = re.search(r"## Quick start\n\n```sh\n(.*?)```", README, re.S).group(1)
+    found = re.search(r"## Quick start\n\n```sh\n(.*?)```", README, re.S)
+    assert found, "the README has no quick start"
+    block = found.group(1)
     commands = [line.split("#")[0].strip() for line in block.splitlines() if line.strip()]
     assert commands == ["make demo", "make test"]
     ci = (REPO / ".ci" / "run").read_text()

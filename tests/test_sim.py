@@ -10,6 +10,8 @@ import pytest
 
 from mavlink_bridge.common.records import CHANNELS
 
+pytestmark = pytest.mark.slow  # closed-loop offline flights of tens of simulated seconds
+
 KINDS = ("pid", "ladrc", "bsnn")
 
 

@@ -12,7 +12,7 @@ import pytest
 from mavlink_bridge.mavlink.wire import free_port
 from tests.sitl.conftest import REPO, free_udp_port
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]  # flights with Zenoh subscribers in other processes
 
 
 def free_tcp_port() -> int:
@@ -26,15 +26,17 @@ class Subscriber:
         self.proc = subprocess.Popen([sys.executable, str(REPO / "tests" / "zenoh_subscriber.py"), str(self.port),
                                       str(self.summary), str(slow_ms)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      text=True)
-        ready, _, _ = select.select([self.proc.stdout], [], [], 30)
-        assert ready and self.proc.stdout.readline().strip() == "ready"
+        assert self.proc.stdout is not None and self.proc.stdin is not None
+        self.stdin, self.stdout = self.proc.stdin, self.proc.stdout
+        ready, _, _ = select.select([self.stdout], [], [], 30)
+        assert ready and self.stdout.readline().strip() == "ready"
 
     @property
     def endpoint(self) -> str:
         return f"tcp/127.0.0.1:{self.port}"
 
     def stop(self) -> dict:
-        self.proc.stdin.close()
+        self.stdin.close()
         self.proc.wait(30)
         return json.loads(self.summary.read_text())
 
@@ -48,10 +50,22 @@ def _fly(tmp: Path, zenoh_endpoint: str | None, report: str, lockstep: bool = Tr
             "--duration", "200"] + (["--zenoh-connect", zenoh_endpoint] if zenoh_endpoint else [])
     proc = subprocess.Popen(sitl, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        fly = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-               *(["--lockstep"] if lockstep else []),
-               "--controller", "bsnn", "--mission", str(REPO / "configs" / "missions" / "hover.toml"),
-               "--report", str(tmp / report), "--quiet"] + (["--zenoh-connect", zenoh_endpoint] if zenoh_endpoint else [])
+        fly = [
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            *(["--lockstep"] if lockstep else []),
+            "--controller",
+            "bsnn",
+            "--mission",
+            str(REPO / "configs" / "missions" / "hover.toml"),
+            "--report",
+            str(tmp / report),
+            "--quiet",
+        ] + (["--zenoh-connect", zenoh_endpoint] if zenoh_endpoint else [])
         r = subprocess.run(fly, cwd=REPO, capture_output=True, text=True, timeout=180)
         return r, json.loads((tmp / report / "metrics.json").read_text())
     finally:
@@ -188,7 +202,9 @@ def test_recorder_writes_mcap_that_reads_back_and_plots(tmp_path):
     counts: dict[str, int] = {}
     with mcap_path.open("rb") as fh:
         reader = make_reader(fh)
-        schemas = {s.name for s in reader.get_summary().schemas.values()}
+        summary = reader.get_summary()
+        assert summary is not None
+        schemas = {s.name for s in summary.schemas.values()}
         for _schema, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             assert json.loads(message.data)["schema"] == "bsnn-companion/telemetry/1"
@@ -212,7 +228,8 @@ def test_monitor_renders_a_frame_with_the_expected_fields(tmp_path):
                              "--speed", "2", "--log-level", "WARNING", "--duration", "60"], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        bridge = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "run", "--connect", f"udpin:127.0.0.1:{udp}",
+        bridge = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "run",
+                                 "--connect", f"udpin:127.0.0.1:{udp}",
                                  "--zenoh-connect", f"tcp/127.0.0.1:{port}", "--duration", "4"], cwd=REPO,
                                 capture_output=True, text=True, timeout=60)
         _put_garbage(f"tcp/127.0.0.1:{port}", "uav/1/mavlink/HEARTBEAT")

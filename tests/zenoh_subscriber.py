@@ -51,10 +51,14 @@ with zenoh.open(conf) as session:
     print("ready", flush=True)
     sys.stdin.read()  # until the test closes our stdin
     with lock:
-        out = {"counts": {k: len(v) for k, v in samples.items()}, "encodings": encodings, "alive": sorted(alive),
-               "samples": {k: v[: min(len(v), 5)] + v[-5:] for k, v in samples.items()},
-               "observer": samples.get("uav/1/companion/observer", []), "truth_t": [s["t_s"] for s in
-                                                                                 samples.get("uav/1/sitl/truth", []) if s]}
+        out = {
+            "counts": {k: len(v) for k, v in samples.items()},
+            "encodings": encodings,
+            "alive": sorted(alive),
+            "samples": {k: v[: min(len(v), 5)] + v[-5:] for k, v in samples.items()},
+            "observer": samples.get("uav/1/companion/observer", []),
+            "truth_t": [s["t_s"] for s in samples.get("uav/1/sitl/truth", []) if s],
+        }
     summary_path.write_text(json.dumps(out))
     sub.undeclare()
     live.undeclare()

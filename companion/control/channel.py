@@ -176,7 +176,7 @@ class AdaptivePidChannel:
             # integration (and its contribution, already clipped away with v)
             self.integral = integral_prev
         adapting = nets is not None and adapt and not sat and not self.saturated
-        if adapting:
+        if nets is not None and adapting:
             wc = self._omega_c
             sig_de = de / (wc * sc)
             sig_i = wc * self.integral / sc

@@ -20,9 +20,9 @@ from __future__ import annotations
 import math
 
 from companion.control.config import ControllerConfig
-from mavlink_bridge.common.frames import TILT_COSINE_FLOOR
 from companion.control.registry import controller_kind
 from companion.control.template import Channel
+from mavlink_bridge.common.frames import TILT_COSINE_FLOOR
 
 __all__ = ["PositionStage", "make_channel"]
 

@@ -1,6 +1,7 @@
 """The companion's offboard state machine: a pure core (time and a view of the vehicle in, a decision out).
 
-    CONNECTING → PREFLIGHT (SET_MESSAGE_INTERVAL; fresh telemetry; ArduCopter: GUID_OPTIONS) → STREAMING (≥ stream_before_offboard_s) → OFFBOARD → ARMING → TAKEOFF
+    CONNECTING → PREFLIGHT (SET_MESSAGE_INTERVAL; fresh telemetry; ArduCopter: GUID_OPTIONS)
+    → STREAMING (≥ stream_before_offboard_s) → OFFBOARD → ARMING → TAKEOFF
     → MISSION → LANDING (own descent to touchdown) → LAND_CONFIRM (vehicle LAND, disarm seen) → DONE
 
 - It never fights the vehicle: once in OFFBOARD, if the vehicle reports another mode that the companion
@@ -213,7 +214,9 @@ class OffboardMachine:
             elif self._connect_since is None:
                 self._connect_since = now
             elif now - self._connect_since > c.connect_timeout_s:
-                return self._end(now, EXIT_LINK_LOST, f"no HEARTBEAT from an autopilot within {c.connect_timeout_s:.0f} s")
+                return self._end(
+                    now, EXIT_LINK_LOST, f"no HEARTBEAT from an autopilot within {c.connect_timeout_s:.0f} s"
+                )
             return Decision(False, "idle")
         if ph is Phase.PREFLIGHT:
             if not self._intervals_done:  # the telemetry it needs, at the rate it needs
@@ -231,7 +234,8 @@ class OffboardMachine:
             if v.offboard:
                 self._go(now, Phase.ARMING)
                 return Decision(True, "idle")
-            if self.counters.offboard_requests >= c.offboard_attempts and self._pending is None and now >= self._next_try:
+            out_of_tries = self.counters.offboard_requests >= c.offboard_attempts
+            if out_of_tries and self._pending is None and now >= self._next_try:
                 return self._end(now, EXIT_COMMAND_FAILED, "the vehicle refused OFFBOARD")
             return self._command(now, "offboard", True, "idle")
         if ph is Phase.ARMING:

@@ -5,7 +5,8 @@ LOCAL_POSITION_NED (NED position and velocity), ATTITUDE_QUATERNION (``q_nb`` an
 EXTENDED_SYS_STATE (landed state) *of one vehicle*: it locks on at the first autopilot HEARTBEAT
 (component 1) and counts everything from other systems or components as foreign, never letting it
 change the flight. A position that is not finite, or an attitude that is not a unit quaternion, is
-counted and dropped (the last good one stays), so nothing non-finite reaches the controller. From the cache it builds the offboard machine's
+counted and dropped (the last good one stays), so nothing non-finite reaches the controller. From the
+cache it builds the offboard machine's
 :class:`~companion.flight.offboard.VehicleView` and the controller's
 :class:`~companion.control.VehicleState`. No sockets: the loop feeds it.
 """

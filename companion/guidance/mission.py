@@ -136,10 +136,13 @@ class Mission:
                                   f"(radius {fence.radius_m} m)")
             alt = self.start[2] - p[2]
             if alt > fence.max_altitude_m:
-                raise ConfigError("segment", f"climbs to {alt:.1f} m at t = {t:.1f} s (geofence {fence.max_altitude_m} m)")
+                raise ConfigError(
+                    "segment", f"climbs to {alt:.1f} m at t = {t:.1f} s (geofence {fence.max_altitude_m} m)"
+                )
             speed = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
             if speed > fence.max_speed_m_s:
-                raise ConfigError("segment", f"needs {speed:.1f} m/s at t = {t:.1f} s (limit {fence.max_speed_m_s} m/s)")
+                raise ConfigError("segment",
+                                  f"needs {speed:.1f} m/s at t = {t:.1f} s (limit {fence.max_speed_m_s} m/s)")
             tilt = math.atan2(math.hypot(a[0], a[1]), max(gravity_m_s2 - a[2], 0.1))
             if tilt > tilt_lim:
                 raise ConfigError("segment", f"needs {math.degrees(tilt):.0f} deg of tilt at t = {t:.1f} s "

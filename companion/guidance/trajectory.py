@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 
 from companion.control.controller import Reference
+from mavlink_bridge.common.frames import Vector3
 from mavlink_bridge.common.schema import ConfigError, param
 
 __all__ = ["TrajectoryConfig", "Trajectory", "TRAJECTORY_KINDS"]
@@ -66,7 +67,8 @@ class Trajectory:
         self._yaw_rate = math.radians(config.yaw_rate_deg_s)
         c = config
         self._start = (c.center_ned_m[0], c.center_ned_m[1], -c.altitude_m)
-        self._wps = ((self._start,) + tuple(tuple(w) for w in c.waypoints_ned_m)) if c.kind == "waypoints" else ()
+        self._wps: tuple[Vector3, ...] = ((self._start,) + tuple((w[0], w[1], w[2]) for w in c.waypoints_ned_m)
+                                          if c.kind == "waypoints" else ())
 
     @property
     def duration_s(self) -> float:
@@ -114,7 +116,8 @@ class Trajectory:
             pos = [n0 + r * s1, e0 + 0.5 * r * s2, d0]
             vel = [r * c1 * dth, r * c2 * dth, 0.0]
             acc = [r * (-s1 * dth * dth + c1 * ddth), r * (-2.0 * s2 * dth * dth + c2 * ddth), 0.0]
-        return Reference(tuple(pos), tuple(vel), tuple(acc), yaw, self._yaw_rate)  # type: ignore[arg-type]
+        return Reference((pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2]), (acc[0], acc[1], acc[2]), yaw,
+                         self._yaw_rate)
 
     def _waypoints(self, t: float, yaw: float) -> Reference:
         c = self.config

@@ -43,7 +43,9 @@ def ablation_configs(base: ControllerConfig) -> dict[str, ControllerConfig]:
     return {
         "bsnn_no_leakage": dataclasses.replace(b, bsnn=dataclasses.replace(nb, leakage_per_s=0.0)),
         "bsnn_no_projection": dataclasses.replace(b, bsnn=dataclasses.replace(nb, projection="none")),
-        "bsnn_lr_x10": dataclasses.replace(b, bsnn=dataclasses.replace(nb, learning_rate_per_s=10 * nb.learning_rate_per_s)),
+        "bsnn_lr_x10": dataclasses.replace(
+            b, bsnn=dataclasses.replace(nb, learning_rate_per_s=10 * nb.learning_rate_per_s)
+        ),
         "bsnn_e_gradient": dataclasses.replace(b, bsnn=dataclasses.replace(nb, rule="error_gradient")),
     }
 
@@ -109,10 +111,7 @@ def _run_one(args: tuple) -> dict:
     vehicle = load_vehicle(vehicle_path)
     scenario, reference = load_scenario_with_reference(scenario_path)
     res = simulate(vehicle, cfg, scenario, reference)
-    m = res.metrics
-    m["scenario"] = scenario.name
-    m["variant"] = name
-    return m
+    return {**res.metrics, "scenario": scenario.name, "variant": name}
 
 
 def _fmt(x, spec: str = ".3f") -> str:
@@ -147,11 +146,18 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
                           vehicle_path))["sim_speed_x"]
 
     by = {(r["scenario"], r["variant"]): r for r in results}
-    lines = ["# Benchmark", "", f"{len(results)} closed-loop runs in {table_wall:.1f} s wall on {workers} workers; "
-             "same seeds, rates and nominal gains for every row.", "",
-             "## Controllers × scenarios (offline simulator, six-channel scheme)", "",
-             "| scenario | controller | RMSE pos [m] | ÷ pid | max err [m] | RMSE yaw [rad] | settle [s] | ∫u² [N²s] | rotor sat | ξ̂ RMSE x,y,z [m/s²] |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Benchmark",
+        "",
+        f"{len(results)} closed-loop runs in {table_wall:.1f} s wall on {workers} workers; "
+        "same seeds, rates and nominal gains for every row.",
+        "",
+        "## Controllers × scenarios (offline simulator, six-channel scheme)",
+        "",
+        "| scenario | controller | RMSE pos [m] | ÷ pid | max err [m] | RMSE yaw [rad] | settle [s] | ∫u² [N²s] "
+        "| rotor sat | ξ̂ RMSE x,y,z [m/s²] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for p in scen:
         name = p.stem
         pid = by.get((name, "pid"))
@@ -159,12 +165,14 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
             r = by[(name, kind)]
             ratio = r["rmse_position_m"] / pid["rmse_position_m"] if pid and pid["rmse_position_m"] > 0 else None
             settle = r["settle_time_after_disturbance_s"]
-            settle_s = "—" if settle is None else (f"{settle:.2f}" if r["settled_after_disturbance"] else f">{settle:.1f}")
+            settled = r["settled_after_disturbance"]
+            settle_s = "—" if settle is None else (f"{settle:.2f}" if settled else f">{settle:.1f}")
             xi = r["disturbance_estimate_rmse"]
             xi_s = "—" if kind == "pid" else f"{xi['x']:.2f}, {xi['y']:.2f}, {xi['z']:.2f}"
             lines.append(f"| {name} | {kind} | {_fmt(r['rmse_position_m'], '.4f')} | {_fmt(ratio, '.2f')} | "
                          f"{_fmt(r['max_error_position_m'])} | {_fmt(r['rmse_yaw_rad'], '.4f')} | {settle_s} | "
-                         f"{_fmt(r['control_effort_n2s'], '.0f')} | {_fmt(r['rotor_saturation_fraction'], '.3f')} | {xi_s} |")
+                         f"{_fmt(r['control_effort_n2s'], '.0f')} | "
+                         f"{_fmt(r['rotor_saturation_fraction'], '.3f')} | {xi_s} |")
     lines += ["", "## Ablation of the B-spline networks (RMSE position [m]; ÷ ladrc in brackets)", "",
               "| scenario | ladrc | bsnn | " + " | ".join(ablation_configs(base)) + " |",
               "|---|---|---|" + "---|" * len(ablation_configs(base))]
@@ -176,15 +184,18 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
         for v in ("bsnn", *ablation_configs(base)):
             r = by[(p.stem, v)]
             rng = r.get("gain_range_rel", {}).get("x", [1, 1])
-            cells.append(f"{r['rmse_position_m']:.4f} ({r['rmse_position_m'] / lad:.2f}; k∈[{rng[0]:.2f},{rng[1]:.2f}])")
+            cells.append(
+                f"{r['rmse_position_m']:.4f} ({r['rmse_position_m'] / lad:.2f}; k∈[{rng[0]:.2f},{rng[1]:.2f}])"
+            )
         lines.append(f"| {p.stem} | {lad:.4f} | " + " | ".join(cells) + " |")
     lines += ["", "k∈[…] is the range of the x channel's gains relative to nominal over the run.", "",
               "## Cost of one controller update (µs, median of 7 replays of an 8 s recorded flight at 250 Hz)", "",
               "| controller | six-channel (offline scheme) | thrust-attitude (MAVLink split) |", "|---|---|---|"]
-    for k, v in cost.items():
-        lines.append(f"| {k} | {v['six_channel_us']:.1f} | {v['thrust_attitude_us']:.1f} |")
+    for k, us in cost.items():
+        lines.append(f"| {k} | {us['six_channel_us']:.1f} | {us['thrust_attitude_us']:.1f} |")
     bare = cost["bare_basis_plus_observer_one_channel"]["six_channel_us"]
-    lines += ["", f"bsnn six-channel ÷ bare arithmetic (basis + observer ×6): {cost['bsnn']['six_channel_us'] / bare:.2f}; "
+    lines += ["", "bsnn six-channel ÷ bare arithmetic (basis + observer ×6): "
+              f"{cost['bsnn']['six_channel_us'] / bare:.2f}; "
               f"target ≤ 30 µs: {'met' if cost['bsnn']['six_channel_us'] <= 30 else 'NOT met'}", "",
               "## Simulator speed (1 kHz physics, 250 Hz control, helix_disturbed, alone on the machine)", "",
               f"- bsnn: {ref_speed:.1f}× real time; pid: {pid_speed:.1f}× real time (target ≥ 50×: "

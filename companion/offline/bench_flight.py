@@ -39,10 +39,29 @@ def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: 
         sitl += ["--scenario", str(builtin_config_dir() / "scenarios" / f"{scenario}.toml")]
     proc = subprocess.Popen(sitl, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-                        "--controller", kind, "--config", str(tmp / "c.toml"), "--mission",
-                        str(builtin_config_dir() / "missions" / f"{mission}.toml"), "--report", str(tmp / "r"), "--quiet"]
-                       + (["--lockstep"] if lockstep else []), cwd=REPO, capture_output=True, timeout=600)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "companion.cli",
+                "fly",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--controller",
+                kind,
+                "--config",
+                str(tmp / "c.toml"),
+                "--mission",
+                str(builtin_config_dir() / "missions" / f"{mission}.toml"),
+                "--report",
+                str(tmp / "r"),
+                "--quiet",
+            ]
+            + (["--lockstep"] if lockstep else []),
+            cwd=REPO,
+            capture_output=True,
+            timeout=600,
+        )
         return json.loads((tmp / "r" / "metrics.json").read_text())
     finally:
         proc.terminate()
@@ -71,11 +90,16 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
         realtime = dict(zip((100.0, 250.0), ex.map(lambda r: fly_once("bsnn", None, "hover", False, r),
                                                    (100.0, 250.0))))
     offline = _offline_rmse()
-    lines = ["# Flights over MAVLink", "",
-             "## Controllers × scenarios: the helix mission flown over MAVLink (lockstep, 100 Hz, the SITL's",
-             "PX4-style attitude loop) beside the offline six-channel simulator on the same scenario", "",
-             "| scenario | controller | exit | RMSE over MAVLink [m] | ÷ pid | max err [m] | offline RMSE [m] | lockstep speed |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Flights over MAVLink",
+        "",
+        "## Controllers × scenarios: the helix mission flown over MAVLink (lockstep, 100 Hz, the SITL's",
+        "PX4-style attitude loop) beside the offline six-channel simulator on the same scenario",
+        "",
+        "| scenario | controller | exit | RMSE over MAVLink [m] | ÷ pid | max err [m] | offline RMSE [m] "
+        "| lockstep speed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for s in SCENARIOS:
         pid = flights[("pid", s)].get("rmse_position_m")
         for k in ("pid", "ladrc", "bsnn"):
@@ -93,7 +117,8 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
               "|---|---|---|---|---|---|"]
     for rate, m in realtime.items():
         lines.append(f"| {rate:.0f} Hz | {m.get('achieved_loop_rate_hz') or 0:.1f} | "
-                     f"{1000 * (m.get('loop_period_wall_p50_s') or 0):.2f} | {1000 * (m.get('loop_period_wall_p99_s') or 0):.2f} | "
+                     f"{1000 * (m.get('loop_period_wall_p50_s') or 0):.2f} | "
+                     f"{1000 * (m.get('loop_period_wall_p99_s') or 0):.2f} | "
                      f"{1000 * m['dt_p50_s']:.1f} / {1000 * m['dt_p99_s']:.1f} | {m['exit_code']} |")
     speeds = [m.get("sim_speed_x") or 0 for m in flights.values()]
     lines += ["", f"Lockstep flight speed (whole flight incl. preflight, two flights at once on 2 cores): "

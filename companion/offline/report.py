@@ -3,26 +3,30 @@
 from __future__ import annotations
 
 import json
+import math
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
+from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.plots import PLOT_FILES, plot_log
 
 __all__ = ["write_report", "plot_log", "PLOT_FILES", "log_from_tlog"]
 
 
-def write_report(log: dict[str, np.ndarray], metrics: dict, out_dir: str | Path, title: str) -> Path:
+def write_report(log: FlightLog, metrics: Mapping[str, Any], out_dir: str | Path, title: str) -> Path:
     """Write ``metrics.json``, ``log.npz`` and the plots into ``out_dir``; returns the folder."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    np.savez_compressed(out / "log.npz", **log)
+    np.savez_compressed(out / "log.npz", **cast(dict[str, Any], log))
     plot_log(log, out, title)
     return out
 
 
-def log_from_tlog(path: str | Path) -> dict[str, np.ndarray]:
+def log_from_tlog(path: str | Path) -> FlightLog:
     """Rebuild a flight log from a companion ``.tlog``: the vehicle's LOCAL_POSITION_NED and
     ATTITUDE_QUATERNION, the companion's SET_ATTITUDE_TARGET and its recorded reference
     (POSITION_TARGET_LOCAL_NED), joined on the vehicle's ``time_boot_ms``."""
@@ -36,6 +40,9 @@ def log_from_tlog(path: str | Path) -> dict[str, np.ndarray]:
     for m in read_tlog(path, ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "SET_ATTITUDE_TARGET",
                               "POSITION_TARGET_LOCAL_NED"]):
         kind = m.get_type()
+        if kind in ("SET_ATTITUDE_TARGET", "ATTITUDE_QUATERNION") and not _unit(
+                tuple(m.q) if kind == "SET_ATTITUDE_TARGET" else (m.q1, m.q2, m.q3, m.q4)):
+            continue  # a frame the companion dropped in flight (not an attitude) is not plotted either
         if kind == "POSITION_TARGET_LOCAL_NED":
             refs[m.time_boot_ms] = (m.x, m.y, m.z)
         elif kind == "SET_ATTITUDE_TARGET":
@@ -49,11 +56,14 @@ def log_from_tlog(path: str | Path) -> dict[str, np.ndarray]:
     if not times:
         raise ValueError(f"{path}: no flight found (no recorded reference joined with telemetry)")
     t0 = times[0]
-    return {
-        "t_s": np.array([(t - t0) / 1000.0 for t in times]),
-        "position_ned_m": np.array([lpn[t] for t in times]),
-        "reference_ned_m": np.array([refs[t] for t in times]),
-        "euler_rad": np.array([att_by_t[t] for t in times]),
-        "reference_euler_rad": np.array([sps[t][0] for t in times]),
-        "thrust_normalized": np.array([sps[t][1] for t in times]),
-    }
+    return FlightLog(t_s=np.array([(t - t0) / 1000.0 for t in times]),
+                     position_ned_m=np.array([lpn[t] for t in times]),
+                     reference_ned_m=np.array([refs[t] for t in times]),
+                     euler_rad=np.array([att_by_t[t] for t in times]),
+                     reference_euler_rad=np.array([sps[t][0] for t in times]),
+                     thrust_normalized=np.array([sps[t][1] for t in times]))
+
+
+def _unit(q: tuple[float, ...]) -> bool:
+    n2 = sum(x * x for x in q)
+    return math.isfinite(n2) and abs(n2 - 1.0) < 0.02

@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -28,6 +29,7 @@ from companion.control import ControllerConfig, PaperController, VehicleState
 from companion.control.channel import STATUS_INDEX
 from companion.guidance.trajectory import Trajectory, TrajectoryConfig
 from companion.offline.metrics import compute_metrics
+from mavlink_bridge.common.records import FlightLog, Metrics
 from sitl.physics.airframe import VehicleConfig
 from sitl.physics.disturbance import Disturbances, SensorNoise
 from sitl.physics.mixer import Mixer
@@ -42,8 +44,8 @@ __all__ = ["SimResult", "simulate", "compute_metrics"]
 class SimResult:
     """Logs (arrays over control steps, SI units, NED/FRD) and the metrics of one run."""
 
-    log: dict[str, np.ndarray]
-    metrics: dict = field(default_factory=dict)
+    log: FlightLog
+    metrics: Metrics = field(default_factory=lambda: Metrics())
 
 
 def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: ScenarioConfig,
@@ -118,7 +120,7 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
     if progress is not None:
         progress(1.0)
     status = np.asarray(rows.pop("channel_status"), dtype=float)  # (n, 6, 12): ChannelStatus fields
-    log = {k: np.asarray(v, dtype=bool if k == "mixer_saturated" else float) for k, v in rows.items()}
+    log = cast(FlightLog, {k: np.asarray(v, dtype=bool if k == "mixer_saturated" else float) for k, v in rows.items()})
     log["xi_hat"] = status[:, :, STATUS_INDEX["disturbance_estimate"]]
     gains = [STATUS_INDEX["kp"], STATUS_INDEX["kd"], STATUS_INDEX["ki"]]
     log["gains_rel"] = status[:, :, gains] / np.asarray(nominal)[None, :, :]

@@ -31,15 +31,15 @@ class _FlightLogRequired(TypedDict):
     t_s: Array                      # (n,) s since the start of the run or flight
     position_ned_m: Array           # (n, 3) measured (flight) or true (simulator) position
     reference_ned_m: Array          # (n, 3)
-    euler_rad: Array                # (n, 3) roll, pitch, yaw
-    reference_euler_rad: Array      # (n, 3) the attitude setpoint (roll, pitch) and yaw reference
-    thrust_n: Array                 # (n,) collective thrust produced (simulator) or commanded (flight)
 
 
 class FlightLog(_FlightLogRequired, total=False):
     """The arrays of one run (module docstring); the optional ones exist where the source has them."""
 
     velocity_ned_m_s: Array         # (n, 3)
+    euler_rad: Array                # (n, 3) roll, pitch, yaw
+    reference_euler_rad: Array      # (n, 3) the attitude setpoint (roll, pitch) and yaw reference
+    thrust_n: Array                 # (n,) collective thrust produced (simulator) or commanded (flight)
     thrust_cmd_n: Array             # (n,) collective thrust the controller asked for
     thrust_normalized: Array        # (n,) what SET_ATTITUDE_TARGET carried
     xi_hat: Array                   # (n, c) disturbance estimate per channel, m/s² or rad/s²

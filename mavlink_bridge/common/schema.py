@@ -104,15 +104,15 @@ def _convert(tp: Any, value: Any, meta: dict[str, Any], key: str, base: Any = No
             raise ConfigError(key, f"must be a table, got {type(value).__name__}")
         return build(tp, value, prefix=key, base=base)
     if origin is tuple:
-        args = typing.get_args(tp)
+        elems = typing.get_args(tp)
         if not isinstance(value, list):
             raise ConfigError(key, f"must be an array, got {type(value).__name__}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            elem_types = [args[0]] * len(value)
+        if len(elems) == 2 and elems[1] is Ellipsis:
+            elem_types = [elems[0]] * len(value)
         else:
-            if len(value) != len(args):
-                raise ConfigError(key, f"must have {len(args)} elements, got {len(value)}")
-            elem_types = list(args)
+            if len(value) != len(elems):
+                raise ConfigError(key, f"must have {len(elems)} elements, got {len(value)}")
+            elem_types = list(elems)
         return tuple(_convert(t, v, meta, f"{key}[{i}]") for i, (t, v) in enumerate(zip(elem_types, value)))
     if tp is bool:
         if not isinstance(value, bool):

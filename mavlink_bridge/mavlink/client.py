@@ -13,8 +13,8 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from mavlink_bridge.mavlink.connection import parse_connection
 from mavlink_bridge.mavlink.commands import CommandOutcome, CommandTracker, ack_test
+from mavlink_bridge.mavlink.connection import parse_connection
 from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
 from mavlink_bridge.mavlink.wire import Codec, mavlink
 

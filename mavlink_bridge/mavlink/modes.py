@@ -110,7 +110,7 @@ def px4_decode(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
-PX4_MODE_NAMES = {
+PX4_MODE_NAMES: dict[tuple[int, int], str] = {
     (Px4Main.POSCTL, 0): "POSCTL", (Px4Main.OFFBOARD, 0): "OFFBOARD",
     (Px4Main.AUTO, Px4AutoSub.LOITER): "HOLD", (Px4Main.AUTO, Px4AutoSub.LAND): "LAND",
     (Px4Main.AUTO, Px4AutoSub.TAKEOFF): "TAKEOFF", (Px4Main.STABILIZED, 0): "STABILIZED",

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-
 __all__ = ["mavlink", "Codec", "WireStats", "free_port"]
 
 

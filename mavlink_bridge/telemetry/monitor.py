@@ -101,11 +101,18 @@ def render(state: MonitorState, now: float):
         g = v.get("gains", {}).get("x")
         xi = v.get("xi_hat")
         note = "[bold red]FAILSAFE[/]" if v.get("failsafe") else (v.get("last_text") or "")
-        vt.add_row(sysid, v.get("mode", "?"), "[green]armed[/]" if v.get("armed") else "disarmed",
-                   str(v.get("phase") or v.get("companion_phase") or "—"),
-                   " ".join(_fmt(p) for p in pos) if pos else "—", " ".join(_fmt(a, ".1f") for a in att) if att else "—",
-                   _fmt(v.get("error_m"), ".3f"), " ".join(_fmt(x) for x in g) if g else "—",
-                   " ".join(_fmt(x) for x in xi) if xi else "—", note)
+        vt.add_row(
+            sysid,
+            v.get("mode", "?"),
+            "[green]armed[/]" if v.get("armed") else "disarmed",
+            str(v.get("phase") or v.get("companion_phase") or "—"),
+            " ".join(_fmt(p) for p in pos) if pos else "—",
+            " ".join(_fmt(a, ".1f") for a in att) if att else "—",
+            _fmt(v.get("error_m"), ".3f"),
+            " ".join(_fmt(x) for x in g) if g else "—",
+            " ".join(_fmt(x) for x in xi) if xi else "—",
+            note,
+        )
     kt = Table(title=f"keys ({state.bad_payloads} malformed payloads skipped)", expand=True)
     for col in ("key", "count", "rate [Hz]", "age [s]"):
         kt.add_column(col)

@@ -144,9 +144,21 @@ class TelemetryPublisher:
                 now = time.monotonic()
                 if now >= next_stats:
                     next_stats = now + 1.0
-                    self._put(session, publishers, encoding, stats_key(self.sysid, self.component),
-                              {"schema": SCHEMA, "t_s": now, "enqueued": self.enqueued, "dropped": self.dropped,
-                               "published": self.published, "errors": self.errors, "queue_size": self.config.queue_size})
+                    self._put(
+                        session,
+                        publishers,
+                        encoding,
+                        stats_key(self.sysid, self.component),
+                        {
+                            "schema": SCHEMA,
+                            "t_s": now,
+                            "enqueued": self.enqueued,
+                            "dropped": self.dropped,
+                            "published": self.published,
+                            "errors": self.errors,
+                            "queue_size": self.config.queue_size,
+                        },
+                    )
         finally:
             if token is not None:
                 token.undeclare()

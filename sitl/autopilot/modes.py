@@ -1,5 +1,6 @@
 """The autopilot core of the SITL vehicle: modes, arming, the offboard protocol, failsafe, landing (its
-controllers are :mod:`sitl.autopilot.control`). Pure: state and time in, commands and events out (no sockets, no clocks).
+controllers are :mod:`sitl.autopilot.control`). Pure: state and time in, commands and events out (no
+sockets, no clocks).
 
 Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wire.md):
 
@@ -228,15 +229,21 @@ class Autopilot:
         main = int(p[1]) if math.isfinite(p[1]) else -1
         if self.px4:
             sub = int(p[2]) if math.isfinite(p[2]) else 0
-            table = {(Px4Main.OFFBOARD, None): Mode.OFFBOARD, (Px4Main.POSCTL, None): Mode.POSCTL,
-                     (Px4Main.AUTO, Px4AutoSub.LOITER): Mode.HOLD, (Px4Main.AUTO, Px4AutoSub.LAND): Mode.LAND,
-                     (Px4Main.AUTO, Px4AutoSub.TAKEOFF): Mode.TAKEOFF, (Px4Main.STABILIZED, None): Mode.STABILIZE,
-                     (Px4Main.ALTCTL, None): Mode.ALT_HOLD}
+            table: dict[tuple[int, int | None], Mode] = {
+                (Px4Main.OFFBOARD, None): Mode.OFFBOARD,
+                (Px4Main.POSCTL, None): Mode.POSCTL,
+                (Px4Main.AUTO, Px4AutoSub.LOITER): Mode.HOLD,
+                (Px4Main.AUTO, Px4AutoSub.LAND): Mode.LAND,
+                (Px4Main.AUTO, Px4AutoSub.TAKEOFF): Mode.TAKEOFF,
+                (Px4Main.STABILIZED, None): Mode.STABILIZE,
+                (Px4Main.ALTCTL, None): Mode.ALT_HOLD,
+            }
             mode = table.get((main, None)) or table.get((main, sub))
         else:
-            mode = {CopterMode.STABILIZE: Mode.STABILIZE, CopterMode.ALT_HOLD: Mode.ALT_HOLD,
+            copter: dict[int, Mode] = {CopterMode.STABILIZE: Mode.STABILIZE, CopterMode.ALT_HOLD: Mode.ALT_HOLD,
                     CopterMode.GUIDED: Mode.HOLD, CopterMode.LOITER: Mode.HOLD, CopterMode.LAND: Mode.LAND,
-                    CopterMode.GUIDED_NOGPS: Mode.OFFBOARD}.get(main)
+                    CopterMode.GUIDED_NOGPS: Mode.OFFBOARD}
+            mode = copter.get(main)
         if mode is None:
             return CommandResult(MavResult.UNSUPPORTED, f"mode {main}/{p[2]} not supported")
         if mode is Mode.OFFBOARD and not self.offboard_stream_ok(now):

@@ -29,7 +29,9 @@ over a step too. A ground plane at ``d = 0`` stops the vehicle (the SITL lands o
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from mavlink_bridge.common.frames import euler_from_quat, euler_rates_to_body_rates, quat_from_euler
 from sitl.physics.airframe import VehicleConfig
@@ -107,7 +109,7 @@ class Plant:
 
     # -- dynamics --------------------------------------------------------------------------------
 
-    def _deriv_paper(self, s: tuple[float, ...], u: float, tp: float, tq: float, tr: float, om: float,
+    def _deriv_paper(self, s: Sequence[float], u: float, tp: float, tq: float, tr: float, om: float,
                      dist: Wrench) -> tuple[float, ...]:
         """Eq. 7 (z down, heading-rotated), module docstring."""
         m = self.mass_kg
@@ -129,7 +131,7 @@ class Plant:
                 ((jz - jx) * dphi * dpsi + jr * om * dphi + tq + dist[4]) / jy,
                 ((jx - jy) * dphi * dth + tr + dist[5]) / jz)
 
-    def _deriv_rigid(self, s: tuple[float, ...], u: float, tp: float, tq: float, tr: float, om: float,
+    def _deriv_rigid(self, s: Sequence[float], u: float, tp: float, tq: float, tr: float, om: float,
                      dist: Wrench) -> tuple[float, ...]:
         """Eqs. 3–4 with a unit quaternion, module docstring."""
         m = self.mass_kg
@@ -234,7 +236,8 @@ class Plant:
                 r + h6 * (dr1 + 2.0 * (dr2 + dr3) + dr4)]
 
     @staticmethod
-    def _rk4(x: list[float], k1: tuple[float, ...], deriv, args: tuple, dt: float) -> list[float]:
+    def _rk4(x: list[float], k1: tuple[float, ...], deriv: Callable[..., tuple[float, ...]], args: tuple[Any, ...],
+             dt: float) -> list[float]:
         """Classic RK4 from ``x`` with first slope ``k1`` (stage sums written out: no per-stage zip)."""
         h2 = 0.5 * dt
         k2 = deriv(tuple([a + h2 * b for a, b in zip(x, k1)]), *args)

@@ -98,7 +98,9 @@ def test_thrust_limit_holds_far_below_the_reference():
     cfg = ControllerConfig(kind="pid")
     ctl = ThrustAttitudeController(cfg, 0.01)
     for k in range(50):
-        sp = ctl.update(k * 0.01, VehicleState((0.0, 0.0, 40.0), (0.0, 0.0, 3.0), LEVEL), hover_reference(0, 0, 2.0), 0.01)
+        sp = ctl.update(
+            k * 0.01, VehicleState((0.0, 0.0, 40.0), (0.0, 0.0, 3.0), LEVEL), hover_reference(0, 0, 2.0), 0.01
+        )
     assert sp.thrust_n <= cfg.limits.thrust_max_n
     assert sp.thrust_n == pytest.approx(cfg.model.mass_kg * (cfg.model.gravity_m_s2 + cfg.position_z.accel_limit))
 

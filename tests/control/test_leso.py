@@ -78,7 +78,7 @@ def _lag_error(extension: int, output: str, omega_o: float, omega_d: float) -> f
     k = n - extension  # ξ is state k (0-based); its error obeys E/Ξ = 1 − (l_n + …)/(…)
     den = np.polyval(coeffs, s)
     num = np.polyval(coeffs[:k + 1], s) * s ** (n - k)  # the part of the polynomial the ξ state does not see
-    return abs(num / den)
+    return float(abs(num / den))
 
 
 @pytest.mark.parametrize("output", ["position", "velocity"])

@@ -15,9 +15,18 @@ from companion.flight.recorder import FlightRecorder
 from mavlink_bridge.common.configfile import builtin_config
 from mavlink_bridge.mavlink.client import VehicleLink
 from mavlink_bridge.mavlink.endpoints import MemoryEndpoint, memory_pair
-from mavlink_bridge.mavlink.modes import (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MAV_MODE_FLAG_SAFETY_ARMED, LandedState,
-                                          MavAutopilot, MavCmd, MavResult, MavType, Px4AutoSub, Px4Main,
-                                          px4_custom_mode)
+from mavlink_bridge.mavlink.modes import (
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    MAV_MODE_FLAG_SAFETY_ARMED,
+    LandedState,
+    MavAutopilot,
+    MavCmd,
+    MavResult,
+    MavType,
+    Px4AutoSub,
+    Px4Main,
+    px4_custom_mode,
+)
 from mavlink_bridge.mavlink.wire import Codec
 
 HOLD = px4_custom_mode(Px4Main.AUTO, Px4AutoSub.LOITER)

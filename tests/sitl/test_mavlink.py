@@ -1,6 +1,7 @@
 """The SITL vehicle over real UDP on 127.0.0.1, pymavlink as the client, lockstep where timing matters."""
 import math
 import os
+from typing import Any
 
 import pytest
 
@@ -8,6 +9,8 @@ from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 from mavlink_bridge.mavlink.client import CommandError
 from mavlink_bridge.mavlink.modes import CopterMode, Px4AutoSub, Px4Main, px4_custom_mode
 from mavlink_bridge.mavlink.wire import mavlink as M
+
+pytestmark = pytest.mark.slow  # the SITL as a process, driven over UDP
 
 OFFBOARD = px4_custom_mode(Px4Main.OFFBOARD)
 HOLD = px4_custom_mode(Px4Main.AUTO, Px4AutoSub.LOITER)
@@ -20,7 +23,7 @@ class Lockstep:
 
     def __init__(self, link, period_s=0.01):
         self.link, self.period = link, period_s
-        self.last = {}
+        self.last: dict[str, Any] = {}
         link.listeners.append(lambda m: self.last.__setitem__(m.get_type(), m))
         for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
             link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, period_s * 1e6)
@@ -32,8 +35,8 @@ class Lockstep:
     def step(self, n=1, **kw):
         for _ in range(n):
             self.setpoint(**kw)
-            t_prev = self.t_ms
-            m = self.link.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > t_prev, 5.0)
+            m = self.link.wait(lambda m, t_prev=self.t_ms: m.get_type() == "LOCAL_POSITION_NED"
+                               and m.time_boot_ms > t_prev, 5.0)
             assert m is not None, "lockstep stalled"
             self.t_ms = m.time_boot_ms
         return self.last
@@ -96,7 +99,9 @@ def test_offboard_refused_without_a_stream_and_granted_with_one(sitl_factory):
     assert exc.value.result == M.MAV_RESULT_TEMPORARILY_REJECTED and "Offboard" in exc.value.text
     drv = Lockstep(link)
     drv.step(100, thrust=0.0)  # 1 s of setpoints at 100 Hz
-    assert link.command(M.MAV_CMD_DO_SET_MODE, 1, Px4Main.OFFBOARD, on_wait=lambda: drv.setpoint(thrust=0.0)).result == 0
+    assert (
+        link.command(M.MAV_CMD_DO_SET_MODE, 1, Px4Main.OFFBOARD, on_wait=lambda: drv.setpoint(thrust=0.0)).result == 0
+    )
     drv.step(110, thrust=0.0)  # more than a heartbeat period of simulated time
     assert drv.last["HEARTBEAT"].custom_mode == OFFBOARD
 
@@ -148,7 +153,8 @@ def test_stream_loss_fails_safe_lands_and_disarms(sitl_factory):
     assert fs, link.texts
     ext = link.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_LANDING, 3)
     assert ext is not None
-    ext = link.wait(lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 15)
+    ext = link.wait(
+        lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 15)
     assert ext is not None
     hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 10)
     assert hb is not None

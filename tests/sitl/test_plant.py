@@ -43,8 +43,9 @@ def test_quaternion_stays_unit_while_tumbling():
     v = VehicleConfig()
     p = Plant(v, (0.0, 0.0, -500.0))
     rng = np.random.default_rng(4)
-    for k in range(3000):
-        cmd = tuple(float(x) for x in rng.uniform(30.0, 400.0, 4))
+    for _ in range(3000):
+        w1, w2, w3, w4 = (float(x) for x in rng.uniform(30.0, 400.0, 4))
+        cmd = (w1, w2, w3, w4)
         p.step(0.001, cmd, (0.0, 0.0, 0.0, *rng.normal(0, 0.05, 3)))
     q = p.state().q_nb
     assert sum(c * c for c in q) == pytest.approx(1.0, abs=1e-12)
@@ -59,9 +60,11 @@ def test_unrolled_rk4_equals_the_generic_rk4_on_the_same_derivative():
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
         x = [*rng.normal(size=3), *rng.normal(size=3), *q, *rng.normal(0, 2.0, 3)]
-        u, tau = float(rng.uniform(0, 20)), tuple(float(t) for t in rng.normal(0, 0.3, 3))
+        u = float(rng.uniform(0, 20))
+        tau = (float(rng.normal(0, 0.3)), float(rng.normal(0, 0.3)), float(rng.normal(0, 0.3)))
         om = float(rng.normal(0, 50))
-        dist = tuple(float(d) for d in rng.normal(0, 0.5, 6))
+        d0, d1, d2, d3, d4, d5 = (float(d) for d in rng.normal(0, 0.5, 6))
+        dist = (d0, d1, d2, d3, d4, d5)
         fast = p._rk4_rigid(list(x), u, *tau, om, dist, 0.001)
         k1 = p._deriv_rigid(tuple(x), u, *tau, om, dist)
         slow = Plant._rk4(list(x), k1, p._deriv_rigid, (u, *tau, om, dist), 0.001)
@@ -126,7 +129,8 @@ def test_mixer_saturates_honestly(u, tr, tp, ty):
     for w in out.rotor_speed_rad_s:
         assert v.rotor_speed_min_rad_s - 1e-9 <= w <= v.rotor_speed_max_rad_s + 1e-9
     # what it reports is what those rotor speeds produce
-    f = tuple(v.thrust_coefficient_n_s2 * w * w for w in out.rotor_speed_rad_s)
+    f1, f2, f3, f4 = (v.thrust_coefficient_n_s2 * w * w for w in out.rotor_speed_rad_s)
+    f = (f1, f2, f3, f4)
     thrust, tau = mixer.wrench(f)
     assert out.thrust_n == pytest.approx(thrust) and out.torque_frd_n_m == pytest.approx(tau)
     achieved = (out.thrust_n, *out.torque_frd_n_m)
@@ -144,8 +148,8 @@ def test_mixer_gives_up_yaw_first():
     assert 0.0 < out.torque_frd_n_m[2] < 0.5
 
 
-def _dist(*entries, payload=PayloadConfig(), seed=1):
-    return Disturbances(tuple(entries), payload, np.random.default_rng(seed))
+def _dist(*entries, payload=None, seed=1):
+    return Disturbances(tuple(entries), payload or PayloadConfig(), np.random.default_rng(seed))
 
 
 def test_disturbance_shapes():

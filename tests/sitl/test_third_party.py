@@ -13,6 +13,8 @@ from mavlink_bridge.mavlink.client import VehicleLink
 from mavlink_bridge.mavlink.wire import mavlink as M
 from tests.sitl.conftest import REPO, free_udp_port
 
+pytestmark = pytest.mark.slow  # MAVSDK and MAVProxy against the SITL process
+
 
 class Events:
     """Wakes waiters whenever MAVSDK delivers a telemetry update (its callbacks run on its own thread)."""
@@ -54,8 +56,13 @@ def sitl_sending_to():
     procs = []
 
     def start(*links):
-        p = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", *sum((["--mavlink", x] for x in links), []),
-                              "--duration", "120"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        p = subprocess.Popen(
+            [sys.executable, "-m", "sitl.cli", "run", *sum((["--mavlink", x] for x in links), []), "--duration", "120"],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         procs.append(p)
         return p
 
