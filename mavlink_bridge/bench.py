@@ -117,7 +117,8 @@ def latency(seconds: float = 6.0) -> dict:
     pub = TelemetryPublisher(ZenohConfig(connect=(f"tcp/127.0.0.1:{port}",)), 1, "bench")
     fanned = 0
     try:
-        assert link.connect(20) is not None
+        if link.connect(20) is None:
+            raise RuntimeError("the benchmark's SITL sent no HEARTBEAT within 20 s")
         pub.wait_ready(10)
         for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
             link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 10_000)

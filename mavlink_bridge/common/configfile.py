@@ -33,6 +33,8 @@ def read_table(path: str | Path) -> dict[str, Any]:
         raise ConfigError("", "file not found", str(p)) from None
     except IsADirectoryError:
         raise ConfigError("", "is a directory, not a TOML file", str(p)) from None
+    except UnicodeDecodeError:
+        raise ConfigError("", "is not a text file (TOML must be UTF-8)", str(p)) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("", f"not valid TOML: {exc}", str(p)) from None
     except OSError as exc:

@@ -167,6 +167,9 @@ class Plant:
         ax, ay, az = (tp + dist[3]) / jx, (tq + dist[4]) / jy, (tr + dist[5]) / jz
         h2, h6 = 0.5 * dt, dt / 6.0
         _, _, _, vn, ve, vd, qw, qx, qy, qz, p, q, r = x
+        # DELIBERATE REPETITION: the four RK4 stages are the same derivative written out four times on
+        # scalars (no function call, no tuple per stage: 12 -> 6.4 µs a step); tests/sitl/test_plant.py
+        # checks it against _rk4 on _deriv_rigid, the one-loop form of the same math.
         # stage 1
         an1 = -um * 2.0 * (qx * qz + qw * qy) + fx - kd * vn
         ae1 = -um * 2.0 * (qy * qz - qw * qx) + fy - kd * ve

@@ -1,0 +1,150 @@
+"""The offboard state machine on its own: views in, decisions out, every exit path."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.flight.offboard import (EXIT_COMMAND_FAILED, EXIT_INTERRUPTED, EXIT_LINK_LOST, EXIT_MISSION_FAILED,
+                                       EXIT_OK, Decision, OffboardConfig, OffboardMachine, Phase, VehicleView)
+
+CFG = OffboardConfig()
+
+
+def view(**kw: object) -> VehicleView:
+    base = dict(heartbeat_age_s=0.1, telemetry_age_s=0.01, armed=False, offboard=False, landed=True,
+                altitude_m=0.0, mission_phase="takeoff")
+    base.update(kw)
+    return VehicleView(**base)  # type: ignore[arg-type]
+
+
+class Driver:
+    """Runs the machine at 100 Hz and answers its commands as a cooperative vehicle would."""
+
+    def __init__(self, machine: OffboardMachine, refuse: set[str] = frozenset()) -> None:  # type: ignore[assignment]
+        self.m, self.t, self.refuse = machine, 0.0, refuse
+        self.commands: list[str] = []
+
+    def step(self, v: VehicleView) -> Decision:
+        self.t += 0.01
+        d = self.m.update(self.t, v)
+        if d.command is not None:
+            self.commands.append(d.command)
+            self.m.on_result(self.t, d.command, d.command not in self.refuse)
+        return d
+
+    def until(self, v: VehicleView, phase: Phase, seconds: float = 10.0) -> Decision:
+        d = self.step(v)
+        for _ in range(int(seconds * 100)):
+            if self.m.phase is phase or d.exit_code is not None:
+                return d
+            d = self.step(v)
+        raise AssertionError(f"stuck in {self.m.phase} waiting for {phase}")
+
+
+def fly_to_takeoff(drv: Driver) -> None:
+    drv.until(view(), Phase.ARMING)
+    drv.step(view(offboard=True))
+    drv.until(view(offboard=True, armed=True), Phase.TAKEOFF)
+
+
+def test_the_nominal_sequence_streams_before_offboard_and_ends_with_exit_0():
+    drv = Driver(OffboardMachine(CFG))
+    assert drv.step(view(heartbeat_age_s=math.inf)).stream is False  # connecting: nothing sent
+    drv.until(view(), Phase.STREAMING)
+    assert drv.commands == ["intervals"]
+    t_stream = drv.t
+    d = drv.until(view(), Phase.OFFBOARD)
+    assert drv.t - t_stream >= CFG.stream_before_offboard_s - 0.011 and d.stream
+    drv.until(view(), Phase.ARMING)  # OFFBOARD asked for and accepted
+    drv.step(view(offboard=True))  # arming asked for
+    drv.until(view(offboard=True, armed=True), Phase.TAKEOFF)
+    assert drv.commands == ["intervals", "offboard", "arm"]
+    d = drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "mission"), Phase.MISSION)
+    assert d.control == "fly" and d.stream
+    drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
+    on_ground = VehicleView(0.1, 0.01, True, True, True, 0.0, "landed")
+    drv.until(on_ground, Phase.LAND_CONFIRM)
+    for _ in range(150):  # the vehicle's LAND is asked for (after the arm command's retry period at most)
+        drv.step(on_ground)
+    assert drv.commands[-1] == "land"
+    d = drv.until(VehicleView(0.1, 0.01, False, False, True, 0.0, "landed"), Phase.DONE)
+    assert d.exit_code == EXIT_OK and d.message == "landed and disarmed"
+
+
+def test_no_heartbeat_within_the_connect_timeout_is_exit_4():
+    drv = Driver(OffboardMachine(OffboardConfig(connect_timeout_s=2.0)))
+    d = drv.until(view(heartbeat_age_s=math.inf), Phase.DONE, seconds=5)
+    assert d.exit_code == EXIT_LINK_LOST and 2.0 <= drv.t <= 2.1
+
+
+def test_link_lost_in_flight_holds_level_then_ends_with_exit_4():
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    lost = VehicleView(CFG.heartbeat_timeout_s + 0.1, 0.01, True, True, False, 1.0, "takeoff")
+    d = drv.step(lost)
+    assert d.stream and d.control == "hold_level" and "link lost" in (d.message or "")
+    t0 = drv.t
+    d = drv.until(lost, Phase.DONE)
+    assert d.exit_code == EXIT_LINK_LOST and drv.t - t0 == pytest.approx(CFG.link_lost_exit_s, abs=0.02)
+    assert drv.m.counters.link_losses == 1
+
+
+def test_offboard_refused_is_retried_with_backoff_a_bounded_number_of_times():
+    drv = Driver(OffboardMachine(CFG), refuse={"offboard"})
+    d = drv.until(view(), Phase.DONE, seconds=60)
+    assert d.exit_code == EXIT_COMMAND_FAILED and "refused OFFBOARD" in (d.message or "")
+    assert drv.commands.count("offboard") == CFG.offboard_attempts
+    assert "arm" not in drv.commands
+
+
+def test_arming_refused_for_arm_max_wait_is_exit_5():
+    drv = Driver(OffboardMachine(OffboardConfig(arm_max_wait_s=3.0)), refuse={"arm"})
+    drv.until(view(), Phase.OFFBOARD)
+    d = drv.until(view(offboard=True), Phase.DONE, seconds=10)
+    assert d.exit_code == EXIT_COMMAND_FAILED and "arming refused" in (d.message or "")
+    assert 3 <= drv.commands.count("arm") <= 5
+
+
+def test_a_touchdown_in_the_middle_of_the_mission_is_a_failure_after_landing():
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "mission"), Phase.MISSION)
+    down = VehicleView(0.1, 0.01, True, True, True, 0.0, "mission")  # on the ground, mid-mission
+    drv.step(down)
+    assert drv.m.phase is Phase.LAND_CONFIRM
+    for _ in range(150):
+        drv.step(down)
+    assert drv.commands[-1] == "land"
+    d = drv.until(VehicleView(0.1, 0.01, False, False, True, 0.0, "mission"), Phase.DONE)
+    assert d.exit_code == EXIT_MISSION_FAILED and "unexpected touchdown" in (d.message or "")
+
+
+def test_an_interrupt_in_flight_lands_first_then_exits_130():
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    drv.m.interrupt()
+    d = drv.step(VehicleView(0.1, 0.01, True, True, False, 1.0, "takeoff"))
+    assert drv.m.phase is Phase.LANDING and d.control == "fly"
+    drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "takeoff"), Phase.LAND_CONFIRM)
+    d = drv.until(VehicleView(0.1, 0.01, False, False, True, 0.0, "takeoff"), Phase.DONE)
+    assert d.exit_code == EXIT_INTERRUPTED
+
+
+def test_a_vehicle_that_never_disarms_after_landing_is_exit_5():
+    drv = Driver(OffboardMachine(OffboardConfig(land_confirm_timeout_s=2.0)))
+    fly_to_takeoff(drv)
+    drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
+    drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "landed"), Phase.LAND_CONFIRM)
+    d = drv.until(VehicleView(0.1, 0.01, True, False, True, 0.0, "landed"), Phase.DONE)
+    assert d.exit_code == EXIT_COMMAND_FAILED and "did not disarm" in (d.message or "")
+
+
+def test_stale_telemetry_in_flight_holds_then_asks_the_vehicle_to_land():
+    drv = Driver(OffboardMachine(OffboardConfig(stale_hold_s=1.0)))
+    fly_to_takeoff(drv)
+    stale = VehicleView(0.1, CFG.stale_telemetry_s + 0.1, True, True, False, 1.0, "takeoff")
+    d = drv.step(stale)
+    assert d.control == "hold_level" and drv.m.counters.stale_events == 1
+    drv.until(stale, Phase.LAND_CONFIRM, seconds=2)
+    assert drv.commands[-1] == "land"

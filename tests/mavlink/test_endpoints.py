@@ -1,0 +1,127 @@
+"""The Endpoint contract, run for every transport (UDP, TCP, in-memory), and the command tracker."""
+from __future__ import annotations
+
+import select
+import time
+from collections.abc import Iterator
+
+import pytest
+
+from mavlink_bridge.mavlink.commands import CommandTracker, ack_test
+from mavlink_bridge.mavlink.connection import parse_connection
+from mavlink_bridge.mavlink.endpoints import ENDPOINT_KINDS, Endpoint, memory_pair, open_endpoint
+from mavlink_bridge.mavlink.modes import MavCmd, MavResult
+from mavlink_bridge.mavlink.wire import Codec, WireStats, free_port
+
+
+def _udp() -> tuple[Endpoint, Endpoint]:
+    port = free_port("udp")
+    server = open_endpoint(parse_connection(f"udpin:127.0.0.1:{port}"))
+    client = open_endpoint(parse_connection(f"udpout:127.0.0.1:{port}"))
+    return client, server
+
+
+def _tcp() -> tuple[Endpoint, Endpoint]:
+    port = free_port("tcp")
+    server = open_endpoint(parse_connection(f"tcpin:127.0.0.1:{port}"))
+    client = open_endpoint(parse_connection(f"tcp:127.0.0.1:{port}"))
+    return client, server
+
+
+PAIRS = {"udp": _udp, "tcp": _tcp, "memory": memory_pair}
+
+
+@pytest.fixture(params=list(PAIRS))
+def pair(request: pytest.FixtureRequest) -> Iterator[tuple[Endpoint, Endpoint]]:
+    a, b = PAIRS[request.param]()
+    yield a, b
+    a.close()
+    b.close()
+
+
+def _receive(ep: Endpoint, codec: Codec, want: int, timeout_s: float = 5.0) -> list:
+    got: list = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < want and time.monotonic() < deadline:
+        ready, _, _ = select.select(ep.selectables(), [], [], 0.05)
+        if ready:
+            for data, _ in ep.recv():
+                got += codec.decode(data, ep.stream)
+    return got
+
+
+def test_frames_cross_both_ways_and_select_sees_them(pair):
+    a, b = pair
+    ca, cb = Codec(1, 1), Codec(2, 191)
+    stats = WireStats()
+    a.send(ca.encode(ca.mav.heartbeat_encode(2, 12, 0, 0, 4)), stats)  # the client speaks first (udpin learns it)
+    got = _receive(b, cb, 1)
+    assert [m.get_type() for m in got] == ["HEARTBEAT"] and got[0].get_srcSystem() == 1 and stats.sent == 1
+    for k in range(20):
+        b.send(cb.encode(cb.mav.ping_encode(k, k, 0, 0)))
+    got = _receive(a, ca, 20)
+    assert [m.seq for m in got] == list(range(20))
+
+
+def test_recv_with_nothing_waiting_returns_nothing_at_once(pair):
+    a, _ = pair
+    t0 = time.monotonic()
+    assert a.recv() == [] and time.monotonic() - t0 < 0.05
+
+
+def test_sending_to_a_peer_that_went_away_never_raises(pair):
+    a, b = pair
+    ca = Codec(1, 1)
+    a.send(ca.encode(ca.mav.heartbeat_encode(2, 12, 0, 0, 4)))
+    _receive(b, Codec(2, 1), 1)
+    b.close()
+    stats = WireStats()
+    for _ in range(5):
+        a.send(ca.encode(ca.mav.heartbeat_encode(2, 12, 0, 0, 4)), stats)
+    a.recv()  # an ICMP port-unreachable or a reset is swallowed here
+    assert stats.sent + stats.send_errors == 5
+
+
+def test_a_kind_with_no_transport_is_refused_with_the_reason():
+    assert {"udpin", "udpout", "tcp", "tcpin"} <= set(ENDPOINT_KINDS)
+    with pytest.raises(ValueError, match="serial links are not implemented"):
+        open_endpoint(parse_connection("/dev/ttyUSB0:57600"))
+
+
+class _Recorder:
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def __call__(self, msg: object) -> None:
+        self.sent.append(msg)
+
+
+def _ack(codec: Codec, command: int, result: int):
+    return codec.decode(codec.encode(codec.mav.command_ack_encode(command, result)))[0]
+
+
+def test_the_tracker_resends_on_timeout_and_gives_up_after_its_retries():
+    send = _Recorder()
+    tr = CommandTracker(send, timeout_s=0.5, retries=3)
+    tr.start("arm", 0.0, ["frame"], ack_test(MavCmd.COMPONENT_ARM_DISARM))
+    outcomes = [tr.check(t / 10, []) for t in range(1, 25)]
+    done = [o for o in outcomes if o is not None]
+    assert len(send.sent) == 4 and tr.total_retries == 3  # first try and three resends
+    assert len(done) == 1 and not done[0].accepted and done[0].reply is None and done[0].tries == 4
+    assert not tr.busy
+
+
+def test_the_tracker_reports_accept_and_refusal_from_the_ack():
+    c = Codec(1, 1)
+    tr = CommandTracker(_Recorder())
+    tr.start("mode", 0.0, ["f"], ack_test(MavCmd.DO_SET_MODE))
+    assert tr.check(0.1, [_ack(c, MavCmd.NAV_LAND, MavResult.ACCEPTED)]) is None  # another command's ACK
+    out = tr.check(0.2, [_ack(c, MavCmd.DO_SET_MODE, MavResult.TEMPORARILY_REJECTED)])
+    assert out is not None and not out.accepted and out.result == MavResult.TEMPORARILY_REJECTED
+    tr.start("intervals", 1.0, ["f", "g"], ack_test(MavCmd.SET_MESSAGE_INTERVAL, needed=2))
+    assert tr.check(1.1, [_ack(c, MavCmd.SET_MESSAGE_INTERVAL, MavResult.ACCEPTED)]) is None
+    out = tr.check(1.2, [_ack(c, MavCmd.SET_MESSAGE_INTERVAL, MavResult.ACCEPTED)])
+    assert out is not None and out.accepted and out.tries == 1
+    with pytest.raises(RuntimeError):
+        tr.start("a", 2.0, ["f"], ack_test(1))
+        tr.start("b", 2.0, ["f"], ack_test(2))
