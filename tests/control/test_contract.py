@@ -8,8 +8,15 @@ from collections.abc import Iterator
 
 import pytest
 
-from companion.control import (ControllerConfig, PaperController, Reference, ThrustAttitudeController, TorqueCommand,
-                               VehicleState, hover_reference)
+from companion.control import (
+    ControllerConfig,
+    PaperController,
+    Reference,
+    ThrustAttitudeController,
+    TorqueCommand,
+    VehicleState,
+    hover_reference,
+)
 from companion.control.channel import AdaptivePidChannel, ChannelStatus
 from companion.control.config import ChannelConfig
 from companion.control.registry import CONTROLLERS, ControllerKind, controller_kinds, register_controller

@@ -5,8 +5,18 @@ import math
 
 import pytest
 
-from companion.flight.offboard import (EXIT_COMMAND_FAILED, EXIT_INTERRUPTED, EXIT_LINK_LOST, EXIT_MISSION_FAILED,
-                                       EXIT_OK, Decision, OffboardConfig, OffboardMachine, Phase, VehicleView)
+from companion.flight.offboard import (
+    EXIT_COMMAND_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_LINK_LOST,
+    EXIT_MISSION_FAILED,
+    EXIT_OK,
+    Decision,
+    OffboardConfig,
+    OffboardMachine,
+    Phase,
+    VehicleView,
+)
 
 CFG = OffboardConfig()
 

@@ -4,8 +4,15 @@ from __future__ import annotations
 import pytest
 
 from mavlink_bridge.mavlink import modes
-from mavlink_bridge.mavlink.modes import (CopterMode, MavAutopilot, Px4AutoSub, Px4Main, mode_name, px4_custom_mode,
-                                          px4_decode)
+from mavlink_bridge.mavlink.modes import (
+    CopterMode,
+    MavAutopilot,
+    Px4AutoSub,
+    Px4Main,
+    mode_name,
+    px4_custom_mode,
+    px4_decode,
+)
 from mavlink_bridge.mavlink.wire import mavlink as M
 
 ENUMS = {modes.MavResult: "MAV_RESULT_", modes.MavCmd: "MAV_CMD_", modes.LandedState: "MAV_LANDED_STATE_",

@@ -9,8 +9,14 @@ import numpy as np
 import pytest
 
 from mavlink_bridge.common.schema import ConfigError, build
-from sitl.physics.disturbance import (AXES, DISTURBANCE_KINDS, DisturbanceConfig, Disturbances, PayloadConfig,
-                                      register_disturbance)
+from sitl.physics.disturbance import (
+    AXES,
+    DISTURBANCE_KINDS,
+    DisturbanceConfig,
+    Disturbances,
+    PayloadConfig,
+    register_disturbance,
+)
 from sitl.physics.disturbance import Constant as _Constant
 
 ENTRIES = {
