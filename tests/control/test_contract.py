@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
@@ -24,7 +25,7 @@ from companion.control.template import Channel
 from mavlink_bridge.common.schema import ConfigError, build
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
-FORMS = {"thrust_attitude": ThrustAttitudeController, "six_channel": PaperController}
+FORMS: dict[str, Any] = {"thrust_attitude": ThrustAttitudeController, "six_channel": PaperController}
 
 
 def _make(kind: str, form: str):
