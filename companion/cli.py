@@ -16,7 +16,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from companion.config import DEFAULT_CONFIG, FLIGHT_CONFIG, load_companion
+from companion.config import DEFAULT_CONFIG, load_companion
 from mavlink_bridge.common.configfile import builtin_config
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.common.schema import ConfigError
@@ -52,25 +52,34 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from companion.offline.configs import load_scenario_with_reference, load_vehicle
     from companion.offline.report import write_report
     from companion.offline.sim import simulate
+    from companion.offline.split import companion_for, load_zoo, simulate_split
 
     scenario_path = _default(args.scenario, "scenarios/helix_disturbed.toml")
-    vehicle = load_vehicle(_default(args.vehicle, "vehicles/os4_plus.toml"))
-    if args.model:
-        vehicle = dataclasses.replace(vehicle, model=args.model)
-    controller = load_companion(args.config).controller
+    companion = load_companion(args.config)
     if args.controller:
-        controller = controller.with_kind(args.controller)
+        companion = dataclasses.replace(companion, controller=companion.controller.with_kind(args.controller))
     scenario, reference = load_scenario_with_reference(scenario_path)
     if args.duration is not None:
         if not args.duration > 0:
             raise ConfigError("--duration", f"must be > 0 s, got {args.duration}")
         scenario = dataclasses.replace(scenario, duration_s=args.duration)
-    out = Path(args.report or f"out/sim-{scenario.name}-{controller.kind}")
-    label = f"{scenario.name}/{controller.kind}"
-    res = simulate(vehicle, controller, scenario, reference,
-                   progress=_Progress(label, not args.quiet and sys.stderr.isatty()))
+    kind = companion.controller.kind
+    if args.zoo:  # the thrust-attitude controller behind the zoo vehicle's own autopilot
+        if args.vehicle or args.model:
+            raise ConfigError("--zoo", "a zoo vehicle is a whole vehicle: drop --vehicle/--model")
+        zoo = load_zoo(args.zoo)
+        label = f"{scenario.name}/{kind}@{zoo.name}"
+        res = simulate_split(zoo, companion_for(zoo, companion), scenario, reference)
+    else:  # the paper's six-channel scheme against the plant
+        vehicle = load_vehicle(_default(args.vehicle, "vehicles/os4_plus.toml"))
+        if args.model:
+            vehicle = dataclasses.replace(vehicle, model=args.model)
+        label = f"{scenario.name}/{kind}"
+        res = simulate(vehicle, companion.controller, scenario, reference,
+                       progress=_Progress(label, not args.quiet and sys.stderr.isatty()))
+    out = Path(args.report or f"out/sim-{label.replace('/', '-').replace('@', '-')}")
     res.metrics["scenario"] = scenario.name
-    write_report(res.log, res.metrics, out, f"{scenario.name} · {controller.kind}")
+    write_report(res.log, res.metrics, out, label.replace("/", " · "))
     m = res.metrics
     print(
         f"{label}: RMSE {m['rmse_position_m']:.4f} m, max {m['max_error_position_m']:.3f} m, "
@@ -104,7 +113,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from companion.offline.metrics import compute_metrics
     from companion.offline.report import write_report
 
-    cfg = load_companion(_default(args.config, FLIGHT_CONFIG))
+    cfg = load_companion(args.config)
     if args.controller:
         cfg = dataclasses.replace(cfg, controller=cfg.controller.with_kind(args.controller))
     if args.lockstep:
@@ -121,6 +130,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
         except ConfigError as exc:
             raise ConfigError("--zenoh-connect", exc.reason) from None
         cfg = dataclasses.replace(cfg, zenoh=z)
+    if cfg.controller.observer_input == "accelerometer":
+        raise ConfigError("controller.observer_input", "\"accelerometer\" needs the vehicle's IMU, which the companion "
+                          "does not request over MAVLink yet (HIGHRES_IMU); use \"attitude\" or \"auto\" to fly")
     mission_path = _default(args.mission, "missions/helix.toml")
     mission_cfg = load_mission(mission_path)
     try:
@@ -233,9 +245,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="fly the paper's six-channel scheme against the bundled plant, offline")
     s.add_argument("--scenario", help="scenario TOML (default: configs/scenarios/helix_disturbed.toml)")
     s.add_argument("--controller", choices=("pid", "ladrc", "bsnn"), help="override the config's kind")
-    s.add_argument("--config", help="companion TOML (default: configs/companion/default.toml)")
+    s.add_argument("--config", help="companion TOML, an overlay on configs/companion/default.toml")
     s.add_argument("--vehicle", help="vehicle truth TOML (default: configs/vehicles/os4_plus.toml)")
     s.add_argument("--model", choices=("paper", "rigid_body"), help="override the vehicle's plant model")
+    s.add_argument("--zoo", metavar="NAME|FILE", help="fly the thrust-attitude controller behind this zoo "
+                   "vehicle's own autopilot (configs/zoo/) instead of the six-channel scheme")
     s.add_argument("--duration", type=float, help="override the scenario's duration, s")
     s.add_argument("--report", help="output folder (default: out/sim-<scenario>-<controller>)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -244,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--connect", help="udpin:HOST:PORT (default, where a PX4 SITL sends), udpout:..., udp://:PORT, "
                                      "tcp:HOST:PORT")
     f.add_argument("--controller", choices=("pid", "ladrc", "bsnn"))
-    f.add_argument("--config", help="companion TOML (default: configs/companion/px4_sitl.toml)")
+    f.add_argument("--config", help="companion TOML, an overlay on configs/companion/default.toml")
     f.add_argument("--mission", help="mission TOML (default: configs/missions/helix.toml)")
     f.add_argument("--report", help="output folder (default: out/flight-<mission>-<controller>)")
     f.add_argument("--lockstep", action="store_true", help="drive the loop by telemetry (a lockstep SITL)")

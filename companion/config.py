@@ -1,9 +1,10 @@
 """The companion's configuration file: ``[controller]`` (see :mod:`companion.control.config`), ``[thrust_map]``,
 ``[link]``, ``[offboard]``, ``[geofence]``, ``[zenoh]``; and its mission files.
 
-A companion file is an overlay on the bundled ``companion/default.toml``: it lists only what differs
-(``px4_sitl.toml`` changes the horizontal channels). This module imports nothing of ``sitl``: the flight
-path never reads a vehicle's truth (:mod:`companion.offline.configs` does, for the simulator).
+A companion file is an overlay on the bundled ``companion/default.toml``: it lists only what differs. The
+same defaults fly every vehicle of the zoo (``configs/zoo/``) with only the mass and the thrust map
+changed. This module imports nothing of ``sitl``: the flight path never reads a vehicle's truth
+(:mod:`companion.offline.configs` does, for the simulator).
 """
 from __future__ import annotations
 
@@ -17,13 +18,10 @@ from mavlink_bridge.common.configfile import builtin_config, load
 from mavlink_bridge.common.schema import param
 from mavlink_bridge.telemetry.publisher import ZenohConfig
 
-__all__ = ["CompanionConfig", "ThrustMapConfig", "LinkConfig", "load_mission", "load_companion", "DEFAULT_CONFIG",
-           "FLIGHT_CONFIG"]
+__all__ = ["CompanionConfig", "ThrustMapConfig", "LinkConfig", "load_mission", "load_companion", "DEFAULT_CONFIG"]
 
 DEFAULT_CONFIG = "companion/default.toml"
-"""The bundled base of every companion config (the offline six-channel scheme)."""
-FLIGHT_CONFIG = "companion/px4_sitl.toml"
-"""The bundled overlay that ``companion fly`` and ``demo`` use (behind the SITL's PX4-style attitude loop)."""
+"""The bundled base of every companion config, and the config of ``sim``, ``fly`` and ``demo``."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -90,7 +90,8 @@ def plot_log(log: FlightLog, out_dir: Path, title: str) -> list[Path]:
         written.append(_save(fig, out_dir / "gains.png"))
 
     if "xi_hat" in log and "xi_lumped" in log:
-        fig, axes = plt.subplots(2, 3, sharex=True, figsize=(11, 6))
+        rows = 2 if log["xi_hat"].shape[1] == 6 else 1  # six offline; x, y, z behind an autopilot
+        fig, axes = plt.subplots(rows, 3, sharex=True, figsize=(11, 3 * rows), squeeze=False)
         for i, ax in enumerate(axes.flat):
             ax.plot(t, log["xi_lumped"][:, i], color="0.6", lw=0.8, label="lumped ξ (truth)")
             ax.plot(t, log["xi_external"][:, i], "k--", lw=0.9, label="applied external")
@@ -103,7 +104,7 @@ def plot_log(log: FlightLog, out_dir: Path, title: str) -> list[Path]:
                 pad = 0.3 * (hi - lo) + 1e-3
                 ax.set_ylim(lo - pad, hi + pad)
         axes[0, 0].legend(fontsize=8)
-        for ax in axes[1]:
+        for ax in axes[-1]:
             ax.set_xlabel("time [s]")
         fig.suptitle(f"{title}: disturbance estimate against truth")
         written.append(_save(fig, out_dir / "disturbance.png"))

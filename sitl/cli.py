@@ -22,6 +22,7 @@ from sitl.physics.airframe import VehicleConfig
 from sitl.scenario import ScenarioConfig, load_scenario
 from sitl.shell import LOCKSTEP, MavlinkShell
 from sitl.simulation import SimulatedVehicle
+from sitl.zoo import load_zoo
 
 DEFAULT_LINKS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
 
@@ -57,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--imu-warmup", type=float, help="ArduCopter personality: pre-arm warm-up, s")
     r.add_argument("--start-ned", help="initial N,E,D in m (default 0,0,0: on the ground)")
     r.add_argument("--duration", type=float, default=float("inf"), help="stop after this many wall seconds")
+    r.add_argument("--zoo", metavar="NAME|FILE", help="a whole zoo vehicle (configs/zoo/: airframe, autopilot "
+                   "tuning, link delays); --vehicle and --autopilot then refine nothing")
     r.add_argument("--log-level", default="INFO")
     r.add_argument("--zenoh-connect", metavar="ENDPOINT", help="publish ground truth over Zenoh (tcp/127.0.0.1:7447)")
     b = sub.add_parser("bench", help="lockstep speed and telemetry jitter over real UDP")
@@ -64,8 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _autopilot_config(args) -> AutopilotConfig:
-    cfg = load(AutopilotConfig, args.autopilot) if args.autopilot else build(AutopilotConfig, {})
+def _autopilot_config(args, base: AutopilotConfig | None = None) -> AutopilotConfig:
+    cfg = base or (load(AutopilotConfig, args.autopilot) if args.autopilot else build(AutopilotConfig, {}))
     changes = {}
     if args.personality:
         changes["personality"] = args.personality
@@ -86,12 +89,20 @@ def _autopilot_config(args) -> AutopilotConfig:
 
 def cmd_run(args) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s sitl %(levelname)s %(message)s")
-    vehicle_path = args.vehicle or builtin_config("vehicles/os4_plus.toml")
-    vehicle = (
-        load(VehicleConfig, vehicle_path) if Path(vehicle_path).exists() or args.vehicle else build(VehicleConfig, {})
-    )
+    transport = None
+    if args.zoo:
+        if args.vehicle or args.autopilot:
+            raise ConfigError("--zoo", "a zoo vehicle brings its own airframe and autopilot: "
+                              "drop --vehicle/--autopilot")
+        zoo = load_zoo(args.zoo)
+        vehicle, transport = zoo.vehicle, zoo.transport
+        ap = _autopilot_config(args, zoo.autopilot)
+    else:
+        vehicle_path = args.vehicle or builtin_config("vehicles/os4_plus.toml")
+        vehicle = (load(VehicleConfig, vehicle_path) if Path(vehicle_path).exists() or args.vehicle
+                   else build(VehicleConfig, {}))
+        ap = _autopilot_config(args)
     scenario = load_scenario(args.scenario)[0] if args.scenario else build(ScenarioConfig, {})
-    ap = _autopilot_config(args)
     if not 1 <= args.sysid <= 255:
         raise ConfigError("--sysid", f"must be 1-255, got {args.sysid}")
     if not args.lockstep_period > 0:
@@ -122,7 +133,7 @@ def cmd_run(args) -> int:
                 specs.append(spec)
             except (ValueError, OSError) as exc:
                 raise ConfigError("--mavlink", str(exc)) from None
-        sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start)
+        sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start, transport=transport)
         if args.zenoh_connect:
             from mavlink_bridge.telemetry.publisher import TelemetryPublisher, ZenohConfig
 

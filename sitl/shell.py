@@ -232,7 +232,7 @@ class MavlinkShell:
         if kind == "SET_ATTITUDE_TARGET":
             if not self._for_us(msg):
                 return
-            ok = self.sim.autopilot.on_setpoint(self.sim.t, tuple(msg.q), msg.thrust,
+            ok = self.sim.submit_setpoint(self.sim.t, tuple(msg.q), msg.thrust,
                                                 (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
                                                 msg.type_mask)
             if not ok:

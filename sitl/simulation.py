@@ -4,11 +4,22 @@
 rate (RK4). What the vehicle *reports* (its telemetry) is the truth plus the scenario's sensor noise;
 the autopilot itself flies on the truth (a well-converged estimator). The applied disturbance is
 kept for the ground-truth record.
+
+The link's transport delay (DESIGN.md's link-latency disturbance) is modelled here, so that the SITL
+and the offline split simulator share it: a setpoint given to :meth:`SimulatedVehicle.submit_setpoint`
+reaches the autopilot ``setpoint_delay_s`` later, and :meth:`SimulatedVehicle.measured` reports the
+state of ``telemetry_delay_s`` ago.
 """
 from __future__ import annotations
 
+import math
+from collections import deque
+from dataclasses import dataclass
+
 import numpy as np
 
+from mavlink_bridge.common.frames import Quaternion, Vector3, quat_conjugate, quat_rotate
+from mavlink_bridge.common.schema import param
 from sitl.autopilot.control import Estimate
 from sitl.autopilot.modes import Autopilot, AutopilotConfig
 from sitl.physics.airframe import VehicleConfig
@@ -18,7 +29,15 @@ from sitl.physics.plant import Plant
 from sitl.physics.stepping import advance_plant, measure
 from sitl.scenario import ScenarioConfig
 
-__all__ = ["SimulatedVehicle"]
+__all__ = ["SimulatedVehicle", "TransportConfig"]
+
+
+@dataclass(frozen=True, slots=True)
+class TransportConfig:
+    """Transport delay between the companion and the autopilot, each way (s)."""
+
+    setpoint_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="companion → autopilot")
+    telemetry_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="autopilot → companion")
 
 
 class SimulatedVehicle:
@@ -31,6 +50,8 @@ class SimulatedVehicle:
         Rate of the autopilot's controllers (PX4's rate loop runs at 400 Hz and faster); 500 Hz makes
         its 2 ms step divide both 100 Hz and 250 Hz lockstep periods.
     position_ned_m : initial position on the ground (``d = 0``) or in the air.
+    transport : TransportConfig or None
+        Delays of setpoints and telemetry (none by default).
     """
 
     def __init__(
@@ -40,6 +61,7 @@ class SimulatedVehicle:
         scenario: ScenarioConfig,
         autopilot_rate_hz: float = 500.0,
         position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        transport: TransportConfig | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.scenario = scenario
@@ -58,6 +80,10 @@ class SimulatedVehicle:
         self.mix_out = MixerOutput((0.0,) * 4, 0.0, (0.0, 0.0, 0.0), False)
         self.saturated_steps = 0
         self.steps = 0
+        self.transport = transport or TransportConfig()
+        self._setpoints: deque[tuple[float, Quaternion, float, Vector3, int]] = deque()
+        n_hist = int(self.transport.telemetry_delay_s * autopilot_rate_hz) + 2
+        self._history: deque[tuple[float, Estimate, Vector3]] = deque(maxlen=n_hist)
         self._pending = 0.0
         self.wrench = (0.0,) * 6  # the external wrench of the last autopilot period (mean), N and N m
 
@@ -73,7 +99,13 @@ class SimulatedVehicle:
         ap, plant, dist = self.autopilot, self.plant, self.disturbances
         while self._pending >= self._dt_ap - 1e-12:
             self._pending -= self._dt_ap
+            sps = self._setpoints
+            while sps and sps[0][0] <= self.t + 1e-9:  # delayed setpoints that have arrived
+                t_arrive, q, thrust, rates, mask = sps.popleft()
+                ap.on_setpoint(t_arrive, q, thrust, rates, mask)
             est = self.estimate()
+            if self.transport.telemetry_delay_s > 0.0:
+                self._history.append((self.t, est, self.specific_force_now()))
             thrust, torque = ap.step(self.t, self._dt_ap, est)
             if ap.armed:
                 out = self.mixer.mix(thrust, torque)
@@ -86,8 +118,42 @@ class SimulatedVehicle:
             self.wrench = advance_plant(plant, cmd, dist, self.t, self._n_sub, self._dt_p, self._m0)
             self.t += self._dt_ap
 
-    def measured(self) -> tuple[tuple[float, float, float], tuple[float, float, float],
-                                tuple[float, float, float, float], tuple[float, float, float]]:
-        """What the telemetry reports: position, velocity, ``q_nb``, FRD rates, with sensor noise."""
-        est = self.estimate()
+    def submit_setpoint(self, now: float, q_nb: Quaternion, thrust: float, rates_frd_rad_s: Vector3,
+                        type_mask: int) -> bool:
+        """A SET_ATTITUDE_TARGET arriving from the link at ``now``; the autopilot sees it
+        ``setpoint_delay_s`` later. False when it was refused (non-finite, zero quaternion)."""
+        delay = self.transport.setpoint_delay_s
+        if delay <= 0.0:
+            return self.autopilot.on_setpoint(now, q_nb, thrust, rates_frd_rad_s, type_mask)
+        if not all(math.isfinite(v) for v in (*q_nb, thrust, *rates_frd_rad_s)) or not any(q_nb):
+            return False
+        self._setpoints.append((now + delay, q_nb, thrust, rates_frd_rad_s, type_mask))
+        return True
+
+    def specific_force_now(self) -> Vector3:
+        """What an ideal accelerometer reads now: ``Rᵀ (a − g e₃)`` in FRD, m/s² (``(0, 0, −g)`` at hover)."""
+        p = self.plant
+        q, _, _ = p.attitude()
+        a = p.accel
+        g = self.vehicle.gravity_m_s2
+        return quat_rotate(quat_conjugate(q), (a[0], a[1], a[2] - g))
+
+    def _delayed(self) -> tuple[Estimate, Vector3]:
+        if self.transport.telemetry_delay_s <= 0.0 or not self._history:
+            return self.estimate(), self.specific_force_now()
+        cutoff = self.t - self.transport.telemetry_delay_s + 1e-9
+        best = self._history[0]
+        for entry in self._history:
+            if entry[0] <= cutoff:
+                best = entry
+        return best[1], best[2]
+
+    def measured(self) -> tuple[Vector3, Vector3, Quaternion, Vector3]:
+        """What the telemetry reports: position, velocity, ``q_nb``, FRD rates, with sensor noise, as
+        they were ``telemetry_delay_s`` ago."""
+        est, _ = self._delayed()
         return measure(self.noise, est.position_ned_m, est.velocity_ned_m_s, est.q_nb, est.rates_frd_rad_s)
+
+    def measured_specific_force(self) -> Vector3:
+        """The accelerometer (FRD, m/s²), as it read ``telemetry_delay_s`` ago (noise-free)."""
+        return self._delayed()[1]

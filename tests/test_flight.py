@@ -99,8 +99,8 @@ def test_calm_hover_mission(flight):
 
 
 def flight_overlay(path: Path, extra: str) -> Path:
-    """The bundled flight overlay (px4_sitl.toml) with ``extra`` tables added; returns ``path``."""
-    path.write_text((REPO / "configs" / "companion" / "px4_sitl.toml").read_text() + "\n" + extra + "\n")
+    """An overlay on the bundled default.toml with ``extra`` tables; returns ``path``."""
+    path.write_text(extra + "\n")
     return path
 
 

@@ -17,6 +17,7 @@ from companion.control.config import (
     ControllerConfig,
     LimitsConfig,
     ModelConfig,
+    ResponseConfig,
 )
 from companion.control.controller import (
     ControllerStatus,
@@ -29,7 +30,7 @@ from companion.control.controller import (
     hover_reference,
 )
 
-__all__ = ["BsnnConfig", "ChannelConfig", "ControllerConfig", "LimitsConfig", "ModelConfig",
+__all__ = ["ResponseConfig", "BsnnConfig", "ChannelConfig", "ControllerConfig", "LimitsConfig", "ModelConfig",
            "CONTROLLER_KINDS", "ControllerStatus", "PaperController", "Reference",
            "ThrustAttitudeController", "ThrustAttitudeSetpoint", "TorqueCommand", "VehicleState",
            "hover_reference", "controller_for_mass"]

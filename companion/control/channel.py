@@ -82,7 +82,7 @@ class AdaptivePidChannel:
 
     __slots__ = ("cfg", "nominal", "networks", "observer", "compensate", "feedback_observer", "wrap",
                  "integral", "v_applied", "saturated", "_velocity_output", "_limit", "_ilimit", "_escale", "_omega_c",
-                 "_last")
+                 "_last", "_input", "_xi_measured", "_xi_filtered")
 
     def __init__(self, config: ChannelConfig, bsnn: BsnnConfig | None, *, use_observer: bool,
                  compensate: bool, feedback_observer: bool, extension: int, dt: float,
@@ -105,6 +105,9 @@ class AdaptivePidChannel:
         self._escale = config.error_scale
         self._omega_c = config.omega_c_rad_s
         self._last = ChannelStatus(0.0, 0.0, 0.0, *self.nominal, 0.0, 0.0, 0.0, 0.0, False, False)
+        self._input: float | None = None  # what the observer predicts with at the next step (None: v_applied)
+        self._xi_measured: float | None = None
+        self._xi_filtered = 0.0
 
     def reset(self, measured: float, measured_rate: float) -> None:
         """Restart from the measurement: observer at ``(γ, γ̇, 0)``, zero integral and input."""
@@ -113,6 +116,19 @@ class AdaptivePidChannel:
         self.integral = 0.0
         self.v_applied = 0.0
         self.saturated = False
+        self._input = self._xi_measured = None
+        self._xi_filtered = 0.0
+
+    def observe(self, realised: float, xi_measured: float | None = None) -> None:
+        """What the plant really did over the last period, for the next :meth:`update`'s observer.
+
+        ``realised`` is the acceleration the measured attitude and the applied thrust produce (the
+        ``attitude`` observer input): the observer predicts with it instead of the commanded ``v``, so
+        the inner loop's lag stays out of ξ̂. ``xi_measured`` (the ``accelerometer`` input) is the
+        measured acceleration minus ``realised``: the disturbance itself, low-passed at ω_o into ξ̂.
+        """
+        self._input = realised
+        self._xi_measured = xi_measured
 
     def update(self, measured: float, measured_rate: float, ref: float, ref_rate: float,
                ref_accel: float, dt: float, adapt: bool) -> float:
@@ -132,9 +148,15 @@ class AdaptivePidChannel:
         """
         obs = self.observer
         if obs is not None:
-            obs.step(measured, self.v_applied, dt, measured_rate)
+            u_obs = self.v_applied if self._input is None else self._input
+            obs.step(measured, u_obs, dt, measured_rate)
             z = obs.z
-            if self._velocity_output:
+            if self._xi_measured is not None:  # the accelerometer's disturbance, low-passed at ω_o
+                a = 1.0 - math.exp(-obs.omega_o * dt)
+                self._xi_filtered += a * (self._xi_measured - self._xi_filtered)
+                xi_hat = self._xi_filtered
+                pos_est, rate_est = measured, z[0] if self._velocity_output else z[1]
+            elif self._velocity_output:
                 xi_hat = z[1]
                 pos_est, rate_est = measured, z[0]
             else:
@@ -142,6 +164,7 @@ class AdaptivePidChannel:
                 if self.feedback_observer:
                     measured, measured_rate = z[0], z[1]
                 pos_est, rate_est = z[0], z[1]
+            self._input = self._xi_measured = None
         else:
             xi_hat = 0.0
             pos_est, rate_est = measured, measured_rate

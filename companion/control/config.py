@@ -17,6 +17,11 @@ from dataclasses import dataclass
 from companion.control.registry import controller_kind, controller_kinds
 from mavlink_bridge.common.schema import ConfigError, param
 
+OBSERVER_INPUTS = ("auto", "commanded", "attitude", "accelerometer")
+"""What the position channels' observers predict with (:mod:`companion.control.position`); ``auto`` is
+``attitude`` behind a vehicle's own attitude loop (:class:`~companion.control.ThrustAttitudeController`) and
+``commanded`` in the six-channel scheme, whose attitude loop is the controller's own
+(:class:`~companion.control.PaperController`): the measured best of each (docs/controller.md)."""
 CONTROLLER_KINDS = ("pid", "ladrc", "bsnn")
 """The three controllers of every comparison (CONTROL.md §7); :func:`controller_kinds` lists all registered."""
 
@@ -80,6 +85,32 @@ class ModelConfig:
     gravity_m_s2: float = param(9.81, unit="m/s^2", gt=0.0)
 
 
+
+@dataclass(frozen=True, slots=True)
+class ResponseConfig:
+    """How the vehicle answers a setpoint, as the companion believes it (configured, or identified by
+    :mod:`companion.control.identify`): first-order time constants and the link's dead times.
+
+    Used three ways, all zero (off) by default: the ``attitude`` observer input predicts with the thrust
+    delayed by the round trip and lagged by ``thrust_time_constant_s``; with ``compensate_latency`` the
+    position error compares the (delayed) measurement with the reference of ``telemetry_delay_s`` ago, and
+    the acceleration feed-forward leads by the setpoint's delay, the attitude loop's time constant and the
+    attitude reference model's lag (``2/ω_r``).
+    """
+
+    attitude_time_constant_s: float = param(0.0, unit="s", min=0.0, max=2.0,
+                                            doc="the vehicle's attitude loop, setpoint to attitude")
+    thrust_time_constant_s: float = param(0.0, unit="s", min=0.0, max=1.0,
+                                          doc="commanded to produced thrust (the motors)")
+    setpoint_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="companion to autopilot")
+    telemetry_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="autopilot to companion")
+    compensate_latency: bool = param(True, doc="shift the reference by the delays and lead the feed-forward")
+
+    @property
+    def round_trip_s(self) -> float:
+        return self.setpoint_delay_s + self.telemetry_delay_s
+
+
 @dataclass(frozen=True, slots=True)
 class LimitsConfig:
     """Output limits and the guards of CONTROL.md §3 and of the loop's dt."""
@@ -128,8 +159,13 @@ class ControllerConfig:
     observer_extension: int = param(1, min=1, max=2, doc="LESO extension order: 1 (ξ) or 2 (ξ, ξ̇)")
     observer_output: str = param("velocity", choices=("velocity", "position"),
                                  doc="what the LESO measures: γ̇ (less noise in ξ̂) or γ")
+    observer_input: str = param("auto", choices=OBSERVER_INPUTS,
+                                doc="what the position LESOs predict with: the commanded virtual control "
+                                    "(the paper), the acceleration the measured attitude and applied thrust "
+                                    "realise (eq. 7 forward), the accelerometer's specific force, or auto")
     model: ModelConfig = param(default_factory=ModelConfig)
     limits: LimitsConfig = param(default_factory=LimitsConfig)
+    response: ResponseConfig = param(default_factory=ResponseConfig)
     position_xy: ChannelConfig = param(default_factory=_position_xy)
     position_z: ChannelConfig = param(default_factory=_position_z)
     attitude_rp: ChannelConfig = param(default_factory=_attitude_rp)
@@ -172,6 +208,13 @@ class ControllerConfig:
                 raise ConfigError(
                     name, f"gain box corner k_d*k_p <= k_i (not Hurwitz): {worst:.3g}; "
                     "narrow bsnn bounds or change pole_ratio")
+
+    def resolved_observer_input(self, own_attitude_loop: bool) -> str:
+        """``observer_input`` with ``auto`` decided: ``commanded`` when the controller runs the attitude
+        loop itself (the six-channel scheme), ``attitude`` behind a vehicle's attitude loop."""
+        if self.observer_input != "auto":
+            return self.observer_input
+        return "commanded" if own_attitude_loop else "attitude"
 
     def with_kind(self, kind: str) -> ControllerConfig:
         """The same configuration with another controller kind (same gains, same observer)."""

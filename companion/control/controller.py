@@ -17,6 +17,7 @@ while disarmed, and while landed.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -49,6 +50,7 @@ class VehicleState(NamedTuple):
     armed: bool = True
     landed: bool = False
     rotor_speed_sum_rad_s: float = 0.0  # Ω = ω1 − ω2 + ω3 − ω4, if the rotor speeds are known
+    specific_force_frd_m_s2: Vector3 | None = None  # the accelerometer (FRD, m/s²; (0, 0, −g) at hover)
 
 
 class Reference(NamedTuple):
@@ -170,6 +172,12 @@ class ThrustAttitudeController:
         self._roll_ref = ReferenceModel(lim.attitude_reference_rad_s)
         self._pitch_ref = ReferenceModel(lim.attitude_reference_rad_s)
         self._ref_accel = (0.0, 0.0)
+        self._ref_accel_prev: Vector3 | None = None
+        resp = config.response
+        on = resp.compensate_latency
+        self._behind_s = resp.telemetry_delay_s if on else 0.0
+        self._lead_s = (resp.setpoint_delay_s + resp.attitude_time_constant_s
+                        + 2.0 / lim.attitude_reference_rad_s) if on and resp.attitude_time_constant_s > 0.0 else 0.0
         self._t = 0.0
         self.invalid_input_events = 0
         self.nonfinite_output_events = 0
@@ -208,11 +216,32 @@ class ThrustAttitudeController:
     def _finite_inputs(state: VehicleState, ref: Reference, dt: float) -> bool:
         p, v, q, w = state.position_ned_m, state.velocity_ned_m_s, state.q_nb, state.angular_velocity_frd_rad_s
         rp, rv, ra = ref.position_ned_m, ref.velocity_ned_m_s, ref.acceleration_ned_m_s2
+        f = state.specific_force_frd_m_s2
+        if f is not None and not math.isfinite(f[0] + f[1] + f[2]):
+            return False
         total = (p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + q[0] + q[1] + q[2] + q[3] + w[0] + w[1] + w[2]
                  + rp[0] + rp[1] + rp[2] + rv[0] + rv[1] + rv[2] + ra[0] + ra[1] + ra[2]
                  + ref.yaw_rad + ref.yaw_rate_rad_s + state.rotor_speed_sum_rad_s + dt)
         qn = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
         return math.isfinite(total) and dt > 0.0 and qn > 1e-6
+
+    def _latency_compensated(self, ref: Reference, dt: float) -> Reference:
+        """The reference the position stage should track, given the link's delays (``ResponseConfig``):
+        position and velocity of ``telemetry_delay_s`` ago (what the delayed measurement is compared
+        with), and the acceleration feed-forward ``lead`` ahead (second-order Taylor from the reference's
+        own derivatives; the jerk from the last two accelerations)."""
+        a = ref.acceleration_ned_m_s2
+        prev = self._ref_accel_prev
+        self._ref_accel_prev = a
+        if self._lead_s <= 0.0 and self._behind_s <= 0.0:
+            return ref
+        j = (0.0, 0.0, 0.0) if prev is None else ((a[0] - prev[0]) / dt, (a[1] - prev[1]) / dt, (a[2] - prev[2]) / dt)
+        d, lead = self._behind_s, self._lead_s
+        p, v = ref.position_ned_m, ref.velocity_ned_m_s
+        return Reference((p[0] - d * v[0] + 0.5 * d * d * a[0], p[1] - d * v[1] + 0.5 * d * d * a[1],
+                          p[2] - d * v[2] + 0.5 * d * d * a[2]),
+                         (v[0] - d * a[0], v[1] - d * a[1], v[2] - d * a[2]),
+                         (a[0] + lead * j[0], a[1] + lead * j[1], a[2] + lead * j[2]), ref.yaw_rad, ref.yaw_rate_rad_s)
 
     def _position_step(self, t: float, state: VehicleState, ref: Reference, dt: float,
                        roll: float, pitch: float) -> ThrustAttitudeSetpoint | None:
@@ -220,9 +249,11 @@ class ThrustAttitudeController:
         dt, dt_ok = self._check_dt(dt)
         adapt = dt_ok and state.armed and not state.landed
         yaw_ref = ref.yaw_rad
+        ref = self._latency_compensated(ref, dt)
         u, roll_ref, pitch_ref = self.position.update(
             state.position_ned_m, state.velocity_ned_m_s, roll, pitch, ref.position_ned_m,
-            ref.velocity_ned_m_s, ref.acceleration_ned_m_s2, yaw_ref, dt, adapt)
+            ref.velocity_ned_m_s, ref.acceleration_ned_m_s2, yaw_ref, dt, adapt, state.q_nb,
+            state.specific_force_frd_m_s2)
         roll_r, droll, ddroll = self._roll_ref.update(roll_ref, dt)
         pitch_r, dpitch, ddpitch = self._pitch_ref.update(pitch_ref, dt)
         if not math.isfinite(u + roll_r + pitch_r + droll + dpitch + ddroll + ddpitch):
@@ -274,7 +305,10 @@ class PaperController:
     """
 
     def __init__(self, config: ControllerConfig, dt: float) -> None:
-        self.outer = ThrustAttitudeController(config, dt)
+        # its attitude loop is its own and fast: the position observers predict with the commanded input
+        # by default (observer_input = "auto"), which compensates that loop's lag (docs/controller.md)
+        own = dataclasses.replace(config, observer_input=config.resolved_observer_input(True))
+        self.outer = ThrustAttitudeController(own, dt)
         self.config = config
         self.attitude = AttitudeStage(config, dt)
         lim = config.limits
@@ -339,6 +373,7 @@ class PaperController:
     def apply_actuation(self, thrust_n: float, torque_frd_n_m: Vector3, roll_rad: float, pitch_rad: float) -> None:
         """Report the thrust (N) and torques (N·m) the rotors actually produce after their limits."""
         cmd = self._last_cmd
+        self.position.thrust_applied(thrust_n)
         if abs(thrust_n - cmd.thrust_n) > 1e-6 * (1.0 + cmd.thrust_n):
             pos = self.position
             pos.thrust_saturated = True

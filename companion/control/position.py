@@ -18,11 +18,12 @@ their observers predict with the true input and their integrators freeze while l
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from companion.control.config import ControllerConfig
 from companion.control.registry import controller_kind
 from companion.control.template import Channel
-from mavlink_bridge.common.frames import TILT_COSINE_FLOOR
+from mavlink_bridge.common.frames import TILT_COSINE_FLOOR, Quaternion, Vector3, quat_normalize, quat_rotate
 
 __all__ = ["PositionStage", "make_channel"]
 
@@ -37,7 +38,8 @@ class PositionStage:
     """The x, y, z channels and the virtual control of eqs. 9–11 (module docstring)."""
 
     __slots__ = ("x", "y", "z", "mass", "g", "tilt_max", "u_min", "u_max", "gz_min",
-                 "thrust_saturated", "tilt_saturated")
+                 "thrust_saturated", "tilt_saturated", "observer_input", "thrust_tau", "thrust_delay", "_u_cmd",
+                 "_u_eff", "_a_prev", "_u_line")
 
     def __init__(self, config: ControllerConfig, dt: float) -> None:
         self.x = make_channel(config, "position_xy", dt)
@@ -51,16 +53,70 @@ class PositionStage:
         self.gz_min = config.limits.vertical_accel_margin_m_s2
         self.thrust_saturated = False
         self.tilt_saturated = False
+        self.observer_input = config.resolved_observer_input(False) if config.use_observer else "commanded"
+        self.thrust_tau = config.response.thrust_time_constant_s
+        self.thrust_delay = config.response.round_trip_s
+        self._u_line: deque[tuple[float, float]] = deque()  # (age s, thrust N) of the commands in the dead time
+        self._u_cmd: float | None = None  # the thrust (N) commanded at the last step, after its limits
+        self._u_eff = 0.0  # the thrust the observer believes the rotors produce now (first-order lag)
+        self._a_prev: tuple[float, float, float] | None = None
+
+    def thrust_applied(self, thrust_n: float) -> None:
+        """Report the thrust the rotors produce (N), when the caller knows it (the offline simulator)."""
+        if math.isfinite(thrust_n):
+            self._u_cmd = thrust_n
+
+    def realised_acceleration(self, q_nb: Quaternion, thrust_n: float) -> tuple[float, float, float]:
+        """NED acceleration (m/s²) that thrust ``thrust_n`` along body −z at attitude ``q_nb`` gives
+        (eq. 7 run forward in its rigid-body form, NED: ``a = g e₃ − (u/m) R(q) e₃``)."""
+        w, x, y, z = q_nb
+        n2 = w * w + x * x + y * y + z * z
+        k = thrust_n / (self.mass * n2)
+        return (-k * 2.0 * (x * z + w * y), -k * 2.0 * (y * z - w * x), self.g - k * (n2 - 2.0 * (x * x + y * y)))
+
+    def _observe(self, q_nb: Quaternion, specific_force_frd: Vector3 | None, dt: float) -> None:
+        """Tell the channels' observers what the vehicle realised over the last period (observer_input)."""
+        u = self._u_cmd
+        if u is None:
+            return
+        if self.thrust_delay > 0.0:  # the thrust that acts now was commanded thrust_delay ago
+            line = self._u_line
+            line.append((0.0, u))
+            for i in range(len(line)):
+                line[i] = (line[i][0] + dt, line[i][1])
+            while len(line) > 1 and line[1][0] >= self.thrust_delay:
+                line.popleft()
+            u = line[0][1]
+        tau = self.thrust_tau
+        self._u_eff = u if tau <= 0.0 else self._u_eff + (1.0 - math.exp(-dt / tau)) * (u - self._u_eff)
+        a = self.realised_acceleration(q_nb, self._u_eff)
+        prev = self._a_prev if self._a_prev is not None else a
+        self._a_prev = a
+        mean = (0.5 * (a[0] + prev[0]), 0.5 * (a[1] + prev[1]), 0.5 * (a[2] + prev[2]))  # trapezoid over dt
+        if self.observer_input == "accelerometer" and specific_force_frd is not None:
+            f = quat_rotate(quat_normalize(q_nb), specific_force_frd)
+            am = (f[0], f[1], f[2] + self.g)  # measured NED acceleration: R(q) f + g e3
+            self.x.observe(mean[0], am[0] - a[0])
+            self.y.observe(mean[1], am[1] - a[1])
+            self.z.observe(mean[2], am[2] - a[2])
+        else:
+            self.x.observe(mean[0])
+            self.y.observe(mean[1])
+            self.z.observe(mean[2])
 
     def update(self, pos: tuple[float, float, float], vel: tuple[float, float, float], roll: float,
                pitch: float, ref_pos: tuple[float, float, float], ref_vel: tuple[float, float, float],
                ref_acc: tuple[float, float, float], yaw_ref: float, dt: float,
-               adapt: bool) -> tuple[float, float, float]:
+               adapt: bool, q_nb: Quaternion = (1.0, 0.0, 0.0, 0.0),
+               specific_force_frd: Vector3 | None = None) -> tuple[float, float, float]:
         """One step; returns ``(thrust_n, roll_ref_rad, pitch_ref_rad)``.
 
         ``pos``, ``vel`` NED (m, m/s); ``roll``, ``pitch`` measured (rad); references NED (m, m/s,
-        m/s²); ``yaw_ref`` ψ* (rad); ``dt`` s.
+        m/s²); ``yaw_ref`` ψ* (rad); ``dt`` s; ``q_nb`` the measured attitude and ``specific_force_frd``
+        the accelerometer (m/s², FRD), for the ``attitude`` and ``accelerometer`` observer inputs.
         """
+        if self.observer_input != "commanded":
+            self._observe(q_nb, specific_force_frd, dt)
         vx = self.x.update(pos[0], vel[0], ref_pos[0], ref_vel[0], ref_acc[0], dt, adapt)
         vy = self.y.update(pos[1], vel[1], ref_pos[1], ref_vel[1], ref_acc[1], dt, adapt)
         vz = self.z.update(pos[2], vel[2], ref_pos[2], ref_vel[2], ref_acc[2], dt, adapt)
@@ -99,6 +155,7 @@ class PositionStage:
             u, thr_sat = self.u_min, True
         self.thrust_saturated = thr_sat
         self.tilt_saturated = tilt_sat
+        self._u_cmd = u
         if thr_sat or tilt_sat or gz != g - vz:
             self._report_applied(u, ctilt, cphi, roll_ref, pitch_ref, cy, sy)
         return u, roll_ref, pitch_ref

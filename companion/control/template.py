@@ -17,7 +17,9 @@ A **controller** (:class:`Controller`) turns a measured :class:`~companion.contr
 
 A **channel** (:class:`Channel`) is one disturbed double integrator ``γ̈ = v + ξ`` (paper eq. 12);
 ``update`` returns the virtual control ``v`` (m/s² or rad/s²), ``apply`` reports the input really
-applied after downstream limits, ``status`` the last step's record.
+applied after downstream limits, ``observe`` what the plant realised (the acceleration of the measured
+attitude and thrust, and the accelerometer's disturbance) for the next step's observer, ``status`` the
+last step's record.
 
 Adding a controller: register a :class:`~companion.control.registry.ControllerKind` with
 :func:`~companion.control.registry.register_controller`. Most are configurations of the existing
@@ -62,6 +64,8 @@ class Channel(Protocol):
                dt: float, adapt: bool) -> float: ...
 
     def apply(self, v_applied: float) -> None: ...
+
+    def observe(self, realised: float, xi_measured: float | None = None) -> None: ...
 
     @property
     def status(self) -> ChannelStatus: ...

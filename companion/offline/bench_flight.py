@@ -27,10 +27,7 @@ def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: 
     """One flight; returns its metrics.json (with ``exit_code``)."""
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="bench-flight-"))
-    overlay = (builtin_config_dir() / "companion" / "px4_sitl.toml").read_text()
-    if "[link]" in overlay:
-        raise ValueError("px4_sitl.toml has a [link] table: set loop_rate_hz another way")
-    (tmp / "c.toml").write_text(overlay + f"\n[link]\nloop_rate_hz = {loop_rate_hz}\n")
+    (tmp / "c.toml").write_text(f"[link]\nloop_rate_hz = {loop_rate_hz}\n")  # an overlay on default.toml
     period = 1.0 / loop_rate_hz
     sitl = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", "--log-level",
             "WARNING", "--duration", "600"] + (["--speed", "lockstep", "--lockstep-period", str(period)]
@@ -111,7 +108,7 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
                          f"{m.get('sim_speed_x') or 0:.1f}× |")
     lines += ["", "The offline column flies the paper's full scheme with its own fast torque loop and the",
               "default config; over MAVLink the vehicle's slower attitude loop sits inside the position loop",
-              "(configs/companion/px4_sitl.toml), and the mission includes the scenario-independent take-off.",
+              "(configs/companion/default.toml), and the mission includes the scenario-independent take-off.",
               "", "## Real-time loop (bsnn, hover mission, SITL at 1×)", "",
               "| loop rate | achieved [Hz] | wall period p50 [ms] | p99 [ms] | vehicle dt p50 / p99 [ms] | exit |",
               "|---|---|---|---|---|---|"]

@@ -51,10 +51,11 @@ def compute_metrics(log: FlightLog, *, t_step: float | None, settle_band_m: floa
     if "xi_lumped" in log:
         xi_hat, xi_true, xi_ext = log["xi_hat"], log["xi_lumped"], log["xi_external"]
         ok = np.isfinite(xi_true).all(axis=1)
+        chans = CHANNELS[: xi_hat.shape[1]]  # six offline, the x, y, z channels behind an autopilot
         m["disturbance_estimate_rmse"] = {
-            c: float(np.sqrt(np.mean((xi_hat[ok, i] - xi_true[ok, i]) ** 2))) for i, c in enumerate(CHANNELS)}
+            c: float(np.sqrt(np.mean((xi_hat[ok, i] - xi_true[ok, i]) ** 2))) for i, c in enumerate(chans)}
         m["external_disturbance_estimate_rmse"] = {
-            c: float(np.sqrt(np.mean((xi_hat[ok, i] - xi_ext[ok, i]) ** 2))) for i, c in enumerate(CHANNELS)}
+            c: float(np.sqrt(np.mean((xi_hat[ok, i] - xi_ext[ok, i]) ** 2))) for i, c in enumerate(chans)}
         m["disturbance_estimate_units"] = "m/s^2 (x, y, z), rad/s^2 (roll, pitch, yaw)"
     if "gains_rel" in log:
         g = log["gains_rel"]

@@ -104,3 +104,7 @@ class Metrics(TypedDict, total=False):
     sim_speed_x: float | None
     exit_code: int
     result: str
+    vehicle: str
+    observer_input: str
+    tilt_max_deg: float
+    tilt_p99_deg: float

@@ -37,13 +37,23 @@ class VehicleConfig:
     gravity_m_s2: float = param(9.81, unit="m/s^2", gt=0.0)
     physics_rate_hz: float = param(1000.0, unit="Hz", min=200.0, max=20000.0, doc="fixed RK4 step rate")
     linear_drag_n_s_m: float = param(0.0, unit="N s/m", min=0.0, doc="isotropic translational drag")
+    quadratic_drag_n_s2_m2: float = param(0.0, unit="N s^2/m^2", min=0.0, max=10.0,
+                                          doc="body drag ½ ρ C_d A: F = −k |v| v (NED)")
+    rotor_drag_1_s: float = param(0.0, unit="1/s", min=0.0, max=5.0,
+                                  doc="rotor (blade-flapping) drag: body-x/y acceleration −k (u / m g) v_body")
 
     def check(self) -> None:
         if self.rotor_speed_max_rad_s <= self.rotor_speed_min_rad_s:
             raise ConfigError("rotor_speed_max_rad_s", "must exceed rotor_speed_min_rad_s")
         if self.max_thrust_n <= self.mass_kg * self.gravity_m_s2 * 1.2:
             raise ConfigError("rotor_speed_max_rad_s",
-                              f"maximum thrust {self.max_thrust_n:.2f} N cannot lift {self.mass_kg} kg with margin")
+                              f"thrust-to-weight {self.thrust_to_weight:.2f} (maximum thrust {self.max_thrust_n:.2f} N"
+                              f" for {self.mass_kg} kg) is below 1.2: the vehicle could not climb or manoeuvre")
+
+    @property
+    def thrust_to_weight(self) -> float:
+        """Maximum collective thrust over weight."""
+        return self.max_thrust_n / (self.mass_kg * self.gravity_m_s2)
 
     @property
     def max_thrust_n(self) -> float:

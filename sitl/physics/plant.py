@@ -88,6 +88,8 @@ class Plant:
         self.g = vehicle.gravity_m_s2
         self.tau_m = vehicle.motor_time_constant_s
         self.drag = vehicle.linear_drag_n_s_m
+        self.quadratic_drag = vehicle.quadratic_drag_n_s2_m2  # applied by sitl.physics.stepping
+        self.rotor_drag = vehicle.rotor_drag_1_s
         self.w_min, self.w_max = vehicle.rotor_speed_min_rad_s, vehicle.rotor_speed_max_rad_s
         n, e, d = position_ned_m
         if self.paper:

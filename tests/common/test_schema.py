@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from companion.config import CompanionConfig, load_companion
-from mavlink_bridge.common.configfile import builtin_config, builtin_config_dir, load, merge_tables
+from mavlink_bridge.common.configfile import builtin_config_dir, load, merge_tables
 from mavlink_bridge.common.schema import ConfigError, build, param
 
 
@@ -59,10 +59,12 @@ def test_merge_tables_merges_tables_and_replaces_everything_else():
     assert base["a"] == {"x": 1, "y": 2}  # the base is not modified
 
 
-def test_default_toml_is_the_code_defaults_and_the_flight_overlay_changes_only_what_it_lists():
+def test_default_toml_is_the_code_defaults_and_an_overlay_changes_only_what_it_lists(tmp_path: Path):
     default = load_companion(None)
     assert default == build(CompanionConfig, {})
-    flight = load_companion(builtin_config("companion/px4_sitl.toml"))
+    overlay = tmp_path / "o.toml"
+    overlay.write_text("[controller.position_xy]\nomega_c_rad_s = 2.0\n")
+    flight = load_companion(overlay)
     assert flight.controller.position_xy != default.controller.position_xy
     assert dataclasses.replace(flight, controller=dataclasses.replace(
         flight.controller, position_xy=default.controller.position_xy)) == default

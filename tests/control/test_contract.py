@@ -120,6 +120,9 @@ class _PdChannel:
         self.inner.apply(v_applied)
         self.v_applied = v_applied
 
+    def observe(self, realised: float, xi_measured: float | None = None) -> None:
+        self.inner.observe(realised, xi_measured)
+
     @property
     def status(self) -> ChannelStatus:
         return self.inner.status

@@ -106,7 +106,7 @@ class ScriptedAutopilot:
 
 @pytest.fixture
 def config() -> CompanionConfig:
-    cfg = load_companion(builtin_config("companion/px4_sitl.toml"))
+    cfg = load_companion(None)
     off = dataclasses.replace(cfg.offboard, arm_max_wait_s=3.0, stale_hold_s=1.0)
     return dataclasses.replace(cfg, offboard=off, link=dataclasses.replace(cfg.link, profile="auto"))
 

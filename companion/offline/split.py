@@ -1,0 +1,139 @@
+"""Offline split simulator: the companion's thrust-attitude controller behind a vehicle's own autopilot.
+
+What a companion flies over MAVLink, without the sockets: each control period the controller reads the
+vehicle's (delayed, noisy) telemetry, computes thrust (N) and the attitude setpoint, the companion's
+thrust map turns the thrust into MAVLink's normalised value, and the setpoint goes to the
+:class:`~sitl.simulation.SimulatedVehicle` (its own attitude and rate loops, motors, the plant of eq. 7
+or the rigid body, the scenario's disturbances, the zoo vehicle's transport delays). Pure: time is
+simulated, randomness comes from the scenario's seed, and the same seed gives the same run.
+
+The log is a :class:`~mavlink_bridge.common.records.FlightLog` over the x, y, z channels; beside ξ̂ it
+holds the external force per unit mass that the scenario applied (``xi_external``) and the lumped
+disturbance the observer should see with the ``attitude`` input (``xi_lumped``: the measured acceleration
+minus the one the measured attitude and commanded thrust realise), so the observer can be judged.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import cast
+
+import numpy as np
+
+from companion.config import CompanionConfig
+from companion.control import ThrustAttitudeController, VehicleState
+from companion.control.channel import STATUS_INDEX
+from companion.guidance.trajectory import Trajectory, TrajectoryConfig
+from companion.offline.metrics import compute_metrics
+from companion.offline.sim import SimResult
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
+from mavlink_bridge.common.records import FlightLog
+from mavlink_bridge.mavlink.modes import CopterMode, MavCmd, Px4Main
+from sitl.scenario import ScenarioConfig
+from sitl.simulation import SimulatedVehicle
+from sitl.zoo import ZooVehicle, load_zoo
+
+__all__ = ["simulate_split", "companion_for", "load_zoo"]  # load_zoo: the CLI's door to the zoo
+
+FORCE_ARM = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm in the air (the run starts airborne)
+
+
+def companion_for(zoo: ZooVehicle, base: CompanionConfig) -> CompanionConfig:
+    """``base`` with only the mass and the thrust map and limits changed to the zoo vehicle's spec (what
+    a user knows of a vehicle: its weight and its maximum thrust). Everything else stays default."""
+    v = zoo.vehicle
+    ctl = base.controller
+    t_max = v.max_thrust_n
+    model = dataclasses.replace(ctl.model, mass_kg=v.mass_kg)
+    limits = dataclasses.replace(ctl.limits, thrust_min_n=0.05 * t_max, thrust_max_n=0.95 * t_max)
+    return dataclasses.replace(base, controller=dataclasses.replace(ctl, model=model, limits=limits),
+                               thrust_map=dataclasses.replace(base.thrust_map, kind="linear", max_thrust_n=t_max))
+
+
+def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: ScenarioConfig,
+                   trajectory: TrajectoryConfig, *, duration_s: float | None = None,
+                   control_rate_hz: float = 100.0) -> SimResult:
+    """Fly ``trajectory`` with ``companion``'s controller behind ``zoo``'s autopilot under ``scenario``.
+
+    The vehicle starts hovering at the trajectory's start, armed in OFFBOARD (PX4 personality) or
+    GUIDED_NOGPS with GUID_OPTIONS bit 3 (ArduCopter). Returns the log and the metrics.
+    """
+    wall0 = time.perf_counter()
+    dt = 1.0 / control_rate_hz
+    duration = scenario.duration_s if duration_s is None else duration_s
+    n = int(round(duration * control_rate_hz))
+    traj = Trajectory(trajectory)
+    ref0 = traj.sample(0.0)
+    sim = SimulatedVehicle(zoo.vehicle, zoo.autopilot, scenario, position_ned_m=ref0.position_ned_m,
+                           transport=zoo.transport)
+    ap = sim.autopilot
+    ctl_cfg = companion.controller
+    m_nom, g = ctl_cfg.model.mass_kg, ctl_cfg.model.gravity_m_s2
+    hover = companion.thrust_map.normalise(m_nom * g, m_nom, g)
+    level = quat_from_euler(0.0, 0.0, ref0.yaw_rad)
+    for k in range(3):  # a setpoint stream, then arm and take the offboard mode
+        ap.on_setpoint(-0.02 + 0.01 * k, level, hover, (0.0, 0.0, 0.0), 7)
+    ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_ARM))
+    if ap.px4:
+        ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(Px4Main.OFFBOARD)))
+    else:
+        ap.set_param("GUID_OPTIONS", 8.0)
+        ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(CopterMode.GUIDED_NOGPS)))
+    if not ap.armed or ap.mode.value != "OFFBOARD":
+        raise RuntimeError(f"the simulated autopilot did not take offboard control ({ap.mode.value})")
+    ctl = ThrustAttitudeController(ctl_cfg, dt)
+    chans = (ctl.position.x, ctl.position.y, ctl.position.z)
+    nominal = np.asarray([ch.nominal for ch in chans])
+    need_accel = ctl_cfg.observer_input == "accelerometer"
+    m_true = zoo.vehicle.mass_kg
+    cols: dict[str, list[object]] = {k: [] for k in (
+        "t_s", "position_ned_m", "velocity_ned_m_s", "reference_ned_m", "euler_rad", "reference_euler_rad",
+        "thrust_n", "thrust_cmd_n", "thrust_normalized", "mixer_saturated", "status", "xi_external",
+        "accel_true", "realised")}
+    for k in range(n):
+        t = k * dt
+        pos, vel, q, rates = sim.measured()
+        force = sim.measured_specific_force() if need_accel else None
+        state = VehicleState(pos, vel, q, rates, True, False, specific_force_frd_m_s2=force)
+        ref = traj.sample(t)
+        sp = ctl.update(t, state, ref, dt)
+        thrust_norm = companion.thrust_map.normalise(sp.thrust_n, m_nom, g)
+        sim.submit_setpoint(sim.t, sp.q_nb, thrust_norm, sp.body_rate_ff_frd_rad_s, 0)
+        true_q, _, _ = sim.plant.attitude()
+        x = sim.plant.x
+        cols["t_s"].append(t)
+        cols["position_ned_m"].append((x[0], x[1], x[2]))
+        cols["velocity_ned_m_s"].append((x[3], x[4], x[5]))
+        cols["reference_ned_m"].append(ref.position_ned_m)
+        cols["euler_rad"].append(euler_from_quat(true_q))
+        cols["reference_euler_rad"].append((sp.roll_rad, sp.pitch_rad, ref.yaw_rad))
+        cols["thrust_cmd_n"].append(sp.thrust_n)
+        cols["thrust_normalized"].append(thrust_norm)
+        cols["status"].append([ch.status for ch in chans])
+        cols["realised"].append(ctl.position.realised_acceleration(true_q, sim.plant.thrust_n))
+        sim.advance(dt)
+        w = sim.wrench
+        cols["xi_external"].append((w[0] / m_true, w[1] / m_true, w[2] / m_true))
+        cols["accel_true"].append(sim.plant.accel)
+        cols["thrust_n"].append(sim.plant.thrust_n)
+        cols["mixer_saturated"].append(sim.mix_out.saturated)
+    status = np.asarray(cols.pop("status"), dtype=float)
+    realised = np.asarray(cols.pop("realised"))
+    accel = np.asarray(cols.pop("accel_true"))
+    log = cast(FlightLog, {k: np.asarray(v, dtype=bool if k == "mixer_saturated" else float)
+                           for k, v in cols.items()})
+    log["xi_hat"] = status[:, :, STATUS_INDEX["disturbance_estimate"]]
+    gains = [STATUS_INDEX["kp"], STATUS_INDEX["kd"], STATUS_INDEX["ki"]]
+    log["gains_rel"] = status[:, :, gains] / nominal[None, :, :]
+    log["xi_lumped"] = accel - realised  # what the plant did beyond what attitude and thrust explain
+    wall = time.perf_counter() - wall0
+    metrics = compute_metrics(log, t_step=sim.disturbances.step_time_s)
+    tilt = np.degrees(np.arccos(np.clip(np.cos(log["euler_rad"][:, 0]) * np.cos(log["euler_rad"][:, 1]), -1, 1)))
+    metrics.update({"controller": ctl_cfg.kind, "duration_s": duration, "controller_rate_hz": control_rate_hz,
+                    "physics_rate_hz": zoo.vehicle.physics_rate_hz, "plant_model": zoo.vehicle.model,
+                    "nan_events": ctl.invalid_input_events + ctl.nonfinite_output_events,
+                    "dt_out_of_range_events": ctl.dt_out_of_range_events, "wall_time_s": wall,
+                    "sim_speed_x": duration / wall if wall > 0 else None})
+    metrics.update({"vehicle": zoo.name, "observer_input": ctl_cfg.observer_input,
+                    "tilt_max_deg": float(tilt.max()), "tilt_p99_deg": float(np.percentile(tilt, 99))})
+    return SimResult(log, metrics)

@@ -1,0 +1,128 @@
+"""The thrust-attitude controller behind vehicles' own attitude loops (the zoo, offline): the regression
+that failed (observer-based controllers limit-cycling on a calm circle), ξ̂ against the force applied, and
+the zoo's bad input. Bounds come from each vehicle's loop, not from a tuned run."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config import CompanionConfig, load_companion
+from companion.guidance.trajectory import TrajectoryConfig
+from companion.offline.split import companion_for, simulate_split
+from mavlink_bridge.common.schema import ConfigError
+from sitl.physics.disturbance import DisturbanceConfig
+from sitl.scenario import ScenarioConfig
+from sitl.zoo import ZooVehicle, load_zoo
+
+pytestmark = pytest.mark.slow  # closed-loop flights of 12-20 simulated seconds
+
+REPO = Path(__file__).resolve().parents[2]
+CIRCLE = TrajectoryConfig(kind="circle", radius_m=1.0, period_s=6.0, ramp_s=2.0, altitude_m=2.0)
+HOVER = TrajectoryConfig(kind="hover", altitude_m=2.0)
+G = 9.81
+
+
+def _config(zoo: ZooVehicle, kind: str, observer_input: str = "auto") -> CompanionConfig:
+    cfg = companion_for(zoo, load_companion(None))  # only the mass and the thrust map changed
+    return dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller.with_kind(kind),
+                                                                     observer_input=observer_input))
+
+
+def _wind(zoo: ZooVehicle) -> tuple[DisturbanceConfig, ...]:
+    return (DisturbanceConfig(kind="constant", axis="north", value=0.15 * zoo.vehicle.mass_kg * G),)
+
+
+def _lag_s(zoo: ZooVehicle, cfg: CompanionConfig) -> float:
+    """The loop's lag from virtual control to realised acceleration: the attitude reference model
+    (2/ω_r), the vehicle's attitude loop (1/attitude_p), its motors and the link's round trip."""
+    return (2.0 / cfg.controller.limits.attitude_reference_rad_s + 1.0 / zoo.autopilot.attitude_p[0]
+            + zoo.vehicle.motor_time_constant_s + zoo.transport.setpoint_delay_s + zoo.transport.telemetry_delay_s)
+
+
+@pytest.mark.parametrize("name", ["racer_250", "px4_330"])  # stiff (35 rad/s) and sluggish (PX4's 0.25 s)
+@pytest.mark.parametrize("kind", ["ladrc", "bsnn"])
+def test_a_calm_circle_and_a_wind_hover_within_the_loops_bound_and_no_limit_cycle(name, kind):
+    zoo = load_zoo(name)
+    cfg = _config(zoo, kind)
+    kp = cfg.controller.position_xy.gains[0]
+    omega = 2 * math.pi / CIRCLE.period_s
+    # a lag T turns the centripetal acceleration by ω T: an along-track acceleration ω³ r T, held by k_p e
+    bound = 2.0 * omega ** 3 * CIRCLE.radius_m * _lag_s(zoo, cfg) / kp
+    m = simulate_split(zoo, cfg, ScenarioConfig(duration_s=12.0), CIRCLE).metrics
+    assert m["rmse_position_m"] < bound, (m["rmse_position_m"], bound)
+    tilt_needed = math.degrees(math.atan(omega ** 2 * CIRCLE.radius_m / G))
+    assert m["tilt_max_deg"] < 2.5 * tilt_needed and m["rotor_saturation_fraction"] < 0.01  # no limit cycle
+    res = simulate_split(zoo, cfg, ScenarioConfig(duration_s=12.0, disturbance=_wind(zoo)), HOVER)
+    # the wind's own transient: F/m through the loop, corrected at ω_c; then the observer holds it
+    assert res.metrics["rmse_position_m"] < 0.15 * G / kp
+    thrust = res.log["thrust_cmd_n"][400:] / (zoo.vehicle.mass_kg * G)
+    assert thrust.std() < 0.02 and res.metrics["rotor_saturation_fraction"] < 0.01
+
+
+def test_the_commanded_observer_input_is_the_regression_it_limit_cycles_behind_a_sluggish_loop():
+    zoo = load_zoo("px4_330")
+    m = simulate_split(zoo, _config(zoo, "ladrc", "commanded"), ScenarioConfig(duration_s=12.0), CIRCLE).metrics
+    assert m["tilt_max_deg"] > 30.0 and m["rmse_position_m"] > 0.1  # what the issue measured; "auto" fixes it
+
+
+@pytest.mark.parametrize("name", ["racer_250", "px4_330"])
+@pytest.mark.parametrize("observer_input", ["attitude", "accelerometer"])
+def test_xi_hat_converges_to_the_applied_force_whatever_the_attitude_loops_lag(name, observer_input):
+    zoo = load_zoo(name)
+    res = simulate_split(zoo, _config(zoo, "ladrc", observer_input),
+                         ScenarioConfig(duration_s=10.0, disturbance=_wind(zoo)), HOVER)
+    xi = res.log["xi_hat"][-300:, 0]  # the last 3 s
+    applied = 0.15 * G
+    # drag at hover is nil, so the lumped disturbance is the wind itself; 3 % whatever the loop
+    assert abs(xi.mean() - applied) < 0.03 * applied and xi.std() < 0.01 * applied
+
+
+def test_the_commanded_inputs_xi_hat_carries_the_loops_lag():
+    """With the commanded input, ξ̂ also holds what the lag withheld: its error grows with the lag."""
+    errs = []
+    for name in ("racer_250", "px4_330"):
+        zoo = load_zoo(name)
+        m = simulate_split(zoo, _config(zoo, "ladrc", "commanded"), ScenarioConfig(duration_s=8.0), CIRCLE).metrics
+        errs.append(m["disturbance_estimate_rmse"]["x"])
+    assert errs[1] > 3 * errs[0], errs
+
+
+def test_the_same_seed_gives_the_same_flight():
+    zoo = load_zoo("iris_450")
+    sc = ScenarioConfig(duration_s=4.0, seed=5, disturbance=(
+        DisturbanceConfig(kind="turbulence", axis="east", value=2.0, tau_s=0.5),))
+    a, b = (simulate_split(zoo, _config(zoo, "bsnn"), sc, CIRCLE) for _ in range(2))
+    assert np.array_equal(a.log["position_ned_m"], b.log["position_ned_m"])
+
+
+@pytest.mark.parametrize("old,new,key", [
+    ("motor_time_constant_s = 0.03", "motor_time_constant_s = -0.01", "vehicle.motor_time_constant_s"),
+    ("rotor_speed_max_rad_s = 400.0", "rotor_speed_max_rad_s = 150.0", "vehicle.rotor_speed_max_rad_s"),  # T/W < 1
+])
+def test_an_impossible_zoo_file_is_refused_with_the_key(tmp_path, old, new, key):
+    bad = tmp_path / "bad.toml"
+    text = (REPO / "configs" / "zoo" / "os4.toml").read_text()
+    assert old in text
+    bad.write_text(text.replace(old, new))
+    with pytest.raises(ConfigError) as err:
+        load_zoo(str(bad))
+    assert err.value.key == key and err.value.file == str(bad)
+    for cli in (["sitl.cli", "run", "--zoo", str(bad), "--duration", "1"],
+                ["companion.cli", "sim", "--zoo", str(bad), "--duration", "1"]):
+        r = subprocess.run([sys.executable, "-m", *cli], cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and key in r.stderr and str(bad) in r.stderr and "Traceback" not in r.stderr
+
+
+def test_an_accelerometer_observer_is_refused_over_mavlink_with_the_reason(tmp_path):
+    cfg = tmp_path / "acc.toml"
+    cfg.write_text('[controller]\nobserver_input = "accelerometer"\n')
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--config", str(cfg), "--connect",
+                        "udpin:127.0.0.1:9", "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "accelerometer" in r.stderr and "Traceback" not in r.stderr
