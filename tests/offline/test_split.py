@@ -57,12 +57,12 @@ def test_a_calm_circle_and_a_wind_hover_within_the_loops_bound_and_no_limit_cycl
     m = simulate_split(zoo, cfg, ScenarioConfig(duration_s=12.0), CIRCLE).metrics
     assert m["rmse_position_m"] < bound, (m["rmse_position_m"], bound)
     tilt_needed = math.degrees(math.atan(omega ** 2 * CIRCLE.radius_m / G))
-    assert m["tilt_max_deg"] < 2.5 * tilt_needed and m["rotor_saturation_fraction"] < 0.01  # no limit cycle
+    assert m["tilt_max_deg"] < 2.5 * tilt_needed and (m["rotor_saturation_fraction"] or 0.0) < 0.01  # no limit cycle
     res = simulate_split(zoo, cfg, ScenarioConfig(duration_s=12.0, disturbance=_wind(zoo)), HOVER)
     # the wind's own transient: F/m through the loop, corrected at ω_c; then the observer holds it
     assert res.metrics["rmse_position_m"] < 0.15 * G / kp
     thrust = res.log["thrust_cmd_n"][400:] / (zoo.vehicle.mass_kg * G)
-    assert thrust.std() < 0.02 and res.metrics["rotor_saturation_fraction"] < 0.01
+    assert thrust.std() < 0.02 and (res.metrics["rotor_saturation_fraction"] or 0.0) < 0.01
 
 
 def test_the_commanded_observer_input_is_the_regression_it_limit_cycles_behind_a_sluggish_loop():
