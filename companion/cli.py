@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import signal
 import sys
 import time
@@ -91,12 +92,45 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    """The identification hover against a zoo vehicle, offline: print what it found and the overlay to fly with."""
+    from companion.control.identify import Excitation, IdentificationError
+    from companion.offline.split import companion_for, identify_vehicle, load_zoo, tuned
+
+    zoo = load_zoo(args.zoo)
+    plain = companion_for(zoo, load_companion(args.config))
+    if not 0.0 < args.roll_deg <= 15.0:
+        raise ConfigError("--roll-deg", f"must be in (0, 15] deg, got {args.roll_deg}")
+    try:
+        found = identify_vehicle(zoo, plain, Excitation(roll_rad=math.radians(args.roll_deg)))
+    except IdentificationError as exc:
+        print(f"companion: identification refused: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    c = tuned(plain, found).controller
+    print(f"identified {zoo.name}: attitude τ {found.attitude_time_constant_s:.3f} s "
+          f"after {found.attitude_delay_s:.3f} s "
+          f"(R² {found.attitude_r2:.2f}); thrust τ {found.thrust_time_constant_s:.3f} s after "
+          f"{found.thrust_delay_s:.3f} s (R² {found.thrust_r2:.2f}); hover thrust {found.hover_thrust_normalized:.3f}")
+    r = c.response
+    print("# overlay on default.toml for this vehicle (its mass and thrust map come from its spec):")
+    print(f"[controller.position_xy]\nomega_c_rad_s = {c.position_xy.omega_c_rad_s:.3f}\n"
+          f"omega_o_rad_s = {c.position_xy.omega_o_rad_s:.2f}\n\n[controller.response]\n"
+          f"attitude_time_constant_s = {r.attitude_time_constant_s:.3f}\nattitude_delay_s = {r.attitude_delay_s:.3f}\n"
+          f"thrust_time_constant_s = {r.thrust_time_constant_s:.3f}\nsetpoint_delay_s = {r.setpoint_delay_s:.3f}\n"
+          f"telemetry_delay_s = {r.telemetry_delay_s:.3f}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from companion.offline.bench import run_bench
 
     print(run_bench(args.out, config_path=_default(args.config, DEFAULT_CONFIG),
                     vehicle_path=_default(args.vehicle, "vehicles/os4_plus.toml")))
     print(f"\nwritten: {args.out}/bench.md, {args.out}/bench.json")
+    from companion.offline.bench_zoo import run_zoo_bench
+
+    print(run_zoo_bench(args.out, seeds=args.seeds))
+    print(f"written: {args.out}/zoo.md, {args.out}/zoo.json")
     if not args.offline_only:
         from companion.offline.bench_flight import run_flight_bench
 
@@ -278,6 +312,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--zenoh-endpoint", default="tcp/127.0.0.1:7447", help="where the programs meet on Zenoh")
     d.add_argument("--no-zenoh", action="store_true", help="publish nothing over Zenoh")
     d.set_defaults(func=cmd_demo)
+    ident = sub.add_parser("identify", help="the identification hover against a zoo vehicle (offline): its "
+                           "response and the bandwidths to fly it with")
+    ident.add_argument("--zoo", required=True, metavar="NAME|FILE", help="a zoo vehicle (configs/zoo/)")
+    ident.add_argument("--config", help="companion TOML, an overlay on configs/companion/default.toml")
+    ident.add_argument("--roll-deg", type=float, default=math.degrees(0.05), help="roll doublet amplitude, deg")
+    ident.set_defaults(func=cmd_identify)
     rp = sub.add_parser("report", help="rebuild the flight plots from a companion .tlog")
     rp.add_argument("tlog", help="the flight.tlog of a `companion fly` report")
     rp.add_argument("-o", "--out", help="output folder (default: <tlog folder>/from_tlog)")
@@ -287,6 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--config", help="companion TOML")
     b.add_argument("--vehicle", help="vehicle truth TOML")
     b.add_argument("--offline-only", action="store_true", help="skip the flights over MAVLink")
+    b.add_argument("--seeds", type=int, default=5, choices=range(1, 101), metavar="N",
+                   help="seeds per zoo cell (1-100, default 5)")
     b.set_defaults(func=cmd_bench)
     return p
 

@@ -100,6 +100,9 @@ class ResponseConfig:
 
     attitude_time_constant_s: float = param(0.0, unit="s", min=0.0, max=2.0,
                                             doc="the vehicle's attitude loop, setpoint to attitude")
+    attitude_delay_s: float = param(0.0, unit="s", min=0.0, max=1.0,
+                                    doc="dead time from attitude setpoint to measured attitude (round trip "
+                                        "included; 0: take the setpoint and telemetry delays)")
     thrust_time_constant_s: float = param(0.0, unit="s", min=0.0, max=1.0,
                                           doc="commanded to produced thrust (the motors)")
     setpoint_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="companion to autopilot")

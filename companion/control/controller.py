@@ -176,8 +176,10 @@ class ThrustAttitudeController:
         resp = config.response
         on = resp.compensate_latency
         self._behind_s = resp.telemetry_delay_s if on else 0.0
-        self._lead_s = (resp.setpoint_delay_s + resp.attitude_time_constant_s
-                        + 2.0 / lim.attitude_reference_rad_s) if on and resp.attitude_time_constant_s > 0.0 else 0.0
+        dead = (max(0.0, resp.attitude_delay_s - resp.telemetry_delay_s) if resp.attitude_delay_s > 0.0
+                else resp.setpoint_delay_s)  # setpoint to the vehicle's own attitude, in its time
+        self._lead_s = (dead + resp.attitude_time_constant_s + 2.0 / lim.attitude_reference_rad_s
+                        if on and resp.attitude_time_constant_s > 0.0 else 0.0)
         self._t = 0.0
         self.invalid_input_events = 0
         self.nonfinite_output_events = 0

@@ -15,14 +15,16 @@ minus the one the measured attitude and commanded thrust realise), so the observ
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import cast
 
 import numpy as np
 
 from companion.config import CompanionConfig
-from companion.control import ThrustAttitudeController, VehicleState
+from companion.control import ThrustAttitudeController, VehicleState, hover_reference
 from companion.control.channel import STATUS_INDEX
+from companion.control.identify import Excitation, IdentificationError, Identified, bandwidths_for, identify
 from companion.guidance.trajectory import Trajectory, TrajectoryConfig
 from companion.offline.metrics import compute_metrics
 from companion.offline.sim import SimResult
@@ -33,8 +35,11 @@ from sitl.scenario import ScenarioConfig
 from sitl.simulation import SimulatedVehicle
 from sitl.zoo import ZooVehicle, load_zoo
 
-__all__ = ["simulate_split", "companion_for", "load_zoo"]  # load_zoo: the CLI's door to the zoo
+# load_zoo: the CLI's door to the zoo (only companion.offline imports sitl)
+__all__ = ["simulate_split", "companion_for", "identify_vehicle", "tuned", "load_zoo"]
 
+MIN_ROLL_DOUBLET_RAD = math.radians(1.0)  # below this the response drowns in the hover's own motion
+MIN_THRUST_DOUBLET = 0.02
 FORCE_ARM = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm in the air (the run starts airborne)
 
 
@@ -137,3 +142,63 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     metrics.update({"vehicle": zoo.name, "observer_input": ctl_cfg.observer_input,
                     "tilt_max_deg": float(tilt.max()), "tilt_p99_deg": float(np.percentile(tilt, 99))})
     return SimResult(log, metrics)
+
+
+def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Excitation | None = None,
+                     control_rate_hz: float = 100.0) -> Identified:
+    """The identification hover (:mod:`companion.control.identify`) flown against the zoo vehicle in calm
+    air: the companion's controller holds a 2 m hover; during each doublet its last output is held and the
+    doublet added to it (open loop for 1.2 s, so the response is the vehicle's alone)."""
+    ex = excitation or Excitation()
+    if ex.roll_rad < MIN_ROLL_DOUBLET_RAD or ex.thrust_fraction < MIN_THRUST_DOUBLET:
+        raise IdentificationError(f"excitation too small: a roll doublet of {math.degrees(ex.roll_rad):.2f}° and a "
+                                  f"thrust doublet of {100 * ex.thrust_fraction:.1f} % (at least "
+                                  f"{math.degrees(MIN_ROLL_DOUBLET_RAD):.1f}° and {100 * MIN_THRUST_DOUBLET:.0f} %); "
+                                  "the hover is held with the default bandwidths")
+    dt = 1.0 / control_rate_hz
+    sim = SimulatedVehicle(zoo.vehicle, zoo.autopilot, ScenarioConfig(duration_s=ex.duration_s),
+                           position_ned_m=(0.0, 0.0, -2.0), transport=zoo.transport)
+    ap = sim.autopilot
+    m_nom, g = companion.controller.model.mass_kg, companion.controller.model.gravity_m_s2
+    hover = companion.thrust_map.normalise(m_nom * g, m_nom, g)
+    for k in range(3):
+        ap.on_setpoint(-0.02 + 0.01 * k, (1.0, 0.0, 0.0, 0.0), hover, (0.0, 0.0, 0.0), 7)
+    ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_ARM))
+    ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(Px4Main.OFFBOARD)))
+    ctl = ThrustAttitudeController(companion.controller, dt)
+    ref = hover_reference(0.0, 0.0, 2.0)
+    roll_sp, roll_meas, thrust, vz = [], [], [], []
+    held = (0.0, hover)
+    for k in range(int(ex.duration_s * control_rate_hz)):
+        t = k * dt
+        pos, vel, q, rates = sim.measured()
+        sp = ctl.update(t, VehicleState(pos, vel, q, rates), ref, dt)
+        thr = companion.thrust_map.normalise(sp.thrust_n, m_nom, g)
+        if ex.roll_offset(t) != 0.0 or ex.thrust_factor(t) != 1.0:  # a doublet: open loop from the held output
+            roll, thr = held[0] + ex.roll_offset(t), held[1] * ex.thrust_factor(t)
+        else:
+            roll = sp.roll_rad
+            held = (roll, thr)
+        sim.submit_setpoint(sim.t, quat_from_euler(roll, sp.pitch_rad, sp.yaw_rad), thr, (0.0, 0.0, 0.0), 7)
+        roll_sp.append(roll)
+        roll_meas.append(euler_from_quat(q)[0])
+        thrust.append(thr)
+        vz.append(vel[2])
+        sim.advance(dt)
+    az = np.diff(np.asarray(vz)) / dt  # the measured vertical acceleration over each period
+    return identify(dt, roll_sp[:-1], roll_meas[1:], thrust[:-1], az)
+
+
+def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
+    """``companion`` flying with what the identification found: the response, the thrust map from the
+    hover thrust, and horizontal bandwidths within the loop's lag
+    (:func:`~companion.control.identify.bandwidths_for`)."""
+    c = companion.controller
+    wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s,
+                            c.limits.attitude_reference_rad_s, kp_upper=c.bsnn.kp_bounds[1])
+    xy = dataclasses.replace(c.position_xy, omega_c_rad_s=wc, omega_o_rad_s=wo)
+    m, g = c.model.mass_kg, c.model.gravity_m_s2
+    thrust_map = dataclasses.replace(companion.thrust_map, kind="linear",
+                                     max_thrust_n=m * g / found.hover_thrust_normalized)
+    return dataclasses.replace(companion, thrust_map=thrust_map,
+                               controller=dataclasses.replace(c, position_xy=xy, response=found.response()))

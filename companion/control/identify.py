@@ -1,0 +1,148 @@
+"""Identification of how a vehicle answers its setpoints, from a short excited hover: pure numpy.
+
+During the hover the companion adds two doublets to what it sends: one on the roll setpoint (±``roll``
+rad, ``pulse`` s each) and, later, one on the thrust (±``thrust`` of the hover value). From what it sent
+and what the telemetry showed it fits, by least squares over a grid of dead times and time constants,
+
+- the attitude loop: measured roll = first-order lag (τ_att) of the roll setpoint delayed by d_att;
+- the thrust: measured vertical acceleration = a − b · (first-order lag τ_T of the thrust delayed by
+  d_T), whose b gives the normalised hover thrust ``g / b``.
+
+The dead time seen is the round trip (setpoint delay + telemetry delay + the loop's own sampling);
+it is split evenly between the two directions, which the telemetry alone cannot tell apart. From the
+response the bandwidths follow (:func:`bandwidths_for`): the position loop's ω_c is held below
+``margin / T`` where ``T`` is the loop's whole lag, with the observer at the same ratio to ω_c as the
+defaults. A hover whose response is too small to fit is refused (:class:`IdentificationError`), and the
+caller keeps its defaults.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.signal import lfilter
+
+from companion.control.config import ResponseConfig
+
+__all__ = ["Excitation", "Identified", "IdentificationError", "identify", "bandwidths_for"]
+
+DELAYS_S = tuple(0.005 * k for k in range(41))  # 0 to 200 ms
+TIME_CONSTANTS_S = tuple(float(x) for x in np.geomspace(0.005, 1.0, 60))
+
+
+class IdentificationError(ValueError):
+    """The excited hover does not determine the response (too little excitation, or a poor fit)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Excitation:
+    """The doublets added during the identification hover (module docstring); times from its start, s."""
+
+    roll_rad: float = 0.05
+    thrust_fraction: float = 0.06
+    pulse_s: float = 0.6
+    roll_start_s: float = 1.0
+    thrust_start_s: float = 3.5
+    duration_s: float = 6.0
+
+    def roll_offset(self, t: float) -> float:
+        """The roll setpoint's doublet at ``t`` (rad)."""
+        return self._doublet(t - self.roll_start_s) * self.roll_rad
+
+    def thrust_factor(self, t: float) -> float:
+        """The thrust's doublet at ``t``, a factor on the thrust the controller asks for."""
+        return 1.0 + self._doublet(t - self.thrust_start_s) * self.thrust_fraction
+
+    def _doublet(self, tau: float) -> float:
+        p = self.pulse_s
+        return 1.0 if 0.0 <= tau < p else (-1.0 if p <= tau < 2 * p else 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Identified:
+    """What the hover showed: time constants and dead times (s), the normalised hover thrust, and the fit
+    quality (R², 1 = perfect) of each part."""
+
+    attitude_time_constant_s: float
+    attitude_delay_s: float
+    thrust_time_constant_s: float
+    thrust_delay_s: float
+    hover_thrust_normalized: float
+    attitude_r2: float
+    thrust_r2: float
+
+    def response(self) -> ResponseConfig:
+        """The :class:`ResponseConfig` to fly with: the round trip split evenly both ways."""
+        d = 0.5 * self.thrust_delay_s
+        return ResponseConfig(self.attitude_time_constant_s, self.attitude_delay_s, self.thrust_time_constant_s, d, d)
+
+
+def _lagged(u: np.ndarray, dt: float, delay_s: float, tau_s: float) -> np.ndarray:
+    """``u`` delayed by ``delay_s`` (whole samples) then through a first-order lag ``tau_s`` (ZOH-exact),
+    starting at rest at ``u[0]``."""
+    k = int(round(delay_s / dt))
+    shifted = np.concatenate([np.full(k, u[0]), u[: len(u) - k]]) if k > 0 else u
+    a = math.exp(-dt / tau_s)
+    y: np.ndarray = lfilter([1.0 - a], [1.0, -a], shifted, zi=[a * shifted[0]])[0]
+    return y
+
+
+def _fit(u: np.ndarray, y: np.ndarray, dt: float, affine: bool) -> tuple[float, float, float, np.ndarray]:
+    """Best (delay, τ, R², coefficients) of ``y ≈ c0 + c1 · lag(u)`` (affine) or ``y ≈ lag(u)``."""
+    best = (math.inf, 0.0, 0.0, np.zeros(2))
+    var = float(np.var(y)) * len(y)
+    for tau in TIME_CONSTANTS_S:
+        for d in DELAYS_S:
+            x = _lagged(u, dt, d, tau)
+            if affine:
+                a = np.column_stack([np.ones_like(x), x])
+                coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+                sse = float(np.sum((a @ coef - y) ** 2))
+            else:
+                coef = np.array([0.0, 1.0])
+                sse = float(np.sum((x - y) ** 2))
+            if sse < best[0]:
+                best = (sse, d, tau, coef)
+    sse, d, tau, coef = best
+    return d, tau, 1.0 - sse / var if var > 0 else 0.0, coef
+
+
+Samples = Sequence[float] | np.ndarray[Any, Any]
+
+
+def identify(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
+             thrust_normalized: Samples, vertical_accel_ned_m_s2: Samples,
+             min_r2: float = 0.7, min_roll_rad: float = math.radians(0.5)) -> Identified:
+    """Fit the response (module docstring) from samples ``dt`` s apart: the roll setpoint sent and the
+    roll measured (rad), the normalised thrust sent and the measured NED vertical acceleration (m/s²)."""
+    rs, rm = np.asarray(roll_setpoint_rad, float), np.asarray(roll_measured_rad, float)
+    th, az = np.asarray(thrust_normalized, float), np.asarray(vertical_accel_ned_m_s2, float)
+    if not all(np.isfinite(x).all() for x in (rs, rm, th, az)) or len(rs) < 50:
+        raise IdentificationError("the identification hover left too few or non-finite samples")
+    if min(np.ptp(rs), np.ptp(rm)) < 2 * min_roll_rad or np.ptp(th) < 0.04 * max(float(np.mean(th)), 1e-3):
+        raise IdentificationError(f"excitation too small: the roll setpoint spanned {math.degrees(np.ptp(rs)):.2f}° "
+                                  f"(at least {2 * math.degrees(min_roll_rad):.1f}° needed), the thrust "
+                                  f"{np.ptp(th):.3f}; the hover is held with the default bandwidths")
+    d_att, tau_att, r2_att, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
+    d_thr, tau_thr, r2_thr, coef = _fit(th, az, dt, affine=True)
+    if r2_att < min_r2 or r2_thr < min_r2 or not coef[1] < 0.0:
+        raise IdentificationError(f"the response does not fit a lag and a delay (R² attitude {r2_att:.2f}, "
+                                  f"thrust {r2_thr:.2f}); the hover is held with the default bandwidths")
+    # a_z = c0 + c1 u (NED, down): c0 ≈ g with no thrust, c1 = −T_max/m; at hover a_z = 0
+    return Identified(tau_att, d_att, tau_thr, d_thr, float(-coef[0] / coef[1]), r2_att, r2_thr)
+
+
+def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,
+                   reference_rad_s: float, kp_upper: float = 1.0, margin: float = 0.7) -> tuple[float, float]:
+    """``(ω_c, ω_o)`` for the horizontal channels: ω_c ≤ ``margin`` / (the loop's whole lag: the attitude
+    reference model 2/ω_r, the attitude loop, the thrust lag and the round trip), lowered by √``kp_upper``
+    so that the gain networks' upper k_p corner (ω² scales with k_p) respects the margin too; ω_o at the
+    defaults' ratio to ω_c. (Measured on heavy_550 in turbulence: without the √kp_upper, bsnn's gains
+    reached the corner and saturated the rotors 45 % of the time; with it bsnn was the best of the three.)"""
+    lag = (2.0 / reference_rad_s + found.attitude_time_constant_s + found.thrust_time_constant_s
+           + found.thrust_delay_s)
+    omega_c = min(omega_c_default, margin / lag / math.sqrt(kp_upper))
+    return omega_c, omega_o_default * omega_c / omega_c_default

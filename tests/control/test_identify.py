@@ -1,0 +1,87 @@
+"""Identification: a known lag and delay are recovered from synthetic data; against zoo vehicles the hover
+thrust and the attitude and thrust responses come back within stated tolerances; too little excitation
+is refused with the reason."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import load_companion
+from companion.control.identify import Excitation, IdentificationError, bandwidths_for, identify
+from companion.offline.split import companion_for, identify_vehicle, tuned
+from sitl.zoo import load_zoo
+
+DT = 0.01
+
+
+def _first_order(u: np.ndarray, delay_s: float, tau_s: float) -> np.ndarray:
+    k = int(round(delay_s / DT))
+    x = np.concatenate([np.full(k, u[0]), u[:-k]]) if k else u
+    y, acc = np.empty_like(x), x[0]
+    for i, v in enumerate(x):
+        acc += (1 - math.exp(-DT / tau_s)) * (v - acc)
+        y[i] = acc
+    return y
+
+
+def test_a_known_lag_and_delay_are_recovered_from_synthetic_data():
+    ex = Excitation()
+    t = np.arange(0, ex.duration_s, DT)
+    roll = np.array([ex.roll_offset(x) for x in t])
+    thrust = 0.4 * np.array([ex.thrust_factor(x) for x in t])
+    rng = np.random.default_rng(1)
+    roll_meas = _first_order(roll, 0.06, 0.15) + rng.normal(0, 2e-4, len(t))
+    az = 9.81 - 24.5 * _first_order(thrust, 0.03, 0.04)  # T_max/m = 24.5 m/s² per unit thrust: hover 0.4
+    found = identify(DT, roll, roll_meas, thrust, az)
+    assert found.attitude_time_constant_s == pytest.approx(0.15, rel=0.1)
+    assert found.attitude_delay_s == pytest.approx(0.06, abs=0.011)
+    assert found.thrust_time_constant_s == pytest.approx(0.04, rel=0.15)
+    assert found.thrust_delay_s == pytest.approx(0.03, abs=0.011)
+    assert found.hover_thrust_normalized == pytest.approx(9.81 / 24.5, rel=1e-3)
+
+
+@pytest.mark.parametrize("name", ["os4", "px4_330", "iris_450"])
+def test_against_a_zoo_vehicle_the_hover_thrust_and_the_responses_come_back(name):
+    zoo = load_zoo(name)
+    found = identify_vehicle(zoo, companion_for(zoo, load_companion(None)))
+    true_hover = zoo.vehicle.mass_kg * 9.81 / zoo.vehicle.max_thrust_n
+    assert found.hover_thrust_normalized == pytest.approx(true_hover, rel=0.08)
+    # the attitude loop (a cascade, fitted as lag + dead time): their sum is the loop's 1/P plus the round trip
+    round_trip = zoo.transport.setpoint_delay_s + zoo.transport.telemetry_delay_s
+    total = found.attitude_time_constant_s + found.attitude_delay_s
+    assert total == pytest.approx(1.0 / zoo.autopilot.attitude_p[0] + round_trip, rel=0.25)
+    # a first-order fit of motors whose ω lags (thrust ∝ ω²): within 40 % of the motor's time constant
+    assert found.thrust_time_constant_s == pytest.approx(zoo.vehicle.motor_time_constant_s, rel=0.4)
+    assert abs(found.thrust_delay_s - round_trip) <= 0.02  # plus a sample or two of the loop
+    assert min(found.attitude_r2, found.thrust_r2) > 0.7
+
+
+def test_a_slow_vehicle_gets_a_slower_loop_and_a_fast_one_keeps_the_defaults():
+    base = load_companion(None)
+    xy = base.controller.position_xy
+    omegas = {}
+    for name in ("racer_250", "heavy_550"):
+        zoo = load_zoo(name)
+        cfg = tuned(companion_for(zoo, base), identify_vehicle(zoo, companion_for(zoo, base)))
+        omegas[name] = cfg.controller.position_xy.omega_c_rad_s
+        assert cfg.controller.response.attitude_time_constant_s > 0.0
+    assert omegas["racer_250"] == xy.omega_c_rad_s and omegas["heavy_550"] < 0.5 * xy.omega_c_rad_s
+
+
+def test_too_little_excitation_is_refused_with_the_reason():
+    zoo = load_zoo("os4")
+    with pytest.raises(IdentificationError, match="excitation too small"):
+        identify_vehicle(zoo, companion_for(zoo, load_companion(None)), Excitation(roll_rad=0.001))
+
+
+def test_the_margin_holds_for_the_gain_boxs_upper_corner():
+    ex = Excitation()
+    t = np.arange(0, ex.duration_s, DT)
+    roll = np.array([ex.roll_offset(x) for x in t])
+    thrust = 0.4 * np.array([ex.thrust_factor(x) for x in t])
+    found = identify(DT, roll, _first_order(roll, 0.1, 0.3), thrust, 9.81 - 24.5 * _first_order(thrust, 0.1, 0.08))
+    lag = 2 / 20.0 + found.attitude_time_constant_s + found.thrust_time_constant_s + found.thrust_delay_s
+    wc, wo = bandwidths_for(found, 2.5, 20.0, 20.0, kp_upper=1.25)
+    assert wc * math.sqrt(1.25) * lag == pytest.approx(0.7, rel=1e-6) and wo / wc == pytest.approx(8.0)
