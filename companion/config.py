@@ -13,6 +13,7 @@ from pathlib import Path
 
 from companion.control.config import ControllerConfig
 from companion.flight.offboard import OffboardConfig
+from companion.flight.safety import TouchdownConfig
 from companion.guidance.mission import GeofenceConfig, MissionConfig
 from mavlink_bridge.common.configfile import builtin_config, load
 from mavlink_bridge.common.schema import param
@@ -63,6 +64,7 @@ class CompanionConfig:
     link: LinkConfig = param(default_factory=LinkConfig)
     offboard: OffboardConfig = param(default_factory=OffboardConfig)
     geofence: GeofenceConfig = param(default_factory=GeofenceConfig)
+    touchdown: TouchdownConfig = param(default_factory=TouchdownConfig)
     zenoh: ZenohConfig = param(default_factory=lambda: ZenohConfig(enabled=False))
 
 

@@ -26,7 +26,7 @@ ALLOWED: dict[str, set[str]] = {
     "companion.flight": {"companion.control", "companion.guidance", "companion.config", "mavlink_bridge.common",
                          "mavlink_bridge.mavlink", "mavlink_bridge.telemetry"},
     "companion.config": {"companion.control", "companion.guidance", "companion.flight.offboard",
-                         "mavlink_bridge.common", "mavlink_bridge.telemetry.publisher"},
+                         "companion.flight.safety", "mavlink_bridge.common", "mavlink_bridge.telemetry.publisher"},
     "companion.offline": {"companion", "sitl", "mavlink_bridge"},  # the only part that may import sitl
     "companion": {"companion", "mavlink_bridge"},  # the CLI
     "sitl.physics": {"mavlink_bridge.common"},
@@ -35,7 +35,8 @@ ALLOWED: dict[str, set[str]] = {
     "sitl.scenario": {"sitl.physics", "mavlink_bridge.common"},
     "sitl": {"sitl", "mavlink_bridge"},  # the MAVLink shell, CLI, benchmark
 }
-PURE = ["companion.control", "companion.guidance", "companion.flight.offboard", "sitl.physics", "sitl.autopilot",
+PURE = ["companion.control", "companion.guidance", "companion.flight.offboard", "companion.flight.safety",
+        "sitl.physics", "sitl.autopilot",
         "sitl.simulation", "mavlink_bridge.common", "mavlink_bridge.mavlink.modes", "mavlink_bridge.mavlink.connection"]
 IO_MODULES = {"socket", "threading", "asyncio", "select", "selectors", "subprocess", "multiprocessing", "zenoh",
               "pymavlink", "logging", "argparse", "time", "os", "pathlib", "tomllib", "signal"}

@@ -31,8 +31,9 @@ __all__ = ["AdaptivePidChannel", "ChannelStatus", "STATUS_INDEX"]
 class ChannelStatus(NamedTuple):
     """What one channel did in its last step (units of the channel: m or rad, per s, per s²).
 
-    A NamedTuple: the step builds it without a Python-level constructor call (``tuple.__new__``), and a
-    run's statuses stack into one numpy array whose last axis is indexed by :data:`STATUS_INDEX`.
+    A NamedTuple; the step keeps the same fields as a plain tuple (:attr:`AdaptivePidChannel.status_row`,
+    in this order, cheaper to build: a NamedTuple per step cost the six-channel update 1.8 µs), and a run's
+    rows stack into one numpy array whose last axis is indexed by :data:`STATUS_INDEX`.
     """
 
     error: float
@@ -51,7 +52,6 @@ class ChannelStatus(NamedTuple):
 
 STATUS_INDEX = {name: i for i, name in enumerate(ChannelStatus._fields)}
 """Column of each :class:`ChannelStatus` field in a stacked array of statuses."""
-_new_status = tuple.__new__
 
 
 class AdaptivePidChannel:
@@ -104,7 +104,7 @@ class AdaptivePidChannel:
         self._ilimit = config.integral_limit
         self._escale = config.error_scale
         self._omega_c = config.omega_c_rad_s
-        self._last = ChannelStatus(0.0, 0.0, 0.0, *self.nominal, 0.0, 0.0, 0.0, 0.0, False, False)
+        self._last: tuple[float | bool, ...] = (0.0, 0.0, 0.0, *self.nominal, 0.0, 0.0, 0.0, 0.0, False, False)
         self._input: float | None = None  # what the observer predicts with at the next step (None: v_applied)
         self._xi_measured: float | None = None
         self._xi_filtered = 0.0
@@ -208,13 +208,17 @@ class AdaptivePidChannel:
                        1.0 if sig_i > 1.0 else (-1.0 if sig_i < -1.0 else sig_i), dt)
         self.saturated = sat
         self.v_applied = v
-        self._last = _new_status(ChannelStatus, (e, de, self.integral, kp, kd, ki, pos_est, rate_est, xi_hat, v, sat,
-                                                 adapting))
+        self._last = (e, de, self.integral, kp, kd, ki, pos_est, rate_est, xi_hat, v, sat, adapting)
         return v
 
     @property
     def status(self) -> ChannelStatus:
         """The record of the last step."""
+        return ChannelStatus._make(self._last)
+
+    @property
+    def status_row(self) -> tuple[float | bool, ...]:
+        """The same record as a plain tuple, in :class:`ChannelStatus`'s field order (for per-step logs)."""
         return self._last
 
     def apply(self, v_applied: float) -> None:

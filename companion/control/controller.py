@@ -180,6 +180,7 @@ class ThrustAttitudeController:
                 else resp.setpoint_delay_s)  # setpoint to the vehicle's own attitude, in its time
         self._lead_s = (dead + resp.attitude_time_constant_s + 2.0 / lim.attitude_reference_rad_s
                         if on and resp.attitude_time_constant_s > 0.0 else 0.0)
+        self._compensating = self._lead_s > 0.0 or self._behind_s > 0.0
         self._t = 0.0
         self.invalid_input_events = 0
         self.nonfinite_output_events = 0
@@ -195,9 +196,10 @@ class ThrustAttitudeController:
         return self._started
 
     @property
-    def attitude_reference_derivatives(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        """The shaped roll/pitch references' rates (rad/s) and accelerations (rad/s²) of the last step."""
-        return (self._roll_ref.v, self._pitch_ref.v), self._ref_accel
+    def attitude_reference_derivatives(self) -> tuple[float, float, float, float]:
+        """The shaped roll and pitch references' rates (rad/s) and accelerations (rad/s²) of the last step."""
+        a = self._ref_accel
+        return self._roll_ref.v, self._pitch_ref.v, a[0], a[1]
 
     def reset(self, state: VehicleState) -> None:
         """Restart every channel from the measured state (observers at the measurement, ξ̂ = 0)."""
@@ -235,8 +237,6 @@ class ThrustAttitudeController:
         a = ref.acceleration_ned_m_s2
         prev = self._ref_accel_prev
         self._ref_accel_prev = a
-        if self._lead_s <= 0.0 and self._behind_s <= 0.0:
-            return ref
         j = (0.0, 0.0, 0.0) if prev is None else ((a[0] - prev[0]) / dt, (a[1] - prev[1]) / dt, (a[2] - prev[2]) / dt)
         d, lead = self._behind_s, self._lead_s
         p, v = ref.position_ned_m, ref.velocity_ned_m_s
@@ -251,7 +251,8 @@ class ThrustAttitudeController:
         dt, dt_ok = self._check_dt(dt)
         adapt = dt_ok and state.armed and not state.landed
         yaw_ref = ref.yaw_rad
-        ref = self._latency_compensated(ref, dt)
+        if self._compensating:
+            ref = self._latency_compensated(ref, dt)
         u, roll_ref, pitch_ref = self.position.update(
             state.position_ned_m, state.velocity_ned_m_s, roll, pitch, ref.position_ned_m,
             ref.velocity_ned_m_s, ref.acceleration_ned_m_s2, yaw_ref, dt, adapt, state.q_nb,
@@ -269,17 +270,22 @@ class ThrustAttitudeController:
 
     def update(self, t: float, state: VehicleState, reference: Reference, dt: float) -> ThrustAttitudeSetpoint:
         """One control step at time ``t`` (s) after ``dt`` (s); see the module docstring for the guards."""
+        return self._update(t, state, reference, dt)[0]
+
+    def _update(self, t: float, state: VehicleState, reference: Reference,
+                dt: float) -> tuple[ThrustAttitudeSetpoint, Vector3]:
+        """:meth:`update`, and the measured Euler angles it computed (for the six-channel scheme)."""
         if not self._finite_inputs(state, reference, dt):
             self.invalid_input_events += 1
-            return self._held()
+            return self._held(), (0.0, 0.0, 0.0)
         if not self._started:
             self.reset(state)
-        roll, pitch, _ = euler_from_quat(state.q_nb)
-        sp = self._position_step(t, state, reference, dt, roll, pitch)
+        euler = euler_from_quat(state.q_nb)
+        sp = self._position_step(t, state, reference, dt, euler[0], euler[1])
         if sp is None:
-            return self._held()
+            return self._held(), euler
         self._last = sp
-        return sp
+        return sp, euler
 
     def _held(self) -> ThrustAttitudeSetpoint:
         last = self._last
@@ -349,10 +355,9 @@ class PaperController:
         outer = self.outer
         if not outer.started and outer._finite_inputs(state, reference, dt):
             self.reset(state)
-        sp = outer.update(t, state, reference, dt)
+        sp, (roll, pitch, yaw) = outer._update(t, state, reference, dt)
         if sp.held:  # invalid input or a non-finite position-stage output (counted there)
             return self._held_cmd()
-        roll, pitch, yaw = euler_from_quat(state.q_nb)
         dt_c = min(max(dt, self._dt_min), self._dt_max)
         adapt = self._dt_min <= dt <= self._dt_max and state.armed and not state.landed
         yaw_c = self._yaw_unwrapped + wrap_pi(yaw - self._yaw_unwrapped)
@@ -361,7 +366,7 @@ class PaperController:
         # put roll/pitch activity into the yaw channel's "acceleration" (q̇ sin φ, ...), which its
         # observer then cancelled with more yaw torque than the rotors have (30 % saturation in turbulence).
         rates = state.angular_velocity_frd_rad_s
-        (droll, dpitch), (ddroll, ddpitch) = outer.attitude_reference_derivatives
+        droll, dpitch, ddroll, ddpitch = outer.attitude_reference_derivatives
         tau = self.attitude.update((roll, pitch, yaw_c), rates, (sp.roll_rad, sp.pitch_rad, sp.yaw_rad),
                                    (droll, dpitch, reference.yaw_rate_rad_s), (ddroll, ddpitch, 0.0),
                                    state.rotor_speed_sum_rad_s, dt_c, adapt)

@@ -88,21 +88,30 @@ class PositionStage:
                 line.popleft()
             u = line[0][1]
         tau = self.thrust_tau
-        self._u_eff = u if tau <= 0.0 else self._u_eff + (1.0 - math.exp(-dt / tau)) * (u - self._u_eff)
-        a = self.realised_acceleration(q_nb, self._u_eff)
-        prev = self._a_prev if self._a_prev is not None else a
-        self._a_prev = a
-        mean = (0.5 * (a[0] + prev[0]), 0.5 * (a[1] + prev[1]), 0.5 * (a[2] + prev[2]))  # trapezoid over dt
+        u_eff = u if tau <= 0.0 else self._u_eff + (1.0 - math.exp(-dt / tau)) * (u - self._u_eff)
+        self._u_eff = u_eff
+        # realised_acceleration(q_nb, u_eff), written out: this runs every step
+        w, x, y, z = q_nb
+        n2 = w * w + x * x + y * y + z * z
+        k = u_eff / (self.mass * n2)
+        ax, ay, az = -2.0 * k * (x * z + w * y), -2.0 * k * (y * z - w * x), self.g - k * (n2 - 2.0 * (x * x + y * y))
+        prev = self._a_prev
+        self._a_prev = (ax, ay, az)
+        # the trapezoid over the period (the first step has no previous: the present alone)
+        if prev is None:
+            mx, my, mz = ax, ay, az
+        else:
+            mx, my, mz = 0.5 * (ax + prev[0]), 0.5 * (ay + prev[1]), 0.5 * (az + prev[2])
         if self.observer_input == "accelerometer" and specific_force_frd is not None:
             f = quat_rotate(quat_normalize(q_nb), specific_force_frd)
-            am = (f[0], f[1], f[2] + self.g)  # measured NED acceleration: R(q) f + g e3
-            self.x.observe(mean[0], am[0] - a[0])
-            self.y.observe(mean[1], am[1] - a[1])
-            self.z.observe(mean[2], am[2] - a[2])
+            # measured NED acceleration R(q) f + g e3, less the realised one: the disturbance itself
+            self.x.observe(mx, f[0] - ax)
+            self.y.observe(my, f[1] - ay)
+            self.z.observe(mz, f[2] + self.g - az)
         else:
-            self.x.observe(mean[0])
-            self.y.observe(mean[1])
-            self.z.observe(mean[2])
+            self.x.observe(mx)
+            self.y.observe(my)
+            self.z.observe(mz)
 
     def update(self, pos: tuple[float, float, float], vel: tuple[float, float, float], roll: float,
                pitch: float, ref_pos: tuple[float, float, float], ref_vel: tuple[float, float, float],

@@ -69,3 +69,6 @@ class Channel(Protocol):
 
     @property
     def status(self) -> ChannelStatus: ...
+
+    @property
+    def status_row(self) -> tuple[float | bool, ...]: ...

@@ -32,15 +32,16 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
-from companion.flight.offboard import Decision, OffboardMachine, Phase
+from companion.flight.offboard import EXIT_INTERRUPTED, EXIT_MISSION_FAILED, EXIT_OK, Decision, OffboardMachine, Phase
 from companion.flight.profiles import TYPE_MASK_IGNORE_RATES, Profile, Px4Profile
 from companion.flight.recorder import FlightRecorder
+from companion.flight.safety import TouchdownMonitor
 from companion.flight.view import VehicleTelemetry
 from companion.guidance.mission import Mission, MissionConfig
 from mavlink_bridge.common.frames import quat_from_euler
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.commands import CommandTracker
-from mavlink_bridge.mavlink.modes import mode_name
+from mavlink_bridge.mavlink.modes import MavAutopilot, MavType, mode_name
 
 __all__ = ["FlightLoop", "FlightResult", "FlightStats", "Clock", "WallClock", "LockstepClock",
            "LOCKSTEP_RESEND_AFTER_S", "LOCKSTEP_FALLBACK_S"]
@@ -52,6 +53,8 @@ LOCKSTEP_FALLBACK_S = 0.5
 LOCKSTEP_CLOCK_GRACE_S = 0.2
 """Lockstep: the clock runs on with the wall clock this long after the vehicle's last telemetry."""
 LOCKSTEP_POLL_S = 0.01
+HEARTBEAT_PERIOD_S = 1.0
+MAV_STATE_ACTIVE = 4
 
 
 class Clock(Protocol):
@@ -125,6 +128,9 @@ class FlightStats:
     stale_telemetry_events: int = 0
     link_losses: int = 0
     foreign_messages: int = 0
+    touchdowns: int = 0
+    impacts: int = 0
+    touchdown_speed_max_m_s: float | None = None
     nan_events: int = 0
     wall_time_s: float = 0.0
     flight_time_s: float = 0.0
@@ -202,6 +208,9 @@ class FlightLoop:
         self._retransmits = 0
         self._dts: list[float] = []
         self._send_walls: list[float] = []
+        self.touchdowns = TouchdownMonitor(config.touchdown)
+        self._failure: str | None = None  # an impact or unplanned touchdown seen in the telemetry
+        self._next_heartbeat_wall = -math.inf
 
     # -- the shell's view of the loop -------------------------------------------------------------
 
@@ -239,6 +248,8 @@ class FlightLoop:
         if new_position:
             clock.observe(tel.vehicle_time_s)
             self.recorder.vehicle_time_s = tel.vehicle_time_s
+            self._watch_touchdown()
+        self._heartbeat()
         now = clock.now()
         outcome = self.commands.check(now, msgs)
         if outcome is not None:
@@ -246,6 +257,30 @@ class FlightLoop:
         if not self._due(now, new_position):
             return None
         return self._control(now, machine.update(now, self._view(now)))
+
+    def _heartbeat(self) -> None:
+        """The companion's own HEARTBEAT at 1 Hz from the start: an onboard controller, so that an autopilot
+        that waits for its client (udpout:, tcp:) hears it and its link-loss logic can see it."""
+        wall = self.clock.wall()
+        if wall < self._next_heartbeat_wall:
+            return
+        self._next_heartbeat_wall = wall + HEARTBEAT_PERIOD_S
+        self._send(self.link.mav.heartbeat_encode(MavType.ONBOARD_CONTROLLER, MavAutopilot.INVALID, 0, 0,
+                                                  MAV_STATE_ACTIVE))
+
+    def _watch_touchdown(self) -> None:
+        p = self.telemetry.position
+        if self.mission is None:
+            return
+        event = self.touchdowns.update(self.telemetry.vehicle_time_s, self.mission.start[2] - p.z, p.vz)
+        if event is None:
+            return
+        planned = self.machine.phase in (Phase.LANDING, Phase.LAND_CONFIRM) and not event.impact
+        if not planned and self._failure is None:
+            what = "impact" if event.impact else "unplanned touchdown"
+            self._failure = f"{what} at {event.speed_m_s:.1f} m/s (t = {event.t_s:.1f} s)"
+            if self.progress:
+                self.progress(self._failure)
 
     def _due(self, now: float, new_position: bool) -> bool:
         if self.lockstep:
@@ -347,6 +382,10 @@ class FlightLoop:
         return None
 
     def _result(self, code: int, message: str) -> FlightResult:
+        if self._failure is not None:  # the telemetry showed an impact or a touchdown the mission did not plan
+            message = f"{self._failure}; {message}"
+            if code in (EXIT_OK, EXIT_INTERRUPTED):  # never a success
+                code = EXIT_MISSION_FAILED
         log = self.recorder.log()
         d = np.asarray(self._dts) if self._dts else np.zeros(1)
         flight_s = float(log["t_s"][-1] - log["t_s"][0]) if log is not None else 0.0
@@ -365,6 +404,8 @@ class FlightLoop:
             arm_requests=c.arm_requests, mode_changes=self.telemetry.counters.mode_changes,
             stale_telemetry_events=c.stale_events, link_losses=c.link_losses,
             foreign_messages=self.telemetry.counters.foreign_messages,
+            touchdowns=len(self.touchdowns.events), impacts=len(self.touchdowns.impacts),
+            touchdown_speed_max_m_s=max((e.speed_m_s for e in self.touchdowns.events), default=None),
             nan_events=self.controller.invalid_input_events + self.controller.nonfinite_output_events,
             wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
         return FlightResult(code, message, log, stats)

@@ -113,7 +113,7 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
         append["mixer_saturated"](mix.saturated)
         append["wrench_applied"]((w0, w1, w2, w3, w4, w5))
         append["xi_external"]((w0 / m_now, w1 / m_now, w2 / m_now, w3 / jx, w4 / jy, w5 / jz))
-        append["channel_status"]([ch.status for ch in chans])  # unpacked with numpy after the loop
+        append["channel_status"]([ch.status_row for ch in chans])  # unpacked with numpy after the loop
         append["v_applied"]([ch.v_applied for ch in chans])
         if progress is not None and k % tick == 0:
             progress(k / n)

@@ -114,7 +114,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
         cols["reference_euler_rad"].append((sp.roll_rad, sp.pitch_rad, ref.yaw_rad))
         cols["thrust_cmd_n"].append(sp.thrust_n)
         cols["thrust_normalized"].append(thrust_norm)
-        cols["status"].append([ch.status for ch in chans])
+        cols["status"].append([ch.status_row for ch in chans])
         cols["realised"].append(ctl.position.realised_acceleration(true_q, sim.plant.thrust_n))
         sim.advance(dt)
         w = sim.wrench

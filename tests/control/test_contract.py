@@ -127,6 +127,10 @@ class _PdChannel:
     def status(self) -> ChannelStatus:
         return self.inner.status
 
+    @property
+    def status_row(self) -> tuple[float | bool, ...]:
+        return self.inner.status_row
+
 
 @pytest.fixture
 def pd_kind() -> Iterator[str]:

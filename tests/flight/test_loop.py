@@ -57,6 +57,7 @@ class ScriptedAutopilot:
         self.results: dict[int, int] = {}
         self.t_ms = 0
         self.position_ned_m = (0.0, 0.0, 0.0)
+        self.velocity_ned_m_s = (0.0, 0.0, 0.0)
         self.send_position = True
         self.received: list[Any] = []
         self._next_hb_ms = 0
@@ -94,7 +95,7 @@ class ScriptedAutopilot:
             self._next_hb_ms = self.t_ms + 500
         if self.send_position:
             n, e, d = self.position_ned_m
-            self.send(self.mav.local_position_ned_encode(self.t_ms, n, e, d, 0.0, 0.0, 0.0))
+            self.send(self.mav.local_position_ned_encode(self.t_ms, n, e, d, *self.velocity_ned_m_s))
             self.send(self.mav.attitude_quaternion_encode(self.t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
 
     def setpoints(self) -> list[Any]:
@@ -234,3 +235,35 @@ def test_a_nonfinite_or_zero_attitude_is_counted_and_never_reaches_the_wire(conf
     ap.step(0)
     assert loop.telemetry.counters.rejected_messages == 2
     assert all(math.isfinite(v) for s in ap.setpoints() for v in (*s.q, s.thrust, s.body_roll_rate))
+
+
+def test_the_companion_is_a_component_heartbeat_at_1_hz_from_the_start(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    ap.send_position = False
+    for _ in range(300):  # 3 s, before the vehicle has even been heard from
+        clock.t += 0.01
+        loop.tick(link.poll(0.0))
+    ap.step(0)
+    hbs = [m for m in ap.received if m.get_type() == "HEARTBEAT"]
+    assert 3 <= len(hbs) <= 4
+    assert all(m.type == MavType.ONBOARD_CONTROLLER and m.get_srcComponent() == 191 for m in hbs)
+
+
+def test_an_impact_seen_in_the_telemetry_is_never_a_success(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    for k in range(100):  # up to 2 m
+        ap.position_ned_m = (0.0, 0.0, -0.02 * k)
+        assert run(loop, link, ap, clock, 0.01) is None
+    ap.velocity_ned_m_s = (0.0, 0.0, 3.0)  # and down at 3 m/s into the ground
+    for k in range(70):
+        ap.position_ned_m = (0.0, 0.0, min(0.0, -2.0 + 0.03 * k))
+        assert run(loop, link, ap, clock, 0.01) is None
+    assert loop.touchdowns.impacts and loop.touchdowns.impacts[0].speed_m_s == pytest.approx(3.0)
+    ap.velocity_ned_m_s = (0.0, 0.0, 0.0)
+    ap.armed = False  # the vehicle disarmed itself on the ground
+    result = run(loop, link, ap, clock, 30.0)
+    assert result is not None and result.exit_code == 6 and "impact at 3.0 m/s" in result.message
+    assert result.stats.impacts == 1
