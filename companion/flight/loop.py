@@ -32,7 +32,15 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
-from companion.flight.offboard import EXIT_INTERRUPTED, EXIT_MISSION_FAILED, EXIT_OK, Decision, OffboardMachine, Phase
+from companion.flight.offboard import (
+    EXIT_COMMAND_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_MISSION_FAILED,
+    EXIT_OK,
+    Decision,
+    OffboardMachine,
+    Phase,
+)
 from companion.flight.profiles import TYPE_MASK_IGNORE_RATES, Profile, Px4Profile
 from companion.flight.recorder import FlightRecorder
 from companion.flight.safety import TouchdownMonitor
@@ -54,6 +62,8 @@ LOCKSTEP_CLOCK_GRACE_S = 0.2
 """Lockstep: the clock runs on with the wall clock this long after the vehicle's last telemetry."""
 LOCKSTEP_POLL_S = 0.01
 HEARTBEAT_PERIOD_S = 1.0
+DISARM_WAIT_S = 3.0
+"""How long an ending flight asks a vehicle left armed on the ground to disarm before it gives up (and says so)."""
 MAV_STATE_ACTIVE = 4
 
 
@@ -211,6 +221,9 @@ class FlightLoop:
         self.touchdowns = TouchdownMonitor(config.touchdown)
         self._failure: str | None = None  # an impact or unplanned touchdown seen in the telemetry
         self._next_heartbeat_wall = -math.inf
+        self._routed: Any = None
+        self._ending: tuple[int, str, float] | None = None  # the machine's exit, while the vehicle is disarmed
+        self._disarm_asked = False
 
     # -- the shell's view of the loop -------------------------------------------------------------
 
@@ -245,6 +258,9 @@ class FlightLoop:
         if tel.system_id is not None:
             self.link.target = tel.system_id
             machine.needs_params = self.profile.needs_params
+            if tel.address is not None and tel.address != self._routed:
+                self.link.endpoint.route_to(tel.address)  # setpoints and commands to the vehicle alone
+                self._routed = tel.address
         if new_position:
             clock.observe(tel.vehicle_time_s)
             self.recorder.vehicle_time_s = tel.vehicle_time_s
@@ -324,8 +340,8 @@ class FlightLoop:
             self._message = d.message
             if self.progress:
                 self.progress(d.message)
-        if d.exit_code is not None:
-            return self._result(d.exit_code, d.message or "")
+        if d.exit_code is not None or self._ending is not None:
+            return self._end(now, d)
         tel = self.telemetry
         if d.command is not None and not self.commands.busy:
             frames, accept = self.profile.command(d.command, self.link.mav, self.link.target, self.rate_hz)
@@ -379,6 +395,28 @@ class FlightLoop:
                 err = f"{error_m:5.3f} m" if error_m is not None else "  —  "
                 self.progress(f"{self.machine.phase.value:<12} {mode:<9} {'armed' if tel.armed else 'disarmed':<8} "
                               f"alt {-state.position_ned_m[2]:5.2f} m  error {err}")
+        return None
+
+    def _end(self, now: float, d: Decision) -> FlightResult | None:
+        """The machine has ended. A vehicle left armed on the ground is disarmed first (asked, never forced;
+        at most ``DISARM_WAIT_S``): no exit leaves an armed vehicle sitting on the ground."""
+        if self._ending is None:
+            self._ending = (d.exit_code if d.exit_code is not None else EXIT_COMMAND_FAILED, d.message or "", now)
+        code, message, since = self._ending
+        tel = self.telemetry
+        low = self.config.touchdown.touchdown_altitude_m
+        on_ground = tel.landed or (tel.position is not None and self.mission is not None
+                                   and self.mission.start[2] - tel.position.z < low)
+        if not tel.armed or not on_ground or code == EXIT_OK:
+            if self._disarm_asked and not tel.armed:
+                message += "; disarmed on the ground"
+            return self._result(code, message)
+        if now - since > DISARM_WAIT_S:
+            return self._result(code, message + "; the vehicle did not disarm: it is armed on the ground")
+        if not self.commands.busy:
+            frames, accept = self.profile.command("disarm", self.link.mav, self.link.target, self.rate_hz)
+            self.commands.start("disarm", now, frames, accept)
+            self._disarm_asked = True
         return None
 
     def _result(self, code: int, message: str) -> FlightResult:

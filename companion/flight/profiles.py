@@ -61,6 +61,8 @@ class Profile:
             return [long(MavCmd.DO_SET_MODE, 1, self.offboard_mode)], ack_test(MavCmd.DO_SET_MODE)
         if name == "arm":
             return [long(MavCmd.COMPONENT_ARM_DISARM, 1)], ack_test(MavCmd.COMPONENT_ARM_DISARM)
+        if name == "disarm":  # on the ground only (never forced): the companion never disarms in the air
+            return [long(MavCmd.COMPONENT_ARM_DISARM, 0)], ack_test(MavCmd.COMPONENT_ARM_DISARM)
         if name == "land":
             nan = math.nan
             return [long(MavCmd.NAV_LAND, 0, 0, 0, nan, nan, nan, nan)], ack_test(MavCmd.NAV_LAND)

@@ -74,6 +74,7 @@ class VehicleTelemetry:
         self.position_clock = -math.inf   # ... of the newest LOCAL_POSITION_NED
         self.position_ms: int | None = None  # its time_boot_ms (the vehicle's clock)
         self.counters = TelemetryCounters()
+        self.address: Any = None  # the link address the locked vehicle's messages come from
 
     def ingest(self, msgs: list[Any], now: float) -> bool:
         """Take a tick's messages (``now`` on the loop's clock, s); True when a newer position arrived.
@@ -91,6 +92,7 @@ class VehicleTelemetry:
             if src != self.system_id or comp != AUTOPILOT_COMPONENT:
                 self.counters.foreign_messages += 1
                 continue
+            self.address = getattr(m, "link_address", None)
             if kind == "HEARTBEAT":
                 if m.type != MavType.QUADROTOR:
                     raise FlightError(f"the vehicle is MAV_TYPE {m.type}, not a quadrotor: refusing to fly it")

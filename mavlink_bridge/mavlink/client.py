@@ -61,8 +61,9 @@ class VehicleLink:
         ready, _, _ = select.select(self.endpoint.selectables(), [], [], max(0.0, timeout_s))
         out = []
         if ready:
-            for data, _addr in self.endpoint.recv():
+            for data, addr in self.endpoint.recv():
                 for m in self.codec.decode(data, self.endpoint.stream):
+                    m.link_address = addr  # where it came from (the companion routes to its vehicle's)
                     if m.get_type() == "STATUSTEXT":
                         self.texts.append(m.text)
                     for fn in self.listeners:

@@ -9,6 +9,8 @@ The contract, stated once here (every transport's contract test is ``tests/mavli
 - ``recv()``: every ``(bytes, peer address)`` waiting now, never blocking, never raising for a peer
   that went away;
 - ``send(data, stats)``: to the peer(s), never blocking, a failure counted in ``stats.send_errors``;
+- ``route_to(address)``: from now on send to that peer alone (``None``: every peer again); a transport
+  with one peer ignores it;
 - ``close()``.
 
 Adding a transport: write a class with that shape and decorate it with ``@register_endpoint("kind")``
@@ -44,6 +46,8 @@ class Endpoint(Protocol):
 
     def send(self, data: bytes, stats: WireStats | None = None) -> None: ...
 
+    def route_to(self, address: Address | None) -> None: ...
+
     def close(self) -> None: ...
 
 
@@ -77,15 +81,21 @@ def open_endpoint(spec: ConnectionSpec) -> Endpoint:
 
 @register_endpoint("udpin", "udpout")
 class UdpEndpoint:
-    """One UDP endpoint. ``udpin`` binds and answers every peer that has spoken (each remembered);
-    ``udpout`` sends to a fixed address from an ephemeral port and hears the replies.
+    """One UDP endpoint. ``udpin`` binds and answers the peers that have spoken; ``udpout`` sends to a
+    fixed address from an ephemeral port and hears the replies.
 
-    Non-blocking; :meth:`recv` returns ``(data, addr)`` datagrams until none is waiting.
+    The ``udpin`` peer table is bounded: at most ``max_peers`` (the one heard from longest ago makes room
+    for a new one), and a peer silent for ``peer_timeout_s`` expires (60 s: MAVLink peers send a HEARTBEAT
+    every second, and a listener that sent once and then only listens still has a minute).
+    :meth:`route_to` sends to one peer alone (the vehicle, once the companion has locked on to it), so
+    spoofed or foreign source addresses never get a copy of a setpoint. Non-blocking; :meth:`recv`
+    returns ``(data, addr)`` datagrams until none is waiting. ``clock`` is injectable for tests.
     """
 
     stream = False
 
-    def __init__(self, spec: ConnectionSpec, recv_buffer_bytes: int = 4 << 20) -> None:
+    def __init__(self, spec: ConnectionSpec, recv_buffer_bytes: int = 4 << 20, max_peers: int = 16,
+                 peer_timeout_s: float = 60.0, clock: Callable[[], float] = time.monotonic) -> None:
         if spec.kind not in ("udpin", "udpout"):
             raise ValueError(f"{spec}: only udpin and udpout endpoints are supported here")
         self.spec = spec
@@ -94,13 +104,30 @@ class UdpEndpoint:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, recv_buffer_bytes)
         except OSError:
             pass
+        self.max_peers, self.peer_timeout_s, self.clock = max_peers, peer_timeout_s, clock
+        self.route: Address | None = None
+        self.peers_expired = 0
         if spec.kind == "udpin":
             self.sock.bind((spec.host, spec.port))
             self.peers: dict[tuple[str, int], float] = {}
         else:
             self.sock.bind(("127.0.0.1" if spec.host.startswith("127.") else "0.0.0.0", 0))
-            self.peers = {(spec.host, spec.port): time.monotonic()}
+            self.peers = {(spec.host, spec.port): clock()}
         self.sock.setblocking(False)
+
+    def route_to(self, address: Address | None) -> None:
+        """Send to ``address`` alone from now on (``None``: to every peer)."""
+        self.route = address
+
+    def _heard(self, addr: Address) -> None:
+        now = self.clock()
+        peers = self.peers
+        if addr not in peers and len(peers) >= self.max_peers:
+            stale = [a for a, t in peers.items() if now - t > self.peer_timeout_s]
+            for a in stale or [min(peers, key=peers.__getitem__)]:
+                del peers[a]
+                self.peers_expired += 1
+        peers[addr] = now
 
     def selectables(self) -> list[socket.socket]:
         return [self.sock]
@@ -117,13 +144,23 @@ class UdpEndpoint:
                     continue
                 raise
             if self.spec.kind == "udpin":
-                self.peers[addr] = time.monotonic()
+                self._heard(addr)
             out.append((data, addr))
         return out
 
+    def _targets(self) -> list[Address]:
+        if self.route is not None:
+            return [self.route]
+        if self.spec.kind == "udpin":  # expire the silent ones
+            now = self.clock()
+            for a in [a for a, t in self.peers.items() if now - t > self.peer_timeout_s]:
+                del self.peers[a]
+                self.peers_expired += 1
+        return list(self.peers)
+
     def send(self, data: bytes, stats: WireStats | None = None) -> None:
-        """Send to every known peer (a ``udpin`` endpoint with no peer yet sends nowhere)."""
-        for addr in self.peers:
+        """Send to the routed peer, else to every live peer (a ``udpin`` endpoint with none sends nowhere)."""
+        for addr in self._targets():
             try:
                 self.sock.sendto(data, addr)
                 if stats is not None:
@@ -204,6 +241,9 @@ class TcpEndpoint:
             out.append((data, (self.spec.host, self.spec.port)))
         return out
 
+    def route_to(self, address: Address | None) -> None:
+        """One peer: nothing to route."""
+
     def send(self, data: bytes, stats: WireStats | None = None) -> None:
         if self.conn is None:
             return
@@ -256,6 +296,9 @@ class MemoryEndpoint:
         out = [(d, ("memory", 0)) for d in self.inbox]
         self.inbox.clear()
         return out
+
+    def route_to(self, address: Address | None) -> None:
+        """One peer: nothing to route."""
 
     def send(self, data: bytes, stats: WireStats | None = None) -> None:
         if self.peer is None or self.peer.closed:

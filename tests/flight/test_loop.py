@@ -60,6 +60,7 @@ class ScriptedAutopilot:
         self.velocity_ned_m_s = (0.0, 0.0, 0.0)
         self.send_position = True
         self.received: list[Any] = []
+        self.mode_changes_ignored = False  # ACCEPTED, yet the mode stays (a vehicle that lies)
         self._next_hb_ms = 0
 
     def send(self, msg: Any) -> None:
@@ -82,7 +83,7 @@ class ScriptedAutopilot:
                 if m.get_type() == "COMMAND_LONG":
                     result = self.results.get(m.command, MavResult.ACCEPTED)
                     if result == MavResult.ACCEPTED:
-                        if m.command == MavCmd.DO_SET_MODE:
+                        if m.command == MavCmd.DO_SET_MODE and not self.mode_changes_ignored:
                             self.mode = px4_custom_mode(int(m.param2))
                         elif m.command == MavCmd.COMPONENT_ARM_DISARM:
                             self.armed = m.param1 == 1.0
@@ -267,3 +268,30 @@ def test_an_impact_seen_in_the_telemetry_is_never_a_success(config):
     result = run(loop, link, ap, clock, 30.0)
     assert result is not None and result.exit_code == 6 and "impact at 3.0 m/s" in result.message
     assert result.stats.impacts == 1
+
+
+def test_no_exit_leaves_the_vehicle_armed_on_the_ground(config):
+    """OFFBOARD "accepted" but never reported, armed: the flight ends (exit 3) and disarms the vehicle first."""
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    ap.mode_changes_ignored = True
+    result = run(loop, link, ap, clock, 30.0)
+    assert result is not None and result.exit_code == EXIT_LEFT_OFFBOARD
+    assert not ap.armed and "disarmed on the ground" in result.message
+    disarms = [m for m in ap.commands(MavCmd.COMPONENT_ARM_DISARM) if m.param1 == 0.0]
+    assert disarms and all(m.param2 == 0.0 for m in disarms)  # asked, never forced
+
+
+def test_a_vehicle_that_will_not_disarm_is_reported_armed(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    ap.mode_changes_ignored = True
+
+    def refuse_disarm(lp: FlightLoop) -> bool:
+        if ap.armed:  # armed once: from now on every arm/disarm command is refused
+            ap.results[MavCmd.COMPONENT_ARM_DISARM] = MavResult.DENIED
+        return False
+
+    result = run(loop, link, ap, clock, 30.0, until=refuse_disarm)
+    assert result is not None and result.exit_code == EXIT_LEFT_OFFBOARD
+    assert ap.armed and "armed on the ground" in result.message

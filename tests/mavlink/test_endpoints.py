@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import select
+import socket
 import time
 from collections.abc import Iterator
 
@@ -9,7 +10,7 @@ import pytest
 
 from mavlink_bridge.mavlink.commands import CommandTracker, ack_test
 from mavlink_bridge.mavlink.connection import parse_connection
-from mavlink_bridge.mavlink.endpoints import ENDPOINT_KINDS, Endpoint, memory_pair, open_endpoint
+from mavlink_bridge.mavlink.endpoints import ENDPOINT_KINDS, Endpoint, UdpEndpoint, memory_pair, open_endpoint
 from mavlink_bridge.mavlink.modes import MavCmd, MavResult
 from mavlink_bridge.mavlink.wire import Codec, WireStats, free_port
 
@@ -125,3 +126,64 @@ def test_the_tracker_reports_accept_and_refusal_from_the_ack():
     with pytest.raises(RuntimeError):
         tr.start("a", 2.0, ["f"], ack_test(1))
         tr.start("b", 2.0, ["f"], ack_test(2))
+
+
+def test_the_udp_peer_table_stays_bounded_and_silent_peers_expire():
+    now = [0.0]
+    port = free_port("udp")
+    server = UdpEndpoint(parse_connection(f"udpin:127.0.0.1:{port}"), max_peers=16, peer_timeout_s=5.0,
+                         clock=lambda: now[0])
+    clients = []
+    try:
+        for k in range(300):  # 300 source ports (spoofed peers, as far as the table can tell)
+            c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            c.bind(("127.0.0.1", 0))
+            c.sendto(b"x", ("127.0.0.1", port))
+            clients.append(c)
+            if k % 50 == 49:
+                _drain(server)
+        _drain(server)
+        assert len(server.peers) <= 16 and server.peers_expired >= 300 - 16
+        now[0] = 10.0  # every peer silent for longer than the timeout
+        server.send(b"y")
+        assert server.peers == {}
+    finally:
+        server.close()
+        for c in clients:
+            c.close()
+
+
+def test_a_routed_udp_endpoint_sends_to_its_vehicle_alone():
+    port = free_port("udp")
+    server = UdpEndpoint(parse_connection(f"udpin:127.0.0.1:{port}"))
+    vehicle, gcs = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        for s in (vehicle, gcs):
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            s.sendto(b"hello", ("127.0.0.1", port))
+        _drain(server, want=2)
+        server.route_to(vehicle.getsockname())
+        server.send(b"setpoint")
+        assert _recv_within(vehicle) == b"setpoint"
+        assert _recv_within(gcs, 0.2) is None
+    finally:
+        server.close()
+        vehicle.close()
+        gcs.close()
+
+
+def _drain(ep: UdpEndpoint, want: int = 0, timeout_s: float = 2.0) -> int:
+    got, deadline = 0, time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select(ep.selectables(), [], [], 0.02)
+        if ready:
+            got += len(ep.recv())
+        elif got >= want:
+            break
+    return got
+
+
+def _recv_within(sock: socket.socket, timeout_s: float = 2.0) -> bytes | None:
+    ready, _, _ = select.select([sock], [], [], timeout_s)
+    return sock.recv(100) if ready else None
