@@ -14,6 +14,10 @@ Each tick takes the messages that arrived since the last one and
    SET_ATTITUDE_TARGET through the :class:`~companion.flight.profiles.Profile`;
 5. records everything through the :class:`~companion.flight.recorder.FlightRecorder`.
 
+Besides: it sends its own HEARTBEAT at 1 Hz from the start, routes to the locked vehicle's address, watches
+the telemetry for an impact or an unplanned touchdown (:mod:`companion.flight.safety`: never a success),
+and before it ends, disarms a vehicle left armed on the ground.
+
 The loop never blocks and never reads a clock of its own: :class:`WallClock` (real time) and
 :class:`LockstepClock` (the vehicle's time, running on with the wall clock once the vehicle stops
 answering) are injected, and so is the link (any
