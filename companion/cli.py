@@ -53,7 +53,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from companion.offline.configs import load_scenario_with_reference, load_vehicle
     from companion.offline.report import write_report
     from companion.offline.sim import simulate
-    from companion.offline.split import companion_for, load_zoo, simulate_split
 
     scenario_path = _default(args.scenario, "scenarios/helix_disturbed.toml")
     companion = load_companion(args.config)
@@ -66,6 +65,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(scenario, duration_s=args.duration)
     kind = companion.controller.kind
     if args.zoo:  # the thrust-attitude controller behind the zoo vehicle's own autopilot
+        from companion.offline.split import companion_for, load_zoo, simulate_split  # scipy.signal: only here
+
         if args.vehicle or args.model:
             raise ConfigError("--zoo", "a zoo vehicle is a whole vehicle: drop --vehicle/--model")
         zoo = load_zoo(args.zoo)

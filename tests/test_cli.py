@@ -14,6 +14,7 @@ def run(*args, timeout=120):
                           timeout=timeout, cwd=REPO)
 
 
+@pytest.mark.slow  # an offline flight of 2 simulated seconds with its plots
 def test_sim_writes_a_report(tmp_path):
     out = tmp_path / "rep"
     r = run("sim", "--scenario", "configs/scenarios/step_wind.toml", "--controller", "ladrc",
