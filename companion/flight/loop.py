@@ -38,6 +38,7 @@ from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
 from companion.flight.offboard import (
     EXIT_COMMAND_FAILED,
+    EXIT_ENVELOPE,
     EXIT_INTERRUPTED,
     EXIT_MISSION_FAILED,
     EXIT_OK,
@@ -50,7 +51,7 @@ from companion.flight.recorder import FlightRecorder
 from companion.flight.safety import TouchdownMonitor
 from companion.flight.view import VehicleTelemetry
 from companion.guidance.mission import Mission, MissionConfig
-from mavlink_bridge.common.frames import quat_from_euler
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.commands import CommandTracker
 from mavlink_bridge.mavlink.modes import MavAutopilot, MavType, mode_name
@@ -66,6 +67,8 @@ LOCKSTEP_CLOCK_GRACE_S = 0.2
 """Lockstep: the clock runs on with the wall clock this long after the vehicle's last telemetry."""
 LOCKSTEP_POLL_S = 0.01
 HEARTBEAT_PERIOD_S = 1.0
+ENVELOPE_SPEED_FACTOR = 1.5
+ENVELOPE_TILT_MARGIN_DEG = 25.0
 DISARM_WAIT_S = 3.0
 """How long an ending flight asks a vehicle left armed on the ground to disarm before it gives up (and says so)."""
 MAV_STATE_ACTIVE = 4
@@ -269,6 +272,7 @@ class FlightLoop:
             clock.observe(tel.vehicle_time_s)
             self.recorder.vehicle_time_s = tel.vehicle_time_s
             self._watch_touchdown()
+            self._watch_envelope(now)
         self._heartbeat()
         now = clock.now()
         outcome = self.commands.check(now, msgs)
@@ -287,6 +291,37 @@ class FlightLoop:
         self._next_heartbeat_wall = wall + HEARTBEAT_PERIOD_S
         self._send(self.link.mav.heartbeat_encode(MavType.ONBOARD_CONTROLLER, MavAutopilot.INVALID, 0, 0,
                                                   MAV_STATE_ACTIVE))
+
+    def _watch_envelope(self, now: float) -> None:
+        """The in-flight envelope, on every accepted position: the geofence's radius and ceiling, its speed
+        limit ×1.5, and the tilt limit +25°. Outside it the vehicle's own LAND takes over (exit 7)."""
+        if self.mission is None or self.machine.phase not in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING):
+            return
+        p, fence = self.telemetry.position, self.config.geofence
+        start = self.mission.start
+        breach = None
+        radius = math.hypot(p.x - start[0], p.y - start[1])
+        altitude = start[2] - p.z
+        speed = math.sqrt(p.vx * p.vx + p.vy * p.vy + p.vz * p.vz)
+        if radius > fence.radius_m:
+            breach = f"{radius:.1f} m from the start (geofence {fence.radius_m:.0f} m)"
+        elif altitude > fence.max_altitude_m:
+            breach = f"{altitude:.1f} m high (ceiling {fence.max_altitude_m:.0f} m)"
+        elif speed > ENVELOPE_SPEED_FACTOR * fence.max_speed_m_s:
+            breach = f"{speed:.1f} m/s (limit {fence.max_speed_m_s:.1f} m/s)"
+        else:
+            a = self.telemetry.attitude
+            if a is not None:
+                roll, pitch, _ = euler_from_quat((a.q1, a.q2, a.q3, a.q4))
+                tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
+                limit = self.config.controller.limits.tilt_max_deg + ENVELOPE_TILT_MARGIN_DEG
+                if tilt > limit:
+                    breach = f"{tilt:.0f}° of tilt (limit {limit:.0f}°)"
+        if breach is not None:
+            reason = f"left the envelope: {breach}; handed to the vehicle's LAND"
+            if self.progress and self.machine.phase is not Phase.LAND_CONFIRM:
+                self.progress(reason)
+            self.machine.abort(now, reason, EXIT_ENVELOPE)
 
     def _watch_touchdown(self) -> None:
         p = self.telemetry.position

@@ -21,7 +21,9 @@
 
 Exit codes: 0 mission complete, landed, disarmed; 2 refused before arming (bad config, mission,
 vehicle); 3 the vehicle left OFFBOARD; 4 link lost; 5 a command failed (OFFBOARD, arming); 6 mission
-failed (unexpected touchdown); 130 interrupted (after landing when it was flying).
+failed (unexpected touchdown, impact, stale or implausible telemetry handed to LAND); 7 the in-flight
+envelope was left (geofence, ceiling) and the vehicle's LAND took over; 130 interrupted (after landing
+when it was flying).
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ from mavlink_bridge.common.schema import param
 
 __all__ = ["Phase", "OffboardConfig", "VehicleView", "Decision", "OffboardMachine", "EXIT_OK", "EXIT_CONFIG",
            "EXIT_LEFT_OFFBOARD", "EXIT_LINK_LOST", "EXIT_COMMAND_FAILED", "EXIT_MISSION_FAILED",
-           "EXIT_INTERRUPTED"]
+           "EXIT_ENVELOPE", "EXIT_INTERRUPTED"]
 
 EXIT_OK = 0
 EXIT_CONFIG = 2
@@ -40,6 +42,7 @@ EXIT_LEFT_OFFBOARD = 3
 EXIT_LINK_LOST = 4
 EXIT_COMMAND_FAILED = 5
 EXIT_MISSION_FAILED = 6
+EXIT_ENVELOPE = 7
 EXIT_INTERRUPTED = 130
 
 
@@ -128,12 +131,25 @@ class OffboardMachine:
         self._intervals_done = False
         self._offboard_seen = False  # a HEARTBEAT has shown OFFBOARD since we asked for it
         self._failure: str | None = None  # why the flight failed although the vehicle is safe
+        self._failure_code = EXIT_MISSION_FAILED
         self._connect_since: float | None = None
         self.exit_code: int | None = None
 
     def _go(self, now: float, phase: Phase) -> None:
         self.phase, self.since = phase, now
         self.counters.phase_times[phase.value] = now
+
+    def abort(self, now: float, reason: str, code: int = EXIT_MISSION_FAILED) -> None:
+        """Hand the vehicle to its own LAND now (an envelope breach, a failed sensor): the flight then ends
+        with ``code`` once it has landed and disarmed. Only while flying; the first reason is kept."""
+        if self.phase not in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING):
+            return
+        if self._failure is None:
+            self._failure, self._failure_code = reason, code
+        self._go(now, Phase.LAND_CONFIRM)
+        self._land_requested = False
+        self._pending = None  # the land command goes out at the next tick
+        self._next_try = now
 
     def interrupt(self) -> None:
         """Ctrl-C / SIGTERM: land if flying, then end with EXIT_INTERRUPTED."""
@@ -204,6 +220,7 @@ class OffboardMachine:
                 self.counters.stale_events += 1
             if now - self._stale_since > c.stale_hold_s:
                 self._go(now, Phase.LAND_CONFIRM)
+                self._failure = self._failure or "telemetry stale (lost or implausible): handed to the vehicle's LAND"
                 return self._command(now, "land", True, "hold_level", "telemetry stale: asking the vehicle to land")
             return Decision(True, "hold_level", message="telemetry stale: holding level")
         self._stale_since = None
@@ -271,7 +288,7 @@ class OffboardMachine:
         # LAND_CONFIRM: the vehicle's LAND mode finishes and disarms
         if not v.armed:
             if self._failure is not None:
-                return self._end(now, EXIT_MISSION_FAILED, f"{self._failure}; landed and disarmed")
+                return self._end(now, self._failure_code, f"{self._failure}; landed and disarmed")
             code = EXIT_INTERRUPTED if self._interrupted else EXIT_OK
             return self._end(now, code, "landed and disarmed")
         if now - self.since > c.land_confirm_timeout_s:

@@ -4,8 +4,10 @@
 LOCAL_POSITION_NED (NED position and velocity), ATTITUDE_QUATERNION (``q_nb`` and FRD body rates) and
 EXTENDED_SYS_STATE (landed state) *of one vehicle*: it locks on at the first autopilot HEARTBEAT
 (component 1) and counts everything from other systems or components as foreign, never letting it
-change the flight. A position that is not finite, or an attitude that is not a unit quaternion, is
-counted and dropped (the last good one stays), so nothing non-finite reaches the controller. From the
+change the flight. A position that is not finite or not reachable from the last accepted one (beyond
+3 g of acceleration, 60 m/s, 10 km), or an attitude that is not a unit quaternion, is counted and
+dropped (the last good one stays): nothing non-finite or impossible reaches the controller, and a sensor
+that keeps failing goes stale, which hands the vehicle to its own LAND. From the
 cache it builds the offboard machine's
 :class:`~companion.flight.offboard.VehicleView` and the controller's
 :class:`~companion.control.VehicleState`. No sockets: the loop feeds it.
@@ -28,6 +30,10 @@ AUTOPILOT_COMPONENT = 1
 """MAV_COMP_ID_AUTOPILOT1: the component whose HEARTBEAT is the vehicle's."""
 
 
+MAX_RANGE_M = 10_000.0  # |position| beyond this is not a local position of a quadrotor flight
+MAX_SPEED_M_S = 60.0
+MAX_ACCEL_M_S2 = 30.0  # 3 g: what no quadrotor of the zoo reaches
+JUMP_MARGIN_M = 0.5
 QUATERNION_NORM_TOLERANCE = 0.01
 """|‖q‖ − 1| beyond this is not an attitude (an autopilot sends unit quaternions to float precision)."""
 
@@ -51,7 +57,8 @@ class TelemetryCounters:
 
     mode_changes: int = 0
     foreign_messages: int = 0  # from a system or component other than the locked vehicle's autopilot
-    rejected_messages: int = 0  # the vehicle's, but not finite or not a rotation: dropped, the last kept
+    rejected_messages: int = 0  # the vehicle's, but not finite, not a rotation or not reachable: dropped
+    implausible_run: int = 0  # positions rejected in a row (a failed sensor: the stale path hands over)
 
 
 class VehicleTelemetry:
@@ -101,9 +108,11 @@ class VehicleTelemetry:
                 self.heartbeat = m
                 self.heartbeat_clock = now
             elif kind == "LOCAL_POSITION_NED":
-                if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz):
+                if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz) or not self._plausible(m):
                     self.counters.rejected_messages += 1
+                    self.counters.implausible_run += 1
                 elif self.position_ms is None or m.time_boot_ms > self.position_ms:
+                    self.counters.implausible_run = 0
                     self.position = m
                     self.position_ms = m.time_boot_ms
                     self.position_clock = now
@@ -116,6 +125,23 @@ class VehicleTelemetry:
             elif kind == "EXTENDED_SYS_STATE":
                 self.extended = m
         return new_position
+
+    def _plausible(self, m: Any) -> bool:
+        """A position a quadrotor can have reached from the last accepted one: within ``MAX_RANGE_M`` and
+        ``MAX_SPEED_M_S``, and no further from the last state's extrapolation than ``MAX_ACCEL_M_S2`` allows
+        (plus ``JUMP_MARGIN_M`` of estimator noise); time must not go back."""
+        if max(abs(m.x), abs(m.y), abs(m.z)) > MAX_RANGE_M or max(abs(m.vx), abs(m.vy), abs(m.vz)) > MAX_SPEED_M_S:
+            return False
+        p = self.position
+        if p is None:
+            return True
+        dt = (m.time_boot_ms - p.time_boot_ms) / 1000.0
+        if dt < 0.0:
+            return False
+        reach = 0.5 * MAX_ACCEL_M_S2 * dt * dt + JUMP_MARGIN_M
+        dx, dy, dz = m.x - (p.x + p.vx * dt), m.y - (p.y + p.vy * dt), m.z - (p.z + p.vz * dt)
+        dv = math.sqrt((m.vx - p.vx) ** 2 + (m.vy - p.vy) ** 2 + (m.vz - p.vz) ** 2)
+        return math.sqrt(dx * dx + dy * dy + dz * dz) <= reach and dv <= MAX_ACCEL_M_S2 * dt + 1.0
 
     def _lock(self, hb: Any) -> None:
         self.system_id = hb.get_srcSystem()

@@ -10,7 +10,7 @@ import pytest
 
 from companion.config import CompanionConfig, load_companion, load_mission
 from companion.flight.loop import FlightLoop, FlightResult, LockstepClock, WallClock
-from companion.flight.offboard import EXIT_COMMAND_FAILED, EXIT_LEFT_OFFBOARD, Phase
+from companion.flight.offboard import EXIT_COMMAND_FAILED, EXIT_ENVELOPE, EXIT_LEFT_OFFBOARD, Phase
 from companion.flight.recorder import FlightRecorder
 from mavlink_bridge.common.configfile import builtin_config
 from mavlink_bridge.mavlink.client import VehicleLink
@@ -295,3 +295,51 @@ def test_a_vehicle_that_will_not_disarm_is_reported_armed(config):
     result = run(loop, link, ap, clock, 30.0, until=refuse_disarm)
     assert result is not None and result.exit_code == EXIT_LEFT_OFFBOARD
     assert ap.armed and "armed on the ground" in result.message
+
+
+def _land_and_disarm(loop: FlightLoop, link: VehicleLink, ap: ScriptedAutopilot, clock: ManualClock) -> FlightResult:
+    """Fly on until the companion asks for LAND, then the vehicle lands and disarms; the flight's result."""
+    result = run(loop, link, ap, clock, 10.0, until=lambda lp: bool(ap.commands(MavCmd.NAV_LAND)))
+    assert result is None and ap.commands(MavCmd.NAV_LAND), "the vehicle was handed to its own LAND"
+    ap.position_ned_m = (ap.position_ned_m[0], ap.position_ned_m[1], 0.0)
+    ap.velocity_ned_m_s, ap.armed = (0.0, 0.0, 0.0), False
+    result = run(loop, link, ap, clock, 10.0)
+    assert result is not None
+    return result
+
+
+def test_a_persistent_position_offset_is_rejected_and_handed_to_land_never_a_success(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    ap.position_ned_m = (100.0, 0.0, -1.0)  # +100 m north from one sample to the next, and it stays there
+    result = _land_and_disarm(loop, link, ap, clock)
+    assert result.exit_code == 6 and "stale" in result.message
+    assert loop.telemetry.counters.rejected_messages > 50
+    assert all(abs(s.q[1]) < 1e-6 and abs(s.q[2]) < 1e-6 for s in ap.setpoints()[-20:])  # never chased it: level
+
+
+def test_a_huge_position_and_velocity_are_rejected(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    before = loop.telemetry.counters.rejected_messages
+    ap.position_ned_m, ap.velocity_ned_m_s = (1e30, 0.0, -1.0), (1e30, 0.0, 0.0)
+    assert run(loop, link, ap, clock, 0.2) is None
+    assert loop.telemetry.counters.rejected_messages - before >= 19
+    assert abs(loop.telemetry.position.x) < 1.0
+
+
+def test_leaving_the_geofence_in_flight_hands_over_to_land_with_exit_7(config):
+    cfg = dataclasses.replace(config, geofence=dataclasses.replace(config.geofence, radius_m=3.0))
+    clock = ManualClock()
+    loop, link, ap = make_loop(cfg, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    ap.velocity_ned_m_s = (0.0, 2.0, 0.0)
+    for k in range(200):  # drifts east at 2 m/s, consistently (a real fly-away, not a glitch)
+        ap.position_ned_m = (0.0, 0.02 * k, -1.5)
+        if run(loop, link, ap, clock, 0.01) is not None or loop.machine.phase is Phase.LAND_CONFIRM:
+            break
+    assert loop.machine.phase is Phase.LAND_CONFIRM and ap.position_ned_m[1] == pytest.approx(3.0, abs=0.1)
+    result = _land_and_disarm(loop, link, ap, clock)
+    assert result.exit_code == EXIT_ENVELOPE and "geofence" in result.message
