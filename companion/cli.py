@@ -20,7 +20,7 @@ import numpy as np
 from companion.config import DEFAULT_CONFIG, load_companion
 from mavlink_bridge.common.configfile import builtin_config
 from mavlink_bridge.common.records import FlightLog
-from mavlink_bridge.common.schema import ConfigError
+from mavlink_bridge.common.schema import ConfigError, bounded_float
 
 EXIT_CONFIG = 2
 
@@ -285,7 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--model", choices=("paper", "rigid_body"), help="override the vehicle's plant model")
     s.add_argument("--zoo", metavar="NAME|FILE", help="fly the thrust-attitude controller behind this zoo "
                    "vehicle's own autopilot (configs/zoo/) instead of the six-channel scheme")
-    s.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    s.add_argument("--duration", type=bounded_float("--duration", 0.0, 3600.0),
+                   help="override the scenario's duration, s (at most 3600)")
     s.add_argument("--report", help="output folder (default: out/sim-<scenario>-<controller>)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_sim)

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import cast
 
 from mavlink_bridge.common.records import FlightLog
-from mavlink_bridge.common.schema import ConfigError
+from mavlink_bridge.common.schema import ConfigError, bounded_float, log_level
 from mavlink_bridge.mavlink.client import VehicleLink
 from mavlink_bridge.mavlink.connection import parse_connection
 from mavlink_bridge.mavlink.wire import mavlink as M
@@ -167,7 +167,7 @@ def cmd_record(args) -> int:
     finally:
         rec.close()
     print(f"recorded {rec.written} messages on {len(rec.channels)} keys to {args.out}; "
-          f"{rec.malformed} malformed payloads skipped")
+          f"{rec.malformed} malformed payloads skipped, {rec.foreign_keys} keys outside the scheme ignored")
     return 0
 
 
@@ -224,20 +224,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--vehicle-sysid", type=int, default=1, help="names the bridge's alive/stats keys")
     r.add_argument("--sysid", type=int, default=245, help="our MAVLink identity (a GCS)")
     r.add_argument("--compid", type=int, default=190)
-    r.add_argument("--duration", type=float, default=float("inf"), help="stop after this many seconds")
-    r.add_argument("--log-level", default="INFO")
+    r.add_argument("--duration", type=bounded_float("--duration", 0.0, 86400.0, allow_inf=True), default=float("inf"),
+                   help="stop after this many seconds")
+    r.add_argument("--log-level", type=log_level, default="INFO", help="DEBUG, INFO, WARNING, ERROR or CRITICAL")
     r.set_defaults(func=cmd_run)
     m = sub.add_parser("monitor", help="live terminal view of the vehicles and keys on Zenoh")
     m.add_argument("key_expr", nargs="?", default="uav/**")
     _zenoh_args(m)
-    m.add_argument("--duration", type=float, default=float("inf"))
+    m.add_argument("--duration", type=bounded_float("--duration", 0.0, 86400.0, allow_inf=True), default=float("inf"))
     m.add_argument("--once", type=float, metavar="SECONDS", help="collect this long, print one frame, exit")
     m.set_defaults(func=cmd_monitor)
     rc = sub.add_parser("record", help="record Zenoh telemetry to MCAP (JSON with schemas; opens in Foxglove)")
     rc.add_argument("key_expr", nargs="?", default="uav/**")
     rc.add_argument("-o", "--out", required=True, help="the .mcap file")
     _zenoh_args(rc)
-    rc.add_argument("--duration", type=float, default=float("inf"))
+    rc.add_argument("--duration", type=bounded_float("--duration", 0.0, 86400.0, allow_inf=True), default=float("inf"))
     rc.set_defaults(func=cmd_record)
     pl = sub.add_parser("plot", help="draw the flight plots of an MCAP recording")
     pl.add_argument("mcap")

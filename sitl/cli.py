@@ -9,12 +9,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import math
 import signal
 import sys
 from pathlib import Path
 
 from mavlink_bridge.common.configfile import builtin_config, load
-from mavlink_bridge.common.schema import ConfigError, build
+from mavlink_bridge.common.schema import ConfigError, bounded_float, build, log_level
 from mavlink_bridge.mavlink.connection import ConnectionSpec, parse_connection
 from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
 from sitl.autopilot.modes import AutopilotConfig
@@ -24,6 +25,7 @@ from sitl.shell import LOCKSTEP, MavlinkShell
 from sitl.simulation import SimulatedVehicle
 from sitl.zoo import load_zoo
 
+MAX_SPEED_X = 1000.0  # faster than this is not a simulation anyone can follow
 DEFAULT_LINKS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
 
 
@@ -34,8 +36,8 @@ def _speed(text: str) -> float | str:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--speed must be a number or 'lockstep', got {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"--speed must be > 0, got {text!r}")
+    if not (math.isfinite(v) and 0 < v <= MAX_SPEED_X):
+        raise argparse.ArgumentTypeError(f"--speed must be > 0 and <= {MAX_SPEED_X:g} (x real time), got {text!r}")
     return v
 
 
@@ -51,16 +53,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"udpin:HOST:PORT, udpout:HOST:PORT or tcpin:HOST:PORT, repeatable "
                         f"(default: {' '.join(DEFAULT_LINKS)})")
     r.add_argument("--speed", type=_speed, default=1.0, help="1 (real time), N (N x), or lockstep")
-    r.add_argument("--lockstep-period", type=float, default=0.01, help="simulated s per setpoint in lockstep")
+    r.add_argument("--lockstep-period", type=bounded_float("--lockstep-period", 0.0, 0.1), default=0.01,
+                   help="simulated s per setpoint in lockstep (at most 0.1)")
     r.add_argument("--sysid", type=int, default=1, help="MAVLink system id (1-255)")
     r.add_argument("--signing-key", help="64 hex digits: sign and require signatures")
     r.add_argument("--offboard-loss-timeout", type=float, help="s without setpoints before the failsafe")
     r.add_argument("--imu-warmup", type=float, help="ArduCopter personality: pre-arm warm-up, s")
     r.add_argument("--start-ned", help="initial N,E,D in m (default 0,0,0: on the ground)")
-    r.add_argument("--duration", type=float, default=float("inf"), help="stop after this many wall seconds")
+    r.add_argument("--duration", type=bounded_float("--duration", 0.0, 86400.0, allow_inf=True), default=float("inf"),
+                   help="stop after this many wall seconds (default: run until stopped)")
     r.add_argument("--zoo", metavar="NAME|FILE", help="a whole zoo vehicle (configs/zoo/: airframe, autopilot "
                    "tuning, link delays); --vehicle and --autopilot then refine nothing")
-    r.add_argument("--log-level", default="INFO")
+    r.add_argument("--log-level", type=log_level, default="INFO", help="DEBUG, INFO, WARNING, ERROR or CRITICAL")
     r.add_argument("--zenoh-connect", metavar="ENDPOINT", help="publish ground truth over Zenoh (tcp/127.0.0.1:7447)")
     b = sub.add_parser("bench", help="lockstep speed and telemetry jitter over real UDP")
     b.add_argument("--out", default="out/bench", help="output folder")
@@ -119,9 +123,12 @@ def cmd_run(args) -> int:
     if args.start_ned:
         try:
             n, e, d = (float(x) for x in args.start_ned.split(","))
+            if not all(math.isfinite(x) and abs(x) <= 1000.0 for x in (n, e, d)) or d > 0.0:
+                raise ValueError
             start = (n, e, d)
         except ValueError:
-            raise ConfigError("--start-ned", f"must be N,E,D in metres, got {args.start_ned!r}") from None
+            raise ConfigError("--start-ned", f"must be N,E,D in metres, finite, within 1 km and not below the "
+                              f"ground (D <= 0), got {args.start_ned!r}") from None
     endpoints: list[Endpoint] = []
     specs: list[ConnectionSpec] = []
     telemetry = None

@@ -77,3 +77,21 @@ def test_bad_argument_is_a_usage_error():
 def test_nonpositive_duration_is_refused():
     r = run("sim", "--duration", "-3", "--quiet")
     assert r.returncode == 2 and "--duration" in r.stderr and "must be > 0" in r.stderr
+
+
+@pytest.mark.parametrize("argv,option", [
+    (["sitl.cli", "run", "--log-level", "BOGUS"], "--log-level"),
+    (["sitl.cli", "run", "--start-ned", "nan,0,0"], "--start-ned"),
+    (["sitl.cli", "run", "--start-ned", "0,0,5"], "--start-ned"),  # below the ground
+    (["sitl.cli", "run", "--duration", "-1"], "--duration"),
+    (["sitl.cli", "run", "--speed", "inf"], "--speed"),
+    (["sitl.cli", "run", "--speed", "1e12"], "--speed"),
+    (["sitl.cli", "run", "--lockstep-period", "1e9"], "--lockstep-period"),
+    (["companion.cli", "sim", "--duration", "1e9"], "--duration"),
+    (["mavlink_bridge.cli", "run", "--log-level", "LOUD"], "--log-level"),
+    (["mavlink_bridge.cli", "monitor", "--duration", "nan"], "--duration"),
+])
+def test_bad_command_lines_fail_at_once_naming_the_option(argv, option):
+    r = subprocess.run([sys.executable, "-m", *argv], cwd=REPO, capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert option in r.stderr and "Traceback" not in r.stderr

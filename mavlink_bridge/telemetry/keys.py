@@ -22,6 +22,17 @@ COMPANION_TOPICS = ("setpoint", "tracking", "gains", "observer", "status")
 _CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$|^\*$|^\*\*$")
 
 
+SCHEME_KEY = re.compile(r"^uav/(\d{1,3})/[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$")
+"""A concrete key of the scheme: ``uav/<sysid>/<component or kind>/...`` (what monitors and recorders accept)."""
+MAX_KEYS = 500
+"""How many distinct keys a monitor or recorder keeps; a flood of new keys beyond it is counted, not stored."""
+
+
+def is_scheme_key(key: object) -> bool:
+    """Whether ``key`` is a concrete key of this project's scheme (untrusted input: any type)."""
+    return isinstance(key, str) and len(key) <= 200 and SCHEME_KEY.match(key) is not None
+
+
 def mavlink_key(sysid: int, name: str) -> str:
     return f"uav/{sysid}/mavlink/{name}"
 

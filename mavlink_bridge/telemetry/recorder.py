@@ -9,7 +9,7 @@ import json
 import time
 from pathlib import Path
 
-from mavlink_bridge.telemetry.keys import SCHEMA
+from mavlink_bridge.telemetry.keys import MAX_KEYS, SCHEMA, is_scheme_key
 
 __all__ = ["McapRecorder", "read_mcap"]
 
@@ -30,13 +30,19 @@ class McapRecorder:
         self.channels: dict[str, int] = {}
         self.written = 0
         self.malformed = 0
+        self.foreign_keys = 0
 
     def add(self, key: str, payload: bytes, t_ns: int | None = None) -> bool:
+        """Record one sample; a key outside the scheme (or past ``MAX_KEYS`` channels) or a payload that is
+        not one of ours is counted and skipped. Returns whether it was written."""
+        if not is_scheme_key(key) or (key not in self.channels and len(self.channels) >= MAX_KEYS):
+            self.foreign_keys += 1
+            return False
         try:
             record = json.loads(payload)
             if not isinstance(record, dict) or record.get("schema") != SCHEMA:
                 raise ValueError
-        except (ValueError, UnicodeDecodeError):
+        except (ValueError, UnicodeDecodeError, RecursionError):
             self.malformed += 1
             return False
         ch = self.channels.get(key)
