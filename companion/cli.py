@@ -18,9 +18,10 @@ from typing import Any, cast
 import numpy as np
 
 from companion.config import DEFAULT_CONFIG, load_companion
+from mavlink_bridge.cliargs import bounded_float
 from mavlink_bridge.common.configfile import builtin_config
 from mavlink_bridge.common.records import FlightLog
-from mavlink_bridge.common.schema import ConfigError, bounded_float
+from mavlink_bridge.common.schema import ConfigError
 
 EXIT_CONFIG = 2
 

@@ -19,8 +19,9 @@ import time
 from pathlib import Path
 from typing import cast
 
+from mavlink_bridge.cliargs import bounded_float, log_level
 from mavlink_bridge.common.records import FlightLog
-from mavlink_bridge.common.schema import ConfigError, bounded_float, log_level
+from mavlink_bridge.common.schema import ConfigError
 from mavlink_bridge.mavlink.client import VehicleLink
 from mavlink_bridge.mavlink.connection import parse_connection
 from mavlink_bridge.mavlink.wire import mavlink as M

@@ -14,8 +14,9 @@ import signal
 import sys
 from pathlib import Path
 
+from mavlink_bridge.cliargs import bounded_float, log_level
 from mavlink_bridge.common.configfile import builtin_config, load
-from mavlink_bridge.common.schema import ConfigError, bounded_float, build, log_level
+from mavlink_bridge.common.schema import ConfigError, build
 from mavlink_bridge.mavlink.connection import ConnectionSpec, parse_connection
 from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
 from sitl.autopilot.modes import AutopilotConfig
