@@ -84,9 +84,12 @@ def test_a_subscriber_in_another_process_receives_every_key_of_a_lockstep_flight
                 "uav/1/companion/tracking", "uav/1/companion/gains", "uav/1/companion/observer",
                 "uav/1/companion/status", "uav/1/sitl/truth", "uav/1/companion/stats", "uav/1/sitl/stats"):
         assert counts.get(key, 0) > 0, (key, sorted(counts))
-    # at the expected rates: one setpoint record per setpoint, LOCAL_POSITION_NED at the 100 Hz loop rate
-    assert counts["uav/1/companion/setpoint"] >= 0.95 * m["setpoints_sent"]
-    assert counts["uav/1/mavlink/LOCAL_POSITION_NED"] >= 0.95 * m["setpoints_sent"]
+    # at the expected rates once the subscription matched (what was published before it reached no one):
+    # one setpoint record per 10 ms of vehicle time, LOCAL_POSITION_NED at the 100 Hz loop rate
+    for key in ("uav/1/companion/setpoint", "uav/1/mavlink/LOCAL_POSITION_NED"):
+        first, last = s["samples"][key][0]["t_s"], s["samples"][key][-1]["t_s"]
+        assert last - first > 0.5 * m["flight_time_s"], key  # matched early in the flight
+        assert counts[key] >= 0.95 * (last - first) * 100.0, (key, counts[key], first, last)
     assert {"uav/1/companion/alive", "uav/1/sitl/alive"} <= set(s["alive"])
     # payloads parse, carry the schema, a timestamp and units in the field names
     for key, payloads in s["samples"].items():
@@ -205,11 +208,17 @@ def test_recorder_writes_mcap_that_reads_back_and_plots(tmp_path):
         summary = reader.get_summary()
         assert summary is not None
         schemas = {s.name for s in summary.schemas.values()}
+        setpoint_t: list[float] = []
         for _schema, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
-            assert json.loads(message.data)["schema"] == "bsnn-companion/telemetry/1"
+            record = json.loads(message.data)
+            assert record["schema"] == "bsnn-companion/telemetry/1"
+            if channel.topic == "uav/1/companion/setpoint":
+                setpoint_t.append(record["t_s"])
     assert "bsnn-companion/telemetry/1" in schemas
-    assert counts["uav/1/companion/setpoint"] >= 0.95 * m["setpoints_sent"]
+    # every setpoint record once the recorder's subscription matched (10 ms of vehicle time apart)
+    span = max(setpoint_t) - min(setpoint_t)
+    assert span > 0.5 * m["flight_time_s"] and counts["uav/1/companion/setpoint"] >= 0.95 * span * 100.0
     assert counts["uav/1/sitl/truth"] > 100 and counts["uav/1/mavlink/HEARTBEAT"] > 5
     plots = tmp_path / "plots"
     p = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "plot", str(mcap_path), "-o", str(plots)],
