@@ -35,6 +35,8 @@ __all__ = ["MavlinkShell", "ShellStats", "DEFAULT_RATES_HZ", "LOCKSTEP"]
 
 log = logging.getLogger("sitl")
 LOCKSTEP = "lockstep"
+MAX_INTERVAL_US = 10e6  # SET_MESSAGE_INTERVAL: at most a message every 10 s ...
+MIN_INTERVAL_US = 2000.0  # ... and at most 500 Hz (the autopilot's own rate)
 MAX_DATAGRAM = 1200  # bytes: below a typical Ethernet MTU when a link leaves loopback
 M = mavlink
 
@@ -273,8 +275,12 @@ class MavlinkShell:
             mid, interval_us = int(params[0]) if math.isfinite(params[0]) else -1, params[1]
             if mid not in DEFAULT_RATES_HZ:
                 result = MavResult.UNSUPPORTED
-            elif not math.isfinite(interval_us) or interval_us < -1:
-                result = MavResult.DENIED
+            elif not math.isfinite(interval_us) or interval_us < -1 or interval_us > MAX_INTERVAL_US or (
+                    0 < interval_us < MIN_INTERVAL_US):
+                result, text = MavResult.DENIED, (f"interval {interval_us:.3g} us: must be -1, 0 or "
+                                                  f"{MIN_INTERVAL_US:.0f}-{MAX_INTERVAL_US:.0f} us")
+            elif mid == M.MAVLINK_MSG_ID_HEARTBEAT and interval_us == -1:
+                result, text = MavResult.DENIED, "HEARTBEAT cannot be switched off"
             else:
                 self.intervals[mid] = (-1.0 if interval_us == -1 else
                                        1.0 / DEFAULT_RATES_HZ[mid] if interval_us == 0 else interval_us * 1e-6)
@@ -311,7 +317,10 @@ class MavlinkShell:
         pid = msg.param_id.decode() if isinstance(msg.param_id, bytes) else str(msg.param_id)
         pid = pid.rstrip("\x00")
         if kind == "PARAM_SET":
-            if self.sim.autopilot.set_param(pid, msg.param_value):
+            refused = self.sim.autopilot.set_param(pid, msg.param_value)
+            if refused is not None:  # the reason, then the value it keeps (PX4 answers a PARAM_SET so)
+                self.send(self.codec.mav.statustext_encode(M.MAV_SEVERITY_WARNING, refused[:50].encode()), endpoint)
+            if pid in names:
                 self.send(self._param_value(pid, names.index(pid)), endpoint)
             return
         if msg.param_index >= 0 and msg.param_index < len(names) and not pid:

@@ -85,6 +85,19 @@ class AutopilotConfig:
     home_alt_m: float = param(488.0, unit="m AMSL", min=-500.0, max=9000.0)
 
 
+PARAMETERS: dict[str, dict[str, tuple[float, float, bool]]] = {
+    # personality -> name -> (min, max, integer): what PARAM_SET may store (ArduPilot's @Range, PX4's min/max)
+    "px4": {"COM_OF_LOSS_T": (0.0, 60.0, False), "MPC_LAND_SPEED": (0.1, 5.0, False),
+            "MIS_TAKEOFF_ALT": (0.5, 100.0, False), "MPC_THR_HOVER": (0.1, 0.9, False)},
+    "ardupilot": {"GUID_OPTIONS": (0.0, 65535.0, True), "MOT_THST_HOVER": (0.125, 0.6875, False),
+                  "WPNAV_SPEED_UP": (10.0, 1000.0, False), "LAND_SPEED": (30.0, 200.0, False)},
+}
+"""The SITL's parameters with their ranges; the autopilot flies with their values (land speed, the
+offboard-loss timeout, the takeoff altitude, GUID_OPTIONS)."""
+MAX_QUATERNION_NORM_ERROR = 0.01  # a setpoint whose |‖q‖ − 1| is larger is refused, not normalised
+MAX_TAKEOFF_ALTITUDE_M = 100.0  # MIS_TAKEOFF_ALT's maximum
+
+
 @dataclass(frozen=True, slots=True)
 class CommandResult:
     """The answer to a command: a MAV_RESULT and, where useful, a STATUSTEXT."""
@@ -181,14 +194,15 @@ class Autopilot:
 
     def on_setpoint(self, now: float, q_nb: tuple[float, float, float, float], thrust: float,
                     rates: tuple[float, float, float], type_mask: int) -> bool:
-        """Buffer a SET_ATTITUDE_TARGET (any mode). Returns False when it was refused (non-finite,
-        zero quaternion); a thrust outside [0, 1] is clamped."""
+        """Buffer a SET_ATTITUDE_TARGET (any mode). Returns False when it was refused (non-finite, or a
+        quaternion whose norm is off 1 by more than ``MAX_QUATERNION_NORM_ERROR``); a thrust outside [0, 1]
+        is clamped."""
         if not all(math.isfinite(x) for x in (*q_nb, thrust, *rates)):
             return False
-        try:
-            q = quat_normalize(q_nb)
-        except ValueError:
+        norm = math.sqrt(sum(x * x for x in q_nb))
+        if abs(norm - 1.0) > MAX_QUATERNION_NORM_ERROR:  # not an attitude: refused, never normalised
             return False
+        q = quat_normalize(q_nb)
         sp = self.setpoint
         sp.q_nb, sp.thrust, sp.rates, sp.type_mask = q, min(max(thrust, 0.0), 1.0), rates, type_mask
         sp.times.append(now)
@@ -215,7 +229,10 @@ class Autopilot:
         if command == MavCmd.NAV_TAKEOFF:
             if not self.armed:
                 return CommandResult(MavResult.DENIED, "Takeoff denied: disarmed")
-            alt = p[6] if math.isfinite(p[6]) and p[6] > 0 else self.config.takeoff_altitude_m
+            if math.isfinite(p[6]) and p[6] > MAX_TAKEOFF_ALTITUDE_M:
+                return CommandResult(MavResult.DENIED,
+                                     f"Takeoff denied: {p[6]:.3g} m is beyond {MAX_TAKEOFF_ALTITUDE_M:.0f} m")
+            alt = p[6] if math.isfinite(p[6]) and p[6] > 0 else self.takeoff_altitude_m
             est = self._last_estimate
             ground = -est.position_ned_m[2] if est else 0.0
             self._takeoff_alt = ground + alt if not self.px4 else alt
@@ -313,12 +330,31 @@ class Autopilot:
         self._hold = est.position_ned_m
         self._hold_yaw = euler_from_quat(est.q_nb)[2]
 
-    def set_param(self, name: str, value: float) -> bool:
-        """PARAM_SET: only known parameters; returns whether it was taken."""
-        if name not in self.params or not math.isfinite(value):
-            return False
-        self.params[name] = float(int(value)) if name == "GUID_OPTIONS" else float(value)
-        return True
+    def set_param(self, name: str, value: float) -> str | None:
+        """PARAM_SET against the declared table (:data:`PARAMETERS`): None when stored, else why not."""
+        spec = PARAMETERS["px4" if self.px4 else "ardupilot"].get(name)
+        if spec is None:
+            return f"unknown parameter {name!r}"
+        lo, hi, integer = spec
+        if not math.isfinite(value) or not lo <= value <= hi:
+            return f"{name} must be within [{lo:g}, {hi:g}], got {value!r}"
+        if integer and value != int(value):
+            return f"{name} is an integer, got {value!r}"
+        self.params[name] = float(value)
+        return None
+
+    @property
+    def land_speed_m_s(self) -> float:
+        """LAND's descent speed, m/s (MPC_LAND_SPEED, or ArduCopter's LAND_SPEED in cm/s)."""
+        return self.params["MPC_LAND_SPEED"] if self.px4 else self.params["LAND_SPEED"] / 100.0
+
+    @property
+    def offboard_loss_timeout_s(self) -> float:
+        return self.params.get("COM_OF_LOSS_T", self.config.offboard_loss_timeout_s)
+
+    @property
+    def takeoff_altitude_m(self) -> float:
+        return self.params.get("MIS_TAKEOFF_ALT", self.config.takeoff_altitude_m)
 
     # -- the loop ---------------------------------------------------------------------------------
 
@@ -365,7 +401,7 @@ class Autopilot:
             self._say(6, "Disarmed after landing")
 
     def _failsafes(self, now: float) -> None:
-        if self.mode is Mode.OFFBOARD and self.setpoint_age(now) > self.config.offboard_loss_timeout_s:
+        if self.mode is Mode.OFFBOARD and self.setpoint_age(now) > self.offboard_loss_timeout_s:
             self.failsafe = True
             action = Mode.LAND if self.config.offboard_loss_action == "land" and not self.landed else Mode.HOLD
             self._say(4, f"Failsafe: offboard setpoints lost, switching to {action.value}")
@@ -394,7 +430,7 @@ class Autopilot:
             return q, thr, (0.0, 0.0, 0.0)
         if mode is Mode.LAND:
             vel = self.loops.position(self._hold, est)
-            q, thr = self.loops.velocity((vel[0], vel[1], self.config.land_speed_m_s), est, dt, yaw=self._hold_yaw)
+            q, thr = self.loops.velocity((vel[0], vel[1], self.land_speed_m_s), est, dt, yaw=self._hold_yaw)
             if self.landed:
                 thr = 0.0
             return q, thr, (0.0, 0.0, 0.0)

@@ -2,7 +2,7 @@
 import pytest
 
 from mavlink_bridge.mavlink.modes import CopterMode, MavCmd, MavResult
-from sitl.autopilot.modes import AutopilotConfig, Mode
+from sitl.autopilot.modes import Autopilot, AutopilotConfig, Mode
 from sitl.physics.airframe import VehicleConfig
 from sitl.scenario import ScenarioConfig
 from sitl.simulation import SimulatedVehicle
@@ -12,7 +12,7 @@ def _guided_nogps(guid_options: int) -> SimulatedVehicle:
     sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality="ardupilot", imu_warmup_s=0.0),
                            ScenarioConfig(), position_ned_m=(0.0, 0.0, 0.0))
     ap = sim.autopilot
-    assert ap.set_param("GUID_OPTIONS", guid_options)
+    assert ap.set_param("GUID_OPTIONS", guid_options) is None
     for _ in range(20):
         ap.on_setpoint(sim.t, (1.0, 0.0, 0.0, 0.0), 0.5, (0.0, 0.0, 0.0), 7)
         sim.advance(0.01)
@@ -58,3 +58,36 @@ def test_px4_offboard_loss_hold_action():
     ap.armed = True  # already flying (started in the air)
     sim.advance(1.2)  # no setpoints for longer than the 1 s timeout
     assert ap.mode is Mode.HOLD and ap.failsafe
+
+
+def _px4() -> Autopilot:
+    return Autopilot(VehicleConfig(), AutopilotConfig())
+
+
+def test_an_absurd_quaternion_is_refused_not_normalised():
+    ap = _px4()
+    assert not ap.on_setpoint(0.0, (3e38, 3e38, 3e38, 3e38), 0.5, (0.0, 0.0, 0.0), 7)
+    assert not ap.on_setpoint(0.0, (0.5, 0.0, 0.0, 0.0), 0.5, (0.0, 0.0, 0.0), 7)  # norm 0.5
+    assert ap.on_setpoint(0.0, (1.0, 0.005, 0.0, 0.0), 0.5, (0.0, 0.0, 0.0), 7)  # float noise: fine
+
+
+def test_a_takeoff_altitude_beyond_the_maximum_is_denied_with_the_reason():
+    ap = _px4()
+    ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0,))
+    res = ap.command(0.0, MavCmd.NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 3e38))
+    assert res.result == MavResult.DENIED and "beyond 100 m" in res.text
+
+
+@pytest.mark.parametrize("name,value,why", [("MPC_LAND_SPEED", 21196.0, "within"), ("NO_SUCH", 1.0, "unknown"),
+                                            ("MPC_THR_HOVER", float("nan"), "within")])
+def test_param_set_checks_the_declared_table(name, value, why):
+    ap = _px4()
+    before = dict(ap.params)
+    refused = ap.set_param(name, value)
+    assert refused is not None and why in refused and ap.params == before
+
+
+def test_the_parameters_stored_are_the_ones_flown():
+    ap = _px4()
+    assert ap.set_param("MPC_LAND_SPEED", 0.4) is None and ap.land_speed_m_s == 0.4
+    assert ap.set_param("COM_OF_LOSS_T", 2.5) is None and ap.offboard_loss_timeout_s == 2.5

@@ -310,3 +310,27 @@ def test_bad_sitl_arguments_exit_2_with_the_reason(args, key, reason):
                        text=True, cwd=REPO, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert key in r.stderr and reason in r.stderr, r.stderr
+
+
+def test_heartbeat_cannot_be_switched_off_and_absurd_intervals_are_denied_with_a_reason(sitl_factory):
+    s = sitl_factory("--speed", "4")
+    link = s.link()
+    for mid, interval, why in ((M.MAVLINK_MSG_ID_HEARTBEAT, -1, "HEARTBEAT cannot be switched off"),
+                               (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 3e38, "must be -1, 0 or"),
+                               (M.MAVLINK_MSG_ID_ATTITUDE, 10.0, "must be -1, 0 or")):
+        with pytest.raises(CommandError) as err:
+            link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, interval)
+        assert err.value.result == M.MAV_RESULT_DENIED and why in err.value.text
+    link.drain()
+    assert link.wait("HEARTBEAT", 2.0) is not None  # still beating
+    assert link.wait("LOCAL_POSITION_NED", 1.0) is not None  # at its old rate
+
+
+def test_param_set_out_of_range_is_refused_with_the_reason_and_the_value_kept(sitl_factory):
+    s = sitl_factory("--speed", "4")
+    link = s.link()
+    link.send(link.mav.param_set_encode(1, 1, b"MPC_LAND_SPEED", 21196.0, M.MAV_PARAM_TYPE_REAL32))
+    text = link.wait(lambda m: m.get_type() == "STATUSTEXT" and "MPC_LAND_SPEED" in m.text, 3.0)
+    value = link.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MPC_LAND_SPEED", 3.0)
+    assert text is not None and "within" in text.text
+    assert value is not None and value.param_value == pytest.approx(0.7)
