@@ -68,6 +68,9 @@ class AutopilotConfig:
     takeoff_speed_m_s: float = param(1.0, unit="m/s", gt=0.0, max=5.0, doc="MPC_TKO_SPEED")
     takeoff_altitude_m: float = param(2.5, unit="m", gt=0.0, max=100.0, doc="MIS_TAKEOFF_ALT")
     disarm_after_land_s: float = param(2.0, unit="s", min=0.0, max=60.0, doc="COM_DISARM_LAND")
+    preflight_disarm_s: float = param(10.0, unit="s", min=0.0, max=600.0,
+                                      doc="armed but never airborne this long: disarm (PX4's COM_DISARM_PRFLT, "
+                                          "ArduCopter's DISARM_DELAY, both 10 s by default); 0: never")
     arm_tilt_max_deg: float = param(15.0, unit="deg", gt=0.0, max=90.0)
     imu_warmup_s: float = param(20.0, unit="s", min=0.0, max=600.0, doc="ArduCopter: pre-arm IMU warm-up")
     climb_rate_max_m_s: float = param(2.5, unit="m/s", gt=0.0, doc="ArduCopter GUIDED_NOGPS thrust 1.0")
@@ -148,6 +151,8 @@ class Autopilot:
         self._takeoff_alt = config.takeoff_altitude_m
         self.loops = InnerLoops(vehicle, config)
         self._touchdown_since: float | None = None
+        self._armed_at = -math.inf
+        self._flown_since_arm = False
         self._last_estimate: Estimate | None = None
         self._ground_since: float | None = -math.inf  # on the ground since boot
         self.attitude_target: tuple[tuple[float, float, float, float], float] = ((1.0, 0.0, 0.0, 0.0), 0.0)
@@ -284,6 +289,7 @@ class Autopilot:
             result = MavResult.DENIED if self.px4 else MavResult.FAILED
             return CommandResult(result, prefix + reason)
         self.armed = True
+        self._armed_at, self._flown_since_arm = now, False
         self.loops.reset()
         if self._last_estimate is not None:
             self._set_hold(self._last_estimate)
@@ -399,6 +405,14 @@ class Autopilot:
             self.armed = False
             self.failsafe = False
             self._say(6, "Disarmed after landing")
+        if self.armed and not self.landed:
+            self._flown_since_arm = True
+        preflight = self.config.preflight_disarm_s
+        if (self.armed and self.landed and not self._flown_since_arm and preflight > 0.0
+                and now - self._armed_at >= preflight):
+            # PX4 COM_DISARM_PRFLT / ArduCopter DISARM_DELAY: armed on the ground and never took off
+            self.armed = False
+            self._say(6, f"Disarmed: no takeoff within {preflight:.0f} s of arming")
 
     def _failsafes(self, now: float) -> None:
         if self.mode is Mode.OFFBOARD and self.setpoint_age(now) > self.offboard_loss_timeout_s:

@@ -91,3 +91,16 @@ def test_the_parameters_stored_are_the_ones_flown():
     ap = _px4()
     assert ap.set_param("MPC_LAND_SPEED", 0.4) is None and ap.land_speed_m_s == 0.4
     assert ap.set_param("COM_OF_LOSS_T", 2.5) is None and ap.offboard_loss_timeout_s == 2.5
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_armed_on_the_ground_and_never_airborne_disarms_after_the_preflight_delay(personality):
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality=personality, imu_warmup_s=0.0),
+                           ScenarioConfig(), position_ned_m=(0.0, 0.0, 0.0))
+    ap = sim.autopilot
+    sim.advance(0.5)
+    assert ap.command(sim.t, MavCmd.COMPONENT_ARM_DISARM, (1,)).result == MavResult.ACCEPTED
+    sim.advance(9.5)
+    assert ap.armed  # 9.5 s: still armed
+    sim.advance(1.0)
+    assert not ap.armed and any("no takeoff" in text for _, text in ap.events)
