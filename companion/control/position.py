@@ -39,7 +39,7 @@ class PositionStage:
 
     __slots__ = ("x", "y", "z", "mass", "g", "tilt_max", "u_min", "u_max", "gz_min",
                  "thrust_saturated", "tilt_saturated", "observer_input", "thrust_tau", "thrust_delay", "_u_cmd",
-                 "_u_eff", "_a_prev", "_u_line")
+                 "_u_eff", "_a_prev", "_u_line", "_t_line")
 
     def __init__(self, config: ControllerConfig, dt: float) -> None:
         self.x = make_channel(config, "position_xy", dt)
@@ -56,7 +56,8 @@ class PositionStage:
         self.observer_input = config.resolved_observer_input(False) if config.use_observer else "commanded"
         self.thrust_tau = config.response.thrust_time_constant_s
         self.thrust_delay = config.response.round_trip_s
-        self._u_line: deque[tuple[float, float]] = deque()  # (age s, thrust N) of the commands in the dead time
+        self._u_line: deque[tuple[float, float]] = deque()  # (time s, thrust N) of the commands in the dead time
+        self._t_line = 0.0  # the dead-time line's own clock, s
         self._u_cmd: float | None = None  # the thrust (N) commanded at the last step, after its limits
         self._u_eff = 0.0  # the thrust the observer believes the rotors produce now (first-order lag)
         self._a_prev: tuple[float, float, float] | None = None
@@ -80,11 +81,12 @@ class PositionStage:
         if u is None:
             return
         if self.thrust_delay > 0.0:  # the thrust that acts now was commanded thrust_delay ago
+            self._t_line += dt
             line = self._u_line
-            line.append((0.0, u))
-            for i in range(len(line)):
-                line[i] = (line[i][0] + dt, line[i][1])
-            while len(line) > 1 and line[1][0] >= self.thrust_delay:
+            line.append((self._t_line, u))
+            # a command is one period old when it first acts; 1e-9: a dead time of whole periods is met exactly
+            cutoff = self._t_line + dt - self.thrust_delay + 1e-9
+            while len(line) > 1 and line[1][0] <= cutoff:
                 line.popleft()
             u = line[0][1]
         tau = self.thrust_tau

@@ -21,7 +21,7 @@ from typing import Any
 from companion.control import VehicleState
 from companion.flight.offboard import VehicleView
 from companion.flight.profiles import AUTOPILOT_PROFILES, Profile, profile_for
-from mavlink_bridge.common.frames import euler_from_quat
+from mavlink_bridge.common.frames import euler_from_quat, is_unit_quaternion
 from mavlink_bridge.mavlink.modes import MAV_MODE_FLAG_SAFETY_ARMED, LandedState, MavType
 
 __all__ = ["VehicleTelemetry", "FlightError", "AUTOPILOT_COMPONENT"]
@@ -34,17 +34,10 @@ MAX_RANGE_M = 10_000.0  # |position| beyond this is not a local position of a qu
 MAX_SPEED_M_S = 60.0
 MAX_ACCEL_M_S2 = 30.0  # 3 g: what no quadrotor of the zoo reaches
 JUMP_MARGIN_M = 0.5
-QUATERNION_NORM_TOLERANCE = 0.01
-"""|‖q‖ − 1| beyond this is not an attitude (an autopilot sends unit quaternions to float precision)."""
 
 
 def _finite(*values: float) -> bool:
     return math.isfinite(sum(values))
-
-
-def _unit_quaternion(w: float, x: float, y: float, z: float) -> bool:
-    n2 = w * w + x * x + y * y + z * z
-    return math.isfinite(n2) and abs(math.sqrt(n2) - 1.0) <= QUATERNION_NORM_TOLERANCE
 
 
 class FlightError(RuntimeError):
@@ -118,7 +111,7 @@ class VehicleTelemetry:
                     self.position_clock = now
                     new_position = True
             elif kind == "ATTITUDE_QUATERNION":
-                if _unit_quaternion(m.q1, m.q2, m.q3, m.q4) and _finite(m.rollspeed, m.pitchspeed, m.yawspeed):
+                if is_unit_quaternion((m.q1, m.q2, m.q3, m.q4)) and _finite(m.rollspeed, m.pitchspeed, m.yawspeed):
                     self.attitude = m
                 else:
                     self.counters.rejected_messages += 1

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, cast
@@ -30,7 +29,7 @@ def log_from_tlog(path: str | Path) -> FlightLog:
     """Rebuild a flight log from a companion ``.tlog``: the vehicle's LOCAL_POSITION_NED and
     ATTITUDE_QUATERNION, the companion's SET_ATTITUDE_TARGET and its recorded reference
     (POSITION_TARGET_LOCAL_NED), joined on the vehicle's ``time_boot_ms``."""
-    from mavlink_bridge.common.frames import euler_from_quat
+    from mavlink_bridge.common.frames import euler_from_quat, is_unit_quaternion
     from mavlink_bridge.mavlink.tlog import read_tlog
 
     refs: dict[int, tuple] = {}
@@ -40,7 +39,7 @@ def log_from_tlog(path: str | Path) -> FlightLog:
     for m in read_tlog(path, ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "SET_ATTITUDE_TARGET",
                               "POSITION_TARGET_LOCAL_NED"]):
         kind = m.get_type()
-        if kind in ("SET_ATTITUDE_TARGET", "ATTITUDE_QUATERNION") and not _unit(
+        if kind in ("SET_ATTITUDE_TARGET", "ATTITUDE_QUATERNION") and not is_unit_quaternion(
                 tuple(m.q) if kind == "SET_ATTITUDE_TARGET" else (m.q1, m.q2, m.q3, m.q4)):
             continue  # a frame the companion dropped in flight (not an attitude) is not plotted either
         if kind == "POSITION_TARGET_LOCAL_NED":
@@ -63,7 +62,3 @@ def log_from_tlog(path: str | Path) -> FlightLog:
                      reference_euler_rad=np.array([sps[t][0] for t in times]),
                      thrust_normalized=np.array([sps[t][1] for t in times]))
 
-
-def _unit(q: tuple[float, ...]) -> bool:
-    n2 = sum(x * x for x in q)
-    return math.isfinite(n2) and abs(n2 - 1.0) < 0.02

@@ -77,6 +77,16 @@ def quat_conjugate(q: Quaternion) -> Quaternion:
     return (q[0], -q[1], -q[2], -q[3])
 
 
+UNIT_QUATERNION_TOLERANCE = 0.01
+"""|‖q‖ − 1| beyond this is not an attitude: autopilots send unit quaternions to float precision."""
+
+
+def is_unit_quaternion(q: Quaternion, tolerance: float = UNIT_QUATERNION_TOLERANCE) -> bool:
+    """Whether ``q`` is finite and of unit norm within ``tolerance`` (untrusted input: refuse, don't normalise)."""
+    n2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+    return math.isfinite(n2) and abs(math.sqrt(n2) - 1.0) <= tolerance
+
+
 def quat_normalize(q: Quaternion) -> Quaternion:
     """Unit quaternion in the same direction; raises ``ValueError`` for a zero or non-finite one."""
     n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])

@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler, quat_normalize
+from mavlink_bridge.common.frames import euler_from_quat, is_unit_quaternion, quat_from_euler, quat_normalize
 from mavlink_bridge.common.schema import param
 from mavlink_bridge.mavlink.modes import (
     CopterMode,
@@ -97,7 +97,6 @@ PARAMETERS: dict[str, dict[str, tuple[float, float, bool]]] = {
 }
 """The SITL's parameters with their ranges; the autopilot flies with their values (land speed, the
 offboard-loss timeout, the takeoff altitude, GUID_OPTIONS)."""
-MAX_QUATERNION_NORM_ERROR = 0.01  # a setpoint whose |‖q‖ − 1| is larger is refused, not normalised
 MAX_TAKEOFF_ALTITUDE_M = 100.0  # MIS_TAKEOFF_ALT's maximum
 
 
@@ -200,12 +199,11 @@ class Autopilot:
     def on_setpoint(self, now: float, q_nb: tuple[float, float, float, float], thrust: float,
                     rates: tuple[float, float, float], type_mask: int) -> bool:
         """Buffer a SET_ATTITUDE_TARGET (any mode). Returns False when it was refused (non-finite, or a
-        quaternion whose norm is off 1 by more than ``MAX_QUATERNION_NORM_ERROR``); a thrust outside [0, 1]
+        quaternion whose norm is off 1 by more than ``UNIT_QUATERNION_TOLERANCE``); a thrust outside [0, 1]
         is clamped."""
         if not all(math.isfinite(x) for x in (*q_nb, thrust, *rates)):
             return False
-        norm = math.sqrt(sum(x * x for x in q_nb))
-        if abs(norm - 1.0) > MAX_QUATERNION_NORM_ERROR:  # not an attitude: refused, never normalised
+        if not is_unit_quaternion(q_nb):  # not an attitude: refused, never normalised
             return False
         q = quat_normalize(q_nb)
         sp = self.setpoint
