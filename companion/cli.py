@@ -209,7 +209,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         part = _rows(res.log, in_mission) if in_mission.sum() > 10 else res.log
         metrics.update(compute_metrics(part, t_step=None))
         metrics["duration_s"] = float(part["t_s"][-1] - part["t_s"][0])
-        write_report(res.log, metrics, out, f"{mission_cfg.name} · {cfg.controller.kind} (MAVLink)")
+        write_report(res.log, metrics, out, f"{mission_cfg.name} · {cfg.controller.kind} (MAVLink)",
+                     plots=not args.no_plots)
     else:
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     rmse = metrics.get("rmse_position_m")
@@ -275,6 +276,52 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+EXIT_NETWORK = 4  # no scheduler, no worker: a network resource (the CLI's convention)
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    """``campaign SPEC --out DIR`` runs a campaign; ``campaign report DIR`` reports on one."""
+    if args.target == "report":
+        from companion.campaign.report import write_campaign_report
+
+        if args.dir is None:
+            raise ConfigError("campaign report", "needs the campaign folder: companion campaign report DIR")
+        folder = Path(args.dir)
+        if not folder.is_dir():
+            raise ConfigError("campaign report", f"{folder} is not a campaign folder")
+        try:
+            text = write_campaign_report(folder, seed=args.seed, plots=not args.no_plots)
+        except ValueError as exc:
+            raise ConfigError("campaign report", str(exc)) from None
+        if not args.quiet:
+            print(text)
+        print(f"report: {folder / 'report'}/ (summary.md, summary.json, plots)")
+        return 0
+    from companion.campaign.engine import CampaignError, run_campaign
+    from companion.campaign.spec import load_spec
+
+    if args.dir is not None:
+        raise ConfigError("campaign", f"unexpected argument {args.dir!r} (the output folder is --out DIR)")
+    if args.out is None:
+        raise ConfigError("--out", "is required: the folder of the campaign's Parquet dataset")
+    spec = load_spec(args.target)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", f"{out} is a file, not a folder")
+    try:
+        res = run_campaign(spec, out, scheduler=args.scheduler, workers=args.workers,
+                           connect_timeout_s=args.connect_timeout, progress=not args.quiet)
+    except CampaignError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return EXIT_NETWORK
+    rate = res.ok + res.failed
+    print(f"campaign {spec.name}: {res.total} runs, {res.skipped} already done, {res.ok} ok, {res.failed} failed "
+          f"in {res.wall_s:.1f} s on {res.workers} workers"
+          + (f" ({rate / res.wall_s * 3600:.0f} runs/h)" if rate and res.wall_s > 0 else "")
+          + f"; results: {out}/runs/, report: companion campaign report {out}")
+    return 0 if res.failed == 0 else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="companion", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -300,6 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--report", help="output folder (default: out/flight-<mission>-<controller>)")
     f.add_argument("--lockstep", action="store_true", help="drive the loop by telemetry (a lockstep SITL)")
     f.add_argument("--quiet", action="store_true")
+    f.add_argument("--no-plots", action="store_true", help="metrics.json and the log only (campaign runs)")
     f.add_argument("--zenoh", action="store_true", help="publish telemetry over Zenoh ([zenoh] of the config)")
     f.add_argument("--zenoh-connect", metavar="ENDPOINT",
                    help="publish, connecting to this endpoint (tcp/127.0.0.1:7447)")
@@ -325,6 +373,20 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("tlog", help="the flight.tlog of a `companion fly` report")
     rp.add_argument("-o", "--out", help="output folder (default: <tlog folder>/from_tlog)")
     rp.set_defaults(func=cmd_report)
+    c = sub.add_parser("campaign", help="many seeded runs on Dask (campaign SPEC.toml --out DIR), or "
+                       "their report (campaign report DIR)")
+    c.add_argument("target", metavar="SPEC|report", help="a campaign spec TOML, or `report`")
+    c.add_argument("dir", nargs="?", metavar="DIR", help="with `report`: the campaign folder")
+    c.add_argument("--out", help="the campaign folder (Parquet dataset; rerun to resume)")
+    c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler (default: a local "
+                   "cluster, one worker process per core)")
+    c.add_argument("--workers", type=int, choices=range(1, 257), metavar="N", help="local workers (default: cores)")
+    c.add_argument("--connect-timeout", type=bounded_float("--connect-timeout", 0.0, 600.0), default=10.0,
+                   help="s to reach the scheduler and find a worker (default 10)")
+    c.add_argument("--seed", type=int, default=2026, help="report: the bootstrap's generator seed")
+    c.add_argument("--no-plots", action="store_true", help="report: tables only")
+    c.add_argument("--quiet", action="store_true", help="no progress bar / no summary on stdout")
+    c.set_defaults(func=cmd_campaign)
     b = sub.add_parser("bench", help="controllers x scenarios table, ablation, update cost, sim speed")
     b.add_argument("--out", default="out/bench", help="output folder")
     b.add_argument("--config", help="companion TOML")

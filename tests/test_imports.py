@@ -27,7 +27,8 @@ ALLOWED: dict[str, set[str]] = {
                          "mavlink_bridge.mavlink", "mavlink_bridge.telemetry"},
     "companion.config": {"companion.control", "companion.guidance", "companion.flight.offboard",
                          "companion.flight.safety", "mavlink_bridge.common", "mavlink_bridge.telemetry.publisher"},
-    "companion.offline": {"companion", "sitl", "mavlink_bridge"},  # the only part that may import sitl
+    "companion.offline": {"companion", "sitl", "mavlink_bridge"},  # with campaign, the parts that may import sitl
+    "companion.campaign": {"companion", "sitl", "mavlink_bridge"},  # many offline runs and SITL flights
     "companion": {"companion", "mavlink_bridge"},  # the CLI
     "sitl.physics": {"mavlink_bridge.common"},
     "sitl.autopilot": {"sitl.physics", "mavlink_bridge.common", "mavlink_bridge.mavlink.modes"},
@@ -122,6 +123,14 @@ def test_only_the_mavlink_layer_imports_pymavlink_and_only_telemetry_imports_zen
             assert _within(mod, "mavlink_bridge.telemetry"), f"{mod} imports zenoh"
 
 
+def test_only_campaigns_import_dask_and_pyarrow():
+    for f in _files():
+        mod = _module(f)
+        tops = {n.split(".")[0] for n in _imports(f)}
+        if tops & {"dask", "distributed", "pyarrow"}:
+            assert _within(mod, "companion.campaign"), f"{mod} imports {tops & {'dask', 'distributed', 'pyarrow'}}"
+
+
 def test_nobody_imports_a_cli_or_reads_argv():
     for f in _files():
         names = _imports(f)
@@ -169,8 +178,10 @@ def _file_io(path: Path) -> list[str]:
 
 def test_only_config_loaders_read_files():
     # configfile.py reads configs; the others write records (reports, the tlog, benchmark tables, MCAP;
-    # the flight benchmark reads back its flights' metrics.json; tlog/recorder read recordings back)
-    allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "bench_flight.py", "tlog.py", "recorder.py"}
+    # the flight benchmark and the campaign runner read back their flights' metrics.json; tlog/recorder read
+    # recordings back)
+    allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "bench_flight.py", "tlog.py", "recorder.py",
+               "runner.py"}
     for f in _files():
         if f.name not in allowed:
             assert not _file_io(f), f"{f.relative_to(REPO)}: {_file_io(f)}"

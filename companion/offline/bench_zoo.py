@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.campaign.stats import median_ci, paired_ratio_ci
 from companion.config import CompanionConfig, load_companion
 from companion.control.identify import IdentificationError
 from companion.guidance.trajectory import TrajectoryConfig
@@ -27,7 +28,7 @@ from sitl.physics.disturbance import DisturbanceConfig, PayloadConfig, SensorNoi
 from sitl.scenario import ScenarioConfig
 from sitl.zoo import load_zoo, zoo_names
 
-__all__ = ["run_zoo_bench", "zoo_scenario", "ZOO_SCENARIOS", "paired_ratio_ci", "median_ci"]
+__all__ = ["run_zoo_bench", "zoo_scenario", "ZOO_SCENARIOS"]
 
 G = 9.81
 CIRCLE = TrajectoryConfig(kind="circle", radius_m=1.0, period_s=6.0, ramp_s=2.0, altitude_m=2.0)
@@ -72,23 +73,6 @@ def _one(args: tuple[str, str, str, int, CompanionConfig]) -> dict[str, Any]:
     return {"vehicle": vehicle, "scenario": scenario, "kind": kind, "seed": seed,
             "rmse_position_m": m["rmse_position_m"], "rotor_saturation_fraction": m["rotor_saturation_fraction"],
             "tilt_max_deg": m["tilt_max_deg"], "nan_events": m["nan_events"]}
-
-
-def paired_ratio_ci(a: Sequence[float], b: Sequence[float], rng: np.random.Generator,
-                    n_boot: int = 2000) -> tuple[float, float, float]:
-    """Mean of the per-seed ratios ``a/b`` and its bootstrap 95 % interval (resampling the pairs)."""
-    r = np.asarray(a) / np.asarray(b)
-    idx = rng.integers(0, len(r), size=(n_boot, len(r)))
-    means = r[idx].mean(axis=1)
-    return float(r.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
-
-
-def median_ci(x: Sequence[float], rng: np.random.Generator, n_boot: int = 2000) -> tuple[float, float, float]:
-    """Median of ``x`` and its bootstrap 95 % interval."""
-    v = np.asarray(x)
-    idx = rng.integers(0, len(v), size=(n_boot, len(v)))
-    meds = np.median(v[idx], axis=1)
-    return float(np.median(v)), float(np.percentile(meds, 2.5)), float(np.percentile(meds, 97.5))
 
 
 def run_zoo_bench(out_dir: str | Path, seeds: int = 5, workers: int = 2,

@@ -15,13 +15,16 @@ from mavlink_bridge.plots import PLOT_FILES, plot_log
 __all__ = ["write_report", "plot_log", "PLOT_FILES", "log_from_tlog"]
 
 
-def write_report(log: FlightLog, metrics: Mapping[str, Any], out_dir: str | Path, title: str) -> Path:
-    """Write ``metrics.json``, ``log.npz`` and the plots into ``out_dir``; returns the folder."""
+def write_report(log: FlightLog, metrics: Mapping[str, Any], out_dir: str | Path, title: str,
+                 plots: bool = True) -> Path:
+    """Write ``metrics.json``, ``log.npz`` and (unless ``plots`` is False) the plots into ``out_dir``;
+    returns the folder."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     np.savez_compressed(out / "log.npz", **cast(dict[str, Any], log))
-    plot_log(log, out, title)
+    if plots:
+        plot_log(log, out, title)
     return out
 
 

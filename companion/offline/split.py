@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Callable
 from typing import cast
 
 import numpy as np
@@ -57,8 +58,10 @@ def companion_for(zoo: ZooVehicle, base: CompanionConfig) -> CompanionConfig:
 
 def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: ScenarioConfig,
                    trajectory: TrajectoryConfig, *, duration_s: float | None = None,
-                   control_rate_hz: float = 100.0) -> SimResult:
+                   control_rate_hz: float = 100.0, progress: Callable[[float], None] | None = None) -> SimResult:
     """Fly ``trajectory`` with ``companion``'s controller behind ``zoo``'s autopilot under ``scenario``.
+
+    ``progress`` (optional) is called with the completed fraction in [0, 1] about a hundred times.
 
     The vehicle starts hovering at the trajectory's start, armed in OFFBOARD (PX4 personality) or
     GUIDED_NOGPS with GUID_OPTIONS bit 3 (ArduCopter). Returns the log and the metrics.
@@ -91,6 +94,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     nominal = np.asarray([ch.nominal for ch in chans])
     need_accel = ctl_cfg.observer_input == "accelerometer"
     m_true = zoo.vehicle.mass_kg
+    tick = max(1, n // 100)
     cols: dict[str, list[object]] = {k: [] for k in (
         "t_s", "position_ned_m", "velocity_ned_m_s", "reference_ned_m", "euler_rad", "reference_euler_rad",
         "thrust_n", "thrust_cmd_n", "thrust_normalized", "mixer_saturated", "status", "xi_external",
@@ -122,6 +126,10 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
         cols["accel_true"].append(sim.plant.accel)
         cols["thrust_n"].append(sim.plant.thrust_n)
         cols["mixer_saturated"].append(sim.mix_out.saturated)
+        if progress is not None and k % tick == 0:
+            progress(k / n)
+    if progress is not None:
+        progress(1.0)
     status = np.asarray(cols.pop("status"), dtype=float)
     realised = np.asarray(cols.pop("realised"))
     accel = np.asarray(cols.pop("accel_true"))

@@ -12,13 +12,14 @@ differs from ``default.toml``.
 from __future__ import annotations
 
 import importlib.resources
+import json
 import tomllib
 from pathlib import Path
 from typing import Any, TypeVar
 
 from mavlink_bridge.common.schema import ConfigError, build
 
-__all__ = ["read_table", "load", "merge_tables", "builtin_config", "builtin_config_dir"]
+__all__ = ["read_table", "write_table", "dump_table", "load", "merge_tables", "builtin_config", "builtin_config_dir"]
 
 T = TypeVar("T")
 
@@ -39,6 +40,47 @@ def read_table(path: str | Path) -> dict[str, Any]:
         raise ConfigError("", f"not valid TOML: {exc}", str(p)) from None
     except OSError as exc:
         raise ConfigError("", f"cannot be read: {exc.strerror}", str(p)) from None
+
+
+def _toml_value(v: Any, key: str) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if v != v or v in (float("inf"), float("-inf")):
+            raise ValueError(f"{key}: TOML has no value for {v!r} here")
+        return repr(v)  # shortest round-trip form
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a TOML basic string (escapes included)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x, key) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{json.dumps(k)} = {_toml_value(x, key)}" for k, x in v.items()) + " }"
+    raise TypeError(f"{key}: cannot write {type(v).__name__} to TOML")
+
+
+def dump_table(table: dict[str, Any], prefix: str = "") -> str:
+    """A table as TOML text that :func:`read_table` parses back to an equal table (values first, then
+    sub-tables and arrays of tables). Floats are written in their round-trip form."""
+    lines: list[str] = []
+    subs: list[str] = []
+    for k, v in table.items():
+        name = f"{prefix}.{json.dumps(k)}" if prefix else json.dumps(k)
+        if isinstance(v, dict):
+            subs.append(f"[{name}]\n" + dump_table(v, name))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            subs += [f"[[{name}]]\n" + dump_table(x, name) for x in v]
+        else:
+            lines.append(f"{json.dumps(k)} = {_toml_value(v, name)}")
+    return "\n".join(lines) + ("\n" if lines else "") + "".join("\n" + s for s in subs)
+
+
+def write_table(path: str | Path, table: dict[str, Any]) -> Path:
+    """Write ``table`` as a TOML file (:func:`dump_table`); returns the path."""
+    p = Path(path)
+    p.write_text(dump_table(table))
+    return p
 
 
 def builtin_config_dir() -> Path:

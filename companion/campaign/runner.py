@@ -1,0 +1,170 @@
+"""One campaign run, on whichever process executes it: a :class:`~companion.campaign.spec.Run` in, one
+row out (a plain dict: the run's identity, its swept values, status, error, wall time, worker and every
+metric). Never raises for a run that fails: the failure is the row.
+
+- ``offline``: the simulator ``companion sim`` runs, on the same built configs (bit-identical metrics
+  for the same key): the paper's six-channel scheme against a vehicle file, or the thrust-attitude
+  controller behind a zoo vehicle's own autopilot (the companion believes the zoo vehicle's spec,
+  ``zoo_nominal``; the swept truth flies). A cooperative deadline stops a run past ``timeout_s``.
+- ``mavlink``: ``sitl run`` and ``companion fly`` as two processes in lockstep on a free loopback port,
+  the resolved configs written as TOML files into a temporary folder; the run is ``ok`` only if the
+  companion exits 0 (landed and disarmed).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from companion.campaign.spec import Run
+from companion.config import CompanionConfig
+from companion.guidance.trajectory import TrajectoryConfig
+from mavlink_bridge.common.configfile import write_table
+from mavlink_bridge.common.schema import build
+from sitl.physics.airframe import VehicleConfig
+from sitl.scenario import ScenarioConfig
+from sitl.zoo import ZooVehicle
+
+__all__ = ["execute_run", "run_offline", "run_mavlink", "RunTimeout", "TIMING_METRICS", "identity"]
+
+TIMING_METRICS = frozenset({"wall_time_s", "sim_speed_x"})
+"""Metrics that measure the machine, not the flight (excluded from bit-identity checks)."""
+
+
+class RunTimeout(Exception):
+    """A run went past its ``timeout_s``."""
+
+
+def identity(run: Run) -> dict[str, Any]:
+    """The columns that say which run a row is (for a row of a run that never returned, too)."""
+    row: dict[str, Any] = {"key": run.key, "runner": run.runner, "controller": run.controller,
+                           "vehicle": run.vehicle, "scenario": run.scenario, "seed": run.seed}
+    row.update({f"sweep.{k}": v for k, v in run.sweep})
+    return row
+
+
+def _worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        return str(get_worker().address)
+    except (ImportError, ValueError):
+        return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def execute_run(run: Run) -> dict[str, Any]:
+    """Run ``run`` and return its row (module docstring); a failure or a timeout is a row too."""
+    row = identity(run)
+    t0 = time.perf_counter()
+    status, error, metrics = "ok", None, {}
+    try:
+        metrics = run_offline(run) if run.runner == "offline" else run_mavlink(run)
+        status, error = _judge(run, metrics)
+    except RunTimeout as exc:
+        status, error = "timeout", str(exc)
+    except Exception as exc:  # noqa: BLE001 - a run that raises is recorded, the campaign goes on
+        status, error = "failed", f"{type(exc).__name__}: {exc}"
+    row.update({"status": status, "error": error, "wall_s": time.perf_counter() - t0, "worker": _worker_name(),
+                "metrics_json": json.dumps(metrics, sort_keys=True, default=str)})
+    row.update({f"metric.{k}": v for k, v in metrics.items() if isinstance(v, (int, float, str, bool)) or v is None})
+    return row
+
+
+def _judge(run: Run, metrics: dict[str, Any]) -> tuple[str, str | None]:
+    rmse = metrics.get("rmse_position_m")
+    if run.runner == "mavlink" and metrics.get("exit_code") != 0:
+        return "failed", f"companion exit {metrics.get('exit_code')}: {metrics.get('result', '')}"
+    if not isinstance(rmse, (int, float)) or not math.isfinite(rmse):
+        return "failed", f"no finite position RMSE ({rmse!r})"
+    if metrics.get("nan_events"):
+        return "failed", f"{metrics['nan_events']} non-finite controller events"
+    return "ok", None
+
+
+def _deadline(timeout_s: float) -> Any:
+    end = time.monotonic() + timeout_s
+
+    def check(_frac: float) -> None:
+        if time.monotonic() > end:
+            raise RunTimeout(f"past its timeout of {timeout_s:g} s")
+    return check
+
+
+def run_offline(run: Run) -> dict[str, Any]:
+    """The offline simulator on the run's configs; its metrics (``companion sim``'s metrics.json)."""
+    from companion.offline.sim import simulate
+    from companion.offline.split import companion_for, simulate_split
+
+    t = run.tables
+    companion = build(CompanionConfig, t["companion"])
+    scenario = build(ScenarioConfig, t["scenario"])
+    reference = build(TrajectoryConfig, t["reference"])
+    progress = _deadline(run.timeout_s)
+    if run.is_zoo:
+        truth, believed = build(ZooVehicle, t["zoo"]), build(ZooVehicle, t["zoo_nominal"])
+        res = simulate_split(truth, companion_for(believed, companion), scenario, reference, progress=progress)
+    else:
+        res = simulate(build(VehicleConfig, t["vehicle"]), companion.controller, scenario, reference,
+                       progress=progress)
+    metrics: dict[str, Any] = dict(res.metrics)
+    metrics["scenario"] = scenario.name
+    return metrics
+
+
+def run_mavlink(run: Run) -> dict[str, Any]:
+    """A SITL process and a companion process in lockstep on a free loopback port; the companion's
+    metrics.json (with its ``exit_code``)."""
+    from companion.offline.split import companion_for
+    from mavlink_bridge.mavlink.wire import free_port
+
+    t = run.tables
+    with tempfile.TemporaryDirectory(prefix="campaign-") as tmp_name:
+        tmp = Path(tmp_name)
+        scenario = dict(t["scenario"], reference=t["reference"])
+        write_table(tmp / "scenario.toml", scenario)
+        companion = t["companion"]
+        if run.is_zoo:  # the companion believes the zoo vehicle's spec: its mass and its thrust map
+            from companion.campaign.spec import config_table
+
+            believed = companion_for(build(ZooVehicle, t["zoo_nominal"]), build(CompanionConfig, companion))
+            companion = config_table(believed)
+            vehicle_args = ["--zoo", str(write_table(tmp / "zoo.toml", t["zoo"]))]
+        else:
+            vehicle_args = ["--vehicle", str(write_table(tmp / "vehicle.toml", t["vehicle"]))]
+        companion = dict(companion, link=dict(companion["link"], lockstep=True))
+        write_table(tmp / "companion.toml", companion)
+        port = free_port()
+        sitl_cmd = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}",
+                    "--speed", "lockstep", "--lockstep-period", str(1.0 / companion["link"]["loop_rate_hz"]),
+                    "--log-level", "WARNING", "--duration", str(run.timeout_s + 60.0),
+                    "--scenario", str(tmp / "scenario.toml"), *vehicle_args]
+        fly_cmd = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+                   "--config", str(tmp / "companion.toml"), "--mission", run.mission, "--report", str(tmp / "r"),
+                   "--lockstep", "--quiet", "--no-plots"]
+        sitl = subprocess.Popen(sitl_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        try:
+            try:
+                fly = subprocess.run(fly_cmd, capture_output=True, text=True, timeout=run.timeout_s)
+            except subprocess.TimeoutExpired:
+                raise RunTimeout(f"the flight went past its timeout of {run.timeout_s:g} s") from None
+        finally:
+            sitl.terminate()
+            try:
+                _, sitl_err = sitl.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                sitl.kill()
+                _, sitl_err = sitl.communicate()
+        metrics_path = tmp / "r" / "metrics.json"
+        if not metrics_path.is_file():
+            tail = (fly.stderr or "").strip().splitlines()[-1:] or (sitl_err or b"").decode(errors="replace")[-300:]
+            raise RuntimeError(f"the companion exited {fly.returncode} without metrics: {tail}")
+        metrics: dict[str, Any] = json.loads(metrics_path.read_text())
+        metrics["scenario"] = t["scenario"]["name"]
+        return metrics

@@ -1,0 +1,148 @@
+"""Campaign specs: expansion, stable keys, and every bad spec refused at once (file, key path, reason)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from companion.campaign.spec import load_spec, run_key
+from mavlink_bridge.common.schema import ConfigError
+
+REPO = Path(__file__).resolve().parents[2]
+SMOKE = REPO / "configs" / "campaigns" / "smoke.toml"
+
+
+def _spec(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "spec.toml"
+    p.write_text(text)
+    return p
+
+
+BASE = 'controllers = ["pid", "bsnn"]\nscenarios = ["hover_calm"]\nseeds = [1, 2]\n'
+
+
+def test_the_bundled_smoke_spec_expands_to_its_product():
+    spec = load_spec(SMOKE)
+    runs = spec.runs()
+    assert spec.size == len(runs) == 2 * 2 * 1 * 3
+    assert len({r.key for r in runs}) == len(runs)
+    r = runs[0]
+    assert r.tables["companion"]["controller"]["kind"] == r.controller
+    assert r.tables["scenario"]["seed"] == r.seed
+    assert r.tables["scenario"]["duration_s"] == 8.0
+    assert {dict(x.sweep)["controller.position_xy.omega_o_rad_s"] for x in runs} == {10.0, 20.0}
+    assert {x.tables["companion"]["controller"]["position_xy"]["omega_o_rad_s"] for x in runs} == {10.0, 20.0}
+
+
+def test_keys_are_stable_and_depend_on_every_input(tmp_path):
+    a = load_spec(SMOKE).runs()
+    b = load_spec(SMOKE).runs()
+    assert [r.key for r in a] == [r.key for r in b]
+    t = a[0].tables
+    assert run_key("offline", t, "") != run_key("mavlink", t, "")
+    t2 = {**t, "scenario": {**t["scenario"], "seed": t["scenario"]["seed"] + 100}}
+    assert run_key("offline", t2, "") != a[0].key
+
+
+def test_a_default_spelled_out_is_the_same_run(tmp_path):
+    # sweeping a key to the value it has already resolves to the same configs: the same keys
+    from companion.offline.configs import load_vehicle
+
+    mass = load_vehicle(REPO / "configs" / "vehicles" / "os4_plus.toml").mass_kg
+    swept = _spec(tmp_path, BASE + f'[[sweep]]\nkey = "vehicle.mass_kg"\nvalues = [{mass!r}]\n')
+    keys = {r.key for r in load_spec(swept).runs()}
+    (tmp_path / "plain").mkdir()
+    plain = _spec(tmp_path / "plain", BASE)
+    assert keys == {r.key for r in load_spec(plain).runs()}
+    other = _spec(tmp_path, BASE + f'[[sweep]]\nkey = "vehicle.mass_kg"\nvalues = [{mass * 1.1!r}]\n')
+    assert not keys & {r.key for r in load_spec(other).runs()}
+
+
+def test_vehicle_truth_sweeps_leave_the_companion_belief(tmp_path):
+    p = _spec(tmp_path, BASE + 'vehicles = ["zoo:iris_450"]\n[[sweep]]\nkey = "vehicle.mass_kg"\nvalues = [1.2, 1.8]\n')
+    runs = load_spec(p).runs()
+    assert {r.tables["zoo"]["vehicle"]["mass_kg"] for r in runs} == {1.2, 1.8}
+    assert {r.tables["zoo_nominal"]["vehicle"]["mass_kg"] for r in runs} == {1.5}
+
+
+def test_array_elements_are_swept_by_index(tmp_path):
+    p = _spec(tmp_path, 'controllers = ["pid"]\nscenarios = ["step_wind"]\n'
+              '[[sweep]]\nkey = "scenario.disturbance.1.value"\nrange = { start = 0.5, stop = 1.5, num = 3 }\n')
+    runs = load_spec(p).runs()
+    assert sorted(r.tables["scenario"]["disturbance"][1]["value"] for r in runs) == [0.5, 1.0, 1.5]
+    assert {r.tables["scenario"]["disturbance"][0]["value"] for r in runs} == {1.06}
+
+
+@pytest.mark.parametrize("extra, key, reason", [
+    ('[[sweep]]\nkey = "controller.position_xy.omega_oo"\nvalues = [1.0]\n', "sweep[0].key", "unknown key"),
+    ('[[sweep]]\nkey = "wind.speed_m_s"\nvalues = [1.0]\n', "sweep[0].key", "must start with one of"),
+    ('[[sweep]]\nkey = "controller.position_xy.omega_o_rad_s"\nvalues = []\n', "sweep[0].values", "is empty"),
+    ('[[sweep]]\nkey = "controller.position_xy.omega_o_rad_s"\nvalues = [10.0, -5.0]\n', "sweep",
+     "controller.position_xy.omega_o_rad_s: must be > 0"),
+    ('[[sweep]]\nkey = "scenario.duration_s"\nvalues = [1e9]\n', "sweep", "scenario.duration_s: must be <= 3600"),
+    ('[[sweep]]\nkey = "vehicle.mass_kg"\nvalues = ["heavy"]\n', "sweep", "vehicle.mass_kg: must be a number"),
+    ('[[sweep]]\nkey = "autopilot.attitude_p"\nvalues = [[1.0, 1.0, 1.0]]\n', "sweep[0].key", "only for zoo"),
+    ('[[sweep]]\nkey = "controller.kind"\nvalues = ["pid"]\n', "sweep[0].key", "swept by `controllers`"),
+    ('[[sweep]]\nkey = "scenario.seed"\nvalues = [1]\n', "sweep[0].key", "swept by `seeds`"),
+    ('[[sweep]]\nkey = "scenario.disturbance.5.value"\nvalues = [1.0]\n', "sweep[0].key", "no element 5"),
+    ('[[sweep]]\nkey = "x"\nrange = { start = 0.0, stop = 1.0 }\n', "sweep[0].range", "{start, stop, num}"),
+    ('[[sweep]]\nkey = "x"\nvalues = [1.0]\nrange = { start = 0.0, stop = 1.0, num = 2 }\n', "sweep[0]",
+     "exactly one of"),
+    ('bogus = 1\n', "bogus", "unknown key"),
+    ('runners = ["hardware"]\n', "runners", "not one of"),
+])
+def test_bad_specs_name_the_file_the_key_and_the_reason(tmp_path, extra, key, reason):
+    text = BASE + extra if not extra.startswith(("bogus", "runners")) else extra + BASE
+    p = _spec(tmp_path, text)
+    with pytest.raises(ConfigError) as exc:
+        load_spec(p).runs()
+    assert exc.value.file == str(p)
+    assert exc.value.key == key
+    assert reason in exc.value.reason
+
+
+@pytest.mark.parametrize("text, reason", [
+    ('controllers = ["pid", "nope"]\nscenarios = ["hover_calm"]\n', "not one of"),
+    ('controllers = []\nscenarios = ["hover_calm"]\n', "non-empty array"),
+    ('controllers = ["pid"]\nscenarios = ["no_such_scenario"]\n', "no bundled scenario"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nvehicles = ["zoo:no_such"]\n', "no zoo vehicle"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nseeds = { start = 1, count = 0 }\n', "count"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nseeds = { start = 1, count = 100000000 }\n', "count"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\ntimeout_s = 1e9\n', "timeout_s"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\n[[sweep]]\nkey = "vehicle.mass_kg"\n'
+     'range = { start = 1.0, stop = 2.0, num = 1000000 }\n', "num"),
+])
+def test_bad_axes_are_refused(tmp_path, text, reason):
+    with pytest.raises(ConfigError) as exc:
+        load_spec(_spec(tmp_path, text)).runs()
+    assert reason in str(exc.value)
+    assert str(tmp_path / "spec.toml") in str(exc.value)
+
+
+@pytest.mark.parametrize("extra", [
+    '[[sweep]]\nkey = "controller.position_xy.omega_oo"\nvalues = [1.0]\n',
+    '[[sweep]]\nkey = "controller.position_xy.omega_o_rad_s"\nvalues = []\n',
+    '[[sweep]]\nkey = "controller.position_xy.omega_o_rad_s"\nvalues = [-1.0]\n',
+])
+def test_the_cli_refuses_a_bad_spec_with_exit_2_and_writes_nothing(tmp_path, extra):
+    p = _spec(tmp_path, BASE + extra)
+    out = tmp_path / "out"
+    res = subprocess.run([sys.executable, "-m", "companion.cli", "campaign", str(p), "--out", str(out)],
+                         capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr
+    assert str(p) in res.stderr and "sweep" in res.stderr
+    assert not out.exists()
+
+
+def test_the_cli_refuses_an_output_that_is_a_file(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    res = subprocess.run([sys.executable, "-m", "companion.cli", "campaign", str(SMOKE), "--out", str(f)],
+                         capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert res.returncode == 2 and "is a file" in res.stderr and "Traceback" not in res.stderr
+    res = subprocess.run([sys.executable, "-m", "companion.cli", "campaign", "report", str(tmp_path / "none")],
+                         capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert res.returncode == 2 and "not a campaign folder" in res.stderr and "Traceback" not in res.stderr
