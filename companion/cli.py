@@ -133,6 +133,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     print(run_zoo_bench(args.out, seeds=args.seeds))
     print(f"written: {args.out}/zoo.md, {args.out}/zoo.json")
+    from companion.campaign.bench import run_campaign_bench
+
+    print(run_campaign_bench(args.out))
+    print(f"written: {args.out}/campaign.md, {args.out}/campaign.json")
     if not args.offline_only:
         from companion.offline.bench_flight import run_flight_bench
 

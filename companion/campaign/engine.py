@@ -58,6 +58,8 @@ class CampaignResult:
     workers: int
     duplicates: int
     dashboard: str | None
+    run_wall_s: float = 0.0
+    """From the first submission to the last row stored (the cluster's start and stop left out)."""
 
 
 @contextlib.contextmanager
@@ -98,6 +100,13 @@ def _client(scheduler: str | None, workers: int | None, connect_timeout_s: float
             client.close()
     finally:
         cluster.close()
+
+
+def _warm_up() -> None:
+    """Import the simulators on a worker before its first run (once per worker process, not per run)."""
+    import companion.campaign.runner  # noqa: F401
+    import companion.offline.sim  # noqa: F401
+    import companion.offline.split  # noqa: F401
 
 
 class _Progress:
@@ -157,7 +166,7 @@ def _killed_row(run: Run, exc: BaseException) -> dict[str, Any]:
 def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, scheduler: str | None = None,
                  workers: int | None = None, connect_timeout_s: float = 10.0, progress: bool = True,
                  on_row: Callable[[dict[str, Any], Any], None] | None = None, window: int | None = None,
-                 batch_rows: int = 64, batch_s: float = 2.0, runs: list[Run] | None = None) -> CampaignResult:
+                 batch_rows: int = 256, batch_s: float = 10.0, runs: list[Run] | None = None) -> CampaignResult:
     """Run every run of ``spec`` not yet in ``out_dir`` (module docstring); returns the counts.
 
     ``on_row(row, client)`` (optional) is called after each stored row (tests use it to kill a worker).
@@ -179,6 +188,7 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, scheduler: str | No
         pending = [r for r in runs if r.key not in done]
         _write_campaign_file(spec, out, len(runs))
         n_workers = len(client.scheduler_info().get("workers", {})) or 1
+        client.run(_warm_up)
         bar = _Progress(len(pending), progress)
         ok = failed = 0
         by_key = {f"run-{r.key}": r for r in pending}
@@ -188,6 +198,7 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, scheduler: str | No
         def submit(r: Run) -> Any:
             return client.submit(execute_run, r, key=f"run-{r.key}", pure=False, retries=0)
 
+        t_runs = time.perf_counter()
         first = [submit(r) for r in itertools.islice(todo, window or max(8, 4 * n_workers))]
         futures = as_completed(first, loop=client.loop)
         try:
@@ -208,8 +219,9 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, scheduler: str | No
                 if nxt is not None:
                     futures.add(submit(nxt))
         finally:
+            run_wall = time.perf_counter() - t_runs
             bar.close()
             store.close()
-    return CampaignResult(total=len(runs), skipped=len(runs) - len(pending), ok=ok, failed=failed,
+    return CampaignResult(run_wall_s=run_wall, total=len(runs), skipped=len(runs) - len(pending), ok=ok, failed=failed,
                           wall_s=time.perf_counter() - wall0, workers=n_workers, duplicates=store.duplicates,
                           dashboard=dashboard)

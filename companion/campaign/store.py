@@ -55,7 +55,7 @@ def read_rows(out_dir: str | Path) -> list[dict[str, Any]]:
 class RunStore:
     """Appends rows to the dataset in ``out_dir`` (module docstring)."""
 
-    def __init__(self, out_dir: str | Path, batch_rows: int = 64, batch_s: float = 2.0) -> None:
+    def __init__(self, out_dir: str | Path, batch_rows: int = 256, batch_s: float = 10.0) -> None:
         self.dir = Path(out_dir) / RUNS_DIR
         self.dir.mkdir(parents=True, exist_ok=True)
         self.batch_rows, self.batch_s = batch_rows, batch_s

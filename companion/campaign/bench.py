@@ -1,0 +1,97 @@
+"""The campaign runner's own costs, measured: throughput from 1 to 2 local workers, the runner's overhead
+over the bare simulations, and what a 10,000-run campaign costs.
+
+The same 24 offline runs (bsnn and ladrc, turbulence, 12 seeds, 8 s flights at 1 kHz physics and
+250 Hz control) are flown three ways in one process tree: bare (``execute_run`` in a loop, in this
+process), through a ``LocalCluster`` of 1 worker, then of 2. The runner's overhead is the 1-worker
+campaign's wall time (from the first submission to the last row stored) over the bare loop's; the
+cluster's start is reported on its own. The metrics must be bit-identical across the three.
+"""
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from companion.campaign.engine import run_campaign
+from companion.campaign.runner import TIMING_METRICS, execute_run
+from companion.campaign.spec import load_spec
+from companion.campaign.store import read_rows
+
+__all__ = ["run_campaign_bench"]
+
+SPEC = """name = "bench"
+controllers = ["ladrc", "bsnn"]
+vehicles = ["os4_plus"]
+scenarios = ["turbulence"]
+seeds = { start = 1, count = 12 }
+
+[[sweep]]
+key = "scenario.duration_s"
+values = [8.0]
+"""
+
+
+def _metrics(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in json.loads(row["metrics_json"]).items() if k not in TIMING_METRICS}
+
+
+def run_campaign_bench(out_dir: str | Path = "out/bench") -> str:
+    """Measure (module docstring); write ``campaign.md`` and ``campaign.json`` into ``out_dir``."""
+    tmp = Path(tempfile.mkdtemp(prefix="campaign-bench-"))
+    (tmp / "bench.toml").write_text(SPEC)
+    spec = load_spec(tmp / "bench.toml")
+    runs = spec.runs()
+    t0 = time.perf_counter()
+    bare = [execute_run(r) for r in runs]
+    bare_s = time.perf_counter() - t0
+    sim_s = sum(float(r["wall_s"]) for r in bare)
+    results = {}
+    for n in (1, 2):
+        t0 = time.perf_counter()
+        res = run_campaign(spec, tmp / f"w{n}", workers=n, progress=False)
+        results[n] = (res, time.perf_counter() - t0)
+    identical = all({r["key"]: _metrics(r) for r in read_rows(tmp / f"w{n}")}
+                    == {r["key"]: _metrics(r) for r in bare} for n in (1, 2))
+    one, two = results[1][0], results[2][0]
+    overhead = one.run_wall_s / bare_s - 1.0
+    scaling = one.run_wall_s / two.run_wall_s
+    per_run_s = two.run_wall_s / len(runs) * 2  # worker-seconds per 8 s run at 2 workers
+    speed = 8.0 / (sim_s / len(runs))
+    flight_40s_worker_s = 40.0 / speed * (1.0 + max(overhead, 0.0))
+    lines = ["# Campaign runner", "",
+             f"{len(runs)} offline runs (ladrc, bsnn; turbulence; 8 s flights; 1 kHz physics, 250 Hz control), "
+             "the same runs three ways.", "",
+             "| how | wall [s] | runs/s | vs bare |", "|---|---|---|---|",
+             f"| bare loop, this process | {bare_s:.2f} | {len(runs) / bare_s:.2f} | 1.00 |"]
+    for n in (1, 2):
+        res, total = results[n]
+        lines.append(f"| LocalCluster, {n} worker{'s' if n > 1 else ''} (runs only; with cluster start "
+                     f"{total:.1f} s) | {res.run_wall_s:.2f} | {len(runs) / res.run_wall_s:.2f} | "
+                     f"{bare_s / res.run_wall_s:.2f} |")
+    lines += ["",
+              f"- Throughput from 1 to 2 workers: **{scaling:.2f}×** (target ≥ 1.8: "
+              f"{'met' if scaling >= 1.8 else 'NOT met'}).",
+              f"- Runner overhead at 1 worker over the bare simulations: **{100 * overhead:+.1f} %** "
+              f"(target ≤ 5 %: {'met' if overhead <= 0.05 else 'NOT met'}); the cluster's start and stop, "
+              f"{results[1][1] - one.run_wall_s:.1f} s, is paid once per campaign.",
+              f"- Metrics bit-identical across the bare loop and both clusters: **{'yes' if identical else 'NO'}**.",
+              f"- Per run in a campaign: {per_run_s:.2f} worker-s for an 8 s flight ({speed:.0f}× real time "
+              "inside the simulator).",
+              f"- A 10,000-run campaign of 40 s flights: about {flight_40s_worker_s * 10_000 / 3600:.1f} "
+              f"worker-hours ({flight_40s_worker_s:.2f} worker-s a run), i.e. "
+              f"{flight_40s_worker_s * 10_000 / 3600 / 2:.1f} h on this 2-core machine.", ""]
+    text = "\n".join(lines)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "campaign.md").write_text(text)
+    (out / "campaign.json").write_text(json.dumps({
+        "runs": len(runs), "bare_s": bare_s, "sim_s": sim_s,
+        "workers": {n: {"run_wall_s": r.run_wall_s, "total_s": t} for n, (r, t) in results.items()},
+        "scaling_1_to_2": scaling, "overhead_1_worker": overhead, "bit_identical": identical,
+        "worker_hours_10k_40s": flight_40s_worker_s * 10_000 / 3600}, indent=1) + "\n")
+    if not identical:
+        raise RuntimeError("campaign metrics differ from the bare runs: see campaign.md")
+    return text
