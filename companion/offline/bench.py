@@ -198,8 +198,9 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
               f"{cost['bsnn']['six_channel_us'] / bare:.2f}; "
               f"target ≤ 30 µs: {'met' if cost['bsnn']['six_channel_us'] <= 30 else 'NOT met'}", "",
               "## Simulator speed (1 kHz physics, 250 Hz control, helix_disturbed, alone on the machine)", "",
-              f"- bsnn: {ref_speed:.1f}× real time; pid: {pid_speed:.1f}× real time (target ≥ 50×: "
-              f"{'met' if ref_speed >= 50 else 'NOT met'})", ""]
+              f"- bsnn: {ref_speed:.1f}× real time; pid: {pid_speed:.1f}× real time (target ≥ 60× for bsnn: "
+              f"{'met' if ref_speed >= 60 else 'NOT met'}; 38× before the wrench's time-only parts were "
+              "precomputed and the log became one record per step)", ""]
     text = "\n".join(lines)
     (out / "bench.md").write_text(text)
     (out / "bench.json").write_text(json.dumps({"runs": results, "update_cost_us": cost,

@@ -65,7 +65,9 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
     n = int(round(duration * rate_c))
 
     rng = np.random.default_rng(scenario.seed)
-    dist = Disturbances(scenario.disturbance, scenario.payload, rng)
+    # the wrench's time-only parts ahead, on the sub-steps' midpoints (advance_plant's own expressions)
+    dist = Disturbances(scenario.disturbance, scenario.payload, rng).on_grid(np.array(
+        [(k * dt_c + j * dt_p) + 0.5 * dt_p for k in range(n) for j in range(n_sub)]))
     noise = SensorNoise(scenario.sensor_noise, rng)
     traj = Trajectory(trajectory)
     ref0 = traj.sample(0.0)
@@ -75,15 +77,17 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
     m0 = vehicle.mass_kg
     jx, jy, jz = vehicle.inertia_kg_m2
 
-    rows: dict[str, list] = {k: [] for k in (
-        "t_s", "position_ned_m", "velocity_ned_m_s", "reference_ned_m", "euler_rad", "reference_euler_rad",
-        "thrust_n", "thrust_cmd_n", "torque_frd_n_m", "rotor_speed_cmd_rad_s", "mixer_saturated",
-        "channel_status", "v_applied", "wrench_applied", "xi_external", "rates_frd_rad_s")}
-    chans = (ctl.position.x, ctl.position.y, ctl.position.z, ctl.attitude.roll, ctl.attitude.pitch,
-             ctl.attitude.yaw)
+    # one record per step (references to the tuples the parts return: no copies, one append); the
+    # columns are built with numpy after the loop
+    names = ("t_s", "position_ned_m", "velocity_ned_m_s", "euler_rad", "rates_frd_rad_s", "reference_ned_m",
+             "reference_euler_rad", "thrust_n", "thrust_cmd_n", "torque_frd_n_m", "rotor_speed_cmd_rad_s",
+             "mixer_saturated", "wrench_applied", "mass_kg", "channel_status", "v_applied")
+    records: list[tuple] = []
+    record = records.append
+    c0, c1, c2, c3, c4, c5 = chans = (ctl.position.x, ctl.position.y, ctl.position.z, ctl.attitude.roll,
+                                      ctl.attitude.pitch, ctl.attitude.yaw)
     nominal = [ch.nominal for ch in chans]
     tick = max(1, n // 100)
-    append = {k: v.append for k, v in rows.items()}
     for k in range(n):
         t = k * dt_c
         q, euler, rates_b = plant.attitude()
@@ -96,31 +100,26 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
         cmd = ctl.update(t, state, ref, dt_c)
         mix = mixer.mix(cmd.thrust_n, cmd.torque_frd_n_m)
         ctl.apply_actuation(mix.thrust_n, mix.torque_frd_n_m, euler[0], euler[1])
-        w0, w1, w2, w3, w4, w5 = advance_plant(plant, mix.rotor_speed_rad_s, dist, t, n_sub, dt_p, m0)
-        m_now = plant.mass_kg
+        wrench = advance_plant(plant, mix.rotor_speed_rad_s, dist, t, n_sub, dt_p, m0)
         sp = cmd.setpoint
-        append["t_s"](t)
-        append["position_ned_m"](pos)
-        append["velocity_ned_m_s"](vel)
-        append["euler_rad"](euler)
-        append["rates_frd_rad_s"](rates_b)
-        append["reference_ned_m"](ref.position_ned_m)
-        append["reference_euler_rad"]((sp.roll_rad, sp.pitch_rad, ref.yaw_rad))
-        append["thrust_n"](mix.thrust_n)
-        append["thrust_cmd_n"](cmd.thrust_n)
-        append["torque_frd_n_m"](mix.torque_frd_n_m)
-        append["rotor_speed_cmd_rad_s"](mix.rotor_speed_rad_s)
-        append["mixer_saturated"](mix.saturated)
-        append["wrench_applied"]((w0, w1, w2, w3, w4, w5))
-        append["xi_external"]((w0 / m_now, w1 / m_now, w2 / m_now, w3 / jx, w4 / jy, w5 / jz))
-        append["channel_status"]([ch.status_row for ch in chans])  # unpacked with numpy after the loop
-        append["v_applied"]([ch.v_applied for ch in chans])
+        record((t, pos, vel, euler, rates_b, ref.position_ned_m, (sp.roll_rad, sp.pitch_rad, ref.yaw_rad),
+                mix.thrust_n, cmd.thrust_n, mix.torque_frd_n_m, mix.rotor_speed_rad_s, mix.saturated, wrench,
+                plant.mass_kg, (c0.status_row, c1.status_row, c2.status_row, c3.status_row, c4.status_row,
+                 c5.status_row),
+                (c0.v_applied, c1.v_applied, c2.v_applied, c3.v_applied, c4.v_applied, c5.v_applied)))
         if progress is not None and k % tick == 0:
             progress(k / n)
     if progress is not None:
         progress(1.0)
-    status = np.asarray(rows.pop("channel_status"), dtype=float)  # (n, 6, 12): ChannelStatus fields
-    log = cast(FlightLog, {k: np.asarray(v, dtype=bool if k == "mixer_saturated" else float) for k, v in rows.items()})
+    columns = dict(zip(names, zip(*records))) if records else {k: () for k in names}
+    status = np.asarray(columns.pop("channel_status"), dtype=float).reshape(n, 6, -1)  # ChannelStatus fields
+    mass = np.asarray(columns.pop("mass_kg"), dtype=float)
+    log = cast(FlightLog, {k: np.asarray(v, dtype=bool if k == "mixer_saturated" else float).reshape(n, -1)
+                           if k not in ("t_s", "thrust_n", "thrust_cmd_n", "mixer_saturated")
+                           else np.asarray(v, dtype=bool if k == "mixer_saturated" else float)
+                           for k, v in columns.items()})
+    w = log["wrench_applied"]
+    log["xi_external"] = np.hstack([w[:, :3] / mass[:, None], w[:, 3:] / np.asarray([jx, jy, jz])[None, :]])
     log["xi_hat"] = status[:, :, STATUS_INDEX["disturbance_estimate"]]
     gains = [STATUS_INDEX["kp"], STATUS_INDEX["kd"], STATUS_INDEX["ki"]]
     log["gains_rel"] = status[:, :, gains] / np.asarray(nominal)[None, :, :]

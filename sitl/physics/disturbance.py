@@ -21,6 +21,9 @@ physics sub-step), and ``step_time_s`` (when a step-like event happens, for sett
 none). ``check(entry)`` refuses an entry it cannot use, naming the key. Adding a kind: one class with
 ``@register_disturbance("name")``; the config's ``kind`` choices, the checks and :class:`Disturbances`
 find it there (the contract test in ``tests/sitl/test_disturbance_contract.py`` runs every kind).
+A kind whose value depends on ``t`` alone (``time_only = True``, the default; turbulence is stateful and
+says False) may also be evaluated ahead on a grid of times (``values(ts)``: by default ``value`` at each;
+a kind may vectorise it), which is how the offline simulator samples it (:meth:`Disturbances.on_grid`).
 """
 from __future__ import annotations
 
@@ -44,8 +47,11 @@ class Disturbance(Protocol):
 
     axis: int
     step_time_s: float | None
+    time_only: ClassVar[bool]
 
     def value(self, t: float) -> float: ...
+
+    def values(self, ts: np.ndarray) -> np.ndarray: ...
 
 
 DISTURBANCE_KINDS: dict[str, type[_Kind]] = {}
@@ -112,6 +118,8 @@ class _Kind:
 
     step_time_s: float | None = None
     kind: ClassVar[str] = ""
+    time_only: ClassVar[bool] = True
+    """``value(t)`` depends on ``t`` alone (no state, no randomness drawn as it goes)."""
 
     def __init__(self, entry: DisturbanceConfig, rng: np.random.Generator) -> None:
         self.axis = AXES.index(entry.axis)
@@ -125,6 +133,10 @@ class _Kind:
     def value(self, t: float) -> float:
         raise NotImplementedError
 
+    def values(self, ts: np.ndarray) -> np.ndarray:
+        """``value`` at each time of ``ts`` (s), in order: only for a ``time_only`` kind."""
+        return np.fromiter((self.value(float(t)) for t in ts), dtype=float, count=len(ts))
+
 
 @register_disturbance("constant")
 class Constant(_Kind):
@@ -132,6 +144,9 @@ class Constant(_Kind):
 
     def value(self, t: float) -> float:
         return self.level if t >= self.t0 else 0.0
+
+    def values(self, ts: np.ndarray) -> np.ndarray:
+        return np.where(ts >= self.t0, self.level, 0.0)
 
 
 @register_disturbance("step")
@@ -167,6 +182,13 @@ class Sinusoids(_Kind):
         sin = math.sin
         return sum(a * sin(omega * tau + ph) for a, omega, ph in self.terms)
 
+    def values(self, ts: np.ndarray) -> np.ndarray:
+        tau = ts - self.t0
+        out = np.zeros(len(ts))
+        for a, omega, ph in self.terms:
+            out += a * np.sin(omega * tau + ph)
+        return np.where(ts >= self.t0, out, 0.0)
+
 
 @register_disturbance("gust")
 class Gust(_Kind):
@@ -187,6 +209,8 @@ class Turbulence(_Kind):
     """First-order Gauss–Markov noise: ``x_{k+1} = a x_k + σ √(1 − a²) w_k``, ``a = e^{−dt/τ}``
     (stationary std σ = ``value``, correlation time τ = ``tau_s``), advanced at every sample from the
     start of the run so that its state at ``t0_s`` is already stationary."""
+
+    time_only = False
 
     def __init__(self, entry: DisturbanceConfig, rng: np.random.Generator) -> None:
         super().__init__(entry, rng)
@@ -253,6 +277,49 @@ class Disturbances:
         for p in self.parts:
             w[p.axis] += p.value(t)
         return w[0], w[1], w[2], w[3], w[4], w[5]
+
+    def on_grid(self, times: np.ndarray) -> GridDisturbances:
+        """The same disturbances for a run that samples exactly ``times`` (s, increasing): the
+        ``time_only`` parts are evaluated ahead, vectorised; the others (turbulence) as they go."""
+        return GridDisturbances(self, times)
+
+
+class GridDisturbances:
+    """:class:`Disturbances` sampled on a grid known in advance (:meth:`Disturbances.on_grid`).
+
+    ``sample(t)`` returns the precomputed row when ``t`` is the next grid time (exactly: the caller
+    computes its times with the same expressions), plus the stateful parts evaluated at ``t``; any other
+    ``t`` is evaluated directly. The random draws happen in the same order as with :class:`Disturbances`.
+    """
+
+    def __init__(self, dist: Disturbances, times: np.ndarray) -> None:
+        self.base = dist
+        self.times = times.tolist()
+        table = np.zeros((len(times), 6))
+        for p in dist.parts:
+            if p.time_only:
+                table[:, p.axis] += p.values(times)
+        self._rows: list[list[float]] = table.tolist()
+        self._live = [p for p in dist.parts if not p.time_only]
+        self._i = 0
+
+    @property
+    def step_time_s(self) -> float | None:
+        return self.base.step_time_s
+
+    def extra_mass_kg(self, t: float) -> float:
+        return self.base.extra_mass_kg(t)
+
+    def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
+        """The wrench at ``t`` (s): NED force (N) and torque (N·m)."""
+        i = self._i
+        if i < len(self.times) and self.times[i] == t:
+            self._i = i + 1
+            w = list(self._rows[i])
+            for p in self._live:
+                w[p.axis] += p.value(t)
+            return w[0], w[1], w[2], w[3], w[4], w[5]
+        return self.base.sample(t)
 
 
 class SensorNoise:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 from mavlink_bridge.common.frames import Quaternion, Vector3, euler_from_quat, quat_from_euler
-from sitl.physics.disturbance import Disturbances, SensorNoise
+from sitl.physics.disturbance import Disturbances, GridDisturbances, SensorNoise
 from sitl.physics.plant import Plant
 
 __all__ = ["advance_plant", "aero_drag", "measure", "Wrench"]
@@ -19,7 +19,8 @@ __all__ = ["advance_plant", "aero_drag", "measure", "Wrench"]
 Wrench = tuple[float, float, float, float, float, float]
 
 
-def advance_plant(plant: Plant, rotor_cmd_rad_s: tuple[float, float, float, float], dist: Disturbances,
+def advance_plant(plant: Plant, rotor_cmd_rad_s: tuple[float, float, float, float],
+                  dist: Disturbances | GridDisturbances,
                   t_s: float, n_sub: int, dt_p: float, base_mass_kg: float) -> Wrench:
     """Advance ``plant`` from ``t_s`` by ``n_sub`` sub-steps of ``dt_p`` s with the rotor commands held.
 

@@ -48,6 +48,21 @@ def test_zero_before_t0_finite_after_on_its_axis_and_repeatable_by_seed(kind):
     assert runs[0] == runs[1]  # same seed, same wrench
 
 
+def test_the_grid_gives_the_same_wrench_as_sampling_as_it_goes():
+    # every kind together (turbulence draws from the generator as it goes, in the same order), on the
+    # offline simulator's grid, plus a time off the grid (evaluated directly)
+    entries = tuple(build(DisturbanceConfig, e) for e in ENTRIES.values())
+    times = np.array([0.0005 + 0.001 * k for k in range(3000)])
+    direct = Disturbances(entries, PayloadConfig(), np.random.default_rng(3))
+    grid = Disturbances(entries, PayloadConfig(), np.random.default_rng(3)).on_grid(times)
+    a = [direct.sample(float(t)) for t in times]
+    b = [grid.sample(float(t)) for t in times]
+    np.testing.assert_allclose(np.array(b), np.array(a), rtol=1e-12, atol=1e-12)
+    assert grid._i == len(times)  # every grid time was served from the table
+    off = grid.sample(10.0)  # off the grid: evaluated directly, the index stays
+    assert off == pytest.approx(direct.sample(10.0), abs=1e-12) and grid._i == len(times)
+
+
 def test_only_the_step_kinds_report_a_step_time():
     for kind, table in ENTRIES.items():
         d = Disturbances((build(DisturbanceConfig, table),), PayloadConfig(), np.random.default_rng(1))
