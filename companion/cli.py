@@ -158,6 +158,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, controller=cfg.controller.with_kind(args.controller))
     if args.lockstep:
         cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, lockstep=True))
+    if args.signing_key_file:
+        cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, signing_key_file=args.signing_key_file))
     if args.zenoh or args.zenoh_connect or args.zenoh_listen:
         from mavlink_bridge.telemetry.publisher import ZenohConfig
 
@@ -352,6 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--lockstep", action="store_true", help="drive the loop by telemetry (a lockstep SITL)")
     f.add_argument("--quiet", action="store_true")
     f.add_argument("--no-plots", action="store_true", help="metrics.json and the log only (campaign runs)")
+    f.add_argument("--signing-key-file", metavar="PATH", help="MAVLink 2 signing with the 32-byte key in PATH "
+                   "(64 hex digits); timestamps persist in PATH.timestamps.json ([link] signing_key_file)")
     f.add_argument("--zenoh", action="store_true", help="publish telemetry over Zenoh ([zenoh] of the config)")
     f.add_argument("--zenoh-connect", metavar="ENDPOINT",
                    help="publish, connecting to this endpoint (tcp/127.0.0.1:7447)")

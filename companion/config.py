@@ -53,6 +53,10 @@ class LinkConfig:
     command_timeout_s: float = param(0.5, unit="s", gt=0.0)
     command_retries: int = param(3, min=0, max=20)
     lockstep: bool = param(False, doc="drive the loop by telemetry arrival (a lockstep SITL)")
+    signing_key_file: str = param("", doc="MAVLink 2 signing: a file with the 32-byte key (64 hex digits); "
+                                  "empty: unsigned")
+    signing_state_file: str = param("", doc="where the signing timestamps persist across runs (default: "
+                                    "the key file's path + .timestamps.json)")
 
 
 @dataclass(frozen=True, slots=True)

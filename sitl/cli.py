@@ -19,6 +19,7 @@ from mavlink_bridge.common.configfile import builtin_config, load
 from mavlink_bridge.common.schema import ConfigError, build
 from mavlink_bridge.mavlink.connection import ConnectionSpec, parse_connection
 from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
+from mavlink_bridge.mavlink.signing import Signing
 from sitl.autopilot.modes import AutopilotConfig
 from sitl.physics.airframe import VehicleConfig
 from sitl.scenario import ScenarioConfig, load_scenario
@@ -57,7 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--lockstep-period", type=bounded_float("--lockstep-period", 0.0, 0.1), default=0.01,
                    help="simulated s per setpoint in lockstep (at most 0.1)")
     r.add_argument("--sysid", type=int, default=1, help="MAVLink system id (1-255)")
-    r.add_argument("--signing-key", help="64 hex digits: sign and require signatures")
+    r.add_argument("--signing-key-file", metavar="PATH", help="MAVLink 2 signing: a file with the 32-byte key "
+                   "(64 hex digits); sign every frame and require signatures. Timestamps persist in "
+                   "PATH.timestamps.json (or --signing-state)")
+    r.add_argument("--signing-state", metavar="PATH", help="where the signing timestamps persist across runs")
+    r.add_argument("--signing-key", help=argparse.SUPPRESS)  # deprecated: a key on the command line is visible
     r.add_argument("--offboard-loss-timeout", type=float, help="s without setpoints before the failsafe")
     r.add_argument("--imu-warmup", type=float, help="ArduCopter personality: pre-arm warm-up, s")
     r.add_argument("--start-ned", help="initial N,E,D in m (default 0,0,0: on the ground)")
@@ -112,14 +117,7 @@ def cmd_run(args) -> int:
         raise ConfigError("--sysid", f"must be 1-255, got {args.sysid}")
     if not args.lockstep_period > 0:
         raise ConfigError("--lockstep-period", f"must be > 0 s, got {args.lockstep_period}")
-    key = None
-    if args.signing_key:
-        try:
-            key = bytes.fromhex(args.signing_key)
-        except ValueError:
-            raise ConfigError("--signing-key", "must be 64 hex digits") from None
-        if len(key) != 32:
-            raise ConfigError("--signing-key", f"must be 64 hex digits (32 bytes), got {len(key)} bytes")
+    signing = _signing(args)
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     if args.start_ned:
         try:
@@ -151,7 +149,7 @@ def cmd_run(args) -> int:
             except ConfigError as exc:
                 raise ConfigError("--zenoh-connect", exc.reason) from None
             telemetry = TelemetryPublisher(zc, args.sysid, "sitl")
-        shell = MavlinkShell(sim, endpoints, args.sysid, args.speed, args.lockstep_period, signing_key=key,
+        shell = MavlinkShell(sim, endpoints, args.sysid, args.speed, args.lockstep_period, signing=signing,
                              telemetry=telemetry)
         stopping = []
         signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
@@ -162,12 +160,41 @@ def cmd_run(args) -> int:
             shell.run(stop=lambda: bool(stopping), wall_timeout_s=args.duration)
         except KeyboardInterrupt:
             pass
+        shell.close()  # persists the signing timestamps
     finally:
         for ep in endpoints:
             ep.close()
         if telemetry is not None:
             telemetry.close()
     return 0
+
+
+def _signing(args: argparse.Namespace) -> Signing | None:
+    """The signing state from --signing-key-file (or the deprecated --signing-key), or None."""
+    from mavlink_bridge.mavlink.signing import SigningKeyError, load_key
+
+    if args.signing_key and args.signing_key_file:
+        raise ConfigError("--signing-key", "give the key once: --signing-key-file PATH")
+    if args.signing_key:
+        print("sitl: warning: --signing-key puts the key on the command line (visible to every user); "
+              "it is deprecated: use --signing-key-file PATH", file=sys.stderr)
+        try:
+            key = bytes.fromhex(args.signing_key)
+        except ValueError:
+            raise ConfigError("--signing-key", "must be 64 hex digits") from None
+        if len(key) != 32:
+            raise ConfigError("--signing-key", f"must be 64 hex digits (32 bytes), got {len(key)} bytes")
+        return Signing(key, args.signing_state)
+    if not args.signing_key_file:
+        if args.signing_state:
+            raise ConfigError("--signing-state", "needs --signing-key-file")
+        return None
+    try:
+        key = load_key(args.signing_key_file)
+    except SigningKeyError as exc:
+        raise ConfigError("--signing-key-file", str(exc)) from None
+    state = args.signing_state or f"{args.signing_key_file}.timestamps.json"
+    return Signing(key, state)
 
 
 def main(argv: list[str] | None = None) -> int:

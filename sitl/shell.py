@@ -27,6 +27,7 @@ from mavlink_bridge.mavlink.modes import (
     MavCmd,
     MavResult,
 )
+from mavlink_bridge.mavlink.signing import Signing
 from mavlink_bridge.mavlink.wire import Codec, mavlink
 from mavlink_bridge.telemetry.keys import SCHEMA, truth_key
 from sitl.simulation import SimulatedVehicle
@@ -88,19 +89,25 @@ class MavlinkShell:
     lockstep_period_s : float
         Simulated time per received setpoint in lockstep.
     signing_key : bytes or None
-        With a key, unsigned or wrongly signed frames are dropped and counted.
+        With a key, unsigned or wrongly signed frames are dropped and counted (timestamps in memory).
+    signing : Signing or None
+        The signing state instead, shared by every codec (persisted timestamps: a replay from an
+        earlier run is rejected); saved with the link statistics and at :meth:`close`.
     """
 
     def __init__(self, sim: SimulatedVehicle, endpoints: list[Endpoint], system_id: int = 1,
                  speed: float | str = 1.0, lockstep_period_s: float = 0.01, lockstep_fallback_s: float = 0.2,
                  signing_key: bytes | None = None, stats_period_s: float = 10.0, telemetry=None,
-                 truth_rate_hz: float = 50.0) -> None:
+                 truth_rate_hz: float = 50.0, signing: Signing | None = None) -> None:
         self.sim = sim
         self.endpoints = endpoints
         self.sysid = system_id
-        self.codec = Codec(system_id, 1, signing_key)
+        if signing is None and signing_key is not None:
+            signing = Signing(signing_key)
+        self.signing = signing
+        self.codec = Codec(system_id, 1, signing=signing)
         # a byte stream keeps partial frames between chunks: its own decoder, never reset by a datagram
-        self._stream_codecs = {id(ep): Codec(system_id, 1, signing_key) for ep in endpoints if ep.stream}
+        self._stream_codecs = {id(ep): Codec(system_id, 1, signing=signing) for ep in endpoints if ep.stream}
         self.stats = ShellStats()
         self.speed = speed
         self.lockstep = speed == LOCKSTEP
@@ -375,6 +382,7 @@ class MavlinkShell:
         if now < self._stats_next:
             return
         self._stats_next = now + self._stats_period
+        self._save_signing()
         dropped = self.frames_dropped() + self.stats.foreign_target + self.stats.bad_setpoints
         if dropped != self._last_dropped:
             log.warning("link: %s; foreign target %d, bad setpoints %d", self.codec.stats.summary(),
@@ -393,6 +401,15 @@ class MavlinkShell:
         log.info("link at exit: %s; foreign target %d, bad setpoints %d", self.codec.stats.summary(),
                  self.stats.foreign_target, self.stats.bad_setpoints)
 
+    def _save_signing(self) -> None:
+        if self.signing is None:
+            return
+        try:
+            self.signing.save()
+        except OSError as exc:
+            log.warning("signing: cannot save the timestamps to %s: %s", self.signing.state_file, exc.strerror)
+
     def close(self) -> None:
+        self._save_signing()
         for ep in self.endpoints:
             ep.close()

@@ -445,3 +445,17 @@ def test_a_tcp_vehicle_that_never_listens_ends_with_a_clear_message(tmp_path):
                         "--config", str(cfg), "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 4 and "cannot connect to tcp:127.0.0.1" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_signed_flight_and_an_unsigned_companion_refused(flight, tmp_path):
+    key = tmp_path / "key"
+    key.write_text(bytes(range(1, 33)).hex() + "\n")
+    f = flight("--signing-key-file", str(key), scenario=None)
+    r, m = f.fly("--controller", "pid", "--quiet", "--signing-key-file", str(key), mission="hover")
+    assert r.returncode == 0 and m["rmse_position_m"] < 0.05, r.stderr + r.stdout
+    state = json.loads((tmp_path / "key.timestamps.json").read_text())  # the companion persisted its state
+    assert state["timestamp"] > 3e13 and any(s[1] == 1 for s in state["streams"])  # the vehicle's stream
+    g = flight("--signing-key-file", str(key), scenario=None)
+    r, _ = g.fly("--controller", "pid", "--quiet", mission="hover", report="unsigned", timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "signs its MAVLink frames" in r.stdout + r.stderr and "--signing-key-file" in r.stdout + r.stderr

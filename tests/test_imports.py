@@ -179,9 +179,9 @@ def _file_io(path: Path) -> list[str]:
 def test_only_config_loaders_read_files():
     # configfile.py reads configs; the others write records (reports, the tlog, benchmark tables, MCAP;
     # the flight benchmark and the campaign runner read back their flights' metrics.json; tlog/recorder read
-    # recordings back)
+    # recordings back; signing reads its key file and its persisted timestamps)
     allowed = {"configfile.py", "report.py", "cli.py", "bench.py", "bench_flight.py", "tlog.py", "recorder.py",
-               "runner.py"}
+               "runner.py", "signing.py"}
     for f in _files():
         if f.name not in allowed:
             assert not _file_io(f), f"{f.relative_to(REPO)}: {_file_io(f)}"

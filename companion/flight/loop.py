@@ -38,6 +38,7 @@ from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
 from companion.flight.offboard import (
     EXIT_COMMAND_FAILED,
+    EXIT_CONFIG,
     EXIT_ENVELOPE,
     EXIT_INTERRUPTED,
     EXIT_MISSION_FAILED,
@@ -459,6 +460,12 @@ class FlightLoop:
         return None
 
     def _result(self, code: int, message: str) -> FlightResult:
+        codec = getattr(self.link, "codec", None)
+        if code != EXIT_OK and codec is not None and not codec.signing and codec.signed_seen:
+            # a vehicle that signs its frames drops ours, unsigned: the commands went unanswered
+            message = ("the vehicle signs its MAVLink frames (MAVLink 2 signing) and ignores unsigned ones: fly "
+                       f"with --signing-key-file PATH ([link] signing_key_file); {message}")
+            code = EXIT_CONFIG
         if self._failure is not None:  # the telemetry showed an impact or a touchdown the mission did not plan
             message = f"{self._failure}; {message}"
             if code in (EXIT_OK, EXIT_INTERRUPTED):  # never a success

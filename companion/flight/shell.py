@@ -19,6 +19,7 @@ from companion.flight.recorder import FlightRecorder
 from companion.flight.view import FlightError
 from companion.guidance.mission import MissionConfig
 from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.signing import Signing, SigningKeyError, load_key
 from mavlink_bridge.telemetry.publisher import TelemetryPublisher
 
 __all__ = ["fly", "FlightResult", "FlightError", "LinkError"]
@@ -34,9 +35,10 @@ def _open_link(connection: str, config: CompanionConfig) -> VehicleLink:
     """Open the link; a refused TCP connect is retried until ``offboard.connect_timeout_s`` (the vehicle
     may not be up yet), then :class:`LinkError`. Anything else that fails (a port in use) fails now."""
     deadline = time.monotonic() + config.offboard.connect_timeout_s
+    signing = _signing(config)
     while True:
         try:
-            return VehicleLink(connection, config.link.system_id, config.link.component_id)
+            return VehicleLink(connection, config.link.system_id, config.link.component_id, signing=signing)
         except (ConnectionRefusedError, TimeoutError) as exc:
             if time.monotonic() >= deadline:
                 raise LinkError(f"cannot connect to {connection} within {config.offboard.connect_timeout_s:.0f} s: "
@@ -44,6 +46,18 @@ def _open_link(connection: str, config: CompanionConfig) -> VehicleLink:
             time.sleep(RECONNECT_PERIOD_S)  # the shell's reconnect pacing
         except OSError as exc:
             raise LinkError(f"cannot open {connection}: {exc.strerror or exc}") from None
+
+
+def _signing(config: CompanionConfig) -> Signing | None:
+    """The signing state of ``[link] signing_key_file`` (timestamps persisted beside it), or None."""
+    path = config.link.signing_key_file
+    if not path:
+        return None
+    try:
+        key = load_key(path)
+    except SigningKeyError as exc:
+        raise FlightError(f"link.signing_key_file: {exc}") from None
+    return Signing(key, config.link.signing_state_file or f"{path}.timestamps.json")
 
 
 def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: str | None = None,

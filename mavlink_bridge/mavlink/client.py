@@ -16,6 +16,7 @@ from collections.abc import Callable
 from mavlink_bridge.mavlink.commands import CommandOutcome, CommandTracker, ack_test
 from mavlink_bridge.mavlink.connection import parse_connection
 from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
+from mavlink_bridge.mavlink.signing import Signing
 from mavlink_bridge.mavlink.wire import Codec, mavlink
 
 __all__ = ["VehicleLink", "CommandError", "CommandOutcome"]
@@ -37,9 +38,9 @@ class VehicleLink:
     default)."""
 
     def __init__(self, connection: str | Endpoint, system: int = 245, component: int = 190, target_system: int = 1,
-                 signing_key: bytes | None = None) -> None:
+                 signing_key: bytes | None = None, signing: Signing | None = None) -> None:
         self.endpoint = open_endpoint(parse_connection(connection)) if isinstance(connection, str) else connection
-        self.codec = Codec(system, component, signing_key)
+        self.codec = Codec(system, component, signing_key, signing)
         self.target = target_system
         self.backlog: deque = deque(maxlen=2000)  # messages not yet consumed by a wait()
         self.texts: list[str] = []
@@ -137,4 +138,9 @@ class VehicleLink:
         return None
 
     def close(self) -> None:
+        if self.codec.signer is not None:
+            try:
+                self.codec.signer.save()
+            except OSError:
+                pass  # the timestamps fall back to the clock next time; the flight's result stands
         self.endpoint.close()

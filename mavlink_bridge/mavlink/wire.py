@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_bridge.mavlink.signing import Signing
+
 __all__ = ["mavlink", "Codec", "WireStats", "free_port"]
 
 
@@ -54,24 +56,29 @@ class Codec:
         Our MAVLink identity.
     signing_key : bytes or None
         32-byte secret: outgoing frames are signed and incoming unsigned or wrongly signed frames are
-        dropped and counted (MAVLink 2 signing).
+        dropped and counted (MAVLink 2 signing), with timestamps kept in memory.
+    signing : Signing or None
+        The process's signing state instead (:mod:`mavlink_bridge.mavlink.signing`: persisted
+        timestamps, shared by every codec of the process).
     """
 
-    def __init__(self, system: int, component: int, signing_key: bytes | None = None) -> None:
+    def __init__(self, system: int, component: int, signing_key: bytes | None = None,
+                 signing: Signing | None = None) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
         self.mav.robust_parsing = True
         self.stats = WireStats()
-        self.signing = signing_key is not None
-        if signing_key is not None:
-            if len(signing_key) != 32:
-                raise ValueError("a MAVLink 2 signing key is 32 bytes")
-            self.mav.signing.secret_key = signing_key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.link_id = 0
-            self.mav.signing.allow_unsigned_callback = lambda _mav, _msgid: False
+        if signing is None and signing_key is not None:
+            signing = Signing(signing_key)
+        self.signer = signing
+        self.signing = signing is not None
+        if signing is not None:
+            signing.attach(self.mav)
+        self.signed_seen = 0  # signed frames received (a vehicle that signs, when we have no key)
 
     def encode(self, msg) -> bytes:
         """Pack a pymavlink message object with our identity (and signature)."""
+        if self.signer is not None:
+            self.signer.before_send()
         return msg.pack(self.mav)
 
     def decode(self, data: bytes, stream: bool = False) -> list:
@@ -101,6 +108,9 @@ class Codec:
                 else:
                     st.malformed += 1
                 continue
+            if not self.signing and len(m.get_msgbuf()) > 13 and m.get_msgbuf()[0] == 0xFD and \
+                    m.get_msgbuf()[2] & 0x01:
+                self.signed_seen += 1
             out.append(m)
         if not stream and mav.buf_len() > 0:  # a truncated frame left over in a datagram
             st.malformed += 1

@@ -334,3 +334,28 @@ def test_param_set_out_of_range_is_refused_with_the_reason_and_the_value_kept(si
     value = link.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MPC_LAND_SPEED", 3.0)
     assert text is not None and "within" in text.text
     assert value is not None and value.param_value == pytest.approx(0.7)
+
+
+def test_signing_from_a_key_file_rejects_a_replay_from_an_earlier_run(sitl_factory, tmp_path):
+    from mavlink_bridge.mavlink.signing import Signing
+
+    key = bytes(range(32))
+    (tmp_path / "key").write_text(key.hex())
+    s = sitl_factory("--signing-key-file", str(tmp_path / "key"))
+    client = Signing(key)
+    link = s.link(signing=client)
+    frames = [link.codec.encode(link.mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                              M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))]
+    link.send_bytes(frames[0])
+    assert link.wait("AUTOPILOT_VERSION", 3) is not None  # accepted, signed
+    s.stop()  # its timestamps persist beside the key
+    assert (tmp_path / "key.timestamps.json").is_file()
+    s2 = sitl_factory("--signing-key-file", str(tmp_path / "key"))
+    # another client (sysid 246) says hello: the replayed stream (sysid 245) is known only from the state
+    # file; without it, a frame a few seconds old would pass as a new stream (within the rules' minute)
+    link2 = s2.link(signing=Signing(key), system=246)
+    link2.drain()
+    link2.send_bytes(frames[0])  # the recorded frame of the earlier run, replayed
+    assert link2.wait("AUTOPILOT_VERSION", 1.5) is None
+    link2.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYS_STATUS)  # a fresh signed command works
+    assert link2.wait("SYS_STATUS", 2).errors_comm >= 1  # the replay was counted as dropped
