@@ -62,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "(64 hex digits); sign every frame and require signatures. Timestamps persist in "
                    "PATH.timestamps.json (or --signing-state)")
     r.add_argument("--signing-state", metavar="PATH", help="where the signing timestamps persist across runs")
+    r.add_argument("--trusted-sysids", metavar="ID,ID", help="without signing: only these systems may command the "
+                   "vehicle; the others may only read (default: every system, as PX4)")
     r.add_argument("--signing-key", help=argparse.SUPPRESS)  # deprecated: a key on the command line is visible
     r.add_argument("--offboard-loss-timeout", type=float, help="s without setpoints before the failsafe")
     r.add_argument("--imu-warmup", type=float, help="ArduCopter personality: pre-arm warm-up, s")
@@ -118,6 +120,7 @@ def cmd_run(args) -> int:
     if not args.lockstep_period > 0:
         raise ConfigError("--lockstep-period", f"must be > 0 s, got {args.lockstep_period}")
     signing = _signing(args)
+    trusted = _trusted(args.trusted_sysids)
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     if args.start_ned:
         try:
@@ -150,7 +153,7 @@ def cmd_run(args) -> int:
                 raise ConfigError("--zenoh-connect", exc.reason) from None
             telemetry = TelemetryPublisher(zc, args.sysid, "sitl")
         shell = MavlinkShell(sim, endpoints, args.sysid, args.speed, args.lockstep_period, signing=signing,
-                             telemetry=telemetry)
+                             trusted_sysids=trusted, telemetry=telemetry)
         stopping = []
         signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
         logging.getLogger("sitl").info("%s vehicle %s, sysid %d, speed %s, links %s", ap.personality,
@@ -167,6 +170,19 @@ def cmd_run(args) -> int:
         if telemetry is not None:
             telemetry.close()
     return 0
+
+
+def _trusted(text: str | None) -> frozenset[int] | None:
+    """``--trusted-sysids 245,1`` as a set of system ids (1-255), or None (trust all)."""
+    if text is None:
+        return None
+    try:
+        ids = frozenset(int(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError("--trusted-sysids", f"must be system ids 1-255 separated by commas, got {text!r}") from None
+    if not ids or not all(1 <= i <= 255 for i in ids):
+        raise ConfigError("--trusted-sysids", f"must be system ids 1-255 separated by commas, got {text!r}")
+    return ids
 
 
 def _signing(args: argparse.Namespace) -> Signing | None:

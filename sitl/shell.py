@@ -55,11 +55,18 @@ DEFAULT_RATES_HZ = {
 }
 
 
+WRITE_MESSAGES = frozenset({"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+                            "SET_MODE", "PARAM_SET", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL",
+                            "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "SET_GPS_GLOBAL_ORIGIN"})
+"""Messages that change the vehicle, besides commands (an untrusted system's are dropped)."""
+
+
 @dataclass
 class ShellStats:
     """What the shell dropped and why, beside the codec's frame-level counters."""
 
     foreign_target: int = 0
+    untrusted: int = 0
     bad_setpoints: int = 0
     setpoints: int = 0
     commands: int = 0
@@ -93,13 +100,22 @@ class MavlinkShell:
     signing : Signing or None
         The signing state instead, shared by every codec (persisted timestamps: a replay from an
         earlier run is rejected); saved with the link statistics and at :meth:`close`.
+    trusted_sysids : set of int or None
+        Without signing, the systems that may command the vehicle (setpoints, commands, mode, parameters,
+        message rates); every other system may only read (telemetry, parameters, REQUEST_MESSAGE, PING).
+        None, the default, trusts every system, as PX4 does: its MavlinkReceiver checks a command's target
+        (``evaluate_target_ok`` in src/modules/mavlink/mavlink_receiver.cpp), never its sender (MAVLink
+        itself authenticates nothing; signing does). Untrusted writes are counted and dropped; a
+        command is answered DENIED.
     """
 
     def __init__(self, sim: SimulatedVehicle, endpoints: list[Endpoint], system_id: int = 1,
                  speed: float | str = 1.0, lockstep_period_s: float = 0.01, lockstep_fallback_s: float = 0.2,
                  signing_key: bytes | None = None, stats_period_s: float = 10.0, telemetry=None,
-                 truth_rate_hz: float = 50.0, signing: Signing | None = None) -> None:
+                 truth_rate_hz: float = 50.0, signing: Signing | None = None,
+                 trusted_sysids: frozenset[int] | None = None) -> None:
         self.sim = sim
+        self.trusted = trusted_sysids
         self.endpoints = endpoints
         self.sysid = system_id
         if signing is None and signing_key is not None:
@@ -168,7 +184,8 @@ class MavlinkShell:
                                             0.0, 0.0, 0.0, int(sim.t * 1e6))
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             present, enabled, health = sensor_bits(ap.prearm_failure(sim.t) is None or ap.armed)
-            drops = min(self.frames_dropped() + self.stats.foreign_target + self.stats.bad_setpoints, 65535)
+            drops = min(self.frames_dropped() + self.stats.foreign_target + self.stats.bad_setpoints
+                        + self.stats.untrusted, 65535)
             return mav.sys_status_encode(present, enabled, health, 500, 16200, -1, 90, 0, drops, 0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, ap.landed_state)
@@ -238,6 +255,12 @@ class MavlinkShell:
         by = self.stats.by_type
         by[kind] = by.get(kind, 0) + 1
         mav = self.codec.mav
+        if self.trusted is not None and msg.get_srcSystem() not in self.trusted and self._writes(msg, kind):
+            self.stats.untrusted += 1
+            if kind in ("COMMAND_LONG", "COMMAND_INT") and self._for_us(msg):
+                self.send(mav.command_ack_encode(msg.command, MavResult.DENIED, 0, 0, msg.get_srcSystem(),
+                                                 msg.get_srcComponent()), endpoint)
+            return
         if kind == "SET_ATTITUDE_TARGET":
             if not self._for_us(msg):
                 return
@@ -269,6 +292,13 @@ class MavlinkShell:
         elif kind in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
             if self._for_us(msg):
                 self._param(msg, kind, endpoint)
+
+    @staticmethod
+    def _writes(msg, kind: str) -> bool:
+        """Whether ``msg`` changes the vehicle or its link (reads: telemetry requests, PING, TIMESYNC)."""
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            return msg.command not in (MavCmd.REQUEST_MESSAGE, MavCmd.REQUEST_AUTOPILOT_CAPABILITIES)
+        return kind in WRITE_MESSAGES
 
     def _command(self, msg, kind: str, endpoint: Endpoint) -> None:
         cmd = msg.command
@@ -383,10 +413,10 @@ class MavlinkShell:
             return
         self._stats_next = now + self._stats_period
         self._save_signing()
-        dropped = self.frames_dropped() + self.stats.foreign_target + self.stats.bad_setpoints
+        dropped = self.frames_dropped() + self.stats.foreign_target + self.stats.bad_setpoints + self.stats.untrusted
         if dropped != self._last_dropped:
-            log.warning("link: %s; foreign target %d, bad setpoints %d", self.codec.stats.summary(),
-                        self.stats.foreign_target, self.stats.bad_setpoints)
+            log.warning("link: %s; foreign target %d, bad setpoints %d, untrusted %d", self.codec.stats.summary(),
+                        self.stats.foreign_target, self.stats.bad_setpoints, self.stats.untrusted)
             self._last_dropped = dropped
 
     def run(self, stop=lambda: False, wall_timeout_s: float = math.inf) -> None:

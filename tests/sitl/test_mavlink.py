@@ -359,3 +359,25 @@ def test_signing_from_a_key_file_rejects_a_replay_from_an_earlier_run(sitl_facto
     assert link2.wait("AUTOPILOT_VERSION", 1.5) is None
     link2.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYS_STATUS)  # a fresh signed command works
     assert link2.wait("SYS_STATUS", 2).errors_comm >= 1  # the replay was counted as dropped
+
+
+def test_an_allow_list_lets_other_systems_read_but_not_command(sitl_factory):
+    s = sitl_factory("--trusted-sysids", "245")
+    trusted = s.link()  # sysid 245, the VehicleLink default
+    other = s.link(system=200)
+    rate = (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SYS_STATUS, 500_000)
+    for cmd in (rate, (M.MAV_CMD_COMPONENT_ARM_DISARM, 1)):
+        with pytest.raises(CommandError) as exc:
+            other.command(*cmd, timeout_s=0.5, retries=0)
+        assert exc.value.result == M.MAV_RESULT_DENIED
+    other.send(other.mav.param_set_encode(1, 1, b"MPC_LAND_SPEED", 2.5, M.MAV_PARAM_TYPE_REAL32))
+    other.drain()
+    # reading is allowed: a message on request, a parameter
+    assert other.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == 0
+    other.send(other.mav.param_request_read_encode(1, 1, b"MPC_LAND_SPEED", -1))
+    pv = other.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MPC_LAND_SPEED", 2)
+    assert pv is not None and pv.param_value != 2.5  # the untrusted PARAM_SET was dropped
+    trusted.drain()  # the SITL's replies reach every peer of its port: other's DENIED ACKs too
+    assert trusted.command(*rate).result == 0  # the trusted system may write
+    trusted.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYS_STATUS)
+    assert trusted.wait("SYS_STATUS", 2).errors_comm >= 3  # the untrusted commands and PARAM_SET, counted
