@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 REPORT ?= out/demo
 
-.PHONY: demo test test-fast lint bench clean
+.PHONY: demo test test-fast lint bench fuzz clean
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,7 +29,11 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
 
-bench: $(STAMP)
+# every fuzz target at 10^5 inputs (seeded, bounded, in process); the table goes to out/bench/fuzz.md
+fuzz: $(STAMP)
+	$(BIN)/python -m tests.fuzz --inputs 100000 --out out/bench
+
+bench: $(STAMP) fuzz
 	$(BIN)/companion bench --out out/bench
 	$(BIN)/sitl bench --out out/bench
 	$(BIN)/mavlink-bridge bench --out out/bench

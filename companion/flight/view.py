@@ -79,7 +79,9 @@ class VehicleTelemetry:
     def ingest(self, msgs: list[Any], now: float) -> bool:
         """Take a tick's messages (``now`` on the loop's clock, s); True when a newer position arrived.
 
-        Raises :class:`FlightError` for a vehicle that is not a quadrotor or an autopilot with no profile.
+        Raises :class:`FlightError` for a vehicle that is not a quadrotor or an autopilot with no profile,
+        judged on its first HEARTBEAT: the vehicle is locked by system id, component, autopilot and MAV_TYPE,
+        and a later heartbeat of its id that claims another autopilot or type is rejected and counted.
         """
         new_position = False
         for m in msgs:
@@ -94,8 +96,13 @@ class VehicleTelemetry:
                 continue
             self.address = getattr(m, "link_address", None)
             if kind == "HEARTBEAT":
-                if m.type != MavType.QUADROTOR:
+                first = self.heartbeat
+                if first is None and m.type != MavType.QUADROTOR:
                     raise FlightError(f"the vehicle is MAV_TYPE {m.type}, not a quadrotor: refusing to fly it")
+                if first is not None and (m.type != first.type or m.autopilot != first.autopilot):
+                    # the locked vehicle does not change what it is: a forged or corrupted heartbeat
+                    self.counters.rejected_messages += 1
+                    continue
                 if self.heartbeat is not None and m.custom_mode != self.heartbeat.custom_mode:
                     self.counters.mode_changes += 1
                 self.heartbeat = m
