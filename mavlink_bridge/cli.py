@@ -4,9 +4,15 @@ module reading argv).
 ``mavlink-bridge run --connect udpin:127.0.0.1:14550`` listens where a PX4-style vehicle (our SITL or
 a real autopilot's ground-station port) sends, and publishes every message on
 ``uav/<sysid>/mavlink/<NAME>`` with no companion running. It says hello (a GCS HEARTBEAT at 1 Hz) so a
-``udpout:`` connection works too. ``monitor ['uav/**']`` is a live terminal view, ``record ['uav/**'] -o
-F.mcap`` writes MCAP, ``plot F.mcap -o DIR`` draws the flight plots of a recording. Subscribers
-connect to ``tcp/127.0.0.1:7447`` unless told otherwise. Ctrl-C or SIGTERM stops them; ``--duration``
+``udpout:`` connection works too, and asks the vehicle for the streams it fans out (module
+:data:`STREAMS_HZ`). ``monitor ['uav/**']`` is a live terminal view, ``record ['uav/**'] -o F.mcap``
+writes MCAP, ``plot F.mcap -o DIR`` draws the flight plots of a recording.
+
+Where the programs meet: ``--zenoh-endpoint`` (default ``tcp/127.0.0.1:7447``). ``run`` *listens* there
+when the port is free (it is the hub the monitors and recorders reach, whenever they start) and connects
+to it when something else (a companion's ``--zenoh-listen``) already listens; it says which. ``monitor``
+and ``record`` connect there and keep retrying until a peer answers. Explicit ``--zenoh-connect`` /
+``--zenoh-listen`` replace the default. Ctrl-C or SIGTERM stops them; ``--duration``
 bounds them. Zenoh callbacks only append to a queue; everything else runs on the main thread.
 """
 from __future__ import annotations
@@ -30,9 +36,28 @@ from mavlink_bridge.telemetry.publisher import TelemetryPublisher, ZenohConfig
 log = logging.getLogger("bridge")
 
 
+STREAMS_HZ = {M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
+              M.MAVLINK_MSG_ID_ATTITUDE: 10.0, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+              M.MAVLINK_MSG_ID_SYS_STATUS: 2.0, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0}
+"""What ``run`` asks the vehicle for. ArduPilot sends almost nothing on a link until asked
+(https://ardupilot.org/dev/docs/mavlink-requesting-data.html: REQUEST_DATA_STREAM for groups, and
+SET_MESSAGE_INTERVAL per message from 4.0 on); PX4 streams a default set and takes SET_MESSAGE_INTERVAL."""
+STREAM_REQUEST_PERIOD_S = 5.0
+STREAM_REQUEST_TRIES = 3
+
+
+def _request_streams(link: VehicleLink, target: int, ardupilot: bool) -> None:
+    """Ask ``target`` for :data:`STREAMS_HZ` (idempotent: sent again until acknowledged, a few times)."""
+    if ardupilot:
+        link.send(link.mav.request_data_stream_encode(target, 1, M.MAV_DATA_STREAM_ALL, 10, 1))
+    for mid, hz in STREAMS_HZ.items():
+        link.send(link.mav.command_long_encode(target, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / hz,
+                                               0, 0, 0, 0, 0))
+
+
 def cmd_run(args) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s bridge %(levelname)s %(message)s")
-    zc = _zenoh_cfg(args)
+    zc = _zenoh_cfg(args, hub=True)
     try:
         spec = parse_connection(args.connect)
     except ValueError as exc:
@@ -46,6 +71,9 @@ def cmd_run(args) -> int:
     t0 = time.monotonic()
     next_hello = 0.0
     fanned = 0
+    vehicle: tuple[int, int] | None = None  # (sysid, autopilot) of the first autopilot heartbeat
+    requests_left, next_request = STREAM_REQUEST_TRIES, 0.0
+    acked: set[int] = set()
     try:
         if not pub.wait_ready(10.0):
             log.warning("%s", pub.error or "zenoh session not ready after 10 s")
@@ -57,6 +85,17 @@ def cmd_run(args) -> int:
             for m in link.poll(0.1):
                 pub.publish_mavlink(m, now - t0)
                 fanned += 1
+                kind = m.get_type()
+                if vehicle is None and kind == "HEARTBEAT" and m.get_srcComponent() == 1 and \
+                        m.autopilot != M.MAV_AUTOPILOT_INVALID:
+                    vehicle = (m.get_srcSystem(), m.autopilot)
+                    log.info("vehicle %d (autopilot %d): requesting its streams", *vehicle)
+                elif kind == "COMMAND_ACK" and m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL and m.result == 0:
+                    acked.add(m.command)
+            if vehicle is not None and requests_left and now >= next_request and not acked:
+                _request_streams(link, vehicle[0], vehicle[1] == M.MAV_AUTOPILOT_ARDUPILOTMEGA)
+                requests_left -= 1
+                next_request = now + STREAM_REQUEST_PERIOD_S
             link.backlog.clear()
     except KeyboardInterrupt:
         pass
@@ -68,10 +107,39 @@ def cmd_run(args) -> int:
     return 0
 
 
-def _zenoh_cfg(args) -> ZenohConfig:
-    zc = ZenohConfig(mode=args.zenoh_mode, connect=tuple(args.zenoh_connect or (() if args.zenoh_listen
-                                                                               else ("tcp/127.0.0.1:7447",))),
-                     listen=tuple(args.zenoh_listen or ()))
+def _port_free(endpoint: str) -> bool:
+    """Whether a ``tcp/HOST:PORT`` endpoint could be listened on now."""
+    import socket
+
+    host, _, port = endpoint.split("/", 1)[1].rpartition(":")
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host.strip("[]"), int(port)))
+        return True
+    except (OSError, ValueError):
+        return False
+
+
+def _zenoh_cfg(args, hub: bool = False) -> ZenohConfig:
+    """The Zenoh endpoints (module docstring): explicit ones, else the meeting point ``--zenoh-endpoint``,
+    which a ``hub`` (``run``) listens on when it is free."""
+    connect, listen = tuple(args.zenoh_connect or ()), tuple(args.zenoh_listen or ())
+    if not connect and not listen:
+        meet = args.zenoh_endpoint
+        if not meet.startswith("tcp/") or ":" not in meet:
+            raise ConfigError("--zenoh-endpoint", f"endpoint {meet!r} must look like tcp/127.0.0.1:7447")
+        if hub and _port_free(meet):
+            listen = (meet,)
+            log.info("zenoh: listening on %s: monitors and recorders reach the bridge there", meet)
+        else:
+            connect = (meet,)
+            if hub:
+                log.info("zenoh: %s is taken (a companion listening?): connecting to it", meet)
+            else:
+                print(f"mavlink-bridge: waiting for a peer at {meet} (mavlink-bridge run, or a companion with "
+                      "--zenoh-listen)", file=sys.stderr, flush=True)
+    zc = ZenohConfig(mode=args.zenoh_mode, connect=connect, listen=listen)
     try:
         zc.check()
     except ConfigError as exc:
@@ -211,8 +279,11 @@ def cmd_bench(args) -> int:
 
 
 def _zenoh_args(p) -> None:
-    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7447")
-    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT")
+    p.add_argument("--zenoh-endpoint", default="tcp/127.0.0.1:7447", metavar="ENDPOINT",
+                   help="where the programs meet (default tcp/127.0.0.1:7447): run listens there if it is free, "
+                   "the others connect")
+    p.add_argument("--zenoh-connect", action="append", metavar="ENDPOINT", help="connect here instead")
+    p.add_argument("--zenoh-listen", action="append", metavar="ENDPOINT", help="listen here instead")
     p.add_argument("--zenoh-mode", default="peer", choices=("peer", "client", "router"))
 
 

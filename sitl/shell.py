@@ -129,8 +129,10 @@ class MavlinkShell:
         self.lockstep = speed == LOCKSTEP
         self.lockstep_period_s = lockstep_period_s
         self.lockstep_fallback_s = lockstep_fallback_s
-        self.intervals = {mid: 1.0 / hz for mid, hz in DEFAULT_RATES_HZ.items()}
-        self._next_due = {mid: 0.0 for mid in self.intervals}
+        # message rates per link, as PX4 keeps them per MAVLink instance: a ground station that asks for
+        # 2 Hz on its port does not slow the companion's 100 Hz on another
+        self._streams = {id(ep): ({mid: 1.0 / hz for mid, hz in DEFAULT_RATES_HZ.items()},
+                                  {mid: 0.0 for mid in DEFAULT_RATES_HZ}) for ep in endpoints}
         self._wall0 = time.monotonic()
         self._sim0 = 0.0
         self._last_setpoint_wall = -math.inf
@@ -206,27 +208,29 @@ class MavlinkShell:
         travel together, packed into datagrams of at most ``MAX_DATAGRAM`` bytes (MAVLink over UDP allows
         several frames per datagram; it halves the wake-ups a lockstep client pays per step)."""
         t = self.sim.t
-        frames: list[bytes] = []
-        for mid, interval in self.intervals.items():
-            if interval <= 0.0 or t + 1e-9 < self._next_due[mid]:
-                continue
-            nxt = self._next_due[mid] + interval
-            self._next_due[mid] = nxt if nxt > t else t + interval
-            msg = self._build(mid)
-            if msg is not None:
-                frames.append(self.codec.encode(msg))
-        batch = b""
-        for frame in frames:
-            if batch and len(batch) + len(frame) > MAX_DATAGRAM:
-                self._send_bytes(batch)
-                batch = b""
-            batch += frame
-        if batch:
-            self._send_bytes(batch)
-
-    def _send_bytes(self, data: bytes) -> None:
+        built: dict[int, bytes | None] = {}
         for ep in self.endpoints:
-            ep.send(data, self.codec.stats)
+            intervals, next_due = self._streams[id(ep)]
+            frames: list[bytes] = []
+            for mid, interval in intervals.items():
+                if interval <= 0.0 or t + 1e-9 < next_due[mid]:
+                    continue
+                nxt = next_due[mid] + interval
+                next_due[mid] = nxt if nxt > t else t + interval
+                if mid not in built:  # one frame per message and instant, whichever links it goes to
+                    msg = self._build(mid)
+                    built[mid] = self.codec.encode(msg) if msg is not None else None
+                frame = built[mid]
+                if frame is not None:
+                    frames.append(frame)
+            batch = b""
+            for frame in frames:
+                if batch and len(batch) + len(frame) > MAX_DATAGRAM:
+                    ep.send(batch, self.codec.stats)
+                    batch = b""
+                batch += frame
+            if batch:
+                ep.send(batch, self.codec.stats)
 
     def _flush_events(self) -> None:
         ap = self.sim.autopilot
@@ -319,9 +323,10 @@ class MavlinkShell:
             elif mid == M.MAVLINK_MSG_ID_HEARTBEAT and interval_us == -1:
                 result, text = MavResult.DENIED, "HEARTBEAT cannot be switched off"
             else:
-                self.intervals[mid] = (-1.0 if interval_us == -1 else
-                                       1.0 / DEFAULT_RATES_HZ[mid] if interval_us == 0 else interval_us * 1e-6)
-                self._next_due[mid] = self.sim.t
+                intervals, next_due = self._streams[id(endpoint)]
+                intervals[mid] = (-1.0 if interval_us == -1 else
+                                  1.0 / DEFAULT_RATES_HZ[mid] if interval_us == 0 else interval_us * 1e-6)
+                next_due[mid] = self.sim.t
                 result = MavResult.ACCEPTED
         elif cmd in (MavCmd.REQUEST_MESSAGE, MavCmd.REQUEST_AUTOPILOT_CAPABILITIES):
             mid = M.MAVLINK_MSG_ID_AUTOPILOT_VERSION if cmd == MavCmd.REQUEST_AUTOPILOT_CAPABILITIES else (

@@ -253,3 +253,54 @@ def test_monitor_renders_a_frame_with_the_expected_fields(tmp_path):
                  "rate [Hz]", "malformed payloads skipped"):
         assert text in out, (text, out)
     assert "(0 malformed" not in out  # the garbage was counted
+
+
+def test_the_bridge_alone_is_the_hub_a_monitor_started_after_it_reaches(tmp_path):
+    """`mavlink-bridge run` with the defaults listens on the meeting point; a `monitor` with the defaults,
+    started later, connects there and shows the vehicle. The bridge asked the vehicle for its streams."""
+    meet = f"tcp/127.0.0.1:{free_tcp_port()}"
+    udp = free_udp_port()
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{udp}",
+                             "--speed", "2", "--log-level", "INFO", "--duration", "60"], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    bridge = _bridge_cli("run", "--connect", f"udpin:127.0.0.1:{udp}", "--zenoh-endpoint", meet, "--duration", "12",
+                         "--log-level", "INFO")
+    try:
+        mon = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "monitor", "--zenoh-endpoint", meet,
+                              "--once", "5"], cwd=REPO, capture_output=True, text=True, timeout=60,
+                             env={**__import__("os").environ, "COLUMNS": "200"})
+        out, _ = bridge.communicate(timeout=60)
+    finally:
+        sitl.terminate()
+        sitl.wait(20)
+        if bridge.poll() is None:
+            bridge.kill()
+    assert mon.returncode == 0, mon.stderr
+    assert "waiting for a peer at " + meet in mon.stderr
+    assert "uav/1/mavlink/HEARTBEAT" in mon.stdout and "HOLD" in mon.stdout, mon.stdout
+    assert f"listening on {meet}" in out, out
+    assert "requesting its streams" in out, out
+
+
+def test_the_bridge_connects_to_a_meeting_point_someone_already_listens_on(tmp_path):
+    """The demo's topology: something (here a monitor; in the demo the companion) listens on the meeting
+    point; the bridge finds the port taken, connects, and its fan-out reaches the listener."""
+    meet = f"tcp/127.0.0.1:{free_tcp_port()}"
+    mon = _bridge_cli("monitor", "--zenoh-listen", meet, "--once", "9", env={**__import__("os").environ,
+                                                                             "COLUMNS": "200"})
+    udp = free_udp_port()
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{udp}",
+                             "--speed", "2", "--log-level", "WARNING", "--duration", "60"], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        bridge = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "run", "--connect",
+                                 f"udpin:127.0.0.1:{udp}", "--zenoh-endpoint", meet, "--duration", "5",
+                                 "--log-level", "INFO"], cwd=REPO, capture_output=True, text=True, timeout=60)
+        out, _ = mon.communicate(timeout=60)
+    finally:
+        sitl.terminate()
+        sitl.wait(20)
+        if mon.poll() is None:
+            mon.kill()
+    assert bridge.returncode == 0 and "is taken" in bridge.stderr, bridge.stderr
+    assert "uav/1/mavlink/HEARTBEAT" in out and "HOLD" in out, out
