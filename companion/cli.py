@@ -18,7 +18,7 @@ from typing import Any, cast
 import numpy as np
 
 from companion.config import DEFAULT_CONFIG, load_companion
-from mavlink_bridge.cliargs import bounded_float
+from mavlink_bridge.cliargs import bounded_float, check_output_dir, output_dir
 from mavlink_bridge.common.configfile import builtin_config
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.common.schema import ConfigError
@@ -65,6 +65,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
             raise ConfigError("--duration", f"must be > 0 s, got {args.duration}")
         scenario = dataclasses.replace(scenario, duration_s=args.duration)
     kind = companion.controller.kind
+    if args.report:
+        check_output_dir(args.report, "--report")  # before the run, so a bad folder loses nothing
     if args.zoo:  # the thrust-attitude controller behind the zoo vehicle's own autopilot
         from companion.offline.split import companion_for, load_zoo, simulate_split  # scipy.signal: only here
 
@@ -80,7 +82,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         label = f"{scenario.name}/{kind}"
         res = simulate(vehicle, companion.controller, scenario, reference,
                        progress=_Progress(label, not args.quiet and sys.stderr.isatty()))
-    out = Path(args.report or f"out/sim-{label.replace('/', '-').replace('@', '-')}")
+    out = output_dir(args.report or f"out/sim-{label.replace('/', '-').replace('@', '-')}", "--report")
     res.metrics["scenario"] = scenario.name
     write_report(res.log, res.metrics, out, label.replace("/", " · "))
     m = res.metrics
@@ -126,6 +128,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from companion.offline.bench import run_bench
 
+    output_dir(args.out, "--out")
     print(run_bench(args.out, config_path=_default(args.config, DEFAULT_CONFIG),
                     vehicle_path=_default(args.vehicle, "vehicles/os4_plus.toml")))
     print(f"\nwritten: {args.out}/bench.md, {args.out}/bench.json")
@@ -190,8 +193,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     if spec.kind not in ("udpin", "udpout", "tcp"):
         raise ConfigError("--connect", f"{spec}: this build flies over UDP (udpin:, udpout:, udp://) or TCP "
                           "(tcp:HOST:PORT); serial links are not implemented")
-    out = Path(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}")
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}", "--report")
     stopping: list[int] = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     signal.signal(signal.SIGINT, lambda *_: stopping.append(1))
@@ -271,7 +273,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    out = Path(args.out or path.parent / "from_tlog")
+    out = output_dir(args.out or path.parent / "from_tlog", "--out")
     files = plot_log(log, out, f"{path.stem} (from the tlog)")
     e = np.linalg.norm(log["position_ned_m"] - log["reference_ned_m"], axis=1)
     summary = {"tlog": str(path), "samples": int(len(e)), "duration_s": float(log["t_s"][-1]),
@@ -311,9 +313,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     if args.out is None:
         raise ConfigError("--out", "is required: the folder of the campaign's Parquet dataset")
     spec = load_spec(args.target)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError("--out", f"{out} is a file, not a folder")
+    out = check_output_dir(args.out, "--out")
     try:
         res = run_campaign(spec, out, scheduler=args.scheduler, workers=args.workers,
                            connect_timeout_s=args.connect_timeout, progress=not args.quiet)

@@ -32,7 +32,7 @@ class ThrustMapConfig:
 
     kind: str = param("linear", choices=("linear", "hover"),
                       doc="linear: u / max_thrust_n (PX4); hover: hover_throttle · u / (m g) (ArduPilot)")
-    max_thrust_n: float = param(20.0, unit="N", gt=0.0)
+    max_thrust_n: float = param(20.0, max=10000, unit="N", gt=0.0)
     hover_throttle: float = param(0.325, gt=0.0, lt=1.0)
 
     def normalise(self, thrust_n: float, mass_kg: float, gravity_m_s2: float) -> float:
@@ -50,7 +50,7 @@ class LinkConfig:
     component_id: int = param(191, min=1, max=255, doc="MAV_COMP_ID_ONBOARD_COMPUTER")
     profile: str = param("auto", choices=("auto", "px4", "ardupilot"), doc="auto: from HEARTBEAT.autopilot")
     loop_rate_hz: float = param(100.0, unit="Hz", min=50.0, max=250.0)
-    command_timeout_s: float = param(0.5, unit="s", gt=0.0)
+    command_timeout_s: float = param(0.5, max=10, unit="s", gt=0.0)
     command_retries: int = param(3, min=0, max=20)
     lockstep: bool = param(False, doc="drive the loop by telemetry arrival (a lockstep SITL)")
     signing_key_file: str = param("", doc="MAVLink 2 signing: a file with the 32-byte key (64 hex digits); "

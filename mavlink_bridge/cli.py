@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 from typing import cast
 
-from mavlink_bridge.cliargs import bounded_float, log_level
+from mavlink_bridge.cliargs import bounded_float, log_level, output_dir, output_file
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.common.schema import ConfigError
 from mavlink_bridge.mavlink.client import VehicleLink
@@ -64,7 +64,11 @@ def cmd_run(args) -> int:
         raise ConfigError("--connect", str(exc)) from None
     if spec.kind not in ("udpin", "udpout"):
         raise ConfigError("--connect", f"{spec}: the bridge speaks UDP (udpin:, udpout:, udp://)")
-    link = VehicleLink(str(spec), system=args.sysid, component=args.compid)
+    try:
+        link = VehicleLink(str(spec), system=args.sysid, component=args.compid)
+    except OSError as exc:
+        print(f"mavlink-bridge: error: cannot open {spec}: {exc.strerror or exc}", file=sys.stderr)
+        return 4
     pub = TelemetryPublisher(zc, args.vehicle_sysid, "bridge")
     stopping: list[int] = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
@@ -224,7 +228,7 @@ def cmd_monitor(args) -> int:
 def cmd_record(args) -> int:
     from mavlink_bridge.telemetry.recorder import McapRecorder
 
-    rec = McapRecorder(args.out)
+    rec = McapRecorder(output_file(args.out, "--out"))
 
     def write(queue, _now) -> None:
         while queue:
@@ -249,7 +253,10 @@ def cmd_plot(args) -> int:
     path = Path(args.mcap)
     if not path.is_file():
         raise ConfigError("", "file not found", str(path))
-    data = read_mcap(path)
+    try:
+        data = read_mcap(path)
+    except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes the MCAP reader raise
+        raise ConfigError("", f"not a readable MCAP recording: {type(exc).__name__}: {exc}", str(path)) from None
     tracking = next((v for k, v in data.items() if k.endswith("/companion/tracking")), None)
     if not tracking:
         print(f"mavlink-bridge: error: {path}: no uav/*/companion/tracking in the recording", file=sys.stderr)
@@ -265,7 +272,7 @@ def cmd_plot(args) -> int:
     if all(t in gains for t in ts):
         log["gains_rel"] = np.array([[[gains[t][a][k] for k in ("kp_rel", "kd_rel", "ki_rel")] for a in "xyz"]
                                      for t in ts])
-    out = Path(args.out or path.with_suffix(""))
+    out = output_dir(args.out or path.with_suffix(""), "--out")
     files = plot_log(cast(FlightLog, log), out, f"{path.stem} (from the recording)")
     print(f"{len(files)} plots in {out}/")
     return 0

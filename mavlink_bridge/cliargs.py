@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 from typing import Any
 
-__all__ = ["LOG_LEVELS", "bounded_float", "log_level"]
+from mavlink_bridge.common.schema import ConfigError
+
+__all__ = ["LOG_LEVELS", "bounded_float", "log_level", "output_dir", "output_file", "check_output_dir"]
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 
@@ -34,3 +37,38 @@ def log_level(text: str) -> str:
     if level not in LOG_LEVELS:
         raise argparse.ArgumentTypeError(f"--log-level must be one of {', '.join(LOG_LEVELS)}, got {text!r}")
     return level
+
+
+def check_output_dir(path: str | Path, option: str) -> Path:
+    """Refuse an output folder that cannot be created (a file, or under one) without creating it."""
+    p = Path(path)
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise ConfigError(option, f"{p}: {q} is a file, not a folder")
+            break
+    return p
+
+
+def output_dir(path: str | Path, option: str) -> Path:
+    """Create the output folder ``path`` now (parents too), or a :class:`ConfigError` naming ``option``:
+    under a file, not writable, or a file itself. Before any work, so nothing is lost at the end."""
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise ConfigError(option, f"{p} is a file, not a folder") from None
+    except NotADirectoryError:
+        raise ConfigError(option, f"{p}: a part of the path is a file, not a folder") from None
+    except OSError as exc:
+        raise ConfigError(option, f"{p}: cannot create the folder: {exc.strerror}") from None
+    return p
+
+
+def output_file(path: str | Path, option: str) -> Path:
+    """The output file ``path`` with its folder created (as :func:`output_dir`); a folder there is refused."""
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigError(option, f"{p} is a folder, not a file")
+    output_dir(p.parent, option)
+    return p

@@ -138,10 +138,14 @@ def cmd_run(args) -> int:
         for text in args.mavlink or DEFAULT_LINKS:
             try:
                 spec = parse_connection(text)
-                endpoints.append(open_endpoint(spec))
-                specs.append(spec)
-            except (ValueError, OSError) as exc:
+            except ValueError as exc:
                 raise ConfigError("--mavlink", str(exc)) from None
+            try:
+                endpoints.append(open_endpoint(spec))
+            except OSError as exc:  # a network resource (a port in use): exit 4, as the other programs
+                print(f"sitl: error: cannot open {spec}: {exc.strerror or exc}", file=sys.stderr)
+                return 4
+            specs.append(spec)
         sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start, transport=transport)
         if args.zenoh_connect:
             from mavlink_bridge.telemetry.publisher import TelemetryPublisher, ZenohConfig

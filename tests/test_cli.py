@@ -95,3 +95,68 @@ def test_bad_command_lines_fail_at_once_naming_the_option(argv, option):
     r = subprocess.run([sys.executable, "-m", *argv], cwd=REPO, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2, r.stdout + r.stderr
     assert option in r.stderr and "Traceback" not in r.stderr
+
+
+def _cmd(tmp_path: Path, case: str) -> list[str]:
+    """The command line of one bad-input case (files it needs written into ``tmp_path``)."""
+    f = tmp_path / "afile"
+    f.write_text("x")
+    (tmp_path / "garbage.mcap").write_bytes(b"garbage\x00\xff" * 10)
+    (tmp_path / "ct.toml").write_text("[offboard]\nconnect_timeout_s = 1e308\n")
+    (tmp_path / "dist.toml").write_text('name = "x"\n[[disturbance]]\nkind = "constant"\naxis = "north"\n'
+                                        "value = 1e300\n")
+    (tmp_path / "long.toml").write_text('name = "long"\n' + '[[segment]]\nduration_s = 3600.0\n'
+                                        'trajectory = { kind = "hover" }\n' * 200)
+    (tmp_path / "neg.toml").write_text('name = "neg"\n[[segment]]\nduration_s = -3.0\n'
+                                       'trajectory = { kind = "hover" }\n')
+    (tmp_path / "negdur.toml").write_text('name = "x"\nduration_s = -5.0\n')
+    dead = "udpin:127.0.0.1:9"
+    return {
+        "sim report under a file": ["companion.cli", "sim", "--report", str(f / "x"), "--duration", "1", "--quiet"],
+        "fly report under a file": ["companion.cli", "fly", "--report", str(f / "x"), "--connect", dead, "--quiet"],
+        "record under a file": ["mavlink_bridge.cli", "record", "-o", str(f / "r.mcap"), "--duration", "1"],
+        "campaign out under a file": ["companion.cli", "campaign", str(REPO / "configs/campaigns/smoke.toml"),
+                                      "--out", str(f / "c")],
+        "garbage mcap": ["mavlink_bridge.cli", "plot", str(tmp_path / "garbage.mcap")],
+        "connect timeout 1e308": ["companion.cli", "fly", "--config", str(tmp_path / "ct.toml"), "--connect", dead],
+        "1e300 N disturbance": ["companion.cli", "sim", "--scenario", str(tmp_path / "dist.toml"), "--quiet"],
+        "200 x 3600 s mission": ["companion.cli", "fly", "--mission", str(tmp_path / "long.toml"), "--connect", dead],
+        "negative segment": ["companion.cli", "fly", "--mission", str(tmp_path / "neg.toml"), "--connect", dead],
+        "negative scenario duration": ["companion.cli", "sim", "--scenario", str(tmp_path / "negdur.toml")],
+    }[case]
+
+
+@pytest.mark.parametrize("case, where, reason", [
+    ("sim report under a file", "--report", "is a file, not a folder"),
+    ("fly report under a file", "--report", "is a file, not a folder"),
+    ("record under a file", "--out", "is a file, not a folder"),
+    ("campaign out under a file", "--out", "is a file, not a folder"),
+    ("garbage mcap", "garbage.mcap", "not a readable MCAP recording"),
+    ("connect timeout 1e308", "offboard.connect_timeout_s", "must be <= 600"),
+    ("1e300 N disturbance", "disturbance[0].value", "must be <= 1000"),
+    ("200 x 3600 s mission", "segment", "at most 3600 s"),
+    ("negative segment", "segment[0].duration_s", "must be > 0"),
+    ("negative scenario duration", "duration_s", "must be > 0"),
+])
+def test_bad_files_and_paths_fail_at_once_with_exit_2(tmp_path, case, where, reason):
+    r = subprocess.run([sys.executable, "-m", *_cmd(tmp_path, case)], cwd=REPO, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert where in r.stderr and reason in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("argv", [
+    ["companion.cli", "fly", "--connect", "udpin:127.0.0.1:{port}", "--quiet"],
+    ["mavlink_bridge.cli", "run", "--connect", "udpin:127.0.0.1:{port}", "--duration", "1"],
+    ["sitl.cli", "run", "--mavlink", "udpin:127.0.0.1:{port}", "--duration", "1"],
+])
+def test_a_port_in_use_is_exit_4_with_a_clear_message(tmp_path, argv):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        cmd = [a.format(port=port) for a in argv] + (["--report", str(tmp_path / "r")] if "fly" in argv else [])
+        r = subprocess.run([sys.executable, "-m", *cmd], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 4, r.stdout + r.stderr
+    assert "Address already in use" in r.stderr and "Traceback" not in r.stderr

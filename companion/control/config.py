@@ -123,8 +123,8 @@ class LimitsConfig:
     thrust_max_n: float = param(18.0, unit="N", gt=0.0)
     vertical_accel_margin_m_s2: float = param(2.0, unit="m/s^2", gt=0.0,
                                               doc="g - v_z is kept >= this (no inverted thrust demand)")
-    dt_min_s: float = param(5e-4, unit="s", gt=0.0, doc="smallest accepted step")
-    dt_max_s: float = param(0.1, unit="s", gt=0.0, doc="largest accepted step; longer steps freeze learning")
+    dt_min_s: float = param(5e-4, max=1.0, unit="s", gt=0.0, doc="smallest accepted step")
+    dt_max_s: float = param(0.1, max=1.0, unit="s", gt=0.0, doc="largest accepted step; longer steps freeze learning")
     attitude_reference_rad_s: float = param(20.0, unit="rad/s", gt=0.0, max=500.0,
                                             doc="bandwidth of the critically damped model that shapes "
                                                 "roll/pitch references into angle, rate, acceleration")

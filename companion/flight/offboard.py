@@ -63,19 +63,19 @@ class Phase(Enum):
 class OffboardConfig:
     """Timing of the offboard protocol, as the companion runs it."""
 
-    connect_timeout_s: float = param(30.0, unit="s", gt=0.0, doc="no autopilot HEARTBEAT by then: give up")
-    stream_before_offboard_s: float = param(1.0, unit="s", min=0.0)
-    heartbeat_timeout_s: float = param(3.0, unit="s", gt=0.0)
-    link_lost_exit_s: float = param(5.0, unit="s", min=0.0)
-    telemetry_fresh_s: float = param(0.5, unit="s", gt=0.0, doc="preflight needs telemetry younger than this")
-    stale_telemetry_s: float = param(0.3, unit="s", gt=0.0)
-    stale_hold_s: float = param(2.0, unit="s", min=0.0)
+    connect_timeout_s: float = param(30.0, max=600, unit="s", gt=0.0, doc="no autopilot HEARTBEAT by then: give up")
+    stream_before_offboard_s: float = param(1.0, max=60, unit="s", min=0.0)
+    heartbeat_timeout_s: float = param(3.0, max=60, unit="s", gt=0.0)
+    link_lost_exit_s: float = param(5.0, max=600, unit="s", min=0.0)
+    telemetry_fresh_s: float = param(0.5, max=10, unit="s", gt=0.0, doc="preflight needs telemetry younger than this")
+    stale_telemetry_s: float = param(0.3, max=10, unit="s", gt=0.0)
+    stale_hold_s: float = param(2.0, max=60, unit="s", min=0.0)
     offboard_attempts: int = param(5, min=1, max=100)
-    offboard_backoff_s: float = param(1.0, unit="s", min=0.0)
-    arm_retry_period_s: float = param(1.0, unit="s", gt=0.0)
-    arm_max_wait_s: float = param(30.0, unit="s", gt=0.0)
-    touchdown_altitude_m: float = param(0.1, unit="m", gt=0.0)
-    land_confirm_timeout_s: float = param(20.0, unit="s", gt=0.0)
+    offboard_backoff_s: float = param(1.0, max=60, unit="s", min=0.0)
+    arm_retry_period_s: float = param(1.0, max=60, unit="s", gt=0.0)
+    arm_max_wait_s: float = param(30.0, max=600, unit="s", gt=0.0)
+    touchdown_altitude_m: float = param(0.1, max=10, unit="m", gt=0.0)
+    land_confirm_timeout_s: float = param(20.0, max=600, unit="s", gt=0.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,6 +28,14 @@ class SegmentConfig:
     trajectory: TrajectoryConfig = param(default_factory=TrajectoryConfig)
 
 
+MAX_SEGMENTS = 1000
+MAX_MISSION_S = 3600.0
+"""A mission's segments last at most an hour in all."""
+VALIDATE_DENSE_S = 60.0
+"""Each segment is checked every 50 ms over its first minute (its ramp, its blend and whole periods of a
+periodic trajectory), then at 200 points over the rest: validation costs O(segments), not O(duration)."""
+
+
 @dataclass(frozen=True, slots=True)
 class MissionConfig:
     name: str = param("mission")
@@ -43,15 +51,21 @@ class MissionConfig:
     def check(self) -> None:
         if not self.segment:
             raise ConfigError("segment", "a mission needs at least one [[segment]]")
+        if len(self.segment) > MAX_SEGMENTS:
+            raise ConfigError("segment", f"{len(self.segment)} segments (at most {MAX_SEGMENTS})")
+        total = sum(seg.duration_s for seg in self.segment)
+        if total > MAX_MISSION_S:
+            raise ConfigError("segment", f"the segments last {total:.0f} s in all (at most {MAX_MISSION_S:.0f} s: "
+                              "longer than any quadrotor's battery)")
 
 
 @dataclass(frozen=True, slots=True)
 class GeofenceConfig:
     """Where and how the companion may fly; a mission outside it is refused before arming."""
 
-    radius_m: float = param(50.0, unit="m", gt=0.0, doc="horizontal distance from the start")
-    max_altitude_m: float = param(30.0, unit="m", gt=0.0)
-    max_speed_m_s: float = param(5.0, unit="m/s", gt=0.0)
+    radius_m: float = param(50.0, max=100000, unit="m", gt=0.0, doc="horizontal distance from the start")
+    max_altitude_m: float = param(30.0, max=10000, unit="m", gt=0.0)
+    max_speed_m_s: float = param(5.0, max=100, unit="m/s", gt=0.0)
     max_tilt_deg: float = param(30.0, unit="deg", gt=0.0, max=80.0, doc="tilt the reference may demand")
 
 
@@ -196,8 +210,7 @@ class Mission:
                                   f"{self.config.max_velocity_step_m_s} m/s): give the mission a blend_s > 0 "
                                   "or segments that meet at the same velocity")
         tilt_lim = math.radians(min(fence.max_tilt_deg, tilt_max_deg or 90.0))
-        t, dt = 0.0, 0.05
-        while t <= self.t_end:
+        for t in self._check_times():
             r = self.sample(t)
             p, v, a = r.position_ned_m, r.velocity_ned_m_s, r.acceleration_ned_m_s2
             dist = math.hypot(p[0] - self.start[0], p[1] - self.start[1])
@@ -217,4 +230,16 @@ class Mission:
             if tilt > tilt_lim:
                 raise ConfigError("segment", f"needs {math.degrees(tilt):.0f} deg of tilt at t = {t:.1f} s "
                                   f"(limit {math.degrees(tilt_lim):.0f} deg)")
-            t += dt
+
+    def _check_times(self) -> list[float]:
+        """The instants :meth:`validate` samples (:data:`VALIDATE_DENSE_S`): take-off, each segment, landing."""
+        spans = [(0.0, self.t_takeoff)] + [(t0, t0 + d) for t0, d, _ in self.segments] + \
+            [(self.t_mission_end, self.t_end)]
+        times: list[float] = []
+        for t0, t1 in spans:
+            dense_end = min(t1, t0 + VALIDATE_DENSE_S)
+            n = int((dense_end - t0) / 0.05)
+            times += [t0 + 0.05 * k for k in range(n + 1)]
+            if t1 > dense_end:
+                times += [dense_end + (t1 - dense_end) * k / 200 for k in range(1, 201)]
+        return times

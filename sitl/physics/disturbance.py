@@ -83,13 +83,14 @@ class DisturbanceConfig:
 
     kind: str = param(choices=disturbance_kinds)
     axis: str = param(choices=AXES)
-    value: float = param(0.0, unit="N or N m", doc="level, step size, gust peak, or turbulence std")
-    t0_s: float = param(0.0, unit="s", min=0.0, doc="start time")
-    duration_s: float = param(1.0, unit="s", gt=0.0, doc="gust length T")
-    amplitudes: tuple[float, ...] = param((), unit="N or N m", doc="sinusoid amplitudes")
+    value: float = param(0.0, unit="N or N m", min=-1000.0, max=1000.0,
+                         doc="level, step size, gust peak, or turbulence std (beyond ±1 kN: no wind does that)")
+    t0_s: float = param(0.0, max=86400, unit="s", min=0.0, doc="start time")
+    duration_s: float = param(1.0, max=3600, unit="s", gt=0.0, doc="gust length T")
+    amplitudes: tuple[float, ...] = param((), unit="N or N m", min=-1000.0, max=1000.0, doc="sinusoid amplitudes")
     frequencies_hz: tuple[float, ...] = param((), unit="Hz", min=0.0, max=100.0)
     phases_deg: tuple[float, ...] = param((), unit="deg")
-    tau_s: float = param(1.0, unit="s", gt=0.0, doc="turbulence correlation time")
+    tau_s: float = param(1.0, max=3600, unit="s", gt=0.0, doc="turbulence correlation time")
 
     def check(self) -> None:
         DISTURBANCE_KINDS[self.kind].check(self)
@@ -107,10 +108,10 @@ class PayloadConfig:
 class SensorNoiseConfig:
     """Standard deviations of white noise on the controller's measurements."""
 
-    position_m: float = param(0.0, unit="m", min=0.0)
-    velocity_m_s: float = param(0.0, unit="m/s", min=0.0)
-    attitude_rad: float = param(0.0, unit="rad", min=0.0)
-    rate_rad_s: float = param(0.0, unit="rad/s", min=0.0)
+    position_m: float = param(0.0, max=100, unit="m", min=0.0)
+    velocity_m_s: float = param(0.0, max=100, unit="m/s", min=0.0)
+    attitude_rad: float = param(0.0, max=3.2, unit="rad", min=0.0)
+    rate_rad_s: float = param(0.0, max=100, unit="rad/s", min=0.0)
 
 
 class _Kind:

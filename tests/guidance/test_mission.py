@@ -59,3 +59,17 @@ def test_a_mission_without_segments_is_refused():
     with pytest.raises(ConfigError) as err:
         build(MissionConfig, {"name": "empty"})
     assert err.value.key == "segment"
+
+
+def test_validation_costs_a_bounded_number_of_samples_per_segment():
+    from companion.guidance.mission import Mission, MissionConfig, SegmentConfig
+    from companion.guidance.trajectory import TrajectoryConfig
+
+    def n_samples(segments: int, duration_s: float) -> int:
+        seg = SegmentConfig(duration_s=duration_s, trajectory=TrajectoryConfig(kind="hover"))
+        return len(Mission(MissionConfig(segment=(seg,) * segments))._check_times())
+
+    # O(segments): a segment of an hour costs what one of two minutes does; 10x the segments, ~10x
+    assert n_samples(1, 3000.0) == n_samples(1, 120.0)
+    assert n_samples(10, 300.0) <= 11 * n_samples(1, 300.0)
+    assert n_samples(1, 3000.0) < 2000
