@@ -126,6 +126,7 @@ def _cmd(tmp_path: Path, case: str) -> list[str]:
     }[case]
 
 
+@pytest.mark.slow  # a process per case
 @pytest.mark.parametrize("case, where, reason", [
     ("sim report under a file", "--report", "is a file, not a folder"),
     ("fly report under a file", "--report", "is a file, not a folder"),
@@ -145,6 +146,7 @@ def test_bad_files_and_paths_fail_at_once_with_exit_2(tmp_path, case, where, rea
     assert where in r.stderr and reason in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("argv", [
     ["companion.cli", "fly", "--connect", "udpin:127.0.0.1:{port}", "--quiet"],
     ["mavlink_bridge.cli", "run", "--connect", "udpin:127.0.0.1:{port}", "--duration", "1"],

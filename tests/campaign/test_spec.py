@@ -121,6 +121,7 @@ def test_bad_axes_are_refused(tmp_path, text, reason):
     assert str(tmp_path / "spec.toml") in str(exc.value)
 
 
+@pytest.mark.slow  # a process per case
 @pytest.mark.parametrize("extra", [
     '[[sweep]]\nkey = "controller.position_xy.omega_oo"\nvalues = [1.0]\n',
     '[[sweep]]\nkey = "controller.position_xy.omega_o_rad_s"\nvalues = []\n',
@@ -137,6 +138,7 @@ def test_the_cli_refuses_a_bad_spec_with_exit_2_and_writes_nothing(tmp_path, ext
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_the_cli_refuses_an_output_that_is_a_file(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
