@@ -175,9 +175,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
         except ConfigError as exc:
             raise ConfigError("--zenoh-connect", exc.reason) from None
         cfg = dataclasses.replace(cfg, zenoh=z)
-    if cfg.controller.observer_input == "accelerometer":
-        raise ConfigError("controller.observer_input", "\"accelerometer\" needs the vehicle's IMU, which the companion "
-                          "does not request over MAVLink yet (HIGHRES_IMU); use \"attitude\" or \"auto\" to fly")
     mission_path = _default(args.mission, "missions/helix.toml")
     mission_cfg = load_mission(mission_path)
     try:

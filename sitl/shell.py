@@ -52,6 +52,8 @@ DEFAULT_RATES_HZ = {
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: 50.0,  # PX4 personality (PX4's onboard mode streams it)
+    M.MAVLINK_MSG_ID_SCALED_IMU: 10.0,  # ArduPilot personality (its RAW_SENSORS stream group)
 }
 
 
@@ -59,6 +61,10 @@ WRITE_MESSAGES = frozenset({"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NE
                             "SET_MODE", "PARAM_SET", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL",
                             "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "SET_GPS_GLOBAL_ORIGIN"})
 """Messages that change the vehicle, besides commands (an untrusted system's are dropped)."""
+
+
+STANDARD_GRAVITY_M_S2 = 9.80665
+"""1 g, the unit of MAVLink's mG (SCALED_IMU)."""
 
 
 @dataclass
@@ -142,6 +148,7 @@ class MavlinkShell:
         self._mode_seen = (sim.autopilot.armed, sim.autopilot.mode)
         self.telemetry = telemetry  # a TelemetryPublisher for the ground truth, or None
         self._meas_t = -1.0
+        self._imu_t, self._imu_f = -1.0, (0.0, 0.0, 0.0)
         self._meas = sim.measured()
         self._truth_period = 1.0 / truth_rate_hz
         self._truth_next = 0.0
@@ -197,6 +204,8 @@ class MavlinkShell:
         if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
             return mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500,
                                              [4050] * 4 + [65535] * 6, -1, -1, -1, 90)
+        if mid in (M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_IMU):
+            return self._imu(mid, tb, rates)
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             caps = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET | \
                 M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -231,6 +240,26 @@ class MavlinkShell:
                 batch += frame
             if batch:
                 ep.send(batch, self.codec.stats)
+
+    def _imu(self, mid: int, tb: int, rates):
+        """The accelerometer (the specific force, FRD, with the scenario's bias and noise) and the gyro:
+        HIGHRES_IMU in m/s² for the PX4 personality, SCALED_IMU in mG and mrad/s for ArduPilot's. One
+        reading per simulated instant, shared by every link."""
+        sim, mav = self.sim, self.codec.mav
+        if (mid == M.MAVLINK_MSG_ID_HIGHRES_IMU) != sim.autopilot.px4:
+            return None  # each personality sends its own autopilot's message
+        if self._imu_t != sim.t:
+            self._imu_t, self._imu_f = sim.t, sim.noise.accelerometer(sim.measured_specific_force())
+        fx, fy, fz = self._imu_f
+        if mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
+            return mav.highres_imu_encode(int(sim.t * 1e6), fx, fy, fz, *rates, 0.0, 0.0, 0.0, 1013.25, 0.0, 0.0,
+                                          25.0, 0b111111)
+        mg = 1000.0 / STANDARD_GRAVITY_M_S2
+
+        def i16(x: float) -> int:
+            return max(-32768, min(32767, int(round(x))))
+        return mav.scaled_imu_encode(tb, i16(fx * mg), i16(fy * mg), i16(fz * mg), i16(rates[0] * 1000),
+                                     i16(rates[1] * 1000), i16(rates[2] * 1000), 0, 0, 0, 2500)
 
     def _flush_events(self) -> None:
         ap = self.sim.autopilot

@@ -459,3 +459,19 @@ def test_a_signed_flight_and_an_unsigned_companion_refused(flight, tmp_path):
     r, _ = g.fly("--controller", "pid", "--quiet", mission="hover", report="unsigned", timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "signs its MAVLink frames" in r.stdout + r.stderr and "--signing-key-file" in r.stdout + r.stderr
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_the_accelerometer_input_flies_on_the_vehicles_imu(flight, tmp_path, personality):
+    """HIGHRES_IMU (PX4) or SCALED_IMU (ArduPilot), with bias and noise, read by the companion's observer."""
+    scenario = tmp_path / "imu.toml"
+    scenario.write_text((REPO / "configs" / "scenarios" / "step_wind.toml").read_text()
+                        + "\n[sensor_noise]\naccel_m_s2 = 0.05\naccel_bias_m_s2 = [0.05, -0.05, 0.1]\n")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[controller]\nobserver_input = "accelerometer"\n')
+    extra = ["--personality", "ardupilot", "--imu-warmup", "0"] if personality == "ardupilot" else []
+    f = flight("--scenario", str(scenario), *extra, scenario=None)
+    r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet", mission="hover")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert m["imu_samples"] > 200 and not m["imu_fallback"]
+    assert m["rmse_position_m"] < 0.05 and m["nan_events"] == 0

@@ -55,7 +55,8 @@ from companion.guidance.mission import Mission, MissionConfig
 from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.commands import CommandTracker
-from mavlink_bridge.mavlink.modes import MavAutopilot, MavType, mode_name
+from mavlink_bridge.mavlink.modes import MavAutopilot, MavCmd, MavType, mode_name
+from mavlink_bridge.mavlink.wire import mavlink as M
 
 __all__ = ["FlightLoop", "FlightResult", "FlightStats", "Clock", "WallClock", "LockstepClock",
            "LOCKSTEP_RESEND_AFTER_S", "LOCKSTEP_FALLBACK_S"]
@@ -68,6 +69,8 @@ LOCKSTEP_CLOCK_GRACE_S = 0.2
 """Lockstep: the clock runs on with the wall clock this long after the vehicle's last telemetry."""
 LOCKSTEP_POLL_S = 0.01
 HEARTBEAT_PERIOD_S = 1.0
+IMU_REQUEST_PERIOD_S = 1.0
+IMU_REQUESTS = 3
 ENVELOPE_SPEED_FACTOR = 1.5
 ENVELOPE_TILT_MARGIN_DEG = 25.0
 DISARM_WAIT_S = 3.0
@@ -150,6 +153,8 @@ class FlightStats:
     impacts: int = 0
     touchdown_speed_max_m_s: float | None = None
     nan_events: int = 0
+    imu_samples: int = 0  # accelerometer readings taken (the accelerometer observer input)
+    imu_fallback: bool = False  # the accelerometer was asked for and never came: the attitude input flew
     wall_time_s: float = 0.0
     flight_time_s: float = 0.0
     sim_speed_x: float | None = None
@@ -216,6 +221,7 @@ class FlightLoop:
         self._flight_t0_ms: int | None = None
         self._last_control_ms: int | None = None
         self._streaming = False
+        self._imu_requests, self._imu_next_request, self._imu_fallback = 0, -math.inf, False
         self._last_setpoint: Any = None
         self._last_sent_wall = -math.inf
         self._next_tick = clock.now()
@@ -276,12 +282,36 @@ class FlightLoop:
             self._watch_envelope(now)
         self._heartbeat()
         now = clock.now()
+        self._imu(now)
         outcome = self.commands.check(now, msgs)
         if outcome is not None:
             machine.on_result(now, outcome.name, outcome.accepted)
         if not self._due(now, new_position):
             return None
         return self._control(now, machine.update(now, self._view(now)))
+
+    def _imu(self, now: float) -> None:
+        """The ``accelerometer`` observer input needs the vehicle's IMU (HIGHRES_IMU from PX4, SCALED_IMU from
+        ArduPilot): asked for at the loop rate once streaming, again every ``IMU_REQUEST_PERIOD_S`` until a
+        reading comes (at most ``IMU_REQUESTS``); without one after that, a warning, and the controller's
+        observer predicts with the attitude (the controller does so on its own for any step that lacks a
+        fresh reading)."""
+        if self.config.controller.observer_input != "accelerometer" or not self._streaming:
+            return
+        tel = self.telemetry
+        if tel.imu_samples:
+            return
+        if self._imu_requests < IMU_REQUESTS and now >= self._imu_next_request:
+            mid = M.MAVLINK_MSG_ID_HIGHRES_IMU if self.profile.name == "px4" else M.MAVLINK_MSG_ID_SCALED_IMU
+            self._send(self.link.mav.command_long_encode(self.link.target, 1, MavCmd.SET_MESSAGE_INTERVAL, 0, mid,
+                                                         1e6 / self.rate_hz, 0, 0, 0, 0, 0))
+            self._imu_requests += 1
+            self._imu_next_request = now + IMU_REQUEST_PERIOD_S
+        elif self._imu_requests >= IMU_REQUESTS and now >= self._imu_next_request and not self._imu_fallback:
+            self._imu_fallback = True
+            if self.progress:
+                self.progress("warning: no accelerometer from the vehicle (HIGHRES_IMU / SCALED_IMU): the observer "
+                              "predicts with the attitude instead")
 
     def _heartbeat(self) -> None:
         """The companion's own HEARTBEAT at 1 Hz from the start: an onboard controller, so that an autopilot
@@ -386,7 +416,7 @@ class FlightLoop:
         if d.command is not None and not self.commands.busy:
             frames, accept = self.profile.command(d.command, self.link.mav, self.link.target, self.rate_hz)
             self.commands.start(d.command, now, frames, accept)
-        state = tel.state()
+        state = tel.state(now)
         if not d.stream or state is None:
             return None
         pos_ms = tel.position_ms or 0
@@ -491,6 +521,7 @@ class FlightLoop:
             touchdowns=len(self.touchdowns.events), impacts=len(self.touchdowns.impacts),
             touchdown_speed_max_m_s=max((e.speed_m_s for e in self.touchdowns.events), default=None),
             nan_events=self.controller.invalid_input_events + self.controller.nonfinite_output_events,
+            imu_samples=self.telemetry.imu_samples, imu_fallback=self._imu_fallback,
             wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
         return FlightResult(code, message, log, stats)
 

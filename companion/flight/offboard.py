@@ -129,6 +129,7 @@ class OffboardMachine:
         self._interrupted = False
         self._land_requested = False
         self._intervals_done = False
+        self._interval_tries = 0
         self._offboard_seen = False  # a HEARTBEAT has shown OFFBOARD since we asked for it
         self._failure: str | None = None  # why the flight failed although the vehicle is safe
         self._failure_code = EXIT_MISSION_FAILED
@@ -161,6 +162,7 @@ class OffboardMachine:
         if command == "intervals":
             self._intervals_done = accepted
             if not accepted:
+                self._interval_tries += 1
                 self._next_try = now + self.c.offboard_backoff_s
         elif command == "params":
             if accepted:
@@ -236,6 +238,13 @@ class OffboardMachine:
                 )
             return Decision(False, "idle")
         if ph is Phase.PREFLIGHT:
+            if not self._intervals_done and self._interval_tries >= c.offboard_attempts:
+                if v.telemetry_age_s > c.telemetry_fresh_s:  # bounded: never retried forever
+                    return self._end(now, EXIT_COMMAND_FAILED, "the vehicle did not accept the telemetry rates "
+                                     "(SET_MESSAGE_INTERVAL) and sends no fresh telemetry")
+                self._intervals_done = True  # it streams on its own rates: fly on them, and say so
+                return Decision(True, "idle", message="the vehicle did not accept the telemetry rates "
+                                "(SET_MESSAGE_INTERVAL): flying on the rates it sends")
             if not self._intervals_done:  # the telemetry it needs, at the rate it needs
                 return self._command(now, "intervals", True, "idle")
             if v.telemetry_age_s <= c.telemetry_fresh_s:

@@ -34,6 +34,9 @@ MAX_RANGE_M = 10_000.0  # |position| beyond this is not a local position of a qu
 MAX_SPEED_M_S = 60.0
 MAX_ACCEL_M_S2 = 30.0  # 3 g: what no quadrotor of the zoo reaches
 JUMP_MARGIN_M = 0.5
+MAX_SPECIFIC_FORCE_M_S2 = 16 * 9.80665  # ±16 g, the range of the IMUs flight controllers carry
+IMU_FRESH_S = 0.1  # an accelerometer reading older than this is not the present
+STANDARD_GRAVITY_M_S2 = 9.80665  # MAVLink's mG
 
 
 def _finite(*values: float) -> bool:
@@ -70,6 +73,9 @@ class VehicleTelemetry:
         self.position: Any = None   # LOCAL_POSITION_NED
         self.attitude: Any = None   # ATTITUDE_QUATERNION
         self.extended: Any = None   # EXTENDED_SYS_STATE
+        self.specific_force_frd_m_s2: tuple[float, float, float] | None = None  # HIGHRES_IMU or SCALED_IMU
+        self.imu_clock = -math.inf        # the loop clock's time of the newest accelerometer reading
+        self.imu_samples = 0
         self.heartbeat_clock = -math.inf  # the loop clock's time of the newest HEARTBEAT, s
         self.position_clock = -math.inf   # ... of the newest LOCAL_POSITION_NED
         self.position_ms: int | None = None  # its time_boot_ms (the vehicle's clock)
@@ -124,6 +130,14 @@ class VehicleTelemetry:
                     self.counters.rejected_messages += 1
             elif kind == "EXTENDED_SYS_STATE":
                 self.extended = m
+            elif kind in ("HIGHRES_IMU", "SCALED_IMU"):
+                k = 1.0 if kind == "HIGHRES_IMU" else STANDARD_GRAVITY_M_S2 / 1000.0  # SCALED_IMU is in mG
+                f = (m.xacc * k, m.yacc * k, m.zacc * k)
+                if _finite(*f) and max(abs(x) for x in f) <= MAX_SPECIFIC_FORCE_M_S2:
+                    self.specific_force_frd_m_s2, self.imu_clock = f, now
+                    self.imu_samples += 1
+                else:
+                    self.counters.rejected_messages += 1
         return new_position
 
     def _plausible(self, m: Any) -> bool:
@@ -184,10 +198,13 @@ class VehicleTelemetry:
         return VehicleView(now - self.heartbeat_clock, now - self.position_clock if p is not None else math.inf,
                            self.armed, self.offboard, self.landed, -p.z if p is not None else 0.0, mission_phase)
 
-    def state(self) -> VehicleState | None:
-        """The controller's measurement (NED position and velocity, ``q_nb``, FRD rates), once both came."""
+    def state(self, now: float | None = None) -> VehicleState | None:
+        """The controller's measurement (NED position and velocity, ``q_nb``, FRD rates), once both came;
+        with the accelerometer's specific force when a reading came within :data:`IMU_FRESH_S` of ``now``."""
         p, a = self.position, self.attitude
         if p is None or a is None:
             return None
+        f = self.specific_force_frd_m_s2 if now is not None and now - self.imu_clock <= IMU_FRESH_S else None
         return VehicleState((p.x, p.y, p.z), (p.vx, p.vy, p.vz), (a.q1, a.q2, a.q3, a.q4),
-                            (a.rollspeed, a.pitchspeed, a.yawspeed), self.armed, self.landed)
+                            (a.rollspeed, a.pitchspeed, a.yawspeed), self.armed, self.landed,
+                            specific_force_frd_m_s2=f)

@@ -112,6 +112,9 @@ class SensorNoiseConfig:
     velocity_m_s: float = param(0.0, max=100, unit="m/s", min=0.0)
     attitude_rad: float = param(0.0, max=3.2, unit="rad", min=0.0)
     rate_rad_s: float = param(0.0, max=100, unit="rad/s", min=0.0)
+    accel_m_s2: float = param(0.0, unit="m/s^2", min=0.0, max=50.0, doc="accelerometer white noise (std)")
+    accel_bias_m_s2: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="m/s^2", min=-5.0, max=5.0,
+                                                        doc="accelerometer bias, FRD")
 
 
 class _Kind:
@@ -343,3 +346,13 @@ class SensorNoise:
         row = self._buf[self._i]
         self._i += 1
         return tuple(row.tolist())
+
+    def accelerometer(self, specific_force_frd: tuple[float, float, float]) -> tuple[float, float, float]:
+        """What the accelerometer reads (FRD, m/s²): the specific force plus the configured bias and
+        white noise (drawn only when its std is not zero, so other runs keep their random sequences)."""
+        c = self.config
+        fx, fy, fz = (f + b for f, b in zip(specific_force_frd, c.accel_bias_m_s2))
+        if c.accel_m_s2 > 0.0:
+            n = self.rng.standard_normal(3) * c.accel_m_s2
+            fx, fy, fz = fx + float(n[0]), fy + float(n[1]), fz + float(n[2])
+        return fx, fy, fz

@@ -343,3 +343,55 @@ def test_leaving_the_geofence_in_flight_hands_over_to_land_with_exit_7(config):
     assert loop.machine.phase is Phase.LAND_CONFIRM and ap.position_ned_m[1] == pytest.approx(3.0, abs=0.1)
     result = _land_and_disarm(loop, link, ap, clock)
     assert result.exit_code == EXIT_ENVELOPE and "geofence" in result.message
+
+
+def test_the_accelerometer_input_asks_for_the_imu_and_falls_back_with_a_warning_when_none_comes(config):
+    ctl = dataclasses.replace(config.controller, observer_input="accelerometer")
+    cfg = dataclasses.replace(config, controller=ctl)
+    clock = ManualClock()
+    said: list[str] = []
+    ours, theirs = memory_pair()
+    link = VehicleLink(ours, cfg.link.system_id, cfg.link.component_id)
+    loop = FlightLoop(cfg, load_mission(builtin_config("missions/hover.toml")), link, WallClock(clock.wall),
+                      FlightRecorder(None, (cfg.link.system_id, cfg.link.component_id)), progress=said.append)
+    ap = ScriptedAutopilot(theirs)  # a vehicle that sends no IMU
+    assert run(loop, link, ap, clock, 15.0, until=lambda lp: lp.machine.phase is Phase.MISSION) is None
+    asked = [m for m in ap.commands(MavCmd.SET_MESSAGE_INTERVAL) if int(m.param1) == 105]  # HIGHRES_IMU
+    assert len(asked) == 3 and all(abs(m.param2 - 1e6 / cfg.link.loop_rate_hz) < 1 for m in asked)
+    assert any("no accelerometer from the vehicle" in s for s in said)
+    assert loop.telemetry.imu_samples == 0 and loop.machine.phase is Phase.MISSION  # the flight goes on
+
+
+def test_an_imu_reading_reaches_the_controller_only_while_fresh(config):
+    from companion.flight.view import VehicleTelemetry
+
+    tel = VehicleTelemetry("px4")
+    ap = ScriptedAutopilot(memory_pair()[1])
+    c = ap.codec
+    msgs = [c.mav.heartbeat_encode(MavType.QUADROTOR, MavAutopilot.PX4, 0, 0, 4),
+            c.mav.local_position_ned_encode(10, 0, 0, -1, 0, 0, 0),
+            c.mav.attitude_quaternion_encode(10, 1, 0, 0, 0, 0, 0, 0),
+            c.mav.highres_imu_encode(10_000, 0.1, 0.0, -9.8, 0, 0, 0, 0, 0, 0, 1013, 0, 0, 25, 7),
+            c.mav.scaled_imu_encode(10, 0, 0, 200_00, 0, 0, 0, 0, 0, 0, 0)]  # 20 g: beyond an IMU's range
+    decoded = [m for msg in msgs for m in Codec(250, 1).decode(c.encode(msg))]
+    tel.ingest(decoded, 5.0)
+    assert tel.imu_samples == 1 and tel.counters.rejected_messages == 1
+    fresh, stale = tel.state(5.05), tel.state(5.5)
+    assert fresh is not None and fresh.specific_force_frd_m_s2 == pytest.approx((0.1, 0.0, -9.8), abs=1e-5)
+    assert stale is not None and stale.specific_force_frd_m_s2 is None
+
+
+def test_refused_telemetry_rates_are_retried_a_bounded_number_of_times(config):
+    clock = ManualClock()
+    said: list[str] = []
+    ours, theirs = memory_pair()
+    link = VehicleLink(ours, config.link.system_id, config.link.component_id)
+    loop = FlightLoop(config, load_mission(builtin_config("missions/hover.toml")), link, WallClock(clock.wall),
+                      FlightRecorder(None, (config.link.system_id, config.link.component_id)), progress=said.append)
+    ap = ScriptedAutopilot(theirs)
+    ap.results[MavCmd.SET_MESSAGE_INTERVAL] = MavResult.DENIED
+    assert run(loop, link, ap, clock, 30.0, until=lambda lp: lp.machine.phase is Phase.MISSION) is None
+    tries = {m.param1 for m in ap.commands(MavCmd.SET_MESSAGE_INTERVAL)}
+    assert loop.machine.phase is Phase.MISSION  # it flies on the rates the vehicle sends
+    assert len(ap.commands(MavCmd.SET_MESSAGE_INTERVAL)) <= 2 * config.offboard.offboard_attempts and tries
+    assert any("did not accept the telemetry rates" in s for s in said)
