@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -202,10 +203,21 @@ def test_companion_killed_mid_flight_the_vehicle_fails_safe_lands_and_disarms(fl
     assert obs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == (4 << 16 | 6 << 24), 10) is not None
     assert any("Failsafe" in t for t in obs.texts) or obs.wait(
         lambda m: m.get_type() == "STATUSTEXT" and "Failsafe" in m.text, 1) is None
-    ext = obs.wait(
-        lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 30
-    )
-    assert ext is not None
+    positions: list = []
+
+    def landed(m) -> bool:
+        if m.get_type() == "LOCAL_POSITION_NED":
+            positions.append((m.time_boot_ms, m.x, m.y, m.z, m.vz))
+        return m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+
+    ext = obs.wait(landed, 30)
+    assert ext is not None and len(positions) > 20
+    # the touchdown at the LAND speed (0.7 m/s) + 0.3 at most, and the drift while it descended bounded
+    t_end = positions[-1][0]
+    touchdown = max(p[4] for p in positions if t_end - p[0] <= 500)
+    drift = max(math.hypot(p[1] - positions[0][1], p[2] - positions[0][2]) for p in positions)
+    assert touchdown <= 0.7 + 0.3, touchdown
+    assert drift < 2.0, drift
     assert obs.wait(lambda m: m.get_type() == "HEARTBEAT" and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 10)
     obs.close()
 

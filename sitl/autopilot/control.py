@@ -28,6 +28,10 @@ if TYPE_CHECKING:
 __all__ = ["Estimate", "InnerLoops"]
 
 
+VEL_INT_ACCEL_LIMIT_G = 0.5
+"""The velocity integrators' share of the commanded acceleration is kept within ±0.5 g."""
+
+
 @dataclass(frozen=True, slots=True)
 class Estimate:
     """What the autopilot knows of the vehicle: NED position (m), velocity (m/s), ``q_nb``, FRD rates (rad/s)."""
@@ -61,6 +65,21 @@ class InnerLoops:
         self._vel_int = [0.0, 0.0, 0.0]
         self._rate_int = [0.0, 0.0, 0.0]
 
+    def reset_velocity(self, thrust_n: float, tilt_cos: float = 1.0) -> None:
+        """The velocity loop takes over from OFFBOARD, whose attitude setpoints never ran it: a bumpless
+        start from the thrust last applied (``thrust_n``, N, at a tilt of cosine ``tilt_cos``), which the
+        vertical integrator takes as its hover-thrust estimate (PX4's position controller starts from its
+        hover-thrust estimate the same way); the horizontal integrators start from zero. What they
+        integrated long before (take-off) does not come back."""
+        c, veh = self.config, self.vehicle
+        self._vel_int = [0.0, 0.0, 0.0]
+        if c.velocity_z_i > 0.0 and thrust_n > 0.0:
+            g = veh.gravity_m_s2
+            # thrust = m (g − velocity_z_i · int_z) / tilt  ⇒  int_z for the thrust it had
+            lim = VEL_INT_ACCEL_LIMIT_G * g / c.velocity_z_i
+            iz = (g - thrust_n * tilt_cos / veh.mass_kg) / c.velocity_z_i
+            self._vel_int[2] = min(max(iz, -lim), lim)
+
     def position(self, target: tuple[float, float, float], est: Estimate) -> tuple[float, float, float]:
         """Position P → NED velocity setpoint (m/s), limited to ``speed_max_m_s``."""
         kp, vmax = self.config.position_p, self.config.speed_max_m_s
@@ -77,8 +96,12 @@ class InnerLoops:
         acc = [0.0, 0.0, 0.0]
         for i in range(3):
             err = vel_sp[i] - est.velocity_ned_m_s[i]
-            self._vel_int[i] = min(max(self._vel_int[i] + err * dt, -2.0), 2.0)
-            acc[i] = c.velocity_p * err + c.velocity_i * self._vel_int[i]
+            kp, ki = (c.velocity_z_p, c.velocity_z_i) if i == 2 else (c.velocity_p, c.velocity_i)
+            # the integral's share of the acceleration within ±0.5 g: enough for a wind of half the weight or
+            # a payload of half the mass (a clamp in m/s·s would cap it at velocity_i·2 m/s², a light wind)
+            lim = VEL_INT_ACCEL_LIMIT_G * veh.gravity_m_s2 / ki if ki > 0.0 else 0.0
+            self._vel_int[i] = min(max(self._vel_int[i] + err * dt, -lim), lim)
+            acc[i] = kp * err + ki * self._vel_int[i]
         g = veh.gravity_m_s2
         if vertical_only:
             roll, pitch, _ = euler_from_quat(q_sp)

@@ -81,6 +81,10 @@ class AutopilotConfig:
     position_p: float = param(1.0, unit="1/s", gt=0.0, doc="MPC_XY_P / MPC_Z_P")
     velocity_p: float = param(3.0, unit="1/s", gt=0.0)
     velocity_i: float = param(1.0, unit="1/s^2", min=0.0)
+    velocity_z_p: float = param(4.0, unit="1/s", gt=0.0, max=50.0,
+                                doc="vertical velocity P: PX4's MPC_Z_VEL_P_ACC default (mc_pos_control_params.c)")
+    velocity_z_i: float = param(2.0, unit="1/s^2", min=0.0, max=50.0,
+                                doc="vertical velocity I (it carries the hover thrust): PX4 MPC_Z_VEL_I_ACC")
     speed_max_m_s: float = param(3.0, unit="m/s", gt=0.0)
     tilt_max_deg: float = param(35.0, unit="deg", gt=0.0, max=80.0)
     home_lat_deg: float = param(47.397742, unit="deg", min=-90.0, max=90.0, doc="PX4 SITL's default home")
@@ -97,6 +101,9 @@ PARAMETERS: dict[str, dict[str, tuple[float, float, bool]]] = {
 }
 """The SITL's parameters with their ranges; the autopilot flies with their values (land speed, the
 offboard-loss timeout, the takeoff altitude, GUID_OPTIONS)."""
+FEEDFORWARD_STALE_S = 0.1
+"""A setpoint older than this (ten periods of the companion's 100 Hz) keeps its attitude until the
+offboard-loss failsafe, but not its body-rate feed-forward: a held rate would keep turning the vehicle."""
 MAX_TAKEOFF_ALTITUDE_M = 100.0  # MIS_TAKEOFF_ALT's maximum
 
 
@@ -327,6 +334,10 @@ class Autopilot:
             return
         if self._last_estimate is not None and mode in (Mode.HOLD, Mode.POSCTL, Mode.LAND, Mode.ALT_HOLD):
             self._set_hold(self._last_estimate)
+        if self.mode is Mode.OFFBOARD:
+            q_sp, thrust_norm = self.attitude_target
+            roll, pitch, _ = euler_from_quat(q_sp)
+            self.loops.reset_velocity(thrust_norm * self.vehicle.max_thrust_n, math.cos(roll) * math.cos(pitch))
         self.mode = mode
         self._say(6, f"Mode {mode.value}")
 
@@ -423,7 +434,10 @@ class Autopilot:
         mode = self.mode
         if mode is Mode.OFFBOARD:
             sp = self.setpoint
-            rates = tuple(0.0 if sp.type_mask & (1 << i) else sp.rates[i] for i in range(3))
+            if self.setpoint_age(now) > FEEDFORWARD_STALE_S:  # the stream stopped: hold the attitude, no rates
+                rates: tuple[float, ...] = (0.0, 0.0, 0.0)
+            else:
+                rates = tuple(0.0 if sp.type_mask & (1 << i) else sp.rates[i] for i in range(3))
             thrust = sp.thrust
             if not self.px4 and not int(self.params.get("GUID_OPTIONS", 0)) & 8:
                 # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude

@@ -104,3 +104,49 @@ def test_armed_on_the_ground_and_never_airborne_disarms_after_the_preflight_dela
     assert ap.armed  # 9.5 s: still armed
     sim.advance(1.0)
     assert not ap.armed and any("no takeoff" in text for _, text in ap.events)
+
+
+def _px4_offboard_in_the_air(scenario: ScenarioConfig | None = None, altitude_m: float = 3.0) -> SimulatedVehicle:
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), scenario or ScenarioConfig(),
+                           position_ned_m=(0.0, 0.0, -altitude_m))
+    ap = sim.autopilot
+    for _ in range(20):
+        ap.on_setpoint(sim.t, (1.0, 0.0, 0.0, 0.0), ap.hover_thrust, (0.0, 0.0, 0.0), 7)
+        sim.advance(0.01)
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, 6, 0)).result == MavResult.ACCEPTED
+    ap.armed = True
+    return sim
+
+
+def test_a_stale_setpoints_rate_feed_forward_is_dropped_at_once():
+    sim = _px4_offboard_in_the_air()
+    ap = sim.autopilot
+    for _ in range(30):  # a yaw-rate feed-forward of 1 rad/s (type_mask 0: rates used)
+        ap.on_setpoint(sim.t, (1.0, 0.0, 0.0, 0.0), ap.hover_thrust, (0.0, 0.0, 1.0), 0)
+        sim.advance(0.01)
+    assert sim.plant.state().angular_velocity_frd_rad_s[2] > 0.3
+    sim.advance(0.9)  # the stream stopped: inside the 1 s loss timeout
+    assert ap.mode is Mode.OFFBOARD and not ap.failsafe
+    s = sim.plant.state()
+    # it holds the last setpoint's attitude (yaw 0), not its rate: a held 1 rad/s would have turned it ~1 rad
+    assert abs(s.euler_rad[2]) < 0.1 and abs(s.angular_velocity_frd_rad_s[2]) < 0.2, s.euler_rad
+
+
+def test_land_descends_at_its_speed_with_a_payload_and_a_vertical_wind():
+    from sitl.physics.disturbance import DisturbanceConfig, PayloadConfig
+
+    heavy = ScenarioConfig(payload=PayloadConfig(mass_kg=0.15, t0_s=0.0),
+                           disturbance=(DisturbanceConfig(kind="constant", axis="down", value=0.8),))
+    sim = _px4_offboard_in_the_air(heavy, altitude_m=12.0)
+    ap = sim.autopilot
+    sim.advance(1.5)  # the companion went silent: the failsafe lands it
+    assert ap.mode is Mode.LAND
+    speeds = []
+    while not ap.landed and sim.t < 30.0:
+        sim.advance(0.02)
+        s = sim.plant.state()
+        if -s.position_ned_m[2] < 2.0:
+            speeds.append(s.velocity_ned_m_s[2])
+    assert ap.landed and speeds
+    land = ap.land_speed_m_s
+    assert max(speeds) <= land + 0.3, (max(speeds), land)  # 40 % heavier than its thrust map and pushed down
