@@ -131,6 +131,8 @@ def test_ardupilot_profile_sets_guid_options_waits_out_the_warm_up_and_flies(fli
     r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover")
     assert r.returncode == 0, r.stdout + r.stderr
     assert m["arm_requests"] >= 2  # refused during the warm-up, then accepted
+    # the mission clock waited out the arming delay and the spool-up: no wound-up take-off
+    assert m["rmse_position_m"] < 0.02 and m["max_error_position_m"] < 0.1, m
     from pymavlink import mavutil
 
     log = mavutil.mavlink_connection(str(f.tmp / "rep" / "flight.tlog"))

@@ -286,8 +286,19 @@ def test_the_bridge_connects_to_a_meeting_point_someone_already_listens_on(tmp_p
     """The demo's topology: something (here a monitor; in the demo the companion) listens on the meeting
     point; the bridge finds the port taken, connects, and its fan-out reaches the listener."""
     meet = f"tcp/127.0.0.1:{free_tcp_port()}"
-    mon = _bridge_cli("monitor", "--zenoh-listen", meet, "--once", "9", env={**__import__("os").environ,
-                                                                             "COLUMNS": "200"})
+    mon = _bridge_cli("monitor", "--zenoh-listen", meet, "--once", "12", env={**__import__("os").environ,
+                                                                              "COLUMNS": "200"})
+    import socket
+    import time
+
+    deadline = time.monotonic() + 20.0  # until the monitor listens (poll the port, no sleep-and-hope)
+    while time.monotonic() < deadline:
+        with socket.socket() as probe:
+            if probe.connect_ex(("127.0.0.1", int(meet.rsplit(":", 1)[1]))) == 0:
+                break
+        time.sleep(0.05)
+    else:
+        raise AssertionError("the monitor never listened")
     udp = free_udp_port()
     sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{udp}",
                              "--speed", "2", "--log-level", "WARNING", "--duration", "60"], cwd=REPO,

@@ -71,6 +71,7 @@ LOCKSTEP_POLL_S = 0.01
 HEARTBEAT_PERIOD_S = 1.0
 IMU_REQUEST_PERIOD_S = 1.0
 IMU_REQUESTS = 3
+SPOOL_CLIMB_M = 0.05  # a climb this high says the motors fly, whatever the spool-up time left
 ENVELOPE_SPEED_FACTOR = 1.5
 ENVELOPE_TILT_MARGIN_DEG = 25.0
 DISARM_WAIT_S = 3.0
@@ -219,6 +220,7 @@ class FlightLoop:
         self.mission: Mission | None = None
         self._descent: Callable[[float], Reference] | None = None  # an early landing's reference
         self._flight_t0_ms: int | None = None
+        self._takeoff_ms: int | None = None  # the vehicle's time when take-off began (armed in offboard)
         self._last_control_ms: int | None = None
         self._streaming = False
         self._imu_requests, self._imu_next_request, self._imu_fallback = 0, -math.inf, False
@@ -395,10 +397,22 @@ class FlightLoop:
             return "takeoff"
         return self.mission.phase(self._t_flight())
 
+    def _spooled(self) -> bool:
+        """Whether the vehicle flies what it is sent: at once on PX4; on ArduCopter after its arming delay and
+        spool-up (``profile.spool_up_s`` after take-off began) or as soon as it climbs."""
+        tel, spool = self.telemetry, self.profile.spool_up_s
+        if spool <= 0.0 or self._takeoff_ms is None or tel.position_ms is None:
+            return True
+        climbed = self.mission is not None and tel.position is not None and \
+            self.mission.start[2] - tel.position.z > SPOOL_CLIMB_M
+        return climbed or (tel.position_ms - self._takeoff_ms) / 1000.0 >= spool
+
     def _view(self, now: float) -> Any:
         tel = self.telemetry
-        if self.machine.phase is Phase.TAKEOFF and self._flight_t0_ms is None:
-            self._flight_t0_ms = tel.position_ms or 0
+        if self.machine.phase is Phase.TAKEOFF and self._takeoff_ms is None:
+            self._takeoff_ms = tel.position_ms or 0
+        if self.machine.phase is Phase.TAKEOFF and self._flight_t0_ms is None and self._spooled():
+            self._flight_t0_ms = tel.position_ms or 0  # the mission clock starts once the motors fly
         p = tel.position
         if self.mission is None and p is not None:
             self.mission = Mission(self.mission_config, (p.x, p.y, 0.0), tel.yaw_rad())
@@ -419,6 +433,8 @@ class FlightLoop:
         state = tel.state(now)
         if not d.stream or state is None:
             return None
+        if self._takeoff_ms is not None and self._flight_t0_ms is None:
+            state = state._replace(landed=True)  # spooling up: integrators and learning wait
         pos_ms = tel.position_ms or 0
         if self._last_control_ms is not None and pos_ms > self._last_control_ms:
             dt = (pos_ms - self._last_control_ms) / 1000.0

@@ -35,6 +35,9 @@ class Profile:
     name = "generic"
     offboard_mode: int = 0
     needs_params = False
+    spool_up_s = 0.0
+    """After arming, how long the vehicle holds its motors before it flies what it is sent (the mission clock,
+    the integrators and the learning wait that long, or until the vehicle climbs)."""
 
     def is_offboard(self, custom_mode: int) -> bool:
         raise NotImplementedError
@@ -56,7 +59,9 @@ class Profile:
             interval_us = 1e6 / loop_rate_hz
             frames = [long(MavCmd.SET_MESSAGE_INTERVAL, mid, interval_us)
                       for mid in (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)]
-            return frames, ack_test(MavCmd.SET_MESSAGE_INTERVAL, needed=2)
+            # the landed state, which gates the controller's integrators (ArduPilot sends it only if asked)
+            frames.append(long(MavCmd.SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000))
+            return frames, ack_test(MavCmd.SET_MESSAGE_INTERVAL, needed=3)
         if name == "offboard":
             return [long(MavCmd.DO_SET_MODE, 1, self.offboard_mode)], ack_test(MavCmd.DO_SET_MODE)
         if name == "arm":
@@ -90,6 +95,7 @@ class ArduCopterProfile(Profile):
     name = "ardupilot"
     offboard_mode = CopterMode.GUIDED_NOGPS
     needs_params = True
+    spool_up_s = 2.5  # ARMING_DELAY_SEC (2 s, ArduCopter/config.h) + MOT_SPOOL_TIME (0.5 s by default)
 
     def is_offboard(self, custom_mode: int) -> bool:
         return custom_mode == CopterMode.GUIDED_NOGPS

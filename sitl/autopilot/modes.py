@@ -18,7 +18,10 @@ quaternion → body-rate setpoint (P) → rate PID → angular acceleration × J
 from the normalised thrust. HOLD, TAKEOFF and LAND use a position P → velocity PI → acceleration →
 tilt and thrust cascade (PX4's PositionControl in miniature).
 
-The ArduCopter personality (``personality = "ardupilot"``) changes the wire only: mode numbers, the
+The ArduCopter personality (``personality = "ardupilot"``) holds the motors at idle for ``arming_delay_s``
+after arming (ArduCopter's ARMING_DELAY_SEC, 2 s, ``ArduCopter/config.h``; ``ap.in_arming_delay`` in
+``motors.cpp``), then ramps to the demanded thrust over ``spool_time_s`` (MOT_SPOOL_TIME, 0.5 s by default).
+Otherwise it changes the wire only: mode numbers, the
 PARAM set (GUID_OPTIONS), GUIDED_NOGPS where the setpoint's thrust is a climb-rate demand (0.5 = hold)
 unless GUID_OPTIONS bit 3 makes it raw throttle, and a pre-arm IMU warm-up.
 """
@@ -73,6 +76,10 @@ class AutopilotConfig:
                                           "ArduCopter's DISARM_DELAY, both 10 s by default); 0: never")
     arm_tilt_max_deg: float = param(15.0, unit="deg", gt=0.0, max=90.0)
     imu_warmup_s: float = param(20.0, unit="s", min=0.0, max=600.0, doc="ArduCopter: pre-arm IMU warm-up")
+    arming_delay_s: float = param(2.0, unit="s", min=0.0, max=10.0,
+                                  doc="ArduCopter: motors held at idle after arming (ARMING_DELAY_SEC in config.h)")
+    spool_time_s: float = param(0.5, unit="s", min=0.0, max=2.0,
+                                doc="ArduCopter: ramp from idle to the thrust demanded (MOT_SPOOL_TIME default)")
     climb_rate_max_m_s: float = param(2.5, unit="m/s", gt=0.0, doc="ArduCopter GUIDED_NOGPS thrust 1.0")
     attitude_p: tuple[float, float, float] = param((6.5, 6.5, 2.8), unit="1/s", gt=0.0, doc="MC_*_P")
     rate_p: tuple[float, float, float] = param((25.0, 25.0, 10.0), unit="1/s", gt=0.0)
@@ -381,6 +388,14 @@ class Autopilot:
         if not self.armed:
             return 0.0, (0.0, 0.0, 0.0)
         q_sp, thrust_norm, rates_ff = self._attitude_thrust_setpoint(now, dt, est)
+        if not self.px4:  # ArduCopter's arming delay, then the spool-up ramp
+            since = now - self._armed_at - self.config.arming_delay_s
+            if since < 0.0:
+                self.attitude_target = (q_sp, 0.0)
+                return 0.0, (0.0, 0.0, 0.0)  # armed: the mixer keeps the rotors at idle
+            spool = self.config.spool_time_s
+            if since < spool:
+                thrust_norm *= since / spool
         self.attitude_target = (q_sp, thrust_norm)
         return thrust_norm * self.vehicle.max_thrust_n, self.loops.attitude(est, q_sp, rates_ff, dt, self.landed)
 

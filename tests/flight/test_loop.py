@@ -393,5 +393,6 @@ def test_refused_telemetry_rates_are_retried_a_bounded_number_of_times(config):
     assert run(loop, link, ap, clock, 30.0, until=lambda lp: lp.machine.phase is Phase.MISSION) is None
     tries = {m.param1 for m in ap.commands(MavCmd.SET_MESSAGE_INTERVAL)}
     assert loop.machine.phase is Phase.MISSION  # it flies on the rates the vehicle sends
-    assert len(ap.commands(MavCmd.SET_MESSAGE_INTERVAL)) <= 2 * config.offboard.offboard_attempts and tries
+    # three frames a try (attitude, position, landed state), a bounded number of tries
+    assert len(ap.commands(MavCmd.SET_MESSAGE_INTERVAL)) <= 3 * config.offboard.offboard_attempts and tries
     assert any("did not accept the telemetry rates" in s for s in said)

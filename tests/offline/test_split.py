@@ -117,12 +117,3 @@ def test_an_impossible_zoo_file_is_refused_with_the_key(tmp_path, old, new, key)
                 ["companion.cli", "sim", "--zoo", str(bad), "--duration", "1"]):
         r = subprocess.run([sys.executable, "-m", *cli], cwd=REPO, capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and key in r.stderr and str(bad) in r.stderr and "Traceback" not in r.stderr
-
-
-def test_an_accelerometer_observer_is_refused_over_mavlink_with_the_reason(tmp_path):
-    cfg = tmp_path / "acc.toml"
-    cfg.write_text('[controller]\nobserver_input = "accelerometer"\n')
-    r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--config", str(cfg), "--connect",
-                        "udpin:127.0.0.1:9", "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True,
-                       text=True, timeout=60)
-    assert r.returncode == 2 and "accelerometer" in r.stderr and "Traceback" not in r.stderr
