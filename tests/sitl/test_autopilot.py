@@ -8,8 +8,9 @@ from sitl.scenario import ScenarioConfig
 from sitl.simulation import SimulatedVehicle
 
 
-def _guided_nogps(guid_options: int) -> SimulatedVehicle:
-    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality="ardupilot", imu_warmup_s=0.0),
+def _guided_nogps(guid_options: int, arming_delay_s: float = 0.0) -> SimulatedVehicle:
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality="ardupilot", imu_warmup_s=0.0,
+                                                            arming_delay_s=arming_delay_s, spool_time_s=0.0),
                            ScenarioConfig(), position_ned_m=(0.0, 0.0, 0.0))
     ap = sim.autopilot
     assert ap.set_param("GUID_OPTIONS", guid_options) is None
@@ -44,6 +45,15 @@ def test_guid_options_bit_3_makes_it_raw_throttle():
     assert s.position_ned_m[2] == pytest.approx(0.0, abs=1e-6)
     s = _fly(sim, 0.45, 1.5)  # above hover: it climbs, accelerating
     assert -s.velocity_ned_m_s[2] > 1.0
+
+
+def test_arducopter_holds_its_motors_for_the_arming_delay_then_flies():
+    sim = _guided_nogps(8, arming_delay_s=2.0)
+    s = _fly(sim, 0.45, 1.9)  # above hover throttle, inside the 2 s arming delay: the motors idle
+    assert s.position_ned_m[2] == pytest.approx(0.0, abs=1e-6)
+    assert max(s.rotor_speed_rad_s) <= sim.vehicle.rotor_speed_min_rad_s * 1.01
+    s = _fly(sim, 0.45, 1.0)  # after it: the throttle flies
+    assert -s.position_ned_m[2] > 0.05
 
 
 def test_px4_offboard_loss_hold_action():
