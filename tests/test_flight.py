@@ -127,8 +127,18 @@ def test_a_model_error_beyond_the_channel_limit_fails_honestly(flight, tmp_path)
 
 
 def test_ardupilot_profile_sets_guid_options_waits_out_the_warm_up_and_flies(flight):
-    f = flight("--personality", "ardupilot", "--imu-warmup", "3", scenario=None)
+    f = flight("--personality", "ardupilot", "--imu-warmup", "8", scenario=None)
+    gcs = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
+    assert gcs.connect(10) is not None
+    gcs.send(gcs.mav.param_set_encode(1, 1, b"GUID_OPTIONS", 2.0, M.MAV_PARAM_TYPE_INT32))  # the user's own bit
+    assert gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_OPTIONS"
+                    and m.param_value == 2.0, 5) is not None
     r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover")
+    gcs.drain()
+    gcs.send(gcs.mav.param_request_read_encode(1, 1, b"GUID_OPTIONS", -1))
+    after = gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_OPTIONS", 5)
+    gcs.close()
+    assert after is not None and after.param_value == 2.0, after  # restored: only bit 3 was ours
     assert r.returncode == 0, r.stdout + r.stderr
     assert m["arm_requests"] >= 2  # refused during the warm-up, then accepted
     # the mission clock waited out the arming delay and the spool-up: no wound-up take-off
@@ -138,8 +148,8 @@ def test_ardupilot_profile_sets_guid_options_waits_out_the_warm_up_and_flies(fli
     log = mavutil.mavlink_connection(str(f.tmp / "rep" / "flight.tlog"))
     seen = set()
     while (msg := log.recv_match(type=["PARAM_SET", "PARAM_VALUE", "HEARTBEAT"])) is not None:
-        if msg.get_type() == "PARAM_SET" and msg.param_id == "GUID_OPTIONS":
-            seen.add("set")
+        if msg.get_type() == "PARAM_SET" and msg.param_id == "GUID_OPTIONS" and msg.param_value == 10.0:
+            seen.add("set")  # bit 3 added to the user's bit 1, not 8 over it
         if msg.get_type() == "PARAM_VALUE" and msg.param_id == "GUID_OPTIONS" and int(msg.param_value) & 8:
             seen.add("confirmed")
         if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.custom_mode == 20:

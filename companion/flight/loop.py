@@ -71,6 +71,7 @@ LOCKSTEP_POLL_S = 0.01
 HEARTBEAT_PERIOD_S = 1.0
 IMU_REQUEST_PERIOD_S = 1.0
 IMU_REQUESTS = 3
+PARAM_READ_WAIT_S = 1.0
 SPOOL_CLIMB_M = 0.05  # a climb this high says the motors fly, whatever the spool-up time left
 ENVELOPE_SPEED_FACTOR = 1.5
 ENVELOPE_TILT_MARGIN_DEG = 25.0
@@ -221,6 +222,9 @@ class FlightLoop:
         self._descent: Callable[[float], Reference] | None = None  # an early landing's reference
         self._flight_t0_ms: int | None = None
         self._takeoff_ms: int | None = None  # the vehicle's time when take-off began (armed in offboard)
+        self._deferred: str | None = None  # a command waiting for the parameters it reads first
+        self._param_read_deadline: float | None = None
+        self._params_original: dict[str, float] = {}
         self._last_control_ms: int | None = None
         self._streaming = False
         self._imu_requests, self._imu_next_request, self._imu_fallback = 0, -math.inf, False
@@ -397,6 +401,33 @@ class FlightLoop:
             return "takeoff"
         return self.mission.phase(self._t_flight())
 
+    def _start(self, name: str, now: float) -> None:
+        """Start the machine's command ``name``. ``params`` first reads what it will change (PARAM_REQUEST_READ,
+        up to ``PARAM_READ_WAIT_S``), so that only our bits change and the originals can be put back."""
+        tel, reads = self.telemetry, self.profile.params_read
+        self._deferred = None
+        if name == "params" and reads and not all(p in tel.params for p in reads):
+            if self._param_read_deadline is None:
+                for p in reads:
+                    self._send(self.link.mav.param_request_read_encode(self.link.target, 1, p.encode(), -1))
+                self._param_read_deadline = now + PARAM_READ_WAIT_S
+            if now < self._param_read_deadline:
+                self._deferred = name
+                return
+        if name == "params":
+            self._params_original = {p: tel.params[p] for p in reads if p in tel.params}
+        frames, accept = self.profile.command(name, self.link.mav, self.link.target, self.rate_hz, tel.params)
+        self.commands.start(name, now, frames, accept)
+
+    def _restore_params(self) -> None:
+        """Put back the parameters ``params`` changed (at the end; the vehicle is on the ground or in its own
+        LAND, where they do not matter), twice: a lost datagram must not leave them changed."""
+        if not self._params_original:
+            return
+        for frame in self.profile.restore_frames(self.link.mav, self.link.target, self._params_original) * 2:
+            self._send(frame)
+        self._params_original = {}
+
     def _spooled(self) -> bool:
         """Whether the vehicle flies what it is sent: at once on PX4; on ArduCopter after its arming delay and
         spool-up (``profile.spool_up_s`` after take-off began) or as soon as it climbs."""
@@ -428,8 +459,9 @@ class FlightLoop:
             return self._end(now, d)
         tel = self.telemetry
         if d.command is not None and not self.commands.busy:
-            frames, accept = self.profile.command(d.command, self.link.mav, self.link.target, self.rate_hz)
-            self.commands.start(d.command, now, frames, accept)
+            self._start(d.command, now)
+        if self._deferred is not None and not self.commands.busy:
+            self._start(self._deferred, now)
         state = tel.state(now)
         if not d.stream or state is None:
             return None
@@ -506,6 +538,7 @@ class FlightLoop:
         return None
 
     def _result(self, code: int, message: str) -> FlightResult:
+        self._restore_params()
         codec = getattr(self.link, "codec", None)
         if code != EXIT_OK and codec is not None and not codec.signing and codec.signed_seen:
             # a vehicle that signs its frames drops ours, unsigned: the commands went unanswered

@@ -48,8 +48,13 @@ class Profile:
         return mav.set_attitude_target_encode(time_boot_ms, target, 1, type_mask, list(q_nb), rates_frd_rad_s[0],
                                               rates_frd_rad_s[1], rates_frd_rad_s[2], thrust_normalized)
 
-    def command(self, name: str, mav: Any, target: int, loop_rate_hz: float) -> tuple[list[Any], AcceptTest]:
-        """The frames of the offboard machine's command ``name`` and the test that accepts its answer."""
+    params_read: tuple[str, ...] = ()
+    """Parameters read before ``params`` sets them (so that only our bits change, and they are restored)."""
+
+    def command(self, name: str, mav: Any, target: int, loop_rate_hz: float,
+                params: dict[str, float] | None = None) -> tuple[list[Any], AcceptTest]:
+        """The frames of the offboard machine's command ``name`` and the test that accepts its answer;
+        ``params`` holds the vehicle's parameter values read so far."""
 
         def long(cmd: int, *p: float) -> Any:
             args = list(p) + [0.0] * (7 - len(p))
@@ -72,11 +77,15 @@ class Profile:
             nan = math.nan
             return [long(MavCmd.NAV_LAND, 0, 0, 0, nan, nan, nan, nan)], ack_test(MavCmd.NAV_LAND)
         if name == "params":
-            return self.param_command(mav, target)
+            return self.param_command(mav, target, params or {})
         raise ValueError(f"unknown command {name!r}")
 
-    def param_command(self, mav: Any, target: int) -> tuple[list[Any], AcceptTest]:
+    def param_command(self, mav: Any, target: int, known: dict[str, float]) -> tuple[list[Any], AcceptTest]:
         raise ValueError(f"the {self.name} profile sets no parameters")
+
+    def restore_frames(self, mav: Any, target: int, original: dict[str, float]) -> list[Any]:
+        """PARAM_SETs that put back what :meth:`param_command` changed (``original``: the values read)."""
+        return []
 
 
 class Px4Profile(Profile):
@@ -100,10 +109,13 @@ class ArduCopterProfile(Profile):
     def is_offboard(self, custom_mode: int) -> bool:
         return custom_mode == CopterMode.GUIDED_NOGPS
 
-    def param_command(self, mav: Any, target: int) -> tuple[list[Any], AcceptTest]:
-        """PARAM_SET GUID_OPTIONS, confirmed by the PARAM_VALUE that echoes it."""
-        frame = mav.param_set_encode(target, 1, b"GUID_OPTIONS", float(GUID_OPTIONS_THRUST_IS_THROTTLE),
-                                     M.MAV_PARAM_TYPE_INT32)
+    params_read = ("GUID_OPTIONS",)
+
+    def param_command(self, mav: Any, target: int, known: dict[str, float]) -> tuple[list[Any], AcceptTest]:
+        """PARAM_SET GUID_OPTIONS with bit 3 added to the value read (the user's other bits kept), confirmed by
+        the PARAM_VALUE that echoes it. Unread (the vehicle did not answer), bit 3 alone."""
+        value = int(known.get("GUID_OPTIONS", 0)) | GUID_OPTIONS_THRUST_IS_THROTTLE
+        frame = mav.param_set_encode(target, 1, b"GUID_OPTIONS", float(value), M.MAV_PARAM_TYPE_INT32)
 
         def accept(m: Any) -> bool | None:
             if m.get_type() != "PARAM_VALUE" or m.param_id != "GUID_OPTIONS":
@@ -111,6 +123,12 @@ class ArduCopterProfile(Profile):
             return int(m.param_value) & GUID_OPTIONS_THRUST_IS_THROTTLE == GUID_OPTIONS_THRUST_IS_THROTTLE
 
         return [frame], accept
+
+    def restore_frames(self, mav: Any, target: int, original: dict[str, float]) -> list[Any]:
+        if "GUID_OPTIONS" not in original:
+            return []
+        return [mav.param_set_encode(target, 1, b"GUID_OPTIONS", float(int(original["GUID_OPTIONS"])),
+                                     M.MAV_PARAM_TYPE_INT32)]
 
 
 PROFILES: dict[str, type[Profile]] = {"px4": Px4Profile, "ardupilot": ArduCopterProfile}

@@ -37,6 +37,7 @@ JUMP_MARGIN_M = 0.5
 MAX_SPECIFIC_FORCE_M_S2 = 16 * 9.80665  # ±16 g, the range of the IMUs flight controllers carry
 IMU_FRESH_S = 0.1  # an accelerometer reading older than this is not the present
 STANDARD_GRAVITY_M_S2 = 9.80665  # MAVLink's mG
+MAX_PARAMS = 256
 
 
 def _finite(*values: float) -> bool:
@@ -76,6 +77,7 @@ class VehicleTelemetry:
         self.specific_force_frd_m_s2: tuple[float, float, float] | None = None  # HIGHRES_IMU or SCALED_IMU
         self.imu_clock = -math.inf        # the loop clock's time of the newest accelerometer reading
         self.imu_samples = 0
+        self.params: dict[str, float] = {}  # PARAM_VALUEs of the vehicle (bounded: MAX_PARAMS names)
         self.heartbeat_clock = -math.inf  # the loop clock's time of the newest HEARTBEAT, s
         self.position_clock = -math.inf   # ... of the newest LOCAL_POSITION_NED
         self.position_ms: int | None = None  # its time_boot_ms (the vehicle's clock)
@@ -130,6 +132,10 @@ class VehicleTelemetry:
                     self.counters.rejected_messages += 1
             elif kind == "EXTENDED_SYS_STATE":
                 self.extended = m
+            elif kind == "PARAM_VALUE":
+                name = str(m.param_id).rstrip("\x00")
+                if math.isfinite(m.param_value) and (name in self.params or len(self.params) < MAX_PARAMS):
+                    self.params[name] = float(m.param_value)
             elif kind in ("HIGHRES_IMU", "SCALED_IMU"):
                 k = 1.0 if kind == "HIGHRES_IMU" else STANDARD_GRAVITY_M_S2 / 1000.0  # SCALED_IMU is in mG
                 f = (m.xacc * k, m.yacc * k, m.zacc * k)
