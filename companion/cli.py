@@ -187,9 +187,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
         spec = parse_connection(args.connect or cfg.link.connection)
     except ValueError as exc:
         raise ConfigError("--connect", str(exc)) from None
-    if spec.kind not in ("udpin", "udpout", "tcp"):
-        raise ConfigError("--connect", f"{spec}: this build flies over UDP (udpin:, udpout:, udp://) or TCP "
-                          "(tcp:HOST:PORT); serial links are not implemented")
+    if spec.kind not in ("udpin", "udpout", "tcp", "serial"):
+        raise ConfigError("--connect", f"{spec}: the companion flies over UDP (udpin:, udpout:, udp://), TCP "
+                          "(tcp:HOST:PORT) or a serial device (serial:/dev/ttyUSB0:921600)")
     out = output_dir(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}", "--report")
     stopping: list[int] = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))

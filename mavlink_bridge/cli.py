@@ -62,8 +62,9 @@ def cmd_run(args) -> int:
         spec = parse_connection(args.connect)
     except ValueError as exc:
         raise ConfigError("--connect", str(exc)) from None
-    if spec.kind not in ("udpin", "udpout"):
-        raise ConfigError("--connect", f"{spec}: the bridge speaks UDP (udpin:, udpout:, udp://)")
+    if spec.kind not in ("udpin", "udpout", "tcp", "serial"):
+        raise ConfigError("--connect", f"{spec}: the bridge speaks UDP (udpin:, udpout:, udp://), TCP (tcp:HOST:PORT) "
+                          "or serial (serial:DEVICE:BAUD)")
     try:
         link = VehicleLink(str(spec), system=args.sysid, component=args.compid)
     except OSError as exc:

@@ -256,12 +256,13 @@ def test_mission_beyond_the_limits_is_refused_before_arming(tmp_path, segment, r
     assert r.returncode == 2 and reason in r.stderr and str(mission) in r.stderr and "Traceback" not in r.stderr
 
 
-@pytest.mark.parametrize("conn,reason", [("carrier-pigeon:1", "not a connection string"),
-                                         ("/dev/ttyUSB0:921600", "serial links are not implemented")])
-def test_unknown_or_unsupported_connection_string_is_refused(tmp_path, conn, reason):
+@pytest.mark.parametrize("conn,code,reason", [("carrier-pigeon:1", 2, "not a connection string"),
+                                              ("serial:/dev/nonexistent-tty:921600", 4, "No such file"),
+                                              ("serial:/dev/null:921600", 4, "not a serial device")])
+def test_unknown_connection_strings_and_missing_devices_are_refused(tmp_path, conn, code, reason):
     r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", conn, "--quiet",
                         "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "--connect" in r.stderr and reason in r.stderr
+    assert r.returncode == code and reason in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 class Relay:
@@ -499,3 +500,50 @@ def test_the_accelerometer_input_flies_on_the_vehicles_imu(flight, tmp_path, per
     assert r.returncode == 0, r.stdout + r.stderr
     assert m["imu_samples"] > 200 and not m["imu_fallback"]
     assert m["rmse_position_m"] < 0.05 and m["nan_events"] == 0
+
+
+def test_a_full_mission_over_a_serial_link_through_a_pseudo_terminal_pair(tmp_path):
+    """Two pseudo-terminals joined like a null-modem cable (a relay copies master to master): the SITL on
+    one end, the companion on the other, `serial:DEVICE:BAUD` on both command lines."""
+    import os
+    import select as sel
+    import threading
+    import tty
+
+    (m1, s1), (m2, s2) = os.openpty(), os.openpty()
+    for fd in (m1, m2):
+        tty.setraw(fd)
+    stop = threading.Event()
+    moved = [0]
+
+    def relay() -> None:
+        while not stop.is_set():
+            ready, _, _ = sel.select([m1, m2], [], [], 0.05)
+            for src in ready:
+                try:
+                    data = os.read(src, 65536)
+                except OSError:
+                    continue
+                os.write(m2 if src == m1 else m1, data)
+                moved[0] += len(data)
+
+    t = threading.Thread(target=relay, daemon=True)
+    t.start()
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink",
+                             f"serial:{os.ttyname(s2)}:921600", "--speed", "lockstep", "--log-level", "WARNING",
+                             "--duration", "120"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect",
+                            f"serial:{os.ttyname(s1)}:921600", "--lockstep", "--controller", "pid", "--mission",
+                            str(REPO / "configs" / "missions" / "hover.toml"), "--report", str(tmp_path / "r"),
+                            "--quiet"], cwd=REPO, capture_output=True, text=True, timeout=180)
+    finally:
+        sitl.terminate()
+        sitl.wait(20)
+        stop.set()
+        t.join(5)
+        for fd in (m1, s1, m2, s2):
+            os.close(fd)
+    assert r.returncode == 0, r.stdout + r.stderr
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert m["rmse_position_m"] < 0.05 and moved[0] > 100_000

@@ -23,7 +23,7 @@ class ConnectionSpec:
 
     def __str__(self) -> str:
         if self.kind == "serial":
-            return f"{self.device}:{self.baud}"
+            return f"serial:{self.device}:{self.baud}"
         return f"{self.kind}:{self.host}:{self.port}"
 
 
@@ -47,8 +47,9 @@ def parse_connection(text: str) -> ConnectionSpec:
         kind, host, port = m.groups()
         kind = "udpin" if kind == "udp" else kind
         return ConnectionSpec(kind, host, _port(port, s))
-    m = re.fullmatch(r"(/dev/[\w./-]+|COM\d+)(?:[:,](\d+))?", s)
+    m = re.fullmatch(r"serial:(/dev/[\w./-]+|COM\d+)(?::(\d+))?", s) or \
+        re.fullmatch(r"(/dev/[\w./-]+|COM\d+)(?:[:,](\d+))?", s)
     if m:
         return ConnectionSpec("serial", "", 0, m.group(1), int(m.group(2) or 57600))
     raise ValueError(f"{text!r} is not a connection string (use udpin:HOST:PORT, udpout:HOST:PORT, "
-                     "tcp:HOST:PORT, udp://:PORT or a serial device)")
+                     "tcp:HOST:PORT, udp://:PORT or serial:DEVICE:BAUD)")

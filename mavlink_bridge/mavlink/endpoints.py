@@ -20,17 +20,18 @@ for the connection-string kinds it serves (:mod:`mavlink_bridge.mavlink.connecti
 from __future__ import annotations
 
 import errno
+import os
 import socket
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Protocol, TypeVar
+from typing import Any, Protocol, TypeVar
 
 from mavlink_bridge.mavlink.connection import ConnectionSpec
 from mavlink_bridge.mavlink.wire import WireStats
 
 __all__ = ["Endpoint", "register_endpoint", "open_endpoint", "ENDPOINT_KINDS", "UdpEndpoint", "TcpEndpoint",
-           "MemoryEndpoint", "memory_pair"]
+           "SerialEndpoint", "MemoryEndpoint", "memory_pair"]
 
 Address = tuple[str, int]
 
@@ -258,6 +259,94 @@ class TcpEndpoint:
     def close(self) -> None:
         for s in self.selectables():
             s.close()
+
+
+class _Fd:
+    """A file descriptor with ``fileno()``, for ``select`` beside the sockets."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+
+    def fileno(self) -> int:
+        return self.fd
+
+
+BAUD_RATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 576000, 921600, 1000000, 1500000,
+              2000000, 3000000)
+
+
+@register_endpoint("serial")
+class SerialEndpoint:
+    """A MAVLink byte stream over a serial device (a UART to the flight controller, or a pseudo-terminal),
+    raw 8N1 at ``spec.baud``, no flow control, through :mod:`termios` (POSIX). A write that the device
+    cannot take now is dropped and counted (a UART has no back-pressure: a late setpoint is worthless)."""
+
+    stream = True
+
+    def __init__(self, spec: ConnectionSpec) -> None:
+        import termios
+        import tty
+
+        if spec.kind != "serial":
+            raise ValueError(f"{spec}: not a serial connection")
+        if spec.baud not in BAUD_RATES:
+            raise ValueError(f"{spec}: baud must be one of {', '.join(map(str, BAUD_RATES))}")
+        self.spec = spec
+        self.fd = os.open(spec.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(self.fd)
+            attrs = termios.tcgetattr(self.fd)
+            speed = getattr(termios, f"B{spec.baud}")
+            attrs[4] = attrs[5] = speed  # ispeed, ospeed
+            attrs[2] = (attrs[2] & ~(termios.PARENB | termios.CSTOPB | termios.CSIZE | getattr(termios, "CRTSCTS", 0))
+                        ) | termios.CS8 | termios.CLOCAL | termios.CREAD
+            termios.tcsetattr(self.fd, termios.TCSANOW, attrs)
+        except (termios.error, OSError) as exc:
+            os.close(self.fd)
+            raise OSError(f"{spec.device}: not a serial device ({exc})") from None
+        self._sel = _Fd(self.fd)
+        self.closed = False
+
+    def selectables(self) -> list[Any]:
+        return [self._sel]
+
+    @property
+    def peers(self) -> dict:
+        return {self.spec.device: 0.0}
+
+    def recv(self, max_chunks: int = 64) -> list[tuple[bytes, tuple[str, int]]]:
+        out = []
+        for _ in range(max_chunks):
+            try:
+                data = os.read(self.fd, 65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # the other end went away (a pty whose master closed): nothing to read
+                break
+            if not data:
+                break
+            out.append((data, (self.spec.device, 0)))
+        return out
+
+    def route_to(self, address: Address | None) -> None:
+        """One peer: nothing to route."""
+
+    def send(self, data: bytes, stats: WireStats | None = None) -> None:
+        try:
+            view = memoryview(data)
+            while view:
+                n = os.write(self.fd, view)
+                view = view[n:]
+            if stats is not None:
+                stats.sent += 1
+        except (BlockingIOError, InterruptedError, OSError):
+            if stats is not None:
+                stats.send_errors += 1
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            os.close(self.fd)
 
 
 class MemoryEndpoint:

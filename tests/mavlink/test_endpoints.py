@@ -83,10 +83,36 @@ def test_sending_to_a_peer_that_went_away_never_raises(pair):
     assert stats.sent + stats.send_errors == 5
 
 
-def test_a_kind_with_no_transport_is_refused_with_the_reason():
-    assert {"udpin", "udpout", "tcp", "tcpin"} <= set(ENDPOINT_KINDS)
-    with pytest.raises(ValueError, match="serial links are not implemented"):
-        open_endpoint(parse_connection("/dev/ttyUSB0:57600"))
+def test_every_kind_has_a_transport_and_a_bad_serial_device_is_refused_with_the_reason():
+    assert {"udpin", "udpout", "tcp", "tcpin", "serial"} <= set(ENDPOINT_KINDS)
+    assert parse_connection("serial:/dev/ttyACM0:921600") == parse_connection("/dev/ttyACM0:921600")
+    with pytest.raises(ValueError, match="baud must be one of"):
+        open_endpoint(parse_connection("serial:/dev/null:12345"))
+    with pytest.raises(OSError, match="not a serial device"):
+        open_endpoint(parse_connection("serial:/dev/null:57600"))
+    with pytest.raises(FileNotFoundError):
+        open_endpoint(parse_connection("serial:/dev/no-such-tty:57600"))
+
+
+def test_a_serial_link_through_a_pseudo_terminal_carries_frames_both_ways_in_pieces():
+    import os
+
+    master, slave = os.openpty()
+    ep = open_endpoint(parse_connection(f"serial:{os.ttyname(slave)}:921600"))
+    try:
+        tx, rx = Codec(1, 1), Codec(2, 1)
+        frame = tx.encode(tx.mav.heartbeat_encode(2, 12, 0, 0, 4))
+        os.write(master, frame[:5])  # a frame split across reads, as a UART delivers it
+        got = [m for d, _ in ep.recv() for m in rx.decode(d, stream=True)]
+        os.write(master, frame[5:] + frame)
+        got += [m for d, _ in ep.recv() for m in rx.decode(d, stream=True)]
+        assert [m.get_type() for m in got] == ["HEARTBEAT", "HEARTBEAT"]
+        ep.send(frame)
+        assert os.read(master, 4096) == frame
+    finally:
+        ep.close()
+        os.close(master)
+        os.close(slave)
 
 
 class _Recorder:
