@@ -168,7 +168,7 @@ def _file_io(path: Path) -> list[str]:
             elif isinstance(f, ast.Attribute) and f.attr in ("read_text", "read_bytes"):
                 found.append(f.attr)
             elif isinstance(f, ast.Attribute) and f.attr == "open" and not (
-                    isinstance(f.value, ast.Name) and f.value.id == "zenoh"):
+                    isinstance(f.value, ast.Name) and f.value.id in ("zenoh", "os")):  # a session, a serial device
                 found.append(".open()")
         elif isinstance(node, (ast.Import, ast.ImportFrom)):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
