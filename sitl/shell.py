@@ -63,6 +63,7 @@ WRITE_MESSAGES = frozenset({"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NE
 """Messages that change the vehicle, besides commands (an untrusted system's are dropped)."""
 
 
+MAX_TIMESYNC_PENDING = 64
 STANDARD_GRAVITY_M_S2 = 9.80665
 """1 g, the unit of MAVLink's mG (SCALED_IMU)."""
 
@@ -149,6 +150,7 @@ class MavlinkShell:
         self.telemetry = telemetry  # a TelemetryPublisher for the ground truth, or None
         self._meas_t = -1.0
         self._imu_t, self._imu_f = -1.0, (0.0, 0.0, 0.0)
+        self._timesync: list = []  # (due, ts1, endpoint): replies waiting out the link's round trip
         self._meas = sim.measured()
         self._truth_period = 1.0 / truth_rate_hz
         self._truth_next = 0.0
@@ -320,8 +322,11 @@ class MavlinkShell:
                     mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), endpoint
                 )
         elif kind == "TIMESYNC":
-            if msg.tc1 == 0:
-                self.send(mav.timesync_encode(int(self.sim.t * 1e9), msg.ts1), endpoint)
+            if msg.tc1 == 0:  # answered after the link's round trip (the transport's delays, in simulated time)
+                tr = self.sim.transport
+                self._timesync.append((self.sim.t + tr.setpoint_delay_s + tr.telemetry_delay_s, msg.ts1, endpoint))
+                del self._timesync[:-MAX_TIMESYNC_PENDING]
+                self._answer_timesync()
         elif kind in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
             if self._for_us(msg):
                 self._param(msg, kind, endpoint)
@@ -401,7 +406,16 @@ class MavlinkShell:
 
     # -- the loop ---------------------------------------------------------------------------------
 
+    def _answer_timesync(self) -> None:
+        due = [x for x in self._timesync if x[0] <= self.sim.t + 1e-9]
+        if not due:
+            return
+        self._timesync = [x for x in self._timesync if x[0] > self.sim.t + 1e-9]
+        for _, ts1, endpoint in due:
+            self.send(self.codec.mav.timesync_encode(int(self.sim.t * 1e9), ts1), endpoint)
+
     def _after_advance(self) -> None:
+        self._answer_timesync()
         self.send_due()
         if self.telemetry is not None and self.sim.t >= self._truth_next:
             self._truth_next = self.sim.t + self._truth_period

@@ -547,3 +547,19 @@ def test_a_full_mission_over_a_serial_link_through_a_pseudo_terminal_pair(tmp_pa
     assert r.returncode == 0, r.stdout + r.stderr
     m = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert m["rmse_position_m"] < 0.05 and moved[0] > 100_000
+
+
+def test_the_link_round_trip_is_measured_and_too_much_of_it_is_refused_before_take_off(flight, tmp_path):
+    """TIMESYNC at 2 Hz: over the bundled link the round trip is a step or two; through 2 × 150 ms of
+    transport delay (beyond the 200 ms the position loop's 2.5 rad/s tolerates) the companion refuses."""
+    text = (REPO / "configs" / "zoo" / "os4.toml").read_text()
+    slow = tmp_path / "slow_link.toml"
+    slow.write_text(text.split("[transport]")[0] + "[transport]\nsetpoint_delay_s = 0.15\ntelemetry_delay_s = 0.15\n")
+    f = flight("--zoo", str(slow), scenario=None)
+    r, m = f.fly("--controller", "pid", "--quiet", mission="hover")
+    assert r.returncode == 2, r.stdout + r.stderr  # seen before take-off: it does not fly through it
+    assert "link round trip" in r.stdout + r.stderr and "refusing to take off" in r.stdout + r.stderr
+    assert 0.28 <= m["link_rtt_p50_s"] <= 0.36, m["link_rtt_p50_s"]
+    g = flight(scenario=None)
+    r, m = g.fly("--controller", "pid", "--quiet", mission="hover", report="fast")
+    assert r.returncode == 0 and m["link_rtt_p50_s"] is not None and m["link_rtt_p50_s"] < 0.03, m

@@ -72,6 +72,9 @@ HEARTBEAT_PERIOD_S = 1.0
 IMU_REQUEST_PERIOD_S = 1.0
 IMU_REQUESTS = 3
 PARAM_READ_WAIT_S = 1.0
+LATENCY_PHASE_BUDGET_RAD = 0.5  # the phase a link's round trip may cost the position loop at ω_c (≈ 30°)
+LATENCY_SAMPLES = 3
+TIMESYNC_PERIOD_S = 0.5
 SPOOL_CLIMB_M = 0.05  # a climb this high says the motors fly, whatever the spool-up time left
 ENVELOPE_SPEED_FACTOR = 1.5
 ENVELOPE_TILT_MARGIN_DEG = 25.0
@@ -156,6 +159,8 @@ class FlightStats:
     touchdown_speed_max_m_s: float | None = None
     nan_events: int = 0
     imu_samples: int = 0  # accelerometer readings taken (the accelerometer observer input)
+    link_rtt_p50_s: float | None = None  # TIMESYNC round trips, on the loop's clock
+    link_rtt_max_s: float | None = None
     imu_fallback: bool = False  # the accelerometer was asked for and never came: the attitude input flew
     wall_time_s: float = 0.0
     flight_time_s: float = 0.0
@@ -223,6 +228,9 @@ class FlightLoop:
         self._flight_t0_ms: int | None = None
         self._takeoff_ms: int | None = None  # the vehicle's time when take-off began (armed in offboard)
         self._deferred: str | None = None  # a command waiting for the parameters it reads first
+        self._timesync_sent: dict[int, float] = {}  # ts1 (ns) → sent at, loop clock; bounded
+        self._rtts: list[float] = []
+        self._next_timesync = -math.inf
         self._param_read_deadline: float | None = None
         self._params_original: dict[str, float] = {}
         self._last_control_ms: int | None = None
@@ -288,6 +296,8 @@ class FlightLoop:
             self._watch_envelope(now)
         self._heartbeat()
         now = clock.now()
+        self._timesync(now)
+        self._latency(now, msgs)
         self._imu(now)
         outcome = self.commands.check(now, msgs)
         if outcome is not None:
@@ -295,6 +305,52 @@ class FlightLoop:
         if not self._due(now, new_position):
             return None
         return self._control(now, machine.update(now, self._view(now)))
+
+    def _timesync(self, now: float) -> None:
+        """A TIMESYNC every ``TIMESYNC_PERIOD_S`` of the loop's clock (the vehicle's, in lockstep) once locked on."""
+        if self.telemetry.system_id is None or now < self._next_timesync:
+            return
+        self._next_timesync = now + TIMESYNC_PERIOD_S
+        stamp = int(now * 1e9)
+        self._timesync_sent[stamp] = now
+        while len(self._timesync_sent) > 16:
+            self._timesync_sent.pop(next(iter(self._timesync_sent)))
+        self._send(self.link.mav.timesync_encode(0, stamp))
+
+    def _latency(self, now: float, msgs: list[Any]) -> None:
+        """TIMESYNC replies of the locked vehicle to stamps we sent: the link's round trip. Beyond what the
+        position loop tolerates (``LATENCY_PHASE_BUDGET_RAD`` / ω_c, over the round trip the config already
+        compensates), the median of the last ``LATENCY_SAMPLES``: before take-off, a refusal to fly (exit 2);
+        in flight, the vehicle handed to its own LAND (exit 6). A loop closed through that much delay
+        oscillates or worse."""
+        tel = self.telemetry
+        for m in msgs:
+            if (m.get_type() != "TIMESYNC" or m.tc1 == 0 or m.get_srcSystem() != tel.system_id
+                    or m.get_srcComponent() != 1):
+                continue
+            sent = self._timesync_sent.pop(m.ts1, None)
+            if sent is None:
+                continue  # not a stamp of ours (or answered twice): no sample
+            self._rtts.append(now - sent)
+            del self._rtts[:-1000]
+            recent = sorted(self._rtts[-LATENCY_SAMPLES:])
+            if len(recent) < LATENCY_SAMPLES:
+                continue
+            rtt = recent[len(recent) // 2]
+            r = self.config.controller.response
+            known = r.setpoint_delay_s + r.telemetry_delay_s if r.compensate_latency else 0.0
+            budget = known + LATENCY_PHASE_BUDGET_RAD / self.config.controller.position_xy.omega_c_rad_s
+            if rtt <= budget:
+                continue
+            slow = f"link round trip {1000 * rtt:.0f} ms, beyond the {1000 * budget:.0f} ms the position loop tolerates"
+            if self.machine.phase in (Phase.TAKEOFF, Phase.MISSION):
+                reason = slow + "; handed to the vehicle's LAND"
+                if self.progress:
+                    self.progress(reason)
+                self.machine.abort(now, reason, EXIT_MISSION_FAILED)
+            else:  # before take-off: do not fly through it
+                self.machine.refuse(slow + " (give [controller.response] the delays to compensate them, or a "
+                                    "slower position loop): refusing to take off")
 
     def _imu(self, now: float) -> None:
         """The ``accelerometer`` observer input needs the vehicle's IMU (HIGHRES_IMU from PX4, SCALED_IMU from
@@ -328,6 +384,7 @@ class FlightLoop:
         self._next_heartbeat_wall = wall + HEARTBEAT_PERIOD_S
         self._send(self.link.mav.heartbeat_encode(MavType.ONBOARD_CONTROLLER, MavAutopilot.INVALID, 0, 0,
                                                   MAV_STATE_ACTIVE))
+
 
     def _watch_envelope(self, now: float) -> None:
         """The in-flight envelope, on every accepted position: the geofence's radius and ceiling, its speed
@@ -571,6 +628,8 @@ class FlightLoop:
             touchdown_speed_max_m_s=max((e.speed_m_s for e in self.touchdowns.events), default=None),
             nan_events=self.controller.invalid_input_events + self.controller.nonfinite_output_events,
             imu_samples=self.telemetry.imu_samples, imu_fallback=self._imu_fallback,
+            link_rtt_p50_s=float(np.median(self._rtts)) if self._rtts else None,
+            link_rtt_max_s=max(self._rtts) if self._rtts else None,
             wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
         return FlightResult(code, message, log, stats)
 

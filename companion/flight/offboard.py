@@ -130,6 +130,7 @@ class OffboardMachine:
         self._land_requested = False
         self._intervals_done = False
         self._interval_tries = 0
+        self._refusal: str | None = None
         self._offboard_seen = False  # a HEARTBEAT has shown OFFBOARD since we asked for it
         self._failure: str | None = None  # why the flight failed although the vehicle is safe
         self._failure_code = EXIT_MISSION_FAILED
@@ -151,6 +152,12 @@ class OffboardMachine:
         self._land_requested = False
         self._pending = None  # the land command goes out at the next tick
         self._next_try = now
+
+    def refuse(self, reason: str) -> None:
+        """Refuse to fly (a link too slow for the loop, seen before take-off): the next update ends the flight
+        with EXIT_CONFIG before it starts; once flying, use :meth:`abort`."""
+        if self._refusal is None:
+            self._refusal = reason
 
     def interrupt(self) -> None:
         """Ctrl-C / SIGTERM: land if flying, then end with EXIT_INTERRUPTED."""
@@ -192,6 +199,9 @@ class OffboardMachine:
         c, ph = self.c, self.phase
         if ph is Phase.DONE:
             return Decision(False, "idle", exit_code=self.exit_code)
+        if self._refusal is not None and ph in (Phase.CONNECTING, Phase.PREFLIGHT, Phase.STREAMING, Phase.OFFBOARD,
+                                                Phase.ARMING):
+            return self._end(now, EXIT_CONFIG, self._refusal)
         flying = ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING, Phase.LAND_CONFIRM)
         # -- link ----------------------------------------------------------------------------------
         if ph is not Phase.CONNECTING and v.heartbeat_age_s > c.heartbeat_timeout_s:

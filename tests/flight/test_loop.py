@@ -62,6 +62,8 @@ class ScriptedAutopilot:
         self.received: list[Any] = []
         self.mode_changes_ignored = False  # ACCEPTED, yet the mode stays (a vehicle that lies)
         self._next_hb_ms = 0
+        self.timesync_delay_ms = 0  # how late TIMESYNCs are answered (the link's round trip)
+        self._timesync: list[tuple[int, int]] = []
 
     def send(self, msg: Any) -> None:
         self.end.send(self.codec.encode(msg))
@@ -88,7 +90,12 @@ class ScriptedAutopilot:
                         elif m.command == MavCmd.COMPONENT_ARM_DISARM:
                             self.armed = m.param1 == 1.0
                     self.send(self.mav.command_ack_encode(m.command, result))
+                elif m.get_type() == "TIMESYNC" and m.tc1 == 0:
+                    self._timesync.append((self.t_ms + self.timesync_delay_ms, m.ts1))
         self.t_ms += dt_ms
+        for due, ts1 in [x for x in self._timesync if x[0] <= self.t_ms]:
+            self.send(self.mav.timesync_encode(self.t_ms * 1_000_000, ts1))
+        self._timesync = [x for x in self._timesync if x[0] > self.t_ms]
         if self.t_ms >= self._next_hb_ms:
             self.heartbeat()
             landed = LandedState.ON_GROUND if self.position_ned_m[2] > -0.05 else LandedState.IN_AIR
@@ -396,3 +403,26 @@ def test_refused_telemetry_rates_are_retried_a_bounded_number_of_times(config):
     # three frames a try (attitude, position, landed state), a bounded number of tries
     assert len(ap.commands(MavCmd.SET_MESSAGE_INTERVAL)) <= 3 * config.offboard.offboard_attempts and tries
     assert any("did not accept the telemetry rates" in s for s in said)
+
+
+def test_a_link_that_slows_down_in_flight_hands_the_vehicle_to_land(config):
+    clock = ManualClock()
+    said: list[str] = []
+    ours, theirs = memory_pair()
+    link = VehicleLink(ours, config.link.system_id, config.link.component_id)
+    loop = FlightLoop(config, load_mission(builtin_config("missions/hover.toml")), link, WallClock(clock.wall),
+                      FlightRecorder(None, (config.link.system_id, config.link.component_id)), progress=said.append)
+    ap = ScriptedAutopilot(theirs)
+
+    def climbing(lp: FlightLoop) -> bool:  # the scripted vehicle climbs at 0.5 m/s to 1.5 m once armed
+        if ap.armed:
+            z = max(ap.position_ned_m[2] - 0.005, -1.5)
+            ap.position_ned_m, ap.velocity_ned_m_s = (0.0, 0.0, z), (0.0, 0.0, -0.5 if z > -1.5 else 0.0)
+        return lp.machine.phase is Phase.MISSION and ap.position_ned_m[2] <= -1.5
+
+    assert run(loop, link, ap, clock, 20.0, until=climbing) is None
+    assert loop._rtts and max(loop._rtts) < 0.05  # measured, a step or two
+    ap.timesync_delay_ms = 400  # the link degrades mid-mission
+    assert run(loop, link, ap, clock, 4.0, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
+    assert loop.machine.phase is Phase.LAND_CONFIRM
+    assert any("link round trip" in s and "handed to the vehicle's LAND" in s for s in said), (said, loop.machine._failure)
