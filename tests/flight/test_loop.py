@@ -93,7 +93,7 @@ class ScriptedAutopilot:
                 elif m.get_type() == "TIMESYNC" and m.tc1 == 0:
                     self._timesync.append((self.t_ms + self.timesync_delay_ms, m.ts1))
         self.t_ms += dt_ms
-        for due, ts1 in [x for x in self._timesync if x[0] <= self.t_ms]:
+        for _due, ts1 in [x for x in self._timesync if x[0] <= self.t_ms]:
             self.send(self.mav.timesync_encode(self.t_ms * 1_000_000, ts1))
         self._timesync = [x for x in self._timesync if x[0] > self.t_ms]
         if self.t_ms >= self._next_hb_ms:
@@ -425,4 +425,4 @@ def test_a_link_that_slows_down_in_flight_hands_the_vehicle_to_land(config):
     ap.timesync_delay_ms = 400  # the link degrades mid-mission
     assert run(loop, link, ap, clock, 4.0, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
     assert loop.machine.phase is Phase.LAND_CONFIRM
-    assert any("link round trip" in s and "handed to the vehicle's LAND" in s for s in said), (said, loop.machine._failure)
+    assert any("link round trip" in s and "handed to the vehicle's LAND" in s for s in said), said
