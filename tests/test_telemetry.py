@@ -255,14 +255,19 @@ def test_monitor_renders_a_frame_with_the_expected_fields(tmp_path):
     assert "(0 malformed" not in out  # the garbage was counted
 
 
+def _sitl_sending_to(udp: int) -> subprocess.Popen:
+    """A SITL at 2x real time sending to 127.0.0.1:``udp`` (stopped by the test)."""
+    return subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{udp}",
+                             "--speed", "2", "--log-level", "WARNING", "--duration", "60"], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
 def test_the_bridge_alone_is_the_hub_a_monitor_started_after_it_reaches(tmp_path):
     """`mavlink-bridge run` with the defaults listens on the meeting point; a `monitor` with the defaults,
     started later, connects there and shows the vehicle. The bridge asked the vehicle for its streams."""
     meet = f"tcp/127.0.0.1:{free_tcp_port()}"
     udp = free_udp_port()
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{udp}",
-                             "--speed", "2", "--log-level", "INFO", "--duration", "60"], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sitl = _sitl_sending_to(udp)
     bridge = _bridge_cli("run", "--connect", f"udpin:127.0.0.1:{udp}", "--zenoh-endpoint", meet, "--duration", "12",
                          "--log-level", "INFO")
     try:
@@ -300,9 +305,7 @@ def test_the_bridge_connects_to_a_meeting_point_someone_already_listens_on(tmp_p
     else:
         raise AssertionError("the monitor never listened")
     udp = free_udp_port()
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{udp}",
-                             "--speed", "2", "--log-level", "WARNING", "--duration", "60"], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sitl = _sitl_sending_to(udp)
     try:
         bridge = subprocess.run([sys.executable, "-m", "mavlink_bridge.cli", "run", "--connect",
                                  f"udpin:127.0.0.1:{udp}", "--zenoh-endpoint", meet, "--duration", "5",

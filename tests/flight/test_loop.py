@@ -120,11 +120,13 @@ def config() -> CompanionConfig:
     return dataclasses.replace(cfg, offboard=off, link=dataclasses.replace(cfg.link, profile="auto"))
 
 
-def make_loop(config: CompanionConfig, clock: Any) -> tuple[FlightLoop, VehicleLink, ScriptedAutopilot]:
+def make_loop(config: CompanionConfig, clock: Any,
+              progress: Any = None) -> tuple[FlightLoop, VehicleLink, ScriptedAutopilot]:
     ours, theirs = memory_pair()
     link = VehicleLink(ours, config.link.system_id, config.link.component_id)
     recorder = FlightRecorder(None, (config.link.system_id, config.link.component_id))
-    loop = FlightLoop(config, load_mission(builtin_config("missions/hover.toml")), link, clock, recorder)
+    loop = FlightLoop(config, load_mission(builtin_config("missions/hover.toml")), link, clock, recorder,
+                      progress=progress)
     return loop, link, ScriptedAutopilot(theirs)
 
 
@@ -357,11 +359,7 @@ def test_the_accelerometer_input_asks_for_the_imu_and_falls_back_with_a_warning_
     cfg = dataclasses.replace(config, controller=ctl)
     clock = ManualClock()
     said: list[str] = []
-    ours, theirs = memory_pair()
-    link = VehicleLink(ours, cfg.link.system_id, cfg.link.component_id)
-    loop = FlightLoop(cfg, load_mission(builtin_config("missions/hover.toml")), link, WallClock(clock.wall),
-                      FlightRecorder(None, (cfg.link.system_id, cfg.link.component_id)), progress=said.append)
-    ap = ScriptedAutopilot(theirs)  # a vehicle that sends no IMU
+    loop, link, ap = make_loop(cfg, WallClock(clock.wall), said.append)
     assert run(loop, link, ap, clock, 15.0, until=lambda lp: lp.machine.phase is Phase.MISSION) is None
     asked = [m for m in ap.commands(MavCmd.SET_MESSAGE_INTERVAL) if int(m.param1) == 105]  # HIGHRES_IMU
     assert len(asked) == 3 and all(abs(m.param2 - 1e6 / cfg.link.loop_rate_hz) < 1 for m in asked)
@@ -391,11 +389,7 @@ def test_an_imu_reading_reaches_the_controller_only_while_fresh(config):
 def test_refused_telemetry_rates_are_retried_a_bounded_number_of_times(config):
     clock = ManualClock()
     said: list[str] = []
-    ours, theirs = memory_pair()
-    link = VehicleLink(ours, config.link.system_id, config.link.component_id)
-    loop = FlightLoop(config, load_mission(builtin_config("missions/hover.toml")), link, WallClock(clock.wall),
-                      FlightRecorder(None, (config.link.system_id, config.link.component_id)), progress=said.append)
-    ap = ScriptedAutopilot(theirs)
+    loop, link, ap = make_loop(config, WallClock(clock.wall), said.append)
     ap.results[MavCmd.SET_MESSAGE_INTERVAL] = MavResult.DENIED
     assert run(loop, link, ap, clock, 30.0, until=lambda lp: lp.machine.phase is Phase.MISSION) is None
     tries = {m.param1 for m in ap.commands(MavCmd.SET_MESSAGE_INTERVAL)}
@@ -408,11 +402,7 @@ def test_refused_telemetry_rates_are_retried_a_bounded_number_of_times(config):
 def test_a_link_that_slows_down_in_flight_hands_the_vehicle_to_land(config):
     clock = ManualClock()
     said: list[str] = []
-    ours, theirs = memory_pair()
-    link = VehicleLink(ours, config.link.system_id, config.link.component_id)
-    loop = FlightLoop(config, load_mission(builtin_config("missions/hover.toml")), link, WallClock(clock.wall),
-                      FlightRecorder(None, (config.link.system_id, config.link.component_id)), progress=said.append)
-    ap = ScriptedAutopilot(theirs)
+    loop, link, ap = make_loop(config, WallClock(clock.wall), said.append)
 
     def climbing(lp: FlightLoop) -> bool:  # the scripted vehicle climbs at 0.5 m/s to 1.5 m once armed
         if ap.armed:
