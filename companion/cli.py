@@ -96,32 +96,89 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _describe(name: str, found: Any) -> str:
+    return (f"identified {name}: attitude τ {found.attitude_time_constant_s:.3f} s after "
+            f"{found.attitude_delay_s:.3f} s (R² {found.attitude_r2:.2f}); thrust τ "
+            f"{found.thrust_time_constant_s:.3f} s after {found.thrust_delay_s:.3f} s (R² {found.thrust_r2:.2f}); "
+            f"hover thrust {found.hover_thrust_normalized:.3f}")
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
-    """The identification hover against a zoo vehicle, offline: print what it found and the overlay to fly with."""
+    """The identification hover: against a zoo vehicle offline (``--zoo``), or flown over MAVLink against a
+    real or simulated vehicle (``--connect``); prints what it found and the overlay to fly with."""
     from companion.control.identify import Excitation, IdentificationError
-    from companion.offline.split import companion_for, identify_vehicle, load_zoo, tuned
+    from companion.flight.identification import overlay_toml, tuned
+
+    if not 0.0 < args.roll_deg <= 15.0:
+        raise ConfigError("--roll-deg", f"must be in (0, 15] deg, got {args.roll_deg}")
+    ex = Excitation(roll_rad=math.radians(args.roll_deg))
+    if (args.zoo is None) == (args.connect is None):
+        raise ConfigError("identify", "give one of --zoo NAME (offline) or --connect CONN (over MAVLink)")
+    if args.connect is not None:
+        return _identify_over_mavlink(args, ex)
+    from companion.offline.split import companion_for, identify_vehicle, load_zoo
 
     zoo = load_zoo(args.zoo)
     plain = companion_for(zoo, load_companion(args.config))
-    if not 0.0 < args.roll_deg <= 15.0:
-        raise ConfigError("--roll-deg", f"must be in (0, 15] deg, got {args.roll_deg}")
     try:
-        found = identify_vehicle(zoo, plain, Excitation(roll_rad=math.radians(args.roll_deg)))
+        found = identify_vehicle(zoo, plain, ex)
     except IdentificationError as exc:
         print(f"companion: identification refused: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    c = tuned(plain, found).controller
-    print(f"identified {zoo.name}: attitude τ {found.attitude_time_constant_s:.3f} s "
-          f"after {found.attitude_delay_s:.3f} s "
-          f"(R² {found.attitude_r2:.2f}); thrust τ {found.thrust_time_constant_s:.3f} s after "
-          f"{found.thrust_delay_s:.3f} s (R² {found.thrust_r2:.2f}); hover thrust {found.hover_thrust_normalized:.3f}")
-    r = c.response
+    print(_describe(zoo.name, found))
     print("# overlay on default.toml for this vehicle (its mass and thrust map come from its spec):")
-    print(f"[controller.position_xy]\nomega_c_rad_s = {c.position_xy.omega_c_rad_s:.3f}\n"
-          f"omega_o_rad_s = {c.position_xy.omega_o_rad_s:.2f}\n\n[controller.response]\n"
-          f"attitude_time_constant_s = {r.attitude_time_constant_s:.3f}\nattitude_delay_s = {r.attitude_delay_s:.3f}\n"
-          f"thrust_time_constant_s = {r.thrust_time_constant_s:.3f}\nsetpoint_delay_s = {r.setpoint_delay_s:.3f}\n"
-          f"telemetry_delay_s = {r.telemetry_delay_s:.3f}")
+    print(overlay_toml(tuned(plain, found), thrust_map=False), end="")
+    return 0
+
+
+def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
+    """Take off, hover, the doublets, land (:mod:`companion.flight.identification`); the result printed, in
+    the report folder (identified.json, overlay.toml) and on Zenoh (``uav/<id>/companion/identified``)."""
+    from companion.flight.identification import IdentificationRun, overlay_toml, tuned
+    from companion.flight.shell import FlightError, LinkError, fly
+    from companion.guidance.mission import MissionConfig, SegmentConfig
+    from companion.guidance.trajectory import TrajectoryConfig
+    from mavlink_bridge.mavlink.connection import parse_connection
+
+    cfg = load_companion(args.config)
+    if args.lockstep:
+        cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, lockstep=True))
+    if args.zenoh:
+        cfg = dataclasses.replace(cfg, zenoh=dataclasses.replace(cfg.zenoh, enabled=True))
+    try:
+        spec = parse_connection(args.connect)
+    except ValueError as exc:
+        raise ConfigError("--connect", str(exc)) from None
+    run = IdentificationRun(ex)
+    hover = SegmentConfig(duration_s=run.segment_s, trajectory=TrajectoryConfig(kind="hover"))
+    mission = MissionConfig(name="identification", takeoff_altitude_m=2.0, takeoff_time_s=4.0, segment=(hover,))
+    out = output_dir(args.report or "out/identify", "--report")
+    show = (lambda text: print(f"companion: {text}", flush=True)) if not args.quiet else None
+    try:
+        res = fly(cfg, mission, connection=str(spec), tlog_path=out / "flight.tlog", progress=show,
+                  identification=run)
+    except FlightError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    except LinkError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return 4
+    summary: dict[str, Any] = {"exit_code": res.exit_code, "result": res.message,
+                               "identification_error": res.identification_error}
+    if res.identified is not None:
+        summary["identified"] = dataclasses.asdict(res.identified)
+        overlay = overlay_toml(tuned(cfg, res.identified))
+        (out / "overlay.toml").write_text(overlay)
+    (out / "identified.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"companion: {res.message or 'finished'} (exit {res.exit_code}); report: {out}/")
+    if res.exit_code != 0:
+        return res.exit_code
+    if res.identified is None:
+        print(f"companion: identification refused: {res.identification_error}", file=sys.stderr)
+        return EXIT_CONFIG
+    print(_describe(spec.device or f"{spec.host}:{spec.port}", res.identified))
+    print(f"# overlay on default.toml for this vehicle (also in {out}/overlay.toml):")
+    print(overlay, end="")
     return 0
 
 
@@ -368,9 +425,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--zenoh-endpoint", default="tcp/127.0.0.1:7447", help="where the programs meet on Zenoh")
     d.add_argument("--no-zenoh", action="store_true", help="publish nothing over Zenoh")
     d.set_defaults(func=cmd_demo)
-    ident = sub.add_parser("identify", help="the identification hover against a zoo vehicle (offline): its "
-                           "response and the bandwidths to fly it with")
-    ident.add_argument("--zoo", required=True, metavar="NAME|FILE", help="a zoo vehicle (configs/zoo/)")
+    ident = sub.add_parser("identify", help="the identification hover, offline against a zoo vehicle or flown "
+                           "over MAVLink: the vehicle's response and the bandwidths to fly it with")
+    ident.add_argument("--zoo", metavar="NAME|FILE", help="a zoo vehicle (configs/zoo/), offline")
+    ident.add_argument("--connect", metavar="CONN", help="fly it over MAVLink (take off, hover, doublets, land)")
+    ident.add_argument("--lockstep", action="store_true", help="with --connect: a lockstep SITL")
+    ident.add_argument("--report", help="with --connect: output folder (default out/identify)")
+    ident.add_argument("--zenoh", action="store_true", help="with --connect: publish over Zenoh ([zenoh])")
+    ident.add_argument("--quiet", action="store_true")
     ident.add_argument("--config", help="companion TOML, an overlay on configs/companion/default.toml")
     ident.add_argument("--roll-deg", type=float, default=math.degrees(0.05), help="roll doublet amplitude, deg")
     ident.set_defaults(func=cmd_identify)

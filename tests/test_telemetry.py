@@ -318,3 +318,35 @@ def test_the_bridge_connects_to_a_meeting_point_someone_already_listens_on(tmp_p
             mon.kill()
     assert bridge.returncode == 0 and "is taken" in bridge.stderr, bridge.stderr
     assert "uav/1/mavlink/HEARTBEAT" in out and "HOLD" in out, out
+
+
+def test_the_identification_hover_flown_over_mavlink_finds_the_vehicle_and_publishes_it(tmp_path):
+    """`companion identify --connect`: take off, hover, the doublets, land; against the bundled SITL's truth
+    (attitude P 6.5 /s: τ 0.15 s; hover thrust m g / T_max), in the report folder and on Zenoh."""
+    from companion.offline.configs import load_vehicle
+
+    sub = Subscriber(tmp_path)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[zenoh]\nenabled = true\nconnect = ["{sub.endpoint}"]\n')
+    udp = free_udp_port()
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{udp}",
+                             "--speed", "lockstep", "--log-level", "WARNING", "--duration", "200"], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        r = subprocess.run([sys.executable, "-m", "companion.cli", "identify", "--connect", f"udpin:127.0.0.1:{udp}",
+                            "--lockstep", "--config", str(cfg), "--report", str(tmp_path / "id"), "--quiet"],
+                           cwd=REPO, capture_output=True, text=True, timeout=180)
+    finally:
+        sitl.terminate()
+        sitl.wait(20)
+    s = sub.stop()
+    assert r.returncode == 0, r.stdout + r.stderr
+    found = json.loads((tmp_path / "id" / "identified.json").read_text())["identified"]
+    v = load_vehicle(REPO / "configs" / "vehicles" / "os4_plus.toml")
+    hover_truth = v.mass_kg * v.gravity_m_s2 / v.max_thrust_n
+    assert abs(found["hover_thrust_normalized"] - hover_truth) < 0.05 * hover_truth, found
+    assert 0.03 < found["attitude_time_constant_s"] < 0.3 and found["thrust_r2"] > 0.8, found
+    assert "omega_c_rad_s" in (tmp_path / "id" / "overlay.toml").read_text()
+    assert s["counts"]["uav/1/companion/identified"] == 1  # once, at the end
+    record = s["samples"]["uav/1/companion/identified"][0]
+    assert record["identified"] == pytest.approx(found) and record["error"] is None

@@ -36,6 +36,8 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
+from companion.control.identify import IdentificationError, Identified
+from companion.flight.identification import IdentificationRun
 from companion.flight.offboard import (
     EXIT_COMMAND_FAILED,
     EXIT_CONFIG,
@@ -178,6 +180,8 @@ class FlightResult:
     message: str
     log: FlightLog | None
     stats: FlightStats = field(default_factory=FlightStats)
+    identified: Identified | None = None  # an identification flight's result
+    identification_error: str | None = None
 
 
 class FlightLoop:
@@ -197,11 +201,17 @@ class FlightLoop:
         Receives a line of text on each new message and once a second of flight.
     wall_timeout_s : float
         Wall-clock limit of the whole flight: the machine is interrupted (lands) when it is reached.
+    identification : IdentificationRun or None
+        An identification flight (:mod:`companion.flight.identification`): its doublets shape the setpoints
+        of the mission's first segment (a hover), and the result comes with the flight's.
     """
 
     def __init__(self, config: CompanionConfig, mission_config: MissionConfig, link: Any, clock: Clock,
                  recorder: FlightRecorder, *, stop: Callable[[], bool] = lambda: False,
-                 progress: Callable[[str], None] | None = None, wall_timeout_s: float = 600.0) -> None:
+                 progress: Callable[[str], None] | None = None, wall_timeout_s: float = 600.0,
+                 identification: IdentificationRun | None = None) -> None:
+        self.identification = identification
+        self._identified_published = False
         self.config = config
         self.mission_config = mission_config
         self.link = link
@@ -546,6 +556,13 @@ class FlightLoop:
             q_sp, rates_ff = sp.q_nb, sp.body_rate_ff_frd_rad_s
             thrust_normalized = self.config.thrust_map.normalise(sp.thrust_n, m_kg, g)
             type_mask = 0
+            ident = self.identification
+            if ident is not None and mission_phase == "mission" and self._descent is None:
+                roll_now = euler_from_quat(state.q_nb)[0]
+                roll, thrust_normalized = ident.step(t_flight - self.mission.t_takeoff, sp.roll_rad,
+                                                     thrust_normalized, roll_now, state.velocity_ned_m_s[2])
+                if roll != sp.roll_rad:  # a doublet: the attitude it shapes, no rate feed-forward
+                    q_sp, rates_ff = quat_from_euler(roll, sp.pitch_rad, sp.yaw_rad), (0.0, 0.0, 0.0)
             self.recorder.step(t_flight, state, ref, sp, thrust_normalized, [ch.status for ch in self._channels],
                                self._nominals, mission_phase, self.link.target)
             error_m = math.dist(state.position_ned_m, ref.position_ned_m)
@@ -631,7 +648,16 @@ class FlightLoop:
             link_rtt_p50_s=float(np.median(self._rtts)) if self._rtts else None,
             link_rtt_max_s=max(self._rtts) if self._rtts else None,
             wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
-        return FlightResult(code, message, log, stats)
+        result = FlightResult(code, message, log, stats)
+        if self.identification is not None and not self._identified_published:
+            self._identified_published = True
+            try:
+                result.identified = self.identification.result(self.dt_nominal)
+            except IdentificationError as exc:
+                result.identification_error = str(exc)
+            self.recorder.identified(self.link.target, asdict(result.identified) if result.identified else None,
+                                     result.identification_error)
+        return result
 
 
 _FALLBACK_PROFILE = Px4Profile()

@@ -108,6 +108,12 @@ class FlightRecorder:
             self.publisher.publish(companion_key(sysid, "status"), _status_record, self.vehicle_time_s, phase,
                                    custom_mode, armed, setpoints_sent, retransmits, invalid_input_events)
 
+    def identified(self, sysid: int, found: dict[str, float] | None, error: str | None) -> None:
+        """What an identification flight found (or why it found nothing), on ``uav/<sysid>/companion/identified``."""
+        if self.publisher is not None:
+            record = {"schema": SCHEMA, "t_s": self.vehicle_time_s, "identified": found, "error": error}
+            self.publisher.publish(companion_key(sysid, "identified"), record)
+
     def log(self) -> FlightLog | None:
         """The rows as arrays (None before any control step)."""
         if not self.rows:

@@ -25,7 +25,8 @@ import numpy as np
 from companion.config import CompanionConfig
 from companion.control import ThrustAttitudeController, VehicleState, hover_reference
 from companion.control.channel import STATUS_INDEX
-from companion.control.identify import Excitation, IdentificationError, Identified, bandwidths_for, identify
+from companion.control.identify import Excitation, IdentificationError, Identified, identify
+from companion.flight.identification import tuned
 from companion.guidance.trajectory import Trajectory, TrajectoryConfig
 from companion.offline.metrics import compute_metrics
 from companion.offline.sim import SimResult
@@ -195,18 +196,3 @@ def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Ex
         sim.advance(dt)
     az = np.diff(np.asarray(vz)) / dt  # the measured vertical acceleration over each period
     return identify(dt, roll_sp[:-1], roll_meas[1:], thrust[:-1], az)
-
-
-def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
-    """``companion`` flying with what the identification found: the response, the thrust map from the
-    hover thrust, and horizontal bandwidths within the loop's lag
-    (:func:`~companion.control.identify.bandwidths_for`)."""
-    c = companion.controller
-    wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s,
-                            c.limits.attitude_reference_rad_s, kp_upper=c.bsnn.kp_bounds[1])
-    xy = dataclasses.replace(c.position_xy, omega_c_rad_s=wc, omega_o_rad_s=wo)
-    m, g = c.model.mass_kg, c.model.gravity_m_s2
-    thrust_map = dataclasses.replace(companion.thrust_map, kind="linear",
-                                     max_thrust_n=m * g / found.hover_thrust_normalized)
-    return dataclasses.replace(companion, thrust_map=thrust_map,
-                               controller=dataclasses.replace(c, position_xy=xy, response=found.response()))

@@ -18,7 +18,7 @@ __all__ = ["SCHEMA", "COMPANION_TOPICS", "mavlink_key", "companion_key", "truth_
            "check_key_expr", "mavlink_record"]
 
 SCHEMA = "bsnn-companion/telemetry/1"
-COMPANION_TOPICS = ("setpoint", "tracking", "gains", "observer", "status")
+COMPANION_TOPICS = ("setpoint", "tracking", "gains", "observer", "status", "identified")
 _CHUNK = re.compile(r"^[A-Za-z0-9_\-.]+$|^\*$|^\*\*$")
 
 

@@ -1,0 +1,103 @@
+"""The identification hover flown over MAVLink (``companion identify --connect``), and the config tuned by
+what it finds (also what the offline zoo tools fly with).
+
+During the hover segment of an identification mission, after ``settle_s`` of plain hover, the doublets of
+an :class:`~companion.control.identify.Excitation` are added to the setpoint: while one is active the
+controller's last roll and thrust are held and the doublet added to them (open loop for the pulse pair,
+so the response is the vehicle's alone, as offline in :func:`companion.offline.split.identify_vehicle`).
+Each control step records the roll and thrust sent and the roll and vertical velocity measured; the fit is
+:func:`companion.control.identify.identify` (least squares of a dead time and a first-order lag).
+
+Pure: the flight loop feeds it and asks for the result.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from companion.config import CompanionConfig
+from companion.control.identify import Excitation, IdentificationError, Identified, bandwidths_for, identify
+
+__all__ = ["IdentificationRun", "tuned", "overlay_toml", "SETTLE_S"]
+
+SETTLE_S = 3.0
+"""Plain hover before the first doublet, s: the take-off's transient gone."""
+
+
+class IdentificationRun:
+    """The doublets and the record of one identification hover (module docstring)."""
+
+    def __init__(self, excitation: Excitation, settle_s: float = SETTLE_S) -> None:
+        self.ex = excitation
+        self.settle_s = settle_s
+        self._held = (0.0, 0.0)
+        self.roll_cmd: list[float] = []
+        self.roll_meas: list[float] = []
+        self.thrust_cmd: list[float] = []
+        self.vz: list[float] = []
+
+    @property
+    def segment_s(self) -> float:
+        """How long the hover segment must last: the settling, the doublets, and a second after."""
+        return self.settle_s + self.ex.duration_s + 1.0
+
+    def step(self, t_segment_s: float, roll_rad: float, thrust_normalized: float, roll_measured_rad: float,
+             vz_m_s: float) -> tuple[float, float]:
+        """The roll (rad) and normalised thrust to send at ``t_segment_s`` into the hover segment, given what
+        the controller asks for; records the step while the excitation runs."""
+        t = t_segment_s - self.settle_s
+        if t < 0.0 or t > self.ex.duration_s:
+            self._held = (roll_rad, thrust_normalized)
+            return roll_rad, thrust_normalized
+        ex = self.ex
+        if ex.roll_offset(t) != 0.0 or ex.thrust_factor(t) != 1.0:  # a doublet: open loop from the held output
+            roll_rad = self._held[0] + ex.roll_offset(t)
+            thrust_normalized = min(max(self._held[1] * ex.thrust_factor(t), 0.0), 1.0)
+        else:
+            self._held = (roll_rad, thrust_normalized)
+        self.roll_cmd.append(roll_rad)
+        self.roll_meas.append(roll_measured_rad)
+        self.thrust_cmd.append(thrust_normalized)
+        self.vz.append(vz_m_s)
+        return roll_rad, thrust_normalized
+
+    def result(self, dt_s: float) -> Identified:
+        """The fit over what was recorded (each command against the next step's measurement); raises
+        :class:`IdentificationError` when the hover did not determine the response."""
+        n = len(self.roll_cmd)
+        if n < int(0.8 * self.ex.duration_s / dt_s):
+            raise IdentificationError(f"the excitation was cut short: {n} steps recorded of "
+                                      f"{int(self.ex.duration_s / dt_s)}")
+        az = np.diff(np.asarray(self.vz)) / dt_s
+        return identify(dt_s, self.roll_cmd[:-1], self.roll_meas[1:], self.thrust_cmd[:-1], az)
+
+
+def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
+    """``companion`` flying with what the identification found: the response, the thrust map from the
+    hover thrust, and horizontal bandwidths within the loop's lag
+    (:func:`~companion.control.identify.bandwidths_for`)."""
+    c = companion.controller
+    wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s,
+                            c.limits.attitude_reference_rad_s, kp_upper=c.bsnn.kp_bounds[1])
+    xy = dataclasses.replace(c.position_xy, omega_c_rad_s=wc, omega_o_rad_s=wo)
+    m, g = c.model.mass_kg, c.model.gravity_m_s2
+    thrust_map = dataclasses.replace(companion.thrust_map, kind="linear",
+                                     max_thrust_n=m * g / found.hover_thrust_normalized)
+    return dataclasses.replace(companion, thrust_map=thrust_map,
+                               controller=dataclasses.replace(c, position_xy=xy, response=found.response()))
+
+
+def overlay_toml(companion: CompanionConfig, thrust_map: bool = True) -> str:
+    """The overlay on default.toml that flies a tuned config (the keys :func:`tuned` changes; without
+    ``thrust_map`` when the vehicle's spec gives it)."""
+    c = companion.controller
+    r = c.response
+    return (f"[controller.position_xy]\nomega_c_rad_s = {c.position_xy.omega_c_rad_s:.3f}\n"
+            f"omega_o_rad_s = {c.position_xy.omega_o_rad_s:.2f}\n\n[controller.response]\n"
+            f"attitude_time_constant_s = {r.attitude_time_constant_s:.3f}\n"
+            f"attitude_delay_s = {r.attitude_delay_s:.3f}\n"
+            f"thrust_time_constant_s = {r.thrust_time_constant_s:.3f}\nsetpoint_delay_s = {r.setpoint_delay_s:.3f}\n"
+            f"telemetry_delay_s = {r.telemetry_delay_s:.3f}\n"
+            + (f"\n[thrust_map]\nkind = \"linear\"\nmax_thrust_n = {companion.thrust_map.max_thrust_n:.3f}\n"
+               if thrust_map else ""))
