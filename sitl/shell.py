@@ -74,6 +74,7 @@ class ShellStats:
 
     foreign_target: int = 0
     untrusted: int = 0
+    forwarded: int = 0  # frames routed to the other links (ArduPilot personality)
     bad_setpoints: int = 0
     setpoints: int = 0
     commands: int = 0
@@ -440,7 +441,24 @@ class MavlinkShell:
             codec = self._stream_codecs.get(id(ep), self.codec)
             for data, addr in ep.recv():
                 for msg in codec.decode(data, ep.stream):
+                    self._route(msg, ep)
                     self.handle(msg, ep, addr)
+
+    def _route(self, msg, source: Endpoint) -> None:
+        """The ArduPilot personality routes between its links, as ArduPilot's MAVLink_routing does
+        (``libraries/GCS_MAVLink/MAVLink_routing.cpp``): a message from another system that is broadcast
+        (a ground station's HEARTBEAT) or meant for another system goes out on every other link, as it
+        came (its own sender, sequence and signature). PX4 does not forward between its instances unless
+        MAV_X_FORWARD is set, and its personality here does not."""
+        if self.sim.autopilot.px4 or len(self.endpoints) < 2 or msg.get_srcSystem() == self.sysid:
+            return
+        if getattr(msg, "target_system", 0) == self.sysid:
+            return  # ours alone
+        frame = bytes(msg.get_msgbuf())
+        for ep in self.endpoints:
+            if ep is not source:
+                ep.send(frame, self.codec.stats)
+                self.stats.forwarded += 1
 
     def _pace(self) -> None:
         now = time.monotonic()

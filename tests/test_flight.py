@@ -6,6 +6,7 @@ import math
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -563,3 +564,31 @@ def test_the_link_round_trip_is_measured_and_too_much_of_it_is_refused_before_ta
     g = flight(scenario=None)
     r, m = g.fly("--controller", "pid", "--quiet", mission="hover", report="fast")
     assert r.returncode == 0 and m["link_rtt_p50_s"] is not None and m["link_rtt_p50_s"] < 0.03, m
+
+
+def test_a_ground_station_heartbeat_forwarded_by_arducopter_does_not_change_the_flight(flight):
+    """ArduPilot routes a GCS's HEARTBEAT (mode 0, disarmed) from its GCS link to the companion's: the
+    companion must take it for what it is, another system, and fly on."""
+    import threading
+
+    f = flight("--personality", "ardupilot", "--imu-warmup", "0", scenario=None)
+    gcs = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}", system=255, component=190)
+    assert gcs.connect(10) is not None
+    stop = threading.Event()
+
+    def ground_station() -> None:  # a GCS heartbeat at 5 Hz for the whole flight, bounded in time
+        deadline = time.monotonic() + 120.0
+        while not stop.wait(0.2) and time.monotonic() < deadline:
+            gcs.send(gcs.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
+            gcs.poll(0.0)
+
+    t = threading.Thread(target=ground_station, daemon=True)
+    t.start()
+    try:
+        r, m = f.fly("--controller", "pid", "--quiet", mission="hover")
+    finally:
+        stop.set()
+        t.join(5)
+        gcs.close()
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert m["foreign_messages"] >= 10  # the forwarded heartbeats reached the companion, and were ignored
