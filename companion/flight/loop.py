@@ -117,24 +117,39 @@ class WallClock:
 
 class LockstepClock:
     """The vehicle's time (so that a lockstep flight is deterministic), running on with the wall clock
-    ``LOCKSTEP_CLOCK_GRACE_S`` after the vehicle's newest telemetry; wall time before any."""
+    ``LOCKSTEP_CLOCK_GRACE_S`` after the vehicle's newest telemetry; wall time before any.
+
+    Continuous and monotonic: at the first telemetry it goes on from the wall time it showed until then, and
+    from there advances by the vehicle's own steps (``now = offset + vehicle time``). A deadline set before
+    the vehicle spoke (a command's timeout) therefore still comes, whatever the vehicle's clock reads."""
 
     def __init__(self, wall: Callable[[], float] = time.monotonic) -> None:
         self.wall = wall
         self._vehicle_s = 0.0
         self._at_wall = -math.inf
+        self._offset = 0.0
+        self._last = -math.inf
 
     def observe(self, vehicle_time_s: float) -> None:
+        if self._at_wall == -math.inf:
+            self._offset = self.now() - vehicle_time_s
         self._vehicle_s, self._at_wall = vehicle_time_s, self.wall()
 
     def quiet_s(self) -> float:
         """Wall time since the vehicle's newest telemetry, s."""
         return self.wall() - self._at_wall
 
+    def vehicle_s(self) -> float:
+        """The vehicle's own clock at the newest telemetry, s."""
+        return self._vehicle_s
+
     def now(self) -> float:
         if self._at_wall == -math.inf:
-            return self.wall()
-        return self._vehicle_s + max(0.0, self.wall() - self._at_wall - LOCKSTEP_CLOCK_GRACE_S)
+            t = self.wall()
+        else:
+            t = self._offset + self._vehicle_s + max(0.0, self.wall() - self._at_wall - LOCKSTEP_CLOCK_GRACE_S)
+        self._last = t if t > self._last else self._last  # never back (a vehicle clock that jumps back)
+        return self._last
 
 
 @dataclass

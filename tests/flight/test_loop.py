@@ -55,6 +55,7 @@ class ScriptedAutopilot:
         self.mode = HOLD
         self.armed = False
         self.results: dict[int, int] = {}
+        self.silent: set[int] = set()  # commands never answered (their ACKs lost)
         self.t_ms = 0
         self.position_ned_m = (0.0, 0.0, 0.0)
         self.velocity_ned_m_s = (0.0, 0.0, 0.0)
@@ -82,7 +83,7 @@ class ScriptedAutopilot:
         for data, _ in self.end.recv():
             for m in self.codec.decode(data):
                 self.received.append(m)
-                if m.get_type() == "COMMAND_LONG":
+                if m.get_type() == "COMMAND_LONG" and m.command not in self.silent:
                     result = self.results.get(m.command, MavResult.ACCEPTED)
                     if result == MavResult.ACCEPTED:
                         if m.command == MavCmd.DO_SET_MODE and not self.mode_changes_ignored:
@@ -208,8 +209,11 @@ def test_lockstep_clock_ticks_on_new_positions_with_the_vehicles_dt_and_resends_
     clock = LockstepClock(wall.wall)
     loop, link, ap = make_loop(cfg, clock)
     assert run(loop, link, ap, wall, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
-    # the loop's clock is the vehicle's: ages and phases run on simulated time
-    assert clock.now() == pytest.approx(ap.t_ms / 1000.0)
+    # the loop's clock runs on the vehicle's: ages and phases advance by simulated time
+    t0, v0 = clock.now(), ap.t_ms
+    ap.step(10)
+    loop.tick(link.poll(0.0))
+    assert clock.now() - t0 == pytest.approx((ap.t_ms - v0) / 1000.0)
     ap.step(0)  # collect what was sent (the same instant again: no new position for the loop)
     n = len(ap.setpoints())
     for _ in range(20):  # 20 positions 4 ms apart in vehicle time: 20 control steps of dt 4 ms
@@ -384,6 +388,29 @@ def test_an_imu_reading_reaches_the_controller_only_while_fresh(config):
     fresh, stale = tel.state(5.05), tel.state(5.5)
     assert fresh is not None and fresh.specific_force_frd_m_s2 == pytest.approx((0.1, 0.0, -9.8), abs=1e-5)
     assert stale is not None and stale.specific_force_frd_m_s2 is None
+
+
+def test_a_command_sent_before_the_vehicles_first_position_still_times_out_in_lockstep(config):
+    """The lockstep clock is wall time until the first telemetry, then the vehicle's: continuous, so a
+    command's timeout set before still comes (it stalled PREFLIGHT forever when its ACKs were lost)."""
+    cfg = dataclasses.replace(config, link=dataclasses.replace(config.link, lockstep=True))
+    wall = ManualClock()
+    clock = LockstepClock(wall.wall)
+    t_before = clock.now()
+    clock.observe(0.01)  # the vehicle's clock starts near 0, far below the wall's
+    assert clock.now() >= t_before
+    clock.observe(0.51)
+    assert clock.now() - t_before == pytest.approx(0.5)
+    loop, link, ap = make_loop(cfg, LockstepClock(wall.wall))
+    ap.silent.add(MavCmd.SET_MESSAGE_INTERVAL)  # never answered: no ACK at all
+    ap.send_position = False
+    for _ in range(3):  # heartbeats only: the intervals go out before any position
+        wall.t += 0.01
+        ap.step(10)
+        loop.tick(link.poll(0.0))
+    ap.send_position = True
+    run(loop, link, ap, wall, 5.0)
+    assert len(ap.commands(MavCmd.SET_MESSAGE_INTERVAL)) > 3  # the first try timed out and was resent
 
 
 def test_refused_telemetry_rates_are_retried_a_bounded_number_of_times(config):
