@@ -139,10 +139,6 @@ class LockstepClock:
         """Wall time since the vehicle's newest telemetry, s."""
         return self.wall() - self._at_wall
 
-    def vehicle_s(self) -> float:
-        """The vehicle's own clock at the newest telemetry, s."""
-        return self._vehicle_s
-
     def now(self) -> float:
         if self._at_wall == -math.inf:
             t = self.wall()
