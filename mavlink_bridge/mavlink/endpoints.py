@@ -87,7 +87,10 @@ class UdpEndpoint:
 
     The ``udpin`` peer table is bounded: at most ``max_peers`` (the one heard from longest ago makes room
     for a new one), and a peer silent for ``peer_timeout_s`` expires (60 s: MAVLink peers send a HEARTBEAT
-    every second, and a listener that sent once and then only listens still has a minute).
+    every second, and a listener that sent once and then only listens still has a minute). New peers are
+    rate-limited (a bucket of ``new_peers_per_s``, ``max_peers`` deep): beyond it a newcomer's datagram
+    is still read, but the newcomer is not answered until the flood stops (``peers_refused``), so a flood
+    of spoofed source ports cannot push the real peers out of the table.
     :meth:`route_to` sends to one peer alone (the vehicle, once the companion has locked on to it), so
     spoofed or foreign source addresses never get a copy of a setpoint. Non-blocking; :meth:`recv`
     returns ``(data, addr)`` datagrams until none is waiting. ``clock`` is injectable for tests.
@@ -96,7 +99,8 @@ class UdpEndpoint:
     stream = False
 
     def __init__(self, spec: ConnectionSpec, recv_buffer_bytes: int = 4 << 20, max_peers: int = 16,
-                 peer_timeout_s: float = 60.0, clock: Callable[[], float] = time.monotonic) -> None:
+                 peer_timeout_s: float = 60.0, clock: Callable[[], float] = time.monotonic,
+                 new_peers_per_s: float = 4.0) -> None:
         if spec.kind not in ("udpin", "udpout"):
             raise ValueError(f"{spec}: only udpin and udpout endpoints are supported here")
         self.spec = spec
@@ -108,6 +112,9 @@ class UdpEndpoint:
         self.max_peers, self.peer_timeout_s, self.clock = max_peers, peer_timeout_s, clock
         self.route: Address | None = None
         self.peers_expired = 0
+        self.peers_refused = 0
+        self.new_peers_per_s = new_peers_per_s
+        self._tokens, self._tokens_at = float(max_peers), clock()
         if spec.kind == "udpin":
             self.sock.bind((spec.host, spec.port))
             self.peers: dict[tuple[str, int], float] = {}
@@ -123,6 +130,13 @@ class UdpEndpoint:
     def _heard(self, addr: Address) -> None:
         now = self.clock()
         peers = self.peers
+        if addr not in peers:
+            self._tokens = min(float(self.max_peers), self._tokens + (now - self._tokens_at) * self.new_peers_per_s)
+            self._tokens_at = now
+            if self._tokens < 1.0:
+                self.peers_refused += 1
+                return
+            self._tokens -= 1.0
         if addr not in peers and len(peers) >= self.max_peers:
             stale = [a for a, t in peers.items() if now - t > self.peer_timeout_s]
             for a in stale or [min(peers, key=peers.__getitem__)]:

@@ -154,6 +154,33 @@ def test_the_tracker_reports_accept_and_refusal_from_the_ack():
         tr.start("b", 2.0, ["f"], ack_test(2))
 
 
+def test_a_flood_of_new_peers_does_not_push_out_the_real_one():
+    port = free_port("udp")
+    now = [0.0]
+    server = UdpEndpoint(parse_connection(f"udpin:127.0.0.1:{port}"), max_peers=16, clock=lambda: now[0])
+    real = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    real.bind(("127.0.0.1", 0))
+    try:
+        real.sendto(b"hello", ("127.0.0.1", port))
+        _drain(server)
+        for k in range(5000):  # 5,000 spoofed source ports over 50 s of the server's clock
+            if k % 100 == 0:
+                now[0] += 1.0
+                real.sendto(b"still here", ("127.0.0.1", port))
+            c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            c.bind(("127.0.0.1", 0))
+            c.sendto(b"x", ("127.0.0.1", port))
+            c.close()
+            if k % 50 == 49:
+                _drain(server)
+        _drain(server)
+        assert real.getsockname() in server.peers and len(server.peers) <= 16
+        assert server.peers_refused >= 5000 - 16 - 4 * 50
+    finally:
+        server.close()
+        real.close()
+
+
 def test_the_udp_peer_table_stays_bounded_and_silent_peers_expire():
     now = [0.0]
     port = free_port("udp")
@@ -169,7 +196,9 @@ def test_the_udp_peer_table_stays_bounded_and_silent_peers_expire():
             if k % 50 == 49:
                 _drain(server)
         _drain(server)
-        assert len(server.peers) <= 16 and server.peers_expired >= 300 - 16
+        assert len(server.peers) <= 16
+        # the flood came in one instant: 16 newcomers admitted (the bucket's depth), the rest refused
+        assert server.peers_refused == 300 - 16 and server.peers_expired == 0
         now[0] = 10.0  # every peer silent for longer than the timeout
         server.send(b"y")
         assert server.peers == {}
