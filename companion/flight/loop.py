@@ -43,6 +43,7 @@ from companion.flight.offboard import (
     EXIT_CONFIG,
     EXIT_ENVELOPE,
     EXIT_INTERRUPTED,
+    EXIT_LINK_LOST,
     EXIT_MISSION_FAILED,
     EXIT_OK,
     Decision,
@@ -117,22 +118,21 @@ class WallClock:
 
 class LockstepClock:
     """The vehicle's time (so that a lockstep flight is deterministic), running on with the wall clock
-    ``LOCKSTEP_CLOCK_GRACE_S`` after the vehicle's newest telemetry; wall time before any.
-
-    Continuous and monotonic: at the first telemetry it goes on from the wall time it showed until then, and
-    from there advances by the vehicle's own steps (``now = offset + vehicle time``). A deadline set before
-    the vehicle spoke (a command's timeout) therefore still comes, whatever the vehicle's clock reads."""
+    ``LOCKSTEP_CLOCK_GRACE_S`` after the vehicle's newest telemetry; wall time before any. The flight loop
+    runs its machine on it only once the vehicle's first position came (:meth:`FlightLoop.tick`), so no
+    deadline is ever set on the wall clock and then compared with the vehicle's."""
 
     def __init__(self, wall: Callable[[], float] = time.monotonic) -> None:
         self.wall = wall
         self._vehicle_s = 0.0
         self._at_wall = -math.inf
-        self._offset = 0.0
-        self._last = -math.inf
+
+    @property
+    def started(self) -> bool:
+        """Whether the vehicle's time has been observed (before: wall time)."""
+        return self._at_wall != -math.inf
 
     def observe(self, vehicle_time_s: float) -> None:
-        if self._at_wall == -math.inf:
-            self._offset = self.now() - vehicle_time_s
         self._vehicle_s, self._at_wall = vehicle_time_s, self.wall()
 
     def quiet_s(self) -> float:
@@ -141,11 +141,8 @@ class LockstepClock:
 
     def now(self) -> float:
         if self._at_wall == -math.inf:
-            t = self.wall()
-        else:
-            t = self._offset + self._vehicle_s + max(0.0, self.wall() - self._at_wall - LOCKSTEP_CLOCK_GRACE_S)
-        self._last = t if t > self._last else self._last  # never back (a vehicle clock that jumps back)
-        return self._last
+            return self.wall()
+        return self._vehicle_s + max(0.0, self.wall() - self._at_wall - LOCKSTEP_CLOCK_GRACE_S)
 
 
 @dataclass
@@ -316,6 +313,13 @@ class FlightLoop:
             self._watch_touchdown()
             self._watch_envelope(now)
         self._heartbeat()
+        if isinstance(clock, LockstepClock) and not clock.started:
+            # nothing runs on the machine's clock before the vehicle's time is known: a deadline set on the
+            # wall clock would be compared with the vehicle's (a command that never times out)
+            if clock.wall() - self._t_wall0 > self.config.offboard.connect_timeout_s:
+                return self._result(EXIT_LINK_LOST, f"no position from the vehicle within "
+                                    f"{self.config.offboard.connect_timeout_s:.0f} s")
+            return None
         now = clock.now()
         self._timesync(now)
         self._latency(now, msgs)

@@ -62,10 +62,14 @@ class FlightRecorder:
         self.tlog.write(data)
 
     def received(self, msg: Any) -> None:
-        """A message from the link: into the tlog, and fanned out over Zenoh."""
+        """A message from the link: into the tlog, and fanned out over Zenoh, stamped with its own
+        ``time_boot_ms`` when it has one (it may come before the loop has seen the position of its instant),
+        else with the vehicle time of the newest position."""
         self.tlog.write(bytes(msg.get_msgbuf()))
         if self.publisher is not None:
-            self.publisher.publish_mavlink(msg, self.vehicle_time_s)
+            tb = getattr(msg, "time_boot_ms", None)
+            t_s = tb / 1000.0 if isinstance(tb, int) and tb > 0 else self.vehicle_time_s
+            self.publisher.publish_mavlink(msg, t_s)
 
     def reference(self, time_boot_ms: int, ref: Reference) -> None:
         """The mission reference of a control step, into the tlog only (never sent)."""

@@ -209,11 +209,8 @@ def test_lockstep_clock_ticks_on_new_positions_with_the_vehicles_dt_and_resends_
     clock = LockstepClock(wall.wall)
     loop, link, ap = make_loop(cfg, clock)
     assert run(loop, link, ap, wall, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
-    # the loop's clock runs on the vehicle's: ages and phases advance by simulated time
-    t0, v0 = clock.now(), ap.t_ms
-    ap.step(10)
-    loop.tick(link.poll(0.0))
-    assert clock.now() - t0 == pytest.approx((ap.t_ms - v0) / 1000.0)
+    # the loop's clock is the vehicle's: ages and phases run on simulated time
+    assert clock.now() == pytest.approx(ap.t_ms / 1000.0)
     ap.step(0)  # collect what was sent (the same instant again: no new position for the loop)
     n = len(ap.setpoints())
     for _ in range(20):  # 20 positions 4 ms apart in vehicle time: 20 control steps of dt 4 ms
@@ -391,16 +388,11 @@ def test_an_imu_reading_reaches_the_controller_only_while_fresh(config):
 
 
 def test_a_command_sent_before_the_vehicles_first_position_still_times_out_in_lockstep(config):
-    """The lockstep clock is wall time until the first telemetry, then the vehicle's: continuous, so a
-    command's timeout set before still comes (it stalled PREFLIGHT forever when its ACKs were lost)."""
+    """The lockstep clock is wall time until the first telemetry, then the vehicle's; nothing runs on it
+    before (a command's timeout set on the wall clock never came once the clock read the vehicle's, and
+    PREFLIGHT stalled forever when the ACKs were lost)."""
     cfg = dataclasses.replace(config, link=dataclasses.replace(config.link, lockstep=True))
     wall = ManualClock()
-    clock = LockstepClock(wall.wall)
-    t_before = clock.now()
-    clock.observe(0.01)  # the vehicle's clock starts near 0, far below the wall's
-    assert clock.now() >= t_before
-    clock.observe(0.51)
-    assert clock.now() - t_before == pytest.approx(0.5)
     loop, link, ap = make_loop(cfg, LockstepClock(wall.wall))
     ap.silent.add(MavCmd.SET_MESSAGE_INTERVAL)  # never answered: no ACK at all
     ap.send_position = False
