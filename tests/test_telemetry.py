@@ -350,3 +350,103 @@ def test_the_identification_hover_flown_over_mavlink_finds_the_vehicle_and_publi
     assert s["counts"]["uav/1/companion/identified"] == 1  # once, at the end
     record = s["samples"]["uav/1/companion/identified"][0]
     assert record["identified"] == pytest.approx(found) and record["error"] is None
+
+
+def test_the_demo_topology_delivers_truth_and_companion_records_to_every_recorder(tmp_path):
+    """`make demo`'s topology: the companion listens, the SITL and the recorders connect to it; the
+    SITL's ground truth must reach every recorder through the companion, and the companion's records too."""
+    meet_port = free_tcp_port()
+    meet = f"tcp/127.0.0.1:{meet_port}"
+    recorders = [_bridge_cli("record", "uav/**", "-o", str(tmp_path / f"r{i}.mcap"), "--zenoh-connect", meet,
+                             "--duration", "150") for i in range(2)]
+    udp = free_udp_port()
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{udp}",
+                             "--speed", "lockstep", "--log-level", "WARNING", "--duration", "200",
+                             "--zenoh-connect", meet], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{udp}",
+                            "--lockstep", "--controller", "pid", "--mission",
+                            str(REPO / "configs" / "missions" / "hover.toml"), "--report", str(tmp_path / "rep"),
+                            "--quiet", "--zenoh-listen", meet], cwd=REPO, capture_output=True, text=True, timeout=180)
+    finally:
+        sitl.terminate()
+        sitl.wait(20)
+        for rec in recorders:
+            rec.send_signal(__import__("signal").SIGTERM)
+            rec.communicate(timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    from mavlink_bridge.telemetry.recorder import read_mcap
+
+    for i in range(2):
+        data = read_mcap(tmp_path / f"r{i}.mcap")
+        assert len(data.get("uav/1/sitl/truth", [])) > 100, (i, [k for k in sorted(data) if "sitl" in k])
+        assert len(data.get("uav/1/companion/setpoint", [])) > 100 and data.get("uav/1/mavlink/HEARTBEAT"), \
+            (i, {k: len(v) for k, v in data.items()})
+
+
+def test_the_live_monitor_under_a_terminal_survives_garbage_and_markup_and_keeps_updating(tmp_path):
+    """`mavlink-bridge monitor` in its live view, in a pseudo-terminal: malformed payloads and a STATUSTEXT
+    full of rich markup arrive, then a later text; the screen read back shows the markup as text, the later
+    text (it kept updating) and the rejects counted."""
+    import os
+    import pty
+    import re
+    import select as sel
+    import time
+
+    import zenoh
+
+    port = free_tcp_port()
+    meet = f"tcp/127.0.0.1:{port}"
+    master, slave = pty.openpty()
+    env = {**os.environ, "TERM": "xterm", "COLUMNS": "160", "LINES": "60"}
+    mon = subprocess.Popen([sys.executable, "-m", "mavlink_bridge.cli", "monitor", "--zenoh-listen", meet,
+                            "--duration", "12"], cwd=REPO, stdin=slave, stdout=slave, stderr=slave, env=env)
+    os.close(slave)
+    screen = b""
+
+    def read_for(seconds: float) -> None:
+        nonlocal screen
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            ready, _, _ = sel.select([master], [], [], 0.1)
+            if ready:
+                try:
+                    screen += os.read(master, 65536)
+                except OSError:
+                    return
+
+    def shown(text: str) -> bool:
+        return text in re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", screen.decode(errors="replace"))
+
+    def record(**kw: object) -> bytes:
+        return json.dumps({"schema": "bsnn-companion/telemetry/1", "t_s": 1.0, **kw}).encode()
+
+    markup = "[/] [bold red]x[/bold red]"
+    try:
+        read_for(1.0)  # the monitor is up
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("connect/endpoints", json.dumps([meet]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        with zenoh.open(conf) as session:
+            hb = record(component_id=1, fields={"autopilot": 12, "custom_mode": 4 << 16 | 3 << 24, "base_mode": 1})
+            deadline = time.monotonic() + 8.0  # until the monitor shows it: the subscription may match late
+            while not shown(markup) and time.monotonic() < deadline:
+                session.put("uav/1/mavlink/HEARTBEAT", hb)
+                for bad in (b"\x00\xff", b"[" * 50_000, record(component_id=1, fields={"custom_mode": "OFFBOARD"})):
+                    session.put("uav/1/mavlink/HEARTBEAT", bad)
+                session.put("uav/1/mavlink/STATUSTEXT", record(fields={"text": markup}))
+                read_for(0.5)
+            deadline = time.monotonic() + 5.0
+            while not shown("after-the-garbage") and time.monotonic() < deadline:
+                session.put("uav/1/mavlink/STATUSTEXT", record(fields={"text": "after-the-garbage"}))
+                read_for(0.5)
+    finally:
+        mon.terminate()
+        mon.wait(20)
+        os.close(master)
+    assert shown(markup)  # markup shown as text, not interpreted (nor fatal)
+    assert shown("after-the-garbage")  # the screen went on updating after the garbage
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", screen.decode(errors="replace"))
+    assert "HOLD" in text and "malformed" in text

@@ -52,7 +52,15 @@ def zenoh_config(cfg: ZenohConfig):
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(cfg.mode))
     conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
-    conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    # a peer that listens nowhere cannot be reached by the peers it learns of by gossip, and Zenoh's peers do
+    # not route for one another: every peer listens at least on an ephemeral loopback port, so the local
+    # programs form their full mesh (the demo's SITL reaches a recorder that met it only through the companion)
+    listen = list(cfg.listen) or (["tcp/127.0.0.1:0"] if cfg.mode == "peer" else [])
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    # a peer that started before the one it connects to retries every second at most (Zenoh's default backs
+    # off to 4 s, and a lockstep flight is over in a few): monitors and recorders join within a second
+    conf.insert_json5("connect/retry", json.dumps({"period_init_ms": 200, "period_max_ms": 1000,
+                                                    "period_increase_factor": 1.5}))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
     return conf
 
