@@ -81,7 +81,7 @@ TIMESYNC_PERIOD_S = 0.5
 SPOOL_CLIMB_M = 0.05  # a climb this high says the motors fly, whatever the spool-up time left
 ENVELOPE_SPEED_FACTOR = 1.5
 ENVELOPE_TILT_MARGIN_DEG = 25.0
-DISARM_WAIT_S = 3.0
+DISARM_WAIT_S = 6.0
 """How long an ending flight asks a vehicle left armed on the ground to disarm before it gives up (and says so)."""
 MAV_STATE_ACTIVE = 4
 
@@ -270,6 +270,7 @@ class FlightLoop:
         self._routed: Any = None
         self._ending: tuple[int, str, float] | None = None  # the machine's exit, while the vehicle is disarmed
         self._disarm_asked = False
+        self._disarm_forced = False
 
     # -- the shell's view of the loop -------------------------------------------------------------
 
@@ -605,8 +606,10 @@ class FlightLoop:
         return None
 
     def _end(self, now: float, d: Decision) -> FlightResult | None:
-        """The machine has ended. A vehicle left armed on the ground is disarmed first (asked, never forced;
-        at most ``DISARM_WAIT_S``): no exit leaves an armed vehicle sitting on the ground."""
+        """The machine has ended. A vehicle left armed on the ground is disarmed first: asked, and after half of
+        ``DISARM_WAIT_S`` forced, but only after a touchdown the telemetry confirms (:meth:`_settled_on_ground`;
+        a vehicle's land detector can miss one: a landing that swings): no exit leaves an armed vehicle
+        sitting on the ground."""
         if self._ending is None:
             self._ending = (d.exit_code if d.exit_code is not None else EXIT_COMMAND_FAILED, d.message or "", now)
         code, message, since = self._ending
@@ -621,10 +624,29 @@ class FlightLoop:
         if now - since > DISARM_WAIT_S:
             return self._result(code, message + "; the vehicle did not disarm: it is armed on the ground")
         if not self.commands.busy:
-            frames, accept = self.profile.command("disarm", self.link.mav, self.link.target, self.rate_hz)
-            self.commands.start("disarm", now, frames, accept)
+            force = now - since > 0.5 * DISARM_WAIT_S and not self._disarm_forced and self._settled_on_ground()
+            name = "disarm_force" if force else "disarm"
+            frames, accept = self.profile.command(name, self.link.mav, self.link.target, self.rate_hz)
+            self.commands.start(name, now, frames, accept)
             self._disarm_asked = True
+            if force:
+                self._disarm_forced = True
+                if self.progress:
+                    self.progress("the vehicle stays armed on the ground after a confirmed touchdown: forcing the "
+                                  "disarm")
         return None
+
+    def _settled_on_ground(self) -> bool:
+        """A confirmed touchdown, from the telemetry itself: at the start's height (within the touchdown
+        altitude), still (vertical speed under 0.2 m/s) and level (tilt under 15°). Only then may a disarm be
+        forced: never in the air."""
+        tel, mission = self.telemetry, self.mission
+        p, a = tel.position, tel.attitude
+        if p is None or a is None or mission is None:
+            return False
+        roll, pitch, _ = euler_from_quat((a.q1, a.q2, a.q3, a.q4))
+        level = math.cos(roll) * math.cos(pitch) > math.cos(math.radians(15.0))
+        return mission.start[2] - p.z < self.config.touchdown.touchdown_altitude_m and abs(p.vz) < 0.2 and level
 
     def _result(self, code: int, message: str) -> FlightResult:
         self._restore_params()

@@ -25,6 +25,8 @@ __all__ = ["Profile", "Px4Profile", "ArduCopterProfile", "PROFILES", "AUTOPILOT_
 
 TYPE_MASK_IGNORE_RATES = 0b111
 """SET_ATTITUDE_TARGET type_mask bits 0–2: ignore the body-rate feed-forward (level and idle setpoints)."""
+FORCE_DISARM = 21196.0
+"""MAV_CMD_COMPONENT_ARM_DISARM param2: disarm whatever the vehicle's own checks say (PX4 and ArduPilot)."""
 GUID_OPTIONS_THRUST_IS_THROTTLE = 8
 """ArduCopter GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET thrust is throttle, not a climb-rate demand."""
 
@@ -73,6 +75,8 @@ class Profile:
             return [long(MavCmd.COMPONENT_ARM_DISARM, 1)], ack_test(MavCmd.COMPONENT_ARM_DISARM)
         if name == "disarm":  # on the ground only (never forced): the companion never disarms in the air
             return [long(MavCmd.COMPONENT_ARM_DISARM, 0)], ack_test(MavCmd.COMPONENT_ARM_DISARM)
+        if name == "disarm_force":  # only after a confirmed touchdown that the vehicle's own detector missed
+            return [long(MavCmd.COMPONENT_ARM_DISARM, 0, FORCE_DISARM)], ack_test(MavCmd.COMPONENT_ARM_DISARM)
         if name == "land":
             nan = math.nan
             return [long(MavCmd.NAV_LAND, 0, 0, 0, nan, nan, nan, nan)], ack_test(MavCmd.NAV_LAND)

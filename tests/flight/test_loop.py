@@ -56,6 +56,7 @@ class ScriptedAutopilot:
         self.armed = False
         self.results: dict[int, int] = {}
         self.silent: set[int] = set()  # commands never answered (their ACKs lost)
+        self.plain_disarm_ignored = False  # ACCEPTED, yet armed: its land detector has not fired
         self.t_ms = 0
         self.position_ned_m = (0.0, 0.0, 0.0)
         self.velocity_ned_m_s = (0.0, 0.0, 0.0)
@@ -89,7 +90,8 @@ class ScriptedAutopilot:
                         if m.command == MavCmd.DO_SET_MODE and not self.mode_changes_ignored:
                             self.mode = px4_custom_mode(int(m.param2))
                         elif m.command == MavCmd.COMPONENT_ARM_DISARM:
-                            self.armed = m.param1 == 1.0
+                            if m.param1 == 1.0 or not self.plain_disarm_ignored or m.param2 == 21196.0:
+                                self.armed = m.param1 == 1.0
                     self.send(self.mav.command_ack_encode(m.command, result))
                 elif m.get_type() == "TIMESYNC" and m.tc1 == 0:
                     self._timesync.append((self.t_ms + self.timesync_delay_ms, m.ts1))
@@ -435,3 +437,26 @@ def test_a_link_that_slows_down_in_flight_hands_the_vehicle_to_land(config):
     assert run(loop, link, ap, clock, 4.0, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
     assert loop.machine.phase is Phase.LAND_CONFIRM
     assert any("link round trip" in s and "handed to the vehicle's LAND" in s for s in said), said
+
+
+def test_a_vehicle_left_armed_after_a_confirmed_touchdown_is_force_disarmed(config):
+    cfg = dataclasses.replace(config, offboard=dataclasses.replace(config.offboard, land_confirm_timeout_s=2.0))
+    clock = ManualClock()
+    said: list[str] = []
+    loop, link, ap = make_loop(cfg, WallClock(clock.wall), said.append)
+    ap.plain_disarm_ignored = True  # it says yes to a disarm, and stays armed (its detector saw no landing)
+    result = run(loop, link, ap, clock, 60.0)  # the scripted vehicle never leaves the ground: it ends early
+    assert result is not None and not ap.armed
+    forced = [m for m in ap.commands(MavCmd.COMPONENT_ARM_DISARM) if m.param1 == 0.0 and m.param2 == 21196.0]
+    plain = [m for m in ap.commands(MavCmd.COMPONENT_ARM_DISARM) if m.param1 == 0.0 and m.param2 != 21196.0]
+    assert plain and len(forced) == 1  # asked first, forced once the touchdown was confirmed
+    assert any("forcing the disarm" in s for s in said)
+
+
+def test_no_disarm_is_ever_forced_off_the_ground(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    ap.position_ned_m = (0.0, 0.0, -3.0)  # three metres up (a vehicle that reports being in the air)
+    assert loop._settled_on_ground() is False  # no mission yet
+    run(loop, link, ap, clock, 2.0)
+    assert loop.mission is not None and not loop._settled_on_ground()
