@@ -108,6 +108,8 @@ PARAMETERS: dict[str, dict[str, tuple[float, float, bool]]] = {
 }
 """The SITL's parameters with their ranges; the autopilot flies with their values (land speed, the
 offboard-loss timeout, the takeoff altitude, GUID_OPTIONS)."""
+ARDUCOPTER_LAND_DETECTOR_S = 1.0
+"""ArduCopter's LAND_DETECTOR_TRIGGER_SEC (ArduCopter/config.h)."""
 FEEDFORWARD_STALE_S = 0.1
 """A setpoint older than this (ten periods of the companion's 100 Hz) keeps its attitude until the
 offboard-loss failsafe, but not its body-rate feed-forward: a held rate would keep turning the vehicle."""
@@ -400,16 +402,28 @@ class Autopilot:
         return thrust_norm * self.vehicle.max_thrust_n, self.loops.attitude(est, q_sp, rates_ff, dt, self.landed)
 
     def _update_landed(self, now: float, est: Estimate) -> None:
+        """The land detector. PX4 personality: at the ground and still for 0.3 s. ArduCopter's is stricter
+        (``land_detector.cpp``: motors at their lower limit, no acceleration, a low descent rate, held for
+        LAND_DETECTOR_TRIGGER_SEC = 1 s, ``ArduCopter/config.h``): here at the ground, still, level (tilt
+        under 15°) and at a low throttle (under half the hover thrust), for 1 s, so a landing that swings is
+        not taken for one."""
         alt = -est.position_ned_m[2]
         speed = math.sqrt(sum(v * v for v in est.velocity_ned_m_s))
         on_ground = alt <= 0.03 and speed < 0.15
+        hold_s = 0.3
+        if not self.px4:
+            w, x, y, z = est.q_nb
+            level = 1.0 - 2.0 * (x * x + y * y) > math.cos(math.radians(15.0))
+            low_throttle = not self.armed or self.attitude_target[1] < 0.5 * self.hover_thrust
+            on_ground = on_ground and level and low_throttle
+            hold_s = ARDUCOPTER_LAND_DETECTOR_S
         if on_ground:
             if self._ground_since is None:
                 self._ground_since = now
         else:
             self._ground_since = None
         was = self.landed
-        self.landed = self._ground_since is not None and now - self._ground_since >= 0.3
+        self.landed = self._ground_since is not None and now - self._ground_since >= hold_s
         if self.landed and not was:
             self._touchdown_since = now
             self._say(6, "Landing detected")

@@ -160,3 +160,15 @@ def test_land_descends_at_its_speed_with_a_payload_and_a_vertical_wind():
     assert ap.landed and speeds
     land = ap.land_speed_m_s
     assert max(speeds) <= land + 0.3, (max(speeds), land)  # 40 % heavier than its thrust map and pushed down
+
+
+def test_arducopters_land_detector_needs_low_throttle_for_a_second():
+    sim = _guided_nogps(8)
+    ap = sim.autopilot
+    hover = ap.hover_thrust
+    _fly(sim, 0.9 * hover, 2.0)  # on the ground, still, level, but at 90 % of the hover throttle
+    assert sim.plant.state().position_ned_m[2] == pytest.approx(0.0, abs=1e-6) and not ap.landed
+    _fly(sim, 0.05, 0.8)  # throttle at its lower limit: not yet a second of it
+    assert not ap.landed
+    _fly(sim, 0.05, 0.4)
+    assert ap.landed
