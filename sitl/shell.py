@@ -63,6 +63,19 @@ WRITE_MESSAGES = frozenset({"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NE
 """Messages that change the vehicle, besides commands (an untrusted system's are dropped)."""
 
 
+_POSITION = (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+_EXTRA1 = (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+_EXTENDED_STATUS = (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_BATTERY_STATUS)
+ARDUPILOT_STREAM_GROUPS = {
+    M.MAV_DATA_STREAM_ALL: (*_POSITION, *_EXTRA1, *_EXTENDED_STATUS, M.MAVLINK_MSG_ID_SCALED_IMU,
+                            M.MAVLINK_MSG_ID_HOME_POSITION, M.MAVLINK_MSG_ID_ATTITUDE_TARGET),
+    M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_SCALED_IMU,),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: _EXTENDED_STATUS,
+    M.MAV_DATA_STREAM_POSITION: _POSITION,
+    M.MAV_DATA_STREAM_EXTRA1: _EXTRA1,
+}
+"""REQUEST_DATA_STREAM groups, as ArduPilot's SRx_ groups hold them (POSITION, EXTRA1 for the attitude,
+EXTENDED_STATUS, RAW_SENSORS), for the messages this SITL sends."""
 MAX_TIMESYNC_PENDING = 64
 STANDARD_GRAVITY_M_S2 = 9.80665
 """1 g, the unit of MAVLink's mG (SCALED_IMU)."""
@@ -139,7 +152,11 @@ class MavlinkShell:
         self.lockstep_fallback_s = lockstep_fallback_s
         # message rates per link, as PX4 keeps them per MAVLink instance: a ground station that asks for
         # 2 Hz on its port does not slow the companion's 100 Hz on another
-        self._streams = {id(ep): ({mid: 1.0 / hz for mid, hz in DEFAULT_RATES_HZ.items()},
+        # ArduPilot sends a link nothing but its HEARTBEAT until asked (SRx_ parameters at 0, as a companion
+        # port is set up; https://ardupilot.org/dev/docs/mavlink-requesting-data.html); PX4 streams a set
+        px4 = sim.autopilot.px4
+        self._streams = {id(ep): ({mid: (1.0 / hz if px4 or mid == M.MAVLINK_MSG_ID_HEARTBEAT else -1.0)
+                                   for mid, hz in DEFAULT_RATES_HZ.items()},
                                   {mid: 0.0 for mid in DEFAULT_RATES_HZ}) for ep in endpoints}
         self._wall0 = time.monotonic()
         self._sim0 = 0.0
@@ -331,6 +348,21 @@ class MavlinkShell:
         elif kind in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
             if self._for_us(msg):
                 self._param(msg, kind, endpoint)
+        elif kind == "REQUEST_DATA_STREAM" and not self.sim.autopilot.px4:
+            if self._for_us(msg):
+                self._data_stream(msg, endpoint)
+
+    def _data_stream(self, msg, endpoint: Endpoint) -> None:
+        """ArduPilot's REQUEST_DATA_STREAM: a group of messages on this link at ``req_message_rate`` Hz
+        (``start_stop`` 0 stops it; at most 50 Hz)."""
+        group = ARDUPILOT_STREAM_GROUPS.get(int(msg.req_stream_id))
+        if group is None:
+            return
+        hz = min(max(float(msg.req_message_rate), 0.0), 50.0)
+        intervals, next_due = self._streams[id(endpoint)]
+        for mid in group:
+            intervals[mid] = 1.0 / hz if msg.start_stop and hz > 0.0 else -1.0
+            next_due[mid] = self.sim.t
 
     @staticmethod
     def _writes(msg, kind: str) -> bool:

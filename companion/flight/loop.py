@@ -249,6 +249,7 @@ class FlightLoop:
         self._timesync_sent: dict[int, float] = {}  # ts1 (ns) → sent at, loop clock; bounded
         self._rtts: list[float] = []
         self._next_timesync = -math.inf
+        self._next_early_request = -math.inf
         self._param_read_deadline: float | None = None
         self._params_original: dict[str, float] = {}
         self._last_control_ms: int | None = None
@@ -320,6 +321,13 @@ class FlightLoop:
             if clock.wall() - self._t_wall0 > self.config.offboard.connect_timeout_s:
                 return self._result(EXIT_LINK_LOST, f"no position from the vehicle within "
                                     f"{self.config.offboard.connect_timeout_s:.0f} s")
+            if tel.system_id is not None and clock.wall() >= self._next_early_request:
+                # a vehicle that sends nothing until asked (ArduPilot) gets asked now, untracked; the
+                # machine asks again, tracked, once the vehicle's time runs
+                self._next_early_request = clock.wall() + 1.0
+                frames, _ = self.profile.command("intervals", self.link.mav, self.link.target, self.rate_hz)
+                for frame in frames:
+                    self._send(frame)
             return None
         now = clock.now()
         self._timesync(now)

@@ -381,3 +381,22 @@ def test_an_allow_list_lets_other_systems_read_but_not_command(sitl_factory):
     assert trusted.command(*rate).result == 0  # the trusted system may write
     trusted.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYS_STATUS)
     assert trusted.wait("SYS_STATUS", 2).errors_comm >= 3  # the untrusted commands and PARAM_SET, counted
+
+
+def test_the_ardupilot_personality_streams_nothing_but_its_heartbeat_until_asked(sitl_factory):
+    s = sitl_factory("--personality", "ardupilot", "--imu-warmup", "0")
+    link = s.link()
+    import time
+
+    link.drain()
+    seen: set[str] = set()
+    end = time.monotonic() + 1.5  # what 1.5 s brings, unasked
+    while time.monotonic() < end:
+        seen |= {m.get_type() for m in link.poll(0.1)}
+    link.backlog.clear()
+    assert "HEARTBEAT" in seen and not seen & {"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "SYS_STATUS"}, seen
+    link.send(link.mav.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_POSITION, 10, 1))
+    assert link.wait("LOCAL_POSITION_NED", 3) is not None
+    assert link.wait("ATTITUDE_QUATERNION", 1.0) is None  # another group: still off
+    link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 20_000)
+    assert link.wait("ATTITUDE_QUATERNION", 3) is not None
