@@ -592,3 +592,11 @@ def test_a_ground_station_heartbeat_forwarded_by_arducopter_does_not_change_the_
         gcs.close()
     assert r.returncode == 0, r.stdout + r.stderr
     assert m["foreign_messages"] >= 10  # the forwarded heartbeats reached the companion, and were ignored
+
+
+@pytest.mark.parametrize("kind", ["pid", "ladrc", "bsnn"])
+def test_the_ardupilot_profile_flies_the_helix_with_every_controller(flight, kind):
+    f = flight("--personality", "ardupilot", "--imu-warmup", "0", scenario="helix_calm")
+    r, m = f.fly("--controller", kind, "--quiet", mission="helix")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert m["rmse_position_m"] < 0.05 and m["touchdowns"] >= 1 and m["impacts"] == 0, m
