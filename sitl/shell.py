@@ -8,7 +8,9 @@ another system and non-finite setpoints are counted and dropped (:class:`ShellSt
 Pacing (``speed``): ``1.0`` real time, ``N`` N× real time, or ``lockstep``: simulated time advances one
 ``lockstep_period_s`` per received setpoint (deterministic, as fast as the client answers) and falls
 back to real time when setpoints stop for ``lockstep_fallback_s`` of wall time, so heartbeats and the
-offboard-loss failsafe still run. Every timestamp on the wire is simulated time.
+offboard-loss failsafe still run. Before the first setpoint, simulated time stands at its start (every
+lockstep flight begins at the same instant of its scenario) while the links are sent the standing state
+at wall rate, so a client can connect. Every timestamp on the wire is simulated time.
 """
 from __future__ import annotations
 
@@ -76,6 +78,8 @@ ARDUPILOT_STREAM_GROUPS = {
 }
 """REQUEST_DATA_STREAM groups, as ArduPilot's SRx_ groups hold them (POSITION, EXTRA1 for the attitude,
 EXTENDED_STATUS, RAW_SENSORS), for the messages this SITL sends."""
+LOCKSTEP_IDLE_PERIOD_S = 0.05
+"""Lockstep, before the first setpoint: how often (wall) the links are sent the vehicle's standing state."""
 MAX_TIMESYNC_PENDING = 64
 STANDARD_GRAVITY_M_S2 = 9.80665
 """1 g, the unit of MAVLink's mG (SCALED_IMU)."""
@@ -169,6 +173,7 @@ class MavlinkShell:
         self._meas_t = -1.0
         self._imu_t, self._imu_f = -1.0, (0.0, 0.0, 0.0)
         self._timesync: list = []  # (due, ts1, endpoint): replies waiting out the link's round trip
+        self._idle_next = self._idle_hb_next = 0.0  # lockstep, before the first setpoint (wall clock)
         self._meas = sim.measured()
         self._truth_period = 1.0 / truth_rate_hz
         self._truth_next = 0.0
@@ -494,6 +499,14 @@ class MavlinkShell:
 
     def _pace(self) -> None:
         now = time.monotonic()
+        if self.lockstep and self.stats.setpoints == 0:
+            # before the first setpoint, simulated time stays at its start (a lockstep flight begins at the
+            # same instant of the scenario however long the client took to come), and what the links are
+            # sent is repeated at wall rate so that a client can connect and ask for its streams
+            if now >= self._idle_next:
+                self._idle_next = now + LOCKSTEP_IDLE_PERIOD_S
+                self._send_idle(now)
+            return
         if self.lockstep:
             if now - self._last_setpoint_wall < self.lockstep_fallback_s:
                 self._wall0, self._sim0 = now, self.sim.t  # setpoints drive time; keep the anchor fresh
@@ -504,6 +517,20 @@ class MavlinkShell:
         if target > self.sim.t:
             self.sim.advance(target - self.sim.t)
             self._after_advance()
+
+    def _send_idle(self, now: float) -> None:
+        """Every enabled stream of each link once (the HEARTBEAT once a wall second), time standing still."""
+        hb_due = now >= self._idle_hb_next
+        if hb_due:
+            self._idle_hb_next = now + 1.0
+        for ep in self.endpoints:
+            intervals, _ = self._streams[id(ep)]
+            for mid, interval in intervals.items():
+                if interval <= 0.0 or (mid == M.MAVLINK_MSG_ID_HEARTBEAT and not hb_due):
+                    continue
+                msg = self._build(mid)
+                if msg is not None:
+                    self.send(msg, ep)
 
     def _report_stats(self) -> None:
         now = time.monotonic()
