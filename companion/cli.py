@@ -131,11 +131,31 @@ def cmd_identify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fly_or_exit(cfg: Any, mission: Any, connection: str, out: Path, quiet: bool, **kw: Any) -> Any:
+    """``fly`` with Ctrl-C and SIGTERM asking the flight to land first, and its refusals as exit codes:
+    the FlightResult, or 2 (refused) / 4 (the link)."""
+    from companion.flight.offboard import EXIT_LINK_LOST
+    from companion.flight.shell import FlightError, LinkError, fly
+
+    stopping: list[int] = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
+    signal.signal(signal.SIGINT, lambda *_: stopping.append(1))
+    show = (lambda text: print(f"companion: {text}", flush=True)) if not quiet else None
+    try:
+        return fly(cfg, mission, connection=connection, tlog_path=out / "flight.tlog", stop=lambda: bool(stopping),
+                   progress=show, **kw)
+    except FlightError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    except LinkError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return EXIT_LINK_LOST
+
+
 def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
     """Take off, hover, the doublets, land (:mod:`companion.flight.identification`); the result printed, in
     the report folder (identified.json, overlay.toml) and on Zenoh (``uav/<id>/companion/identified``)."""
     from companion.flight.identification import IdentificationRun, overlay_toml, tuned
-    from companion.flight.shell import FlightError, LinkError, fly
     from companion.guidance.mission import MissionConfig, SegmentConfig
     from companion.guidance.trajectory import TrajectoryConfig
     from mavlink_bridge.mavlink.connection import parse_connection
@@ -153,16 +173,9 @@ def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
     hover = SegmentConfig(duration_s=run.segment_s, trajectory=TrajectoryConfig(kind="hover"))
     mission = MissionConfig(name="identification", takeoff_altitude_m=2.0, takeoff_time_s=4.0, segment=(hover,))
     out = output_dir(args.report or "out/identify", "--report")
-    show = (lambda text: print(f"companion: {text}", flush=True)) if not args.quiet else None
-    try:
-        res = fly(cfg, mission, connection=str(spec), tlog_path=out / "flight.tlog", progress=show,
-                  identification=run)
-    except FlightError as exc:
-        print(f"companion: error: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    except LinkError as exc:
-        print(f"companion: error: {exc}", file=sys.stderr)
-        return 4
+    res = _fly_or_exit(cfg, mission, str(spec), out, args.quiet, identification=run)
+    if isinstance(res, int):
+        return res
     summary: dict[str, Any] = {"exit_code": res.exit_code, "result": res.message,
                                "identification_error": res.identification_error}
     if res.identified is not None:
@@ -207,8 +220,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def cmd_fly(args: argparse.Namespace) -> int:
     from companion.config import load_mission
-    from companion.flight.offboard import EXIT_CONFIG
-    from companion.flight.shell import FlightError, LinkError, fly
     from companion.guidance.mission import Mission
     from companion.offline.metrics import compute_metrics
     from companion.offline.report import write_report
@@ -248,21 +259,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise ConfigError("--connect", f"{spec}: the companion flies over UDP (udpin:, udpout:, udp://), TCP "
                           "(tcp:HOST:PORT) or a serial device (serial:/dev/ttyUSB0:921600)")
     out = output_dir(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}", "--report")
-    stopping: list[int] = []
-    signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
-    signal.signal(signal.SIGINT, lambda *_: stopping.append(1))
-    show = (lambda text: print(f"companion: {text}", flush=True)) if not args.quiet else None
-    try:
-        res = fly(cfg, mission_cfg, connection=str(spec), tlog_path=out / "flight.tlog", stop=lambda: bool(stopping),
-                  progress=show)
-    except FlightError as exc:
-        print(f"companion: error: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    except LinkError as exc:
-        from companion.flight.offboard import EXIT_LINK_LOST
-
-        print(f"companion: error: {exc}", file=sys.stderr)
-        return EXIT_LINK_LOST
+    res = _fly_or_exit(cfg, mission_cfg, str(spec), out, args.quiet)
+    if isinstance(res, int):
+        return res
     metrics: dict[str, Any] = {"controller": cfg.controller.kind, "mission": mission_cfg.name,
                                "exit_code": res.exit_code,
                "result": res.message, **res.stats.as_dict()}
