@@ -318,6 +318,8 @@ class FlightLoop:
         if isinstance(clock, LockstepClock) and not clock.started:
             # nothing runs on the machine's clock before the vehicle's time is known: a deadline set on the
             # wall clock would be compared with the vehicle's (a command that never times out)
+            if self._interrupted:  # nothing was armed: stop at once
+                return self._result(EXIT_INTERRUPTED, "interrupted before the vehicle's first position")
             if clock.wall() - self._t_wall0 > self.config.offboard.connect_timeout_s:
                 return self._result(EXIT_LINK_LOST, f"no position from the vehicle within "
                                     f"{self.config.offboard.connect_timeout_s:.0f} s")
