@@ -159,7 +159,7 @@ def test_land_descends_at_its_speed_with_a_payload_and_a_vertical_wind():
             speeds.append(s.velocity_ned_m_s[2])
     assert ap.landed and speeds
     land = ap.land_speed_m_s
-    assert max(speeds) <= land + 0.3, (max(speeds), land)  # 40 % heavier than its thrust map and pushed down
+    assert max(speeds) <= land + 0.3, (max(speeds), land)  # 23 % heavier than expected, pushed down by 1/8 g
 
 
 def test_arducopters_land_detector_needs_low_throttle_for_a_second():
