@@ -167,7 +167,9 @@ def _subscribe(args, on_sample):
         raise
     except Exception as exc:
         raise ConfigError("--zenoh-connect", f"cannot open a zenoh session: {exc}") from None
-    return session, session.declare_subscriber(expr, on_sample)
+    sub = session.declare_subscriber(expr, on_sample)
+    print(f"mavlink-bridge: subscribed to {expr}", file=sys.stderr, flush=True)  # scripts can wait for this
+    return session, sub
 
 
 def _drain_loop(args, handle) -> None:

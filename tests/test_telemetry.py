@@ -293,17 +293,16 @@ def test_the_bridge_connects_to_a_meeting_point_someone_already_listens_on(tmp_p
     meet = f"tcp/127.0.0.1:{free_tcp_port()}"
     mon = _bridge_cli("monitor", "--zenoh-listen", meet, "--once", "12", env={**__import__("os").environ,
                                                                               "COLUMNS": "200"})
-    import socket
     import time
 
-    deadline = time.monotonic() + 20.0  # until the monitor listens (poll the port, no sleep-and-hope)
-    while time.monotonic() < deadline:
-        with socket.socket() as probe:
-            if probe.connect_ex(("127.0.0.1", int(meet.rsplit(":", 1)[1]))) == 0:
-                break
-        time.sleep(0.05)
-    else:
-        raise AssertionError("the monitor never listened")
+    assert mon.stdout is not None
+    deadline = time.monotonic() + 20.0  # until the monitor says it is subscribed (its own line, no sleep)
+    head = ""
+    while "subscribed to" not in head:
+        ready, _, _ = select.select([mon.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        if not ready:
+            raise AssertionError(f"the monitor never subscribed: {head!r}")
+        head += mon.stdout.readline()
     udp = free_udp_port()
     sitl = _sitl_sending_to(udp)
     try:
@@ -311,6 +310,7 @@ def test_the_bridge_connects_to_a_meeting_point_someone_already_listens_on(tmp_p
                                  f"udpin:127.0.0.1:{udp}", "--zenoh-endpoint", meet, "--duration", "5",
                                  "--log-level", "INFO"], cwd=REPO, capture_output=True, text=True, timeout=60)
         out, _ = mon.communicate(timeout=60)
+        out = head + out
     finally:
         sitl.terminate()
         sitl.wait(20)
