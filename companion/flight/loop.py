@@ -59,7 +59,6 @@ from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.commands import CommandTracker
 from mavlink_bridge.mavlink.modes import MavAutopilot, MavCmd, MavType, mode_name
-from mavlink_bridge.mavlink.wire import mavlink as M
 
 __all__ = ["FlightLoop", "FlightResult", "FlightStats", "Clock", "WallClock", "LockstepClock",
            "LOCKSTEP_RESEND_AFTER_S", "LOCKSTEP_FALLBACK_S"]
@@ -400,7 +399,7 @@ class FlightLoop:
         if tel.imu_samples:
             return
         if self._imu_requests < IMU_REQUESTS and now >= self._imu_next_request:
-            mid = M.MAVLINK_MSG_ID_HIGHRES_IMU if self.profile.name == "px4" else M.MAVLINK_MSG_ID_SCALED_IMU
+            mid = self.profile.imu_message_id
             self._send(self.link.mav.command_long_encode(self.link.target, 1, MavCmd.SET_MESSAGE_INTERVAL, 0, mid,
                                                          1e6 / self.rate_hz, 0, 0, 0, 0, 0))
             self._imu_requests += 1

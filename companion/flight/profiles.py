@@ -38,6 +38,8 @@ class Profile:
     offboard_mode: int = 0
     needs_params = False
     spool_up_s = 0.0
+    imu_message_id = M.MAVLINK_MSG_ID_HIGHRES_IMU
+    """The accelerometer message the autopilot sends (HIGHRES_IMU: m/s²)."""
     """After arming, how long the vehicle holds its motors before it flies what it is sent (the mission clock,
     the integrators and the learning wait that long, or until the vehicle climbs)."""
 
@@ -109,6 +111,7 @@ class ArduCopterProfile(Profile):
     offboard_mode = CopterMode.GUIDED_NOGPS
     needs_params = True
     spool_up_s = 2.5  # ARMING_DELAY_SEC (2 s, ArduCopter/config.h) + MOT_SPOOL_TIME (0.5 s by default)
+    imu_message_id = M.MAVLINK_MSG_ID_SCALED_IMU  # mG
 
     def is_offboard(self, custom_mode: int) -> bool:
         return custom_mode == CopterMode.GUIDED_NOGPS
