@@ -8,13 +8,14 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import logging
 import math
 import signal
 import sys
 from pathlib import Path
 
-from mavlink_bridge.cliargs import bounded_float, log_level
+from mavlink_bridge.cliargs import bounded_float, log_level, output_file
 from mavlink_bridge.common.configfile import builtin_config, load
 from mavlink_bridge.common.schema import ConfigError, build
 from mavlink_bridge.mavlink.connection import ConnectionSpec, parse_connection
@@ -72,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after this many wall seconds (default: run until stopped)")
     r.add_argument("--zoo", metavar="NAME|FILE", help="a whole zoo vehicle (configs/zoo/: airframe, autopilot "
                    "tuning, link delays); --vehicle and --autopilot then refine nothing")
+    r.add_argument("--truth-summary", metavar="PATH", help="at exit, write what really happened (JSON: largest "
+                   "distance, height and tilt, every touchdown with its speed, armed or not at the end)")
     r.add_argument("--log-level", type=log_level, default="INFO", help="DEBUG, INFO, WARNING, ERROR or CRITICAL")
     r.add_argument("--zenoh-connect", metavar="ENDPOINT", help="publish ground truth over Zenoh (tcp/127.0.0.1:7447)")
     b = sub.add_parser("bench", help="lockstep speed and telemetry jitter over real UDP")
@@ -121,6 +124,7 @@ def cmd_run(args) -> int:
         raise ConfigError("--lockstep-period", f"must be > 0 s, got {args.lockstep_period}")
     signing = _signing(args)
     trusted = _trusted(args.trusted_sysids)
+    truth_path = output_file(args.truth_summary, "--truth-summary") if args.truth_summary else None
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     if args.start_ned:
         try:
@@ -168,12 +172,21 @@ def cmd_run(args) -> int:
         except KeyboardInterrupt:
             pass
         shell.close()  # persists the signing timestamps
+        if truth_path is not None:
+            _write_truth(truth_path, sim.truth_summary())
     finally:
         for ep in endpoints:
             ep.close()
         if telemetry is not None:
             telemetry.close()
     return 0
+
+
+def _write_truth(path: Path, summary: dict) -> None:
+    """Atomically (a reader never sees half a file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(summary, indent=1) + "\n")
+    tmp.replace(path)
 
 
 def _trusted(text: str | None) -> frozenset[int] | None:

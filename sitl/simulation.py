@@ -29,7 +29,7 @@ from sitl.physics.plant import Plant
 from sitl.physics.stepping import advance_plant, measure
 from sitl.scenario import ScenarioConfig
 
-__all__ = ["SimulatedVehicle", "TransportConfig"]
+__all__ = ["FlightTruth", "SimulatedVehicle", "TransportConfig"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +38,78 @@ class TransportConfig:
 
     setpoint_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="companion → autopilot")
     telemetry_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="autopilot → companion")
+
+
+MAX_TOUCHDOWNS_KEPT = 64
+MIN_AIRBORNE_S = 0.1
+MIN_TOUCHDOWN_SPEED_M_S = 0.05
+
+
+class FlightTruth:
+    """What really happened to the vehicle, from the simulator's state (never from its telemetry): the
+    verdict a test or a campaign judges a flight by, whatever the companion reports.
+
+    Updated once per autopilot period: the largest horizontal distance from the start (m) and altitude above
+    the ground (m, up), the largest tilt (rad, from the body z axis, ``acos(1 - 2(qx² + qy²))``), every touchdown
+    (an airborne plant reaching the ground, ``d ≥ 0``) with its downward speed (m/s), leaving out ground
+    chatter (back within ``MIN_AIRBORNE_S`` of lifting off, slower than ``MIN_TOUCHDOWN_SPEED_M_S``), and
+    the time airborne.
+    """
+
+    def __init__(self, start_ned_m: tuple[float, float, float]) -> None:
+        self.start_ned_m = start_ned_m
+        self.max_distance_m = 0.0
+        self.max_altitude_m = max(0.0, -start_ned_m[2])
+        self.max_tilt_rad = 0.0
+        self.touchdowns: list[tuple[float, float]] = []  # (t s, speed m/s down), the first MAX_TOUCHDOWNS_KEPT
+        self.touchdown_count = 0
+        self.max_touchdown_speed_m_s = 0.0
+        self.airborne_s = 0.0
+        self._contacts_seen = 0
+        self._lift_t = -math.inf
+        self._on_ground_before = start_ned_m[2] >= 0.0
+        self._x: list[float] = [*start_ned_m, 0.0, 0.0, 0.0]
+
+    def update(self, plant: Plant, dt_s: float) -> None:
+        x = self._x = plant.x
+        n0, e0, _ = self.start_ned_m
+        dn, de = x[0] - n0, x[1] - e0
+        dist = math.sqrt(dn * dn + de * de)
+        if dist > self.max_distance_m:
+            self.max_distance_m = dist
+        if -x[2] > self.max_altitude_m:
+            self.max_altitude_m = -x[2]
+        if not plant.on_ground:
+            self.airborne_s += dt_s
+            if self._on_ground_before:
+                self._lift_t = plant.t - dt_s
+        self._on_ground_before = plant.on_ground
+        if not plant.paper:
+            c = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])
+            tilt = math.acos(max(-1.0, min(1.0, c)))
+        else:
+            tilt = math.acos(max(-1.0, min(1.0, math.cos(x[6]) * math.cos(x[7]))))
+        if tilt > self.max_tilt_rad:
+            self.max_tilt_rad = tilt
+        if plant.contacts != self._contacts_seen and plant.last_contact is not None:
+            self._contacts_seen = plant.contacts
+            t, speed = plant.last_contact
+            if t - self._lift_t < MIN_AIRBORNE_S and speed < MIN_TOUCHDOWN_SPEED_M_S:
+                return  # ground chatter at lift-off or after a landing, not a flight that ended
+            self.touchdown_count += 1
+            if len(self.touchdowns) < MAX_TOUCHDOWNS_KEPT:
+                self.touchdowns.append((t, speed))
+            self.max_touchdown_speed_m_s = max(self.max_touchdown_speed_m_s, speed)
+
+    def summary(self, armed: bool, mode: str, on_ground: bool, t_s: float) -> dict:
+        """A JSON-ready record; ``armed``, ``mode`` and ``on_ground`` are the vehicle's at the end."""
+        x = self._x
+        return {"t_s": t_s, "final_position_ned_m": list(x[:3]), "final_velocity_ned_m_s": list(x[3:6]),
+                "max_distance_m": self.max_distance_m, "max_altitude_m": self.max_altitude_m,
+                "max_tilt_deg": math.degrees(self.max_tilt_rad), "airborne_s": self.airborne_s,
+                "touchdown_count": self.touchdown_count, "max_touchdown_speed_m_s": self.max_touchdown_speed_m_s,
+                "touchdowns": [{"t_s": t, "speed_m_s": v} for t, v in self.touchdowns],
+                "armed": armed, "mode": mode, "on_ground": on_ground}
 
 
 class SimulatedVehicle:
@@ -86,6 +158,7 @@ class SimulatedVehicle:
         self._history: deque[tuple[float, Estimate, Vector3]] = deque(maxlen=n_hist)
         self._pending = 0.0
         self.wrench = (0.0,) * 6  # the external wrench of the last autopilot period (mean), N and N m
+        self.truth = FlightTruth(position_ned_m)
 
     def estimate(self) -> Estimate:
         p = self.plant
@@ -117,6 +190,12 @@ class SimulatedVehicle:
             self.saturated_steps += out.saturated
             self.wrench = advance_plant(plant, cmd, dist, self.t, self._n_sub, self._dt_p, self._m0)
             self.t += self._dt_ap
+            self.truth.update(plant, self._dt_ap)
+
+    def truth_summary(self) -> dict:
+        """:meth:`FlightTruth.summary` at the current state."""
+        ap = self.autopilot
+        return self.truth.summary(ap.armed, ap.mode.value, self.plant.on_ground, self.t)
 
     def submit_setpoint(self, now: float, q_nb: Quaternion, thrust: float, rates_frd_rad_s: Vector3,
                         type_mask: int) -> bool:

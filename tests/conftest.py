@@ -45,3 +45,20 @@ def fly(vehicle, base_controller):
         return cache[key]
 
     return run
+
+
+@pytest.fixture
+def flight(tmp_path):
+    """``flight(*sitl_args, scenario=...)`` → a :class:`tests.flying.Flight`, its SITL stopped at teardown."""
+    from tests.flying import Flight
+
+    made = []
+
+    def make(*args, **kw):
+        f = Flight(tmp_path, *args, **kw)
+        made.append(f)
+        return f
+
+    yield make
+    for f in made:
+        f.close()

@@ -14,55 +14,10 @@ import pytest
 from mavlink_bridge.mavlink.client import VehicleLink
 from mavlink_bridge.mavlink.wire import free_port
 from mavlink_bridge.mavlink.wire import mavlink as M
+from tests.flying import Flight, Relay, flight_overlay
 from tests.sitl.conftest import REPO, free_udp_port
 
 pytestmark = pytest.mark.slow  # flights of the companion against the SITL over UDP, each a subprocess pair
-
-
-class Flight:
-    """A SITL (lockstep, sending to the companion's port, plus an observer port) and a companion run."""
-
-    def __init__(self, tmp: Path, *sitl_args: str, scenario: str | None = "helix_disturbed") -> None:
-        self.port, self.observer_port = free_udp_port(), free_udp_port()
-        args = ["--mavlink", f"udpout:127.0.0.1:{self.port}", "--mavlink", f"udpin:127.0.0.1:{self.observer_port}",
-                "--log-level", "WARNING", "--duration", "300"]
-        if not any(a == "--speed" for a in sitl_args):
-            args += ["--speed", "lockstep"]
-        if scenario:
-            args += ["--scenario", str(REPO / "configs" / "scenarios" / f"{scenario}.toml")]
-        self.sitl = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", *args, *sitl_args], cwd=REPO,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        self.tmp = tmp
-
-    def companion_args(self, *extra: str, report: str = "rep", mission: str = "helix", lockstep: bool = True):
-        return [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{self.port}",
-                "--mission", str(REPO / "configs" / "missions" / f"{mission}.toml"),
-                "--report", str(self.tmp / report), *(["--lockstep"] if lockstep else []), *extra]
-
-    def fly(self, *extra: str, report: str = "rep", timeout: float = 240, **kw):
-        r = subprocess.run(self.companion_args(*extra, report=report, **kw), cwd=REPO, capture_output=True,
-                           text=True, timeout=timeout)
-        path = self.tmp / report / "metrics.json"
-        metrics = json.loads(path.read_text()) if path.exists() else {}
-        return r, metrics
-
-    def close(self) -> None:
-        self.sitl.terminate()
-        self.sitl.wait(10)
-
-
-@pytest.fixture
-def flight(tmp_path):
-    made = []
-
-    def make(*args, **kw):
-        f = Flight(tmp_path, *args, **kw)
-        made.append(f)
-        return f
-
-    yield make
-    for f in made:
-        f.close()
 
 
 @pytest.fixture(scope="module")
@@ -98,12 +53,6 @@ def test_calm_hover_mission(flight):
     f = flight(scenario=None)
     r, m = f.fly("--controller", "bsnn", "--quiet", mission="hover")
     assert r.returncode == 0 and m["rmse_position_m"] < 0.02 and m["max_error_position_m"] < 0.08
-
-
-def flight_overlay(path: Path, extra: str) -> Path:
-    """An overlay on the bundled default.toml with ``extra`` tables; returns ``path``."""
-    path.write_text(extra + "\n")
-    return path
 
 
 @pytest.mark.parametrize("extra", ["[controller.model]\nmass_kg = 0.455", "[thrust_map]\nmax_thrust_n = 26.0"],
@@ -165,15 +114,21 @@ def test_tlog_is_readable_and_holds_setpoints_and_telemetry(disturbed_flights, t
     tlog = Path(r.stdout.split("report: ")[-1].strip().rstrip("/")) / "flight.tlog"
     log = mavutil.mavlink_connection(str(tlog))
     counts: dict[str, int] = {}
+    commands: dict[int, int] = {}
     while (msg := log.recv_match()) is not None:
         counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+        if msg.get_type() == "COMMAND_LONG":
+            commands[msg.command] = commands.get(msg.command, 0) + 1
     assert counts["SET_ATTITUDE_TARGET"] == m["setpoints_sent"] + m["setpoint_retransmits"]
     assert m["setpoint_retransmits"] < 0.05 * m["setpoints_sent"]  # a lossless link: rare (a slow answer)
     assert counts["POSITION_TARGET_LOCAL_NED"] > 3000  # the recorded reference
     assert counts["LOCAL_POSITION_NED"] > 2000 and counts["ATTITUDE_QUATERNION"] > 2000
     assert counts["COMMAND_ACK"] >= 4 and counts["HEARTBEAT"] > 10
-    # each command of the sequence went out about once (an accepted ARM is not re-sent every tick)
-    assert m["arm_requests"] <= 2 and m["offboard_requests"] == 1 and counts["COMMAND_LONG"] <= 8
+    # each command of the sequence went out about once (an accepted ARM is not re-sent every tick); the
+    # three stream rates at most twice (once untracked before the vehicle's first position, once tracked)
+    assert m["arm_requests"] <= 2 and m["offboard_requests"] == 1
+    assert commands.pop(M.MAV_CMD_SET_MESSAGE_INTERVAL) <= 6, commands
+    assert commands == {M.MAV_CMD_DO_SET_MODE: 1, M.MAV_CMD_COMPONENT_ARM_DISARM: 1, M.MAV_CMD_NAV_LAND: 1}, commands
 
 
 def test_vehicle_forced_out_of_offboard_companion_stops_and_exits_3(flight):
@@ -264,62 +219,6 @@ def test_unknown_connection_strings_and_missing_devices_are_refused(tmp_path, co
     r = subprocess.run([sys.executable, "-m", "companion.cli", "fly", "--connect", conn, "--quiet",
                         "--report", str(tmp_path / "r")], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == code and reason in r.stderr and "Traceback" not in r.stderr, r.stderr
-
-
-class Relay:
-    """A UDP relay between the SITL (which sends to ``listen_port``) and the companion (``forward_port``):
-    drops each datagram with probability ``drop`` (seeded), and everything from the vehicle while
-    ``blackout`` is set. Runs on its own thread; stops by itself after ``max_s``."""
-
-    def __init__(self, listen_port: int, forward_port: int, drop: float = 0.0, seed: int = 1, max_s: float = 240.0):
-        import random
-        import socket
-        import threading
-
-        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.a.bind(("127.0.0.1", listen_port))
-        self.b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.b.bind(("127.0.0.1", 0))
-        self.forward = ("127.0.0.1", forward_port)
-        self.drop, self.rng = drop, random.Random(seed)
-        self.blackout = threading.Event()
-        self.stopped = threading.Event()
-        self.dropped = self.passed = 0
-        self.vehicle = None
-        self.max_s = max_s
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        import select
-        import time
-
-        end = time.monotonic() + self.max_s
-        while not self.stopped.is_set() and time.monotonic() < end:
-            ready, _, _ = select.select([self.a, self.b], [], [], 0.05)
-            for sock in ready:
-                data, addr = sock.recvfrom(65535)
-                if sock is self.a:
-                    self.vehicle = addr
-                    lost = self.blackout.is_set() or self.rng.random() < self.drop
-                    target: tuple[str, int] | None = self.forward
-                else:
-                    lost = self.rng.random() < self.drop
-                    target = self.vehicle
-                if lost or target is None:
-                    self.dropped += 1
-                    continue
-                self.passed += 1
-                try:
-                    (self.b if sock is self.a else self.a).sendto(data, target)
-                except OSError:
-                    self.dropped += 1
-
-    def close(self) -> None:
-        self.stopped.set()
-        self.thread.join(5)
-        self.a.close()
-        self.b.close()
 
 
 def test_ten_percent_packet_loss_the_mission_still_completes(flight):

@@ -163,6 +163,7 @@ class FlightStats:
     stale_telemetry_events: int = 0
     link_losses: int = 0
     foreign_messages: int = 0
+    rejected_messages: int = 0  # the vehicle's own, but non-finite, not a rotation, or not reachable
     touchdowns: int = 0
     impacts: int = 0
     touchdown_speed_max_m_s: float | None = None
@@ -301,6 +302,7 @@ class FlightLoop:
         if self.stop() and not self._interrupted:
             self._interrupted = True
             machine.interrupt()
+        clock_before = tel.clock_ms
         new_position = tel.ingest(msgs, now)
         if tel.system_id is not None:
             self.link.target = tel.system_id
@@ -308,8 +310,10 @@ class FlightLoop:
             if tel.address is not None and tel.address != self._routed:
                 self.link.endpoint.route_to(tel.address)  # setpoints and commands to the vehicle alone
                 self._routed = tel.address
+        vehicle_time_moved = tel.clock_ms != clock_before
+        if vehicle_time_moved:  # from any of its time-stamped frames, rejected positions too
+            clock.observe(tel.clock_s)
         if new_position:
-            clock.observe(tel.vehicle_time_s)
             self.recorder.vehicle_time_s = tel.vehicle_time_s
             self._watch_touchdown()
             self._watch_envelope(now)
@@ -337,7 +341,7 @@ class FlightLoop:
         outcome = self.commands.check(now, msgs)
         if outcome is not None:
             machine.on_result(now, outcome.name, outcome.accepted)
-        if not self._due(now, new_position):
+        if not self._due(now, new_position or vehicle_time_moved):
             return None
         return self._control(now, machine.update(now, self._view(now)))
 
@@ -467,6 +471,8 @@ class FlightLoop:
                 self.progress(self._failure)
 
     def _due(self, now: float, new_position: bool) -> bool:
+        """Lockstep: a tick per step of the vehicle's time (``new_position``: a position came, accepted or
+        not, so that the machine sees a run of rejected ones); otherwise at the loop's rate."""
         if self.lockstep:
             quiet = self.clock.quiet_s()
             if not new_position and self.machine.phase is not Phase.CONNECTING and quiet < LOCKSTEP_FALLBACK_S:
@@ -687,6 +693,7 @@ class FlightLoop:
             arm_requests=c.arm_requests, mode_changes=self.telemetry.counters.mode_changes,
             stale_telemetry_events=c.stale_events, link_losses=c.link_losses,
             foreign_messages=self.telemetry.counters.foreign_messages,
+            rejected_messages=self.telemetry.counters.rejected_messages,
             touchdowns=len(self.touchdowns.events), impacts=len(self.touchdowns.impacts),
             touchdown_speed_max_m_s=max((e.speed_m_s for e in self.touchdowns.events), default=None),
             nan_events=self.controller.invalid_input_events + self.controller.nonfinite_output_events,

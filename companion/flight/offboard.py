@@ -12,6 +12,8 @@
   it ends with :data:`EXIT_LINK_LOST`.
 - Telemetry older than ``stale_telemetry_s`` in flight: hold level at the hover thrust estimate for at
   most ``stale_hold_s``, then ask the vehicle to LAND.
+- ``sensor_failure_run`` positions in a row rejected as impossible (a jump, a value no quadrotor has): a
+  failed sensor or a lying link. No hold on it: ask the vehicle to LAND at once, on its own estimator.
 - Offboard refused (DENIED, TEMPORARILY_REJECTED) or no ACK: retry with backoff, bounded; arming
   refused: retry every ``arm_retry_period_s`` up to ``arm_max_wait_s`` (ArduCopter refuses for ~20 s
   after boot), then :data:`EXIT_COMMAND_FAILED`.
@@ -70,6 +72,8 @@ class OffboardConfig:
     telemetry_fresh_s: float = param(0.5, max=10, unit="s", gt=0.0, doc="preflight needs telemetry younger than this")
     stale_telemetry_s: float = param(0.3, max=10, unit="s", gt=0.0)
     stale_hold_s: float = param(2.0, max=60, unit="s", min=0.0)
+    sensor_failure_run: int = param(5, min=1, max=1000, doc="positions rejected in a row that make a failed "
+                                    "sensor (5 = 50 ms at 100 Hz): handed to the vehicle's LAND at once")
     offboard_attempts: int = param(5, min=1, max=100)
     offboard_backoff_s: float = param(1.0, max=60, unit="s", min=0.0)
     arm_retry_period_s: float = param(1.0, max=60, unit="s", gt=0.0)
@@ -89,6 +93,7 @@ class VehicleView:
     landed: bool
     altitude_m: float
     mission_phase: str  # the mission reference's phase at the current flight time
+    implausible_run: int = 0  # positions rejected in a row as impossible
 
 
 @dataclass(frozen=True, slots=True)
@@ -225,6 +230,13 @@ class OffboardMachine:
         if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and self._offboard_seen and not v.offboard:
             self.counters.mode_changes += 1
             return self._end(now, EXIT_LEFT_OFFBOARD, "the vehicle left OFFBOARD: stopped commanding")
+        # -- a failed position sensor (or a link that lies): no hold on it ---------------------------
+        if flying and ph is not Phase.LAND_CONFIRM and v.implausible_run >= c.sensor_failure_run:
+            self.counters.stale_events += 1
+            self.abort(now, f"position telemetry implausible ({v.implausible_run} in a row: a failed sensor or a "
+                       f"lying link): handed to the vehicle's LAND", EXIT_MISSION_FAILED)
+            return self._command(now, "land", True, "hold_level", "position telemetry implausible: asking the "
+                                 "vehicle to land")
         # -- stale telemetry -----------------------------------------------------------------------
         if flying and ph is not Phase.LAND_CONFIRM and v.telemetry_age_s > c.stale_telemetry_s:
             if self._stale_since is None:

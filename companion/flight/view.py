@@ -34,6 +34,7 @@ MAX_RANGE_M = 10_000.0  # |position| beyond this is not a local position of a qu
 MAX_SPEED_M_S = 60.0
 MAX_ACCEL_M_S2 = 30.0  # 3 g: what no quadrotor of the zoo reaches
 JUMP_MARGIN_M = 0.5
+MAX_CLOCK_STEP_MS = 1000  # the most one frame moves the vehicle's clock on
 MAX_SPECIFIC_FORCE_M_S2 = 16 * 9.80665  # ±16 g, the range of the IMUs flight controllers carry
 IMU_FRESH_S = 0.1  # an accelerometer reading older than this is not the present
 STANDARD_GRAVITY_M_S2 = 9.80665  # MAVLink's mG
@@ -81,6 +82,7 @@ class VehicleTelemetry:
         self.heartbeat_clock = -math.inf  # the loop clock's time of the newest HEARTBEAT, s
         self.position_clock = -math.inf   # ... of the newest LOCAL_POSITION_NED
         self.position_ms: int | None = None  # its time_boot_ms (the vehicle's clock)
+        self.clock_ms: int | None = None  # the vehicle's clock from any of its time-stamped frames (below)
         self.counters = TelemetryCounters()
         self.address: Any = None  # the link address the locked vehicle's messages come from
 
@@ -116,6 +118,7 @@ class VehicleTelemetry:
                 self.heartbeat = m
                 self.heartbeat_clock = now
             elif kind == "LOCAL_POSITION_NED":
+                self._tick_clock(m.time_boot_ms)
                 if not _finite(m.x, m.y, m.z, m.vx, m.vy, m.vz) or not self._plausible(m):
                     self.counters.rejected_messages += 1
                     self.counters.implausible_run += 1
@@ -128,6 +131,7 @@ class VehicleTelemetry:
             elif kind == "ATTITUDE_QUATERNION":
                 if is_unit_quaternion((m.q1, m.q2, m.q3, m.q4)) and _finite(m.rollspeed, m.pitchspeed, m.yawspeed):
                     self.attitude = m
+                    self._tick_clock(m.time_boot_ms)
                 else:
                     self.counters.rejected_messages += 1
             elif kind == "EXTENDED_SYS_STATE":
@@ -146,10 +150,26 @@ class VehicleTelemetry:
                     self.counters.rejected_messages += 1
         return new_position
 
+    def _tick_clock(self, time_boot_ms: int) -> None:
+        """The vehicle's clock runs on while its positions are rejected (a lockstep vehicle's time is what
+        times the stale hold). Forward only, and at most ``MAX_CLOCK_STEP_MS`` per frame, so that a
+        forged time can bring a timeout closer (the cautious side) but never stop or rewind the clock."""
+        if self.clock_ms is None:
+            self.clock_ms = time_boot_ms
+        elif time_boot_ms > self.clock_ms:
+            self.clock_ms = min(time_boot_ms, self.clock_ms + MAX_CLOCK_STEP_MS)
+
+    @property
+    def clock_s(self) -> float:
+        """:attr:`clock_ms` in s (0 before any)."""
+        return (self.clock_ms or 0) / 1000.0
+
     def _plausible(self, m: Any) -> bool:
         """A position a quadrotor can have reached from the last accepted one: within ``MAX_RANGE_M`` and
         ``MAX_SPEED_M_S``, and no further from the last state's extrapolation than ``MAX_ACCEL_M_S2`` allows
-        (plus ``JUMP_MARGIN_M`` of estimator noise); time must not go back."""
+        (plus ``JUMP_MARGIN_M`` of estimator noise, plus the way to it: an impact stops a vehicle short of
+        it); its velocity changed by no more than that acceleration allows, unless it slowed down (an
+        impact decelerates far beyond 3 g); time must not go back."""
         if max(abs(m.x), abs(m.y), abs(m.z)) > MAX_RANGE_M or max(abs(m.vx), abs(m.vy), abs(m.vz)) > MAX_SPEED_M_S:
             return False
         p = self.position
@@ -158,10 +178,13 @@ class VehicleTelemetry:
         dt = (m.time_boot_ms - p.time_boot_ms) / 1000.0
         if dt < 0.0:
             return False
-        reach = 0.5 * MAX_ACCEL_M_S2 * dt * dt + JUMP_MARGIN_M
+        speed = math.sqrt(p.vx * p.vx + p.vy * p.vy + p.vz * p.vz)
+        reach = 0.5 * MAX_ACCEL_M_S2 * dt * dt + JUMP_MARGIN_M + speed * dt
         dx, dy, dz = m.x - (p.x + p.vx * dt), m.y - (p.y + p.vy * dt), m.z - (p.z + p.vz * dt)
+        if math.sqrt(dx * dx + dy * dy + dz * dz) > reach:
+            return False
         dv = math.sqrt((m.vx - p.vx) ** 2 + (m.vy - p.vy) ** 2 + (m.vz - p.vz) ** 2)
-        return math.sqrt(dx * dx + dy * dy + dz * dz) <= reach and dv <= MAX_ACCEL_M_S2 * dt + 1.0
+        return dv <= MAX_ACCEL_M_S2 * dt + 1.0 or m.vx * m.vx + m.vy * m.vy + m.vz * m.vz <= speed * speed
 
     def _lock(self, hb: Any) -> None:
         self.system_id = hb.get_srcSystem()
@@ -202,7 +225,8 @@ class VehicleTelemetry:
         """The offboard machine's input at ``now`` (the loop's clock, s)."""
         p = self.position
         return VehicleView(now - self.heartbeat_clock, now - self.position_clock if p is not None else math.inf,
-                           self.armed, self.offboard, self.landed, -p.z if p is not None else 0.0, mission_phase)
+                           self.armed, self.offboard, self.landed, -p.z if p is not None else 0.0, mission_phase,
+                           self.counters.implausible_run)
 
     def state(self, now: float | None = None) -> VehicleState | None:
         """The controller's measurement (NED position and velocity, ``q_nb``, FRD rates), once both came;

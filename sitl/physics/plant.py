@@ -105,6 +105,8 @@ class Plant:
         self.accel = (0.0, 0.0, 0.0)
         self.disturbance: Wrench = NO_WRENCH
         self.on_ground = ground and d >= 0.0
+        self.contacts = 0
+        self.last_contact: tuple[float, float] | None = None  # (t s, downward speed m/s) of the latest touchdown
         self._decay_dt = -1.0
         self._decay = 0.0
         self._avg = 0.0
@@ -295,11 +297,15 @@ class Plant:
             self._ground_contact()
 
     def _ground_contact(self) -> None:
-        """Stop at the ground plane ``d = 0``: rest level, at zero velocity, until thrust lifts it."""
+        """Stop at the ground plane ``d = 0``: rest level, at zero velocity, until thrust lifts it. A
+        touchdown (airborne, then d ≥ 0) is counted with its downward speed just before the stop."""
         x = self.x
         if x[2] < 0.0:  # above the ground (a lifting vehicle leaves d = 0 within the step)
             self.on_ground = False
             return
+        if not self.on_ground:
+            self.contacts += 1
+            self.last_contact = (self.t, x[5])
         x[2] = 0.0
         x[3] = x[4] = x[5] = 0.0
         if self.paper:

@@ -267,18 +267,23 @@ def test_an_impact_seen_in_the_telemetry_is_never_a_success(config):
     clock = ManualClock()
     loop, link, ap = make_loop(config, WallClock(clock.wall))
     assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
-    for k in range(100):  # up to 2 m
-        ap.position_ned_m = (0.0, 0.0, -0.02 * k)
+    z = ap.position_ned_m[2]
+    for vz in [-0.1 * k for k in range(21)] + [-2.0] * 80 + [0.1 * k - 2.0 for k in range(51)]:  # up, then down
+        z = min(0.0, z + 0.01 * vz)
+        ap.position_ned_m, ap.velocity_ned_m_s = (0.0, 0.0, z), (0.0, 0.0, vz)
         assert run(loop, link, ap, clock, 0.01) is None
-    ap.velocity_ned_m_s = (0.0, 0.0, 3.0)  # and down at 3 m/s into the ground
-    for k in range(70):
-        ap.position_ned_m = (0.0, 0.0, min(0.0, -2.0 + 0.03 * k))
+    while z < 0.0:  # into the ground at 3 m/s
+        z = min(0.0, z + 0.03)
+        ap.position_ned_m = (0.0, 0.0, z)
         assert run(loop, link, ap, clock, 0.01) is None
+    ap.velocity_ned_m_s = (0.0, 0.0, 0.0)  # stopped dead by the ground: far beyond 3 g, still plausible
+    assert run(loop, link, ap, clock, 0.2) is None
     assert loop.touchdowns.impacts and loop.touchdowns.impacts[0].speed_m_s == pytest.approx(3.0)
-    ap.velocity_ned_m_s = (0.0, 0.0, 0.0)
+    assert loop.telemetry.counters.rejected_messages == 0
     ap.armed = False  # the vehicle disarmed itself on the ground
     result = run(loop, link, ap, clock, 30.0)
     assert result is not None and result.exit_code == 6 and "impact at 3.0 m/s" in result.message
+    assert "implausible" not in result.message
     assert result.stats.impacts == 1
 
 
@@ -325,9 +330,11 @@ def test_a_persistent_position_offset_is_rejected_and_handed_to_land_never_a_suc
     loop, link, ap = make_loop(config, WallClock(clock.wall))
     assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
     ap.position_ned_m = (100.0, 0.0, -1.0)  # +100 m north from one sample to the next, and it stays there
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: bool(ap.commands(MavCmd.NAV_LAND))) is None
+    # handed over after the configured run of rejections, not after the 2 s stale hold
+    assert config.offboard.sensor_failure_run <= loop.telemetry.counters.rejected_messages < 20
     result = _land_and_disarm(loop, link, ap, clock)
-    assert result.exit_code == 6 and "stale" in result.message
-    assert loop.telemetry.counters.rejected_messages > 50
+    assert result.exit_code == 6 and "implausible" in result.message and "a failed sensor" in result.message
     assert all(abs(s.q[1]) < 1e-6 and abs(s.q[2]) < 1e-6 for s in ap.setpoints()[-20:])  # never chased it: level
 
 
@@ -348,8 +355,9 @@ def test_leaving_the_geofence_in_flight_hands_over_to_land_with_exit_7(config):
     loop, link, ap = make_loop(cfg, WallClock(clock.wall))
     assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
     ap.velocity_ned_m_s = (0.0, 2.0, 0.0)
+    down_m = ap.position_ned_m[2]
     for k in range(200):  # drifts east at 2 m/s, consistently (a real fly-away, not a glitch)
-        ap.position_ned_m = (0.0, 0.02 * k, -1.5)
+        ap.position_ned_m = (0.0, 0.02 * k, down_m)
         if run(loop, link, ap, clock, 0.01) is not None or loop.machine.phase is Phase.LAND_CONFIRM:
             break
     assert loop.machine.phase is Phase.LAND_CONFIRM and ap.position_ned_m[1] == pytest.approx(3.0, abs=0.1)

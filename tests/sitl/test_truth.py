@@ -1,0 +1,58 @@
+"""The SITL's ground truth of a flight (``FlightTruth``): what tests and campaigns judge a flight by."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+
+from sitl.autopilot.modes import AutopilotConfig
+from sitl.physics.airframe import VehicleConfig
+from sitl.scenario import ScenarioConfig
+from sitl.simulation import SimulatedVehicle
+from tests.sitl.conftest import REPO, free_udp_port
+
+
+@pytest.mark.parametrize("model", ["rigid_body", "paper"])
+def test_a_drop_is_one_touchdown_at_the_free_fall_speed(model):
+    vehicle = VehicleConfig(model=model)
+    sim = SimulatedVehicle(vehicle, AutopilotConfig(), ScenarioConfig(), position_ned_m=(0.0, 0.0, -3.0))
+    sim.plant.rotors = [0.0] * 4  # disarmed in the air: it falls
+    sim.advance(2.0)
+    s = sim.truth_summary()
+    expected = math.sqrt(2.0 * vehicle.gravity_m_s2 * 3.0)
+    assert s["touchdown_count"] == 1 and s["on_ground"] and not s["armed"]
+    # drag slows it a little; never faster than a vacuum (+ one physics step: contact is seen at its end)
+    assert 0.95 * expected < s["max_touchdown_speed_m_s"] <= expected + vehicle.gravity_m_s2 / vehicle.physics_rate_hz
+    assert s["touchdowns"][0]["t_s"] == pytest.approx(math.sqrt(2 * 3.0 / vehicle.gravity_m_s2), abs=0.05)
+    assert s["max_altitude_m"] == pytest.approx(3.0) and s["airborne_s"] == pytest.approx(0.78, abs=0.05)
+    json.dumps(s)  # JSON-ready
+
+
+def test_distance_and_tilt_are_the_largest_seen():
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), ScenarioConfig(), position_ned_m=(0.0, 0.0, -20.0))
+    sim.plant.x[3], sim.plant.x[4] = 3.0, 4.0  # 5 m/s horizontally
+    sim.plant.x[10] = 2.0  # rolling at 2 rad/s
+    sim.advance(0.4)
+    s = sim.truth_summary()
+    assert 1.5 < s["max_distance_m"] <= 2.0 + 5.0 * 0.002  # ~5 m/s for 0.4 s (± one autopilot period), drag
+    assert 20.0 < s["max_tilt_deg"] < 60.0, s  # ~2 rad/s for 0.4 s
+    assert s["touchdown_count"] == 0 and not s["on_ground"]
+
+
+@pytest.mark.slow  # a SITL process
+def test_sitl_run_writes_the_summary_and_refuses_a_path_under_a_file(tmp_path):
+    out = tmp_path / "truth.json"
+    r = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpin:127.0.0.1:{free_udp_port()}",
+                        "--duration", "0.5", "--speed", "4", "--start-ned", "0,0,-1", "--log-level", "WARNING",
+                        "--truth-summary", str(out)], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(out.read_text())
+    assert s["touchdown_count"] == 1 and s["max_touchdown_speed_m_s"] > 3.0  # dropped from 1 m, disarmed
+    (tmp_path / "file").write_text("x")
+    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpin:127.0.0.1:{free_udp_port()}",
+                          "--duration", "0.5", "--truth-summary", str(tmp_path / "file" / "t.json")], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "--truth-summary" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr

@@ -1,0 +1,210 @@
+"""Faults injected into real flights through a relay between the SITL and the companion, each judged by
+the SITL's ground truth (``sitl run --truth-summary``), never by what the companion says of itself.
+
+The relay re-encodes what it changes with pymavlink (sender, sequence, CRC): the companion sees
+well-formed frames that lie. Each test asserts what really happened to the vehicle (distance, touchdown
+speed, armed at the end) and that the companion did not call it a success.
+"""
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import pytest
+
+from tests.flying import Relay, edited
+from tests.sitl.conftest import free_udp_port
+
+pytestmark = pytest.mark.slow  # flights of the companion against the SITL, each a subprocess pair
+
+LAND_SPEED_M_S = 0.7  # the SITL's LAND descent (PX4's MPC_LAND_SPEED default)
+
+
+class AfterTakeoff:
+    """A frame edit that starts ``after_s`` of vehicle time after the vehicle first climbed above
+    ``altitude_m`` (seen in the SITL's own LOCAL_POSITION_NED) and lasts ``for_s`` (forever by default)."""
+
+    def __init__(self, fault, after_s: float = 3.0, for_s: float = float("inf"), altitude_m: float = 1.0) -> None:
+        self.fault, self.after_s, self.for_s, self.altitude_m = fault, after_s, for_s, altitude_m
+        self.t_airborne_ms: int | None = None
+        self.t_ms = 0
+        self.applied = 0
+
+    def active(self) -> bool:
+        if self.t_airborne_ms is None:
+            return False
+        dt = (self.t_ms - self.t_airborne_ms) / 1000.0
+        return self.after_s <= dt < self.after_s + self.for_s
+
+    def watch(self, msg: Any) -> None:
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            self.t_ms = msg.time_boot_ms
+            if self.t_airborne_ms is None and -msg.z > self.altitude_m:
+                self.t_airborne_ms = msg.time_boot_ms
+
+    def telemetry(self, msg: Any) -> Any:
+        self.watch(msg)
+        if self.active():
+            out = self.fault(msg)
+            self.applied += out is not msg or getattr(msg, "_edited", False)
+            return out
+        return msg
+
+
+def _fly_through(flight, relay_setup, *companion: str, mission: str = "hover", sitl=(), timeout: float = 240):
+    """A SITL, a relay in front of the companion set up by ``relay_setup(relay)``, a flight; returns the
+    companion's result, its metrics and the SITL's truth."""
+    f = flight(*sitl, scenario=None)
+    companion_port = free_udp_port()
+    relay = Relay(f.port, companion_port)
+    try:
+        relay_setup(relay)
+        f.port = companion_port
+        r, m = f.fly(*companion, "--quiet", mission=mission, timeout=timeout, lockstep="--speed" not in sitl)
+    finally:
+        relay.close()
+    truth = f.truth()
+    return r, m, truth, relay
+
+
+def _assert_safe_end(truth: dict, r) -> None:
+    """The vehicle ended on the ground, disarmed, and never hit it faster than LAND's speed + 0.3 m/s."""
+    text = r.stdout + r.stderr + json.dumps(truth)
+    assert truth["on_ground"] and not truth["armed"], text
+    assert truth["max_touchdown_speed_m_s"] <= LAND_SPEED_M_S + 0.3, text
+
+
+def test_a_persistent_100_m_position_offset_is_handed_to_land_where_the_vehicle_really_is(flight):
+    """From 3 s into the hover, every position the companion hears is 100 m further north. It must not
+    chase it: the jump is implausible, a run of them a failed sensor, and the vehicle's LAND takes over."""
+    fault = AfterTakeoff(lambda m: edited(m, x=m.x + 100.0) if m.get_type() == "LOCAL_POSITION_NED" else m)
+
+    def setup(relay):
+        relay.to_companion = fault.telemetry
+
+    r, m, truth, relay = _fly_through(flight, setup, "--controller", "bsnn")
+    assert fault.applied > 10
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stdout + r.stderr
+    assert "LAND" in r.stdout, r.stdout
+    assert truth["max_distance_m"] < 3.0, truth  # it stayed where it was
+    _assert_safe_end(truth, r)
+
+
+def test_position_and_velocity_of_1e30_are_handed_to_land_where_the_vehicle_really_is(flight):
+    fault = AfterTakeoff(lambda m: edited(m, x=1e30, vx=1e30) if m.get_type() == "LOCAL_POSITION_NED" else m)
+
+    def setup(relay):
+        relay.to_companion = fault.telemetry
+
+    r, m, truth, relay = _fly_through(flight, setup, "--controller", "ladrc")
+    assert fault.applied > 10
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stdout + r.stderr
+    assert truth["max_distance_m"] < 3.0, truth
+    _assert_safe_end(truth, r)
+
+
+def test_forged_full_thrust_for_one_second_is_never_reported_as_a_success(flight):
+    """Someone on the link rewrites the companion's thrust to 1.0 for 1 s of vehicle time, 3 s into the
+    hover. The vehicle really climbs (truth); the companion sees it and never reports success; whatever
+    touchdown follows is at a safe speed or reported as an impact."""
+    fault = AfterTakeoff(lambda m: m, for_s=1.0)
+
+    def setup(relay):
+        relay.to_companion = fault.telemetry  # the clock, from the vehicle's telemetry
+
+        def forge(msg):
+            if msg.get_type() == "SET_ATTITUDE_TARGET" and fault.active():
+                fault.applied += 1
+                return edited(msg, thrust=1.0)
+            return msg
+        relay.to_vehicle = forge
+
+    r, m, truth, relay = _fly_through(flight, setup, "--controller", "pid")
+    assert fault.applied > 20  # setpoints forged until the companion stopped sending
+    assert truth["max_altitude_m"] > 1.5 + 1.0, truth  # the forgery was real: the vehicle climbed
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stdout + r.stderr
+    if truth["max_touchdown_speed_m_s"] > LAND_SPEED_M_S + 0.3:
+        assert "impact" in r.stdout, (r.stdout, truth)
+    assert truth["on_ground"] and not truth["armed"], truth
+
+
+def test_200_ms_of_link_delay_in_flight_is_measured_and_handed_to_land(flight):
+    """Real time (delay means nothing in lockstep): from 3 s into the hover every datagram, each way, is
+    200 ms late. The companion measures the round trip (TIMESYNC), hands the vehicle to its LAND and exits
+    non-zero; the vehicle really lands softly where it was."""
+    def delay_from_then_on(msg):
+        fault.watch(msg)
+        if fault.active() and relay_ref[0].delay_s == 0.0:
+            relay_ref[0].delay_s = 0.2
+            fault.applied += 1
+        return msg
+
+    fault = AfterTakeoff(lambda m: m)
+    relay_ref: list[Relay] = []
+
+    def setup(relay):
+        relay_ref.append(relay)
+        relay.to_companion = delay_from_then_on
+
+    r, m, truth, relay = _fly_through(flight, setup, "--controller", "ladrc", sitl=("--speed", "1"))
+    assert fault.applied == 1 and relay.delay_s == 0.2
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stdout + r.stderr
+    assert "link round trip" in r.stdout and "LAND" in r.stdout, r.stdout
+    assert truth["max_distance_m"] < 1.0 and truth["max_altitude_m"] < 2.5, truth
+    _assert_safe_end(truth, r)
+
+
+def test_other_systems_heartbeats_and_a_nan_and_a_zero_quaternion_change_nothing(flight):
+    """While the companion flies the hover, a second autopilot (sysid 2, a disarmed quadrotor in HOLD), a
+    spoofed HOLD heartbeat (sysid 7) and a fixed wing (sysid 3) send to the companion's own port, and the
+    relay turns one attitude into NaNs and one into a zero quaternion. All counted, none changes the
+    flight: the mission completes (exit 0) and the vehicle really stayed on its reference."""
+    import socket
+    import threading
+
+    from mavlink_bridge.mavlink.wire import Codec
+    from mavlink_bridge.mavlink.wire import mavlink as M
+
+    broken: list[str] = []
+
+    def break_attitude(msg):
+        if msg.get_type() == "ATTITUDE_QUATERNION" and fault.active() and len(broken) < 2:
+            broken.append("nan" if not broken else "zero")
+            q = (float("nan"),) * 4 if len(broken) == 1 else (0.0,) * 4
+            return edited(msg, q1=q[0], q2=q[1], q3=q[2], q4=q[3])
+        return msg
+
+    fault = AfterTakeoff(break_attitude, for_s=5.0)
+    strangers = []
+    for sysid, mav_type, custom_mode in ((2, M.MAV_TYPE_QUADROTOR, 4 << 16 | 3 << 24),
+                                         (7, M.MAV_TYPE_QUADROTOR, 4 << 16 | 3 << 24),
+                                         (3, M.MAV_TYPE_FIXED_WING, 0)):
+        codec = Codec(sysid, 1)
+        strangers.append(codec.encode(codec.mav.heartbeat_encode(mav_type, M.MAV_AUTOPILOT_PX4, 1, custom_mode, 3)))
+    stop = threading.Event()
+    port: list[int] = []
+
+    def send_strangers() -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            n = 0
+            while not stop.wait(0.05) and n < 2000:  # bounded: 20 Hz for at most 100 s
+                if fault.t_airborne_ms is not None:
+                    for frame in strangers:
+                        s.sendto(frame, ("127.0.0.1", port[0]))
+                        n += 1
+
+    def setup(relay):
+        relay.to_companion = fault.telemetry
+        port.append(relay.forward[1])
+        threading.Thread(target=send_strangers, daemon=True).start()
+
+    try:
+        r, m, truth, relay = _fly_through(flight, setup, "--controller", "bsnn")
+    finally:
+        stop.set()
+    assert broken == ["nan", "zero"]
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stdout + r.stderr
+    assert m["foreign_messages"] >= 30 and m["rejected_messages"] >= 2, m
+    assert m["rmse_position_m"] < 0.02
+    assert truth["max_distance_m"] < 0.1 and truth["max_altitude_m"] < 1.7, truth
+    _assert_safe_end(truth, r)
