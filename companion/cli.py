@@ -369,7 +369,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, "--out")
     try:
         res = run_campaign(spec, out, scheduler=args.scheduler, workers=args.workers,
-                           connect_timeout_s=args.connect_timeout, progress=not args.quiet)
+                           connect_timeout_s=args.connect_timeout, progress=not args.quiet,
+                           retry_failed=args.retry_failed)
     except CampaignError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return EXIT_NETWORK
@@ -446,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", help="the campaign folder (Parquet dataset; rerun to resume)")
     c.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="a running Dask scheduler (default: a local "
                    "cluster, one worker process per core)")
+    c.add_argument("--retry-failed", action="store_true", help="run again the keys whose runs failed or timed out "
+                   "(a success supersedes the failure; the default skips every key already done)")
     c.add_argument("--workers", type=int, choices=range(1, 257), metavar="N", help="local workers (default: cores)")
     c.add_argument("--connect-timeout", type=bounded_float("--connect-timeout", 0.0, 600.0), default=10.0,
                    help="s to reach the scheduler and find a worker (default 10)")

@@ -7,7 +7,8 @@
    sets nothing up), or ``scheduler="tcp://HOST:8786"``: a running ``dask scheduler`` with its
    ``dask worker``\\ s. A scheduler that does not answer, or has no worker, within
    ``connect_timeout_s`` is a :class:`CampaignError` before anything is written;
-3. skips the keys the dataset in ``out_dir`` already holds (resumable), and submits the rest through a
+3. skips the keys the dataset in ``out_dir`` already holds (resumable; with ``retry_failed``, the keys
+   whose only row failed or timed out run again, and a success supersedes the failure), and submits the rest through a
    bounded window of futures (a 10⁴-run campaign never holds 10⁴ pickled runs on the scheduler);
 4. stores each row as it arrives (:class:`~companion.campaign.store.RunStore`). A run that raises or
    times out is a ``failed``/``timeout`` row (the runner catches it). A worker that dies has its runs
@@ -166,7 +167,8 @@ def _killed_row(run: Run, exc: BaseException) -> dict[str, Any]:
 def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, scheduler: str | None = None,
                  workers: int | None = None, connect_timeout_s: float = 10.0, progress: bool = True,
                  on_row: Callable[[dict[str, Any], Any], None] | None = None, window: int | None = None,
-                 batch_rows: int = 256, batch_s: float = 10.0, runs: list[Run] | None = None) -> CampaignResult:
+                 batch_rows: int = 256, batch_s: float = 10.0, runs: list[Run] | None = None,
+                 retry_failed: bool = False) -> CampaignResult:
     """Run every run of ``spec`` not yet in ``out_dir`` (module docstring); returns the counts.
 
     ``on_row(row, client)`` (optional) is called after each stored row (tests use it to kill a worker).
@@ -184,7 +186,7 @@ def run_campaign(spec: CampaignSpec, out_dir: str | Path, *, scheduler: str | No
             print(f"campaign: Dask dashboard at {dashboard}", file=sys.stderr)
         out.mkdir(parents=True, exist_ok=True)
         store = RunStore(out, batch_rows=batch_rows, batch_s=batch_s)
-        done = store.keys()
+        done = store.keys() - (store.failed_keys() if retry_failed else set())
         pending = [r for r in runs if r.key not in done]
         _write_campaign_file(spec, out, len(runs))
         n_workers = len(client.scheduler_info().get("workers", {})) or 1

@@ -3,7 +3,9 @@
 Rows are buffered and written in parts (every ``batch_rows`` rows or ``batch_s`` seconds, and on
 close); each part is written to a temporary name and renamed, so an interrupted campaign leaves only
 whole parts. A key is stored once: :meth:`RunStore.add` ignores a key it already holds (a run that a
-dead worker's replacement finished again), and :func:`read_rows` keeps the first row of a key.
+dead worker's replacement finished again), and :func:`read_rows` keeps the first row of a key. The one
+exception is a retried failure (``companion campaign --retry-failed``): an ``ok`` row of a key whose
+stored row failed or timed out is stored too, and supersedes it (the first ``ok`` row of a key wins).
 """
 from __future__ import annotations
 
@@ -39,9 +41,13 @@ def read_table(out_dir: str | Path) -> pa.Table:
         return pa.table({"key": pa.array([], pa.string())})
     table = pa.concat_tables(parts, promote_options="permissive")
     keys = table.column("key").to_pylist()
+    status = table.column("status").to_pylist() if "status" in table.column_names else ["ok"] * len(keys)
     first: dict[str, int] = {}
     for i, k in enumerate(keys):
         first.setdefault(k, i)
+    for i, k in enumerate(keys):  # a retried failure: its first ok row supersedes it
+        if status[i] == "ok" and status[first[k]] != "ok":
+            first[k] = i
     keep = [first[k] == i for i, k in enumerate(keys)]
     return table.filter(pa.array(keep)) if not all(keep) else table
 
@@ -59,8 +65,18 @@ class RunStore:
         self.dir = Path(out_dir) / RUNS_DIR
         self.dir.mkdir(parents=True, exist_ok=True)
         self.batch_rows, self.batch_s = batch_rows, batch_s
-        self._keys = {k for p in _parts(Path(out_dir))
-                      for k in pq.read_table(p, columns=["key"]).column("key").to_pylist()}
+        self._keys: set[str] = set()
+        self._failed: set[str] = set()  # keys held only by failed or timed-out rows
+        for p in _parts(Path(out_dir)):
+            t = pq.read_table(p)
+            status = t.column("status").to_pylist() if "status" in t.column_names else None
+            for i, k in enumerate(t.column("key").to_pylist()):
+                ok = status is None or status[i] == "ok"
+                if k not in self._keys and not ok:
+                    self._failed.add(k)
+                elif ok:
+                    self._failed.discard(k)
+                self._keys.add(k)
         self._buffer: list[dict[str, Any]] = []
         self._last_flush = time.monotonic()
         self.duplicates = 0
@@ -69,12 +85,20 @@ class RunStore:
         """The keys stored or buffered."""
         return set(self._keys)
 
+    def failed_keys(self) -> set[str]:
+        """The keys held only by failed or timed-out rows (what ``--retry-failed`` runs again)."""
+        return set(self._failed)
+
     def add(self, row: dict[str, Any]) -> bool:
-        """Buffer ``row``; False (and nothing stored) if its key is already held."""
-        if row["key"] in self._keys:
+        """Buffer ``row``; False (and nothing stored) if its key is already held, unless only by failed
+        rows (a retry: stored whatever its outcome; an ``ok`` one supersedes them)."""
+        key, ok = row["key"], row.get("status") == "ok"
+        if key in self._keys and key not in self._failed:
             self.duplicates += 1
             return False
-        self._keys.add(row["key"])
+        self._keys.add(key)
+        if ok:
+            self._failed.discard(key)
         self._buffer.append(_normalise(row))
         if len(self._buffer) >= self.batch_rows or time.monotonic() - self._last_flush >= self.batch_s:
             self.flush()

@@ -132,12 +132,22 @@ def test_a_run_that_raises_is_recorded_and_the_others_complete(tmp_path):
     assert all(rows[r.key]["status"] == "ok" for r in (runs[0], *runs[2:]))
 
 
-def test_a_run_past_its_timeout_is_recorded_as_such(tmp_path):
+def test_a_run_past_its_timeout_is_recorded_as_such_and_retried_on_request(tmp_path):
     spec = dataclasses.replace(load_spec(SMOKE), timeout_s=0.05)
     res = run_campaign(spec, tmp_path, workers=1, progress=False, runs=spec.runs()[:2])
     rows = read_rows(tmp_path)
     assert res.failed == 2 and {r["status"] for r in rows} == {"timeout"}
     assert all("timeout of 0.05 s" in r["error"] for r in rows)
+    again = run_campaign(spec, tmp_path, workers=1, progress=False, runs=spec.runs()[:2])
+    assert again.skipped == 2 and again.ok == again.failed == 0  # a rerun skips failures by default
+    # --retry-failed with a timeout that fits: both run again, and the successes supersede the failures
+    fixed = load_spec(SMOKE)
+    retried = run_campaign(fixed, tmp_path, workers=1, progress=False, runs=fixed.runs()[:2], retry_failed=True)
+    assert retried.skipped == 0 and retried.ok == 2
+    rows = read_rows(tmp_path)
+    assert len(rows) == 2 and {r["status"] for r in rows} == {"ok"}
+    assert run_campaign(fixed, tmp_path, workers=1, progress=False, runs=fixed.runs()[:2],
+                        retry_failed=True).skipped == 2  # nothing left to retry
 
 
 def test_mavlink_runs_fly_land_and_disarm_in_one_campaign(tmp_path):
