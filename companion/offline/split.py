@@ -103,7 +103,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     for k in range(n):
         t = k * dt
         pos, vel, q, rates = sim.measured()
-        force = sim.measured_specific_force() if need_accel else None
+        force = sim.noise.accelerometer(sim.measured_specific_force()) if need_accel else None  # as the SITL reads it
         state = VehicleState(pos, vel, q, rates, True, False, specific_force_frd_m_s2=force)
         ref = traj.sample(t)
         sp = ctl.update(t, state, ref, dt)

@@ -83,6 +83,20 @@ def test_xi_hat_converges_to_the_applied_force_whatever_the_attitude_loops_lag(n
     assert abs(xi.mean() - applied) < 0.03 * applied and xi.std() < 0.01 * applied
 
 
+def test_the_accelerometer_input_reads_the_scenarios_accelerometer_noise_as_the_sitl_does():
+    """Offline as over MAVLink, the accelerometer carries the scenario's noise (it once read the noise-free
+    specific force offline, which flattered the accelerometer input): ξ̂ gets noisier with it."""
+    from sitl.physics.disturbance import SensorNoiseConfig
+
+    zoo = load_zoo("iris_450")
+    spread = []
+    for std in (0.0, 0.6):
+        sc = ScenarioConfig(duration_s=6.0, disturbance=_wind(zoo), sensor_noise=SensorNoiseConfig(accel_m_s2=std))
+        xi = simulate_split(zoo, _config(zoo, "ladrc", "accelerometer"), sc, HOVER).log["xi_hat"][-200:, 0]
+        spread.append(float(xi.std()))
+    assert spread[1] > 3.0 * spread[0] + 0.01, spread
+
+
 def test_the_commanded_inputs_xi_hat_carries_the_loops_lag():
     """With the commanded input, ξ̂ also holds what the lag withheld: its error grows with the lag."""
     errs = []
