@@ -78,14 +78,32 @@ def execute_run(run: Run) -> dict[str, Any]:
 
 
 def _judge(run: Run, metrics: dict[str, Any]) -> tuple[str, str | None]:
+    """A run's status. A MAVLink run is judged by the SITL's ground truth as well as by the companion:
+    a vehicle left armed, a touchdown faster than :data:`TRUTH_IMPACT_SPEED_M_S`, or an excursion beyond
+    :data:`TRUTH_MAX_DISTANCE_M` fails the run whatever the companion's exit code says."""
     rmse = metrics.get("rmse_position_m")
-    if run.runner == "mavlink" and metrics.get("exit_code") != 0:
-        return "failed", f"companion exit {metrics.get('exit_code')}: {metrics.get('result', '')}"
+    if run.runner == "mavlink":
+        if metrics.get("truth_armed"):
+            return "failed", "the SITL's truth: the vehicle was left armed"
+        if (metrics.get("truth_max_touchdown_speed_m_s") or 0.0) > TRUTH_IMPACT_SPEED_M_S:
+            return "failed", (f"the SITL's truth: a touchdown at {metrics['truth_max_touchdown_speed_m_s']:.1f} m/s "
+                              f"(an impact: > {TRUTH_IMPACT_SPEED_M_S} m/s)")
+        if (metrics.get("truth_max_distance_m") or 0.0) > TRUTH_MAX_DISTANCE_M:
+            return "failed", f"the SITL's truth: {metrics['truth_max_distance_m']:.1f} m from the start"
+        if metrics.get("exit_code") != 0:
+            return "failed", f"companion exit {metrics.get('exit_code')}: {metrics.get('result', '')}"
     if not isinstance(rmse, (int, float)) or not math.isfinite(rmse):
         return "failed", f"no finite position RMSE ({rmse!r})"
     if metrics.get("nan_events"):
         return "failed", f"{metrics['nan_events']} non-finite controller events"
     return "ok", None
+
+
+TRUTH_METRICS = ("max_distance_m", "max_altitude_m", "max_tilt_deg", "touchdown_count", "max_touchdown_speed_m_s",
+                 "armed", "mode", "on_ground")
+"""What a MAVLink run's row keeps of the SITL's ground truth (``sitl run --truth-summary``), as ``truth_*``."""
+TRUTH_IMPACT_SPEED_M_S = 1.2  # the companion's own impact threshold ([touchdown] impact_speed_m_s)
+TRUTH_MAX_DISTANCE_M = 50.0  # the default geofence radius
 
 
 def _deadline(timeout_s: float) -> Any:
@@ -144,7 +162,8 @@ def run_mavlink(run: Run) -> dict[str, Any]:
         sitl_cmd = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}",
                     "--speed", "lockstep", "--lockstep-period", str(1.0 / companion["link"]["loop_rate_hz"]),
                     "--log-level", "WARNING", "--duration", str(run.timeout_s + 60.0),
-                    "--scenario", str(tmp / "scenario.toml"), *vehicle_args]
+                    "--scenario", str(tmp / "scenario.toml"), "--truth-summary", str(tmp / "truth.json"),
+                    *vehicle_args]
         fly_cmd = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
                    "--config", str(tmp / "companion.toml"), "--mission", run.mission, "--report", str(tmp / "r"),
                    "--lockstep", "--quiet", "--no-plots"]
@@ -167,4 +186,9 @@ def run_mavlink(run: Run) -> dict[str, Any]:
             raise RuntimeError(f"the companion exited {fly.returncode} without metrics: {tail}")
         metrics: dict[str, Any] = json.loads(metrics_path.read_text())
         metrics["scenario"] = t["scenario"]["name"]
+        truth_path = tmp / "truth.json"
+        if not truth_path.is_file():
+            raise RuntimeError("the SITL wrote no ground truth (--truth-summary)")
+        truth = json.loads(truth_path.read_text())
+        metrics.update({f"truth_{k}": truth[k] for k in TRUTH_METRICS})
         return metrics

@@ -162,6 +162,10 @@ def test_mavlink_runs_fly_land_and_disarm_in_one_campaign(tmp_path):
     for r in flights:
         assert r["metric.exit_code"] == 0.0  # landed and disarmed: the companion's exit 0
         assert 0.0 < r["metric.rmse_position_m"] < 0.1
+        # and so says the SITL's ground truth: on the ground, disarmed, one soft touchdown, never far
+        assert r["metric.truth_on_ground"] and not r["metric.truth_armed"]
+        assert r["metric.truth_touchdown_count"] == 1 and 0.2 < r["metric.truth_max_touchdown_speed_m_s"] < 1.0
+        assert r["metric.truth_max_altitude_m"] > 1.0 and r["metric.truth_max_distance_m"] < 0.2
     from companion.campaign.report import write_campaign_report
 
     text = write_campaign_report(tmp_path / "out", plots=False)
