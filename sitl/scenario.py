@@ -5,6 +5,7 @@ and the companion's simulator validates it. Everything else is validated here.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from sitl.physics.disturbance import DisturbanceConfig, PayloadConfig, SensorNoi
 __all__ = ["ScenarioConfig", "load_scenario", "COMPANION_TABLES"]
 
 COMPANION_TABLES = ("reference",)
+FORCE_AXES = ("north", "east", "down")
 
 
 @dataclass(frozen=True, slots=True)
@@ -29,6 +31,23 @@ class ScenarioConfig:
     disturbance: tuple[DisturbanceConfig, ...] = param(())
     payload: PayloadConfig = param(default_factory=PayloadConfig)
     sensor_noise: SensorNoiseConfig = param(default_factory=SensorNoiseConfig)
+    weight_relative: bool = param(False, doc="force disturbances (value, amplitudes on north, east, down) are "
+                                  "in units of the vehicle's weight m g, and the payload in units of its mass: "
+                                  "one scenario file for vehicles of any size (torques stay in N m)")
+
+    def for_vehicle(self, mass_kg: float, gravity_m_s2: float) -> ScenarioConfig:
+        """This scenario in absolute units for a vehicle of ``mass_kg`` (itself unless ``weight_relative``)."""
+        if not self.weight_relative:
+            return self
+        w = mass_kg * gravity_m_s2
+
+        def force(d: DisturbanceConfig) -> DisturbanceConfig:
+            if d.axis not in FORCE_AXES:
+                return d
+            return dataclasses.replace(d, value=d.value * w, amplitudes=tuple(a * w for a in d.amplitudes))
+
+        return dataclasses.replace(self, weight_relative=False, disturbance=tuple(force(d) for d in self.disturbance),
+                                   payload=dataclasses.replace(self.payload, mass_kg=self.payload.mass_kg * mass_kg))
 
 
 def load_scenario(path: str | Path) -> tuple[ScenarioConfig, dict]:

@@ -136,6 +136,7 @@ class SimulatedVehicle:
         transport: TransportConfig | None = None,
     ) -> None:
         self.vehicle = vehicle
+        scenario = scenario.for_vehicle(vehicle.mass_kg, vehicle.gravity_m_s2)
         self.scenario = scenario
         rng = np.random.default_rng(scenario.seed)
         self.disturbances = Disturbances(scenario.disturbance, scenario.payload, rng)

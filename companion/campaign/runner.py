@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.campaign.spec import Run
+from companion.campaign.spec import Run, config_table
 from companion.config import CompanionConfig
 from companion.guidance.trajectory import TrajectoryConfig
 from mavlink_bridge.common.configfile import write_table
@@ -127,13 +127,43 @@ def run_offline(run: Run) -> dict[str, Any]:
     progress = _deadline(run.timeout_s)
     if run.is_zoo:
         truth, believed = build(ZooVehicle, t["zoo"]), build(ZooVehicle, t["zoo_nominal"])
-        res = simulate_split(truth, companion_for(believed, companion), scenario, reference, progress=progress)
+        flown = companion_for(believed, companion)
+        if t.get("identify"):
+            flown = _identified(truth, flown)
+        res = simulate_split(truth, flown, scenario, reference, progress=progress)
     else:
         res = simulate(build(VehicleConfig, t["vehicle"]), companion.controller, scenario, reference,
                        progress=progress)
     metrics: dict[str, Any] = dict(res.metrics)
     metrics["scenario"] = scenario.name
     return metrics
+
+
+_IDENTIFIED: dict[str, Any] = {}  # per worker: zoo truth and companion → what the hover found (None: refused)
+IDENTIFY_WITH = "bsnn"  # the controller kind that flies the identification hover (default.toml's)
+
+
+def _identified(truth: ZooVehicle, companion: CompanionConfig) -> CompanionConfig:
+    """What the zoo bench does once per vehicle: the identification hover on the calm vehicle (its truth,
+    not the run's scenario), then the bandwidths it picks; the defaults kept if it refuses. Cached per
+    worker, so every scenario and seed of a vehicle flies the same identified config."""
+    import dataclasses
+
+    from companion.control.identify import IdentificationError
+    from companion.offline.split import identify_vehicle, tuned
+
+    # one hover per vehicle whatever the run's controller (the bench's way): flown with the default kind
+    hover = dataclasses.replace(companion, controller=companion.controller.with_kind(IDENTIFY_WITH))
+    key = json.dumps([config_table(truth), config_table(hover)], sort_keys=True)
+    if key not in _IDENTIFIED:
+        try:
+            _IDENTIFIED[key] = identify_vehicle(truth, hover)
+        except IdentificationError:
+            _IDENTIFIED[key] = None
+        while len(_IDENTIFIED) > 64:
+            _IDENTIFIED.pop(next(iter(_IDENTIFIED)))
+    found = _IDENTIFIED[key]
+    return companion if found is None else tuned(companion, found)
 
 
 def run_mavlink(run: Run) -> dict[str, Any]:

@@ -59,7 +59,7 @@ MAX_RUNS = 1_000_000
 """A campaign larger than this is refused (a typo in a range, not a plan)."""
 MAX_SWEEP_VALUES = 10_000
 SPEC_KEYS = ("name", "description", "runners", "controllers", "vehicles", "scenarios", "seeds", "companion",
-             "mission", "timeout_s", "sweep")
+             "mission", "timeout_s", "sweep", "identify")
 COMPANION_ROOTS = tuple(f.name for f in dataclasses.fields(CompanionConfig))
 ZOO_ROOTS = ("vehicle", "autopilot", "transport")
 
@@ -141,6 +141,7 @@ class CampaignSpec:
     mission: str
     timeout_s: float
     sweeps: tuple[tuple[str, tuple[Any, ...]], ...]
+    identify: bool = False
 
     @property
     def sweep_keys(self) -> tuple[str, ...]:
@@ -175,6 +176,8 @@ class CampaignSpec:
             for seed in self.seeds:
                 t = copy.deepcopy(resolved)
                 t["scenario"]["seed"] = seed
+                if self.identify:  # part of the key: the companion flies what its identification hover found
+                    t["identify"] = True
                 key = run_key(runner, t, mission if runner == "mavlink" else "")
                 out.setdefault(key, Run(key, runner, ctl, veh, scen, seed, sweep, t,
                                         mission if runner == "mavlink" else "", self.timeout_s))
@@ -394,6 +397,9 @@ def load_spec(path: str | Path) -> CampaignSpec:
     timeout = table.get("timeout_s", 600.0)
     if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not 0.0 < timeout <= 3600.0:
         raise err("timeout_s", f"must be a number in (0, 3600] s, got {timeout!r}")
+    identify = table.get("identify", False)
+    if not isinstance(identify, bool):
+        raise err("identify", f"must be true or false, got {identify!r}")
     sweeps_raw = table.get("sweep", [])
     if not isinstance(sweeps_raw, list) or not all(isinstance(s, dict) for s in sweeps_raw):
         raise err("sweep", "must be an array of tables ([[sweep]])")
@@ -415,7 +421,10 @@ def load_spec(path: str | Path) -> CampaignSpec:
         vehicles=_str_list(table, "vehicles", err, default=("os4_plus",)),
         scenarios=_str_list(table, "scenarios", err),
         seeds=_seeds(table, err), companion=companion, mission=mission, timeout_s=float(timeout),
-        sweeps=tuple(sweeps))
+        sweeps=tuple(sweeps), identify=identify)
+    if identify and (spec.runners != ("offline",) or not all(v.startswith("zoo:") for v in spec.vehicles)):
+        raise err("identify", "the identification hover is for offline runs of zoo vehicles (runners = "
+                  "[\"offline\"], every vehicle zoo:<name>)")
     if spec.size > MAX_RUNS:
         raise err("", f"expands to {spec.size} runs (at most {MAX_RUNS})")
     return spec

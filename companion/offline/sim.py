@@ -56,6 +56,7 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
     ``progress`` (optional) is called with the completed fraction in [0, 1] about a hundred times.
     """
     wall0 = time.perf_counter()
+    scenario = scenario.for_vehicle(vehicle.mass_kg, vehicle.gravity_m_s2)
     rate_c = scenario.controller_rate_hz
     rate_p = vehicle.physics_rate_hz
     n_sub = max(1, int(round(rate_p / rate_c)))

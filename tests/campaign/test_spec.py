@@ -111,6 +111,10 @@ def test_bad_specs_name_the_file_the_key_and_the_reason(tmp_path, extra, key, re
     ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nseeds = { start = 1, count = 0 }\n', "count"),
     ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nseeds = { start = 1, count = 100000000 }\n', "count"),
     ('controllers = ["pid"]\nscenarios = ["hover_calm"]\ntimeout_s = 1e9\n', "timeout_s"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nidentify = true\n', "for offline runs of zoo vehicles"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nvehicles = ["zoo:os4"]\nrunners = ["mavlink"]\n'
+     'identify = true\n', "for offline runs of zoo vehicles"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nidentify = "yes"\n', "true or false"),
     ('controllers = ["pid"]\nscenarios = ["hover_calm"]\n[[sweep]]\nkey = "vehicle.mass_kg"\n'
      'range = { start = 1.0, stop = 2.0, num = 1000000 }\n', "num"),
 ])
@@ -148,3 +152,11 @@ def test_the_cli_refuses_an_output_that_is_a_file(tmp_path):
     res = subprocess.run([sys.executable, "-m", "companion.cli", "campaign", "report", str(tmp_path / "none")],
                          capture_output=True, text=True, timeout=60, cwd=REPO)
     assert res.returncode == 2 and "not a campaign folder" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_identify_is_part_of_the_key(tmp_path):
+    text = 'controllers = ["pid"]\nscenarios = ["zoo_hover_wind"]\nvehicles = ["zoo:os4"]\n'
+    plain = load_spec(_spec(tmp_path, text)).runs()
+    identified = load_spec(_spec(tmp_path, text + "identify = true\n")).runs()
+    assert identified[0].tables["identify"] is True and "identify" not in plain[0].tables
+    assert identified[0].key != plain[0].key

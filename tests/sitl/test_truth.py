@@ -1,4 +1,5 @@
-"""The SITL's ground truth of a flight (``FlightTruth``): what tests and campaigns judge a flight by."""
+"""The SITL's ground truth of a flight (``FlightTruth``): what tests and campaigns judge a flight by; and
+weight-relative scenarios (one file for vehicles of any size)."""
 from __future__ import annotations
 
 import json
@@ -56,3 +57,27 @@ def test_sitl_run_writes_the_summary_and_refuses_a_path_under_a_file(tmp_path):
                           "--duration", "0.5", "--truth-summary", str(tmp_path / "file" / "t.json")], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "--truth-summary" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+
+
+def test_a_weight_relative_scenario_scales_forces_and_payload_to_the_vehicle():
+    from sitl.physics.disturbance import DisturbanceConfig, PayloadConfig
+    from sitl.scenario import load_scenario
+
+    rel = ScenarioConfig(weight_relative=True, payload=PayloadConfig(0.25, 5.0), disturbance=(
+        DisturbanceConfig(kind="constant", axis="north", value=0.15),
+        DisturbanceConfig(kind="sinusoids", axis="down", amplitudes=(0.1, 0.2), frequencies_hz=(1.0, 2.0)),
+        DisturbanceConfig(kind="constant", axis="roll", value=0.01)))
+    for mass in (0.03, 2.5):
+        s = rel.for_vehicle(mass, 9.81)
+        assert not s.weight_relative and s.payload.mass_kg == pytest.approx(0.25 * mass)
+        assert s.disturbance[0].value == pytest.approx(0.15 * mass * 9.81)
+        assert s.disturbance[1].amplitudes == pytest.approx((0.1 * mass * 9.81, 0.2 * mass * 9.81))
+        assert s.disturbance[2].value == 0.01  # a torque stays in N m
+    absolute = ScenarioConfig(disturbance=rel.disturbance)
+    assert absolute.for_vehicle(2.5, 9.81) is absolute
+    # the SITL vehicle flies the scaled one: a 0.15 g wind pushes any vehicle at 0.15 g
+    wind, _ = load_scenario(REPO / "configs" / "scenarios" / "zoo_hover_wind.toml")
+    for mass in (0.03, 2.5):
+        sim = SimulatedVehicle(VehicleConfig(mass_kg=mass), AutopilotConfig(), wind,
+                               position_ned_m=(0.0, 0.0, -5.0))
+        assert sim.scenario.disturbance[0].value == pytest.approx(0.15 * mass * sim.vehicle.gravity_m_s2)
