@@ -136,13 +136,18 @@ def identify(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
 
 
 def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,
-                   reference_rad_s: float, kp_upper: float = 1.0, margin: float = 0.7) -> tuple[float, float]:
-    """``(ω_c, ω_o)`` for the horizontal channels: ω_c ≤ ``margin`` / (the loop's whole lag: the attitude
+                   reference_rad_s: float, kp_upper: float = 1.0, margin: float = 0.7,
+                   raise_max: float = 1.4) -> tuple[float, float]:
+    """``(ω_c, ω_o)`` for the horizontal channels: ω_c = ``margin`` / (the loop's whole lag: the attitude
     reference model 2/ω_r, the attitude loop, the thrust lag and the round trip), lowered by √``kp_upper``
-    so that the gain networks' upper k_p corner (ω² scales with k_p) respects the margin too; ω_o at the
-    defaults' ratio to ω_c. (Measured on heavy_550 in turbulence: without the √kp_upper, bsnn's gains
+    so that the gain networks' upper k_p corner (ω² scales with k_p) respects the margin too, and at most
+    ``raise_max`` × the default (a stiff vehicle gets a faster loop than the defaults', which serve the
+    whole zoo unidentified); ω_o at the defaults' ratio to ω_c. (Measured with the 1.4 cap: across the
+    zoo the stiff micro_30g and racer_250 tracked 30–43 % better in calm air, wind and turbulence, the
+    rest unchanged, the worst cell 7 % worse; over MAVLink against the bundled SITL, identified at ω_c 3.0,
+    bsnn's disturbed helix went from 0.049 to 0.037 m.) (Measured on heavy_550 in turbulence: without the √kp_upper, bsnn's gains
     reached the corner and saturated the rotors 45 % of the time; with it bsnn was the best of the three.)"""
     lag = (2.0 / reference_rad_s + found.attitude_time_constant_s + found.thrust_time_constant_s
            + found.thrust_delay_s)
-    omega_c = min(omega_c_default, margin / lag / math.sqrt(kp_upper))
+    omega_c = min(raise_max * omega_c_default, margin / lag / math.sqrt(kp_upper))
     return omega_c, omega_o_default * omega_c / omega_c_default

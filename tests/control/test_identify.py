@@ -58,7 +58,7 @@ def test_against_a_zoo_vehicle_the_hover_thrust_and_the_responses_come_back(name
     assert min(found.attitude_r2, found.thrust_r2) > 0.7
 
 
-def test_a_slow_vehicle_gets_a_slower_loop_and_a_fast_one_keeps_the_defaults():
+def test_a_slow_vehicle_gets_a_slower_loop_and_a_stiff_one_a_faster_one():
     base = load_companion(None)
     xy = base.controller.position_xy
     omegas = {}
@@ -67,7 +67,8 @@ def test_a_slow_vehicle_gets_a_slower_loop_and_a_fast_one_keeps_the_defaults():
         cfg = tuned(companion_for(zoo, base), identify_vehicle(zoo, companion_for(zoo, base)))
         omegas[name] = cfg.controller.position_xy.omega_c_rad_s
         assert cfg.controller.response.attitude_time_constant_s > 0.0
-    assert omegas["racer_250"] == xy.omega_c_rad_s and omegas["heavy_550"] < 0.5 * xy.omega_c_rad_s
+    assert xy.omega_c_rad_s < omegas["racer_250"] <= 1.4 * xy.omega_c_rad_s
+    assert omegas["heavy_550"] < 0.5 * xy.omega_c_rad_s
 
 
 def test_too_little_excitation_is_refused_with_the_reason():
@@ -85,3 +86,20 @@ def test_the_margin_holds_for_the_gain_boxs_upper_corner():
     lag = 2 / 20.0 + found.attitude_time_constant_s + found.thrust_time_constant_s + found.thrust_delay_s
     wc, wo = bandwidths_for(found, 2.5, 20.0, 20.0, kp_upper=1.25)
     assert wc * math.sqrt(1.25) * lag == pytest.approx(0.7, rel=1e-6) and wo / wc == pytest.approx(8.0)
+
+
+def test_a_stiff_vehicle_gets_a_faster_loop_than_the_defaults_but_at_most_1_4_times():
+    ex = Excitation()
+    t = np.arange(0, ex.duration_s, DT)
+    roll = np.array([ex.roll_offset(x) for x in t])
+    thrust = 0.4 * np.array([ex.thrust_factor(x) for x in t])
+    for tau, expect_capped in ((0.08, False), (0.005, True)):
+        found = identify(DT, roll, _first_order(roll, 0.0, tau), thrust,
+                         9.81 - 24.5 * _first_order(thrust, 0.0, 0.01))
+        lag = 2 / 20.0 + found.attitude_time_constant_s + found.thrust_time_constant_s + found.thrust_delay_s
+        wc, wo = bandwidths_for(found, 2.5, 20.0, 20.0, kp_upper=1.25)
+        assert wc > 2.5 and wo / wc == pytest.approx(8.0)
+        if expect_capped:
+            assert wc == pytest.approx(1.4 * 2.5)
+        else:
+            assert wc * math.sqrt(1.25) * lag == pytest.approx(0.7, rel=1e-6) and wc < 1.4 * 2.5
