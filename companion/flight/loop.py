@@ -117,9 +117,11 @@ class WallClock:
 
 class LockstepClock:
     """The vehicle's time (so that a lockstep flight is deterministic), running on with the wall clock
-    ``LOCKSTEP_CLOCK_GRACE_S`` after the vehicle's newest telemetry; wall time before any. The flight loop
-    runs its machine on it only once the vehicle's first position came (:meth:`FlightLoop.tick`), so no
-    deadline is ever set on the wall clock and then compared with the vehicle's."""
+    ``LOCKSTEP_CLOCK_GRACE_S`` after the vehicle's newest telemetry; wall time before any. The vehicle's
+    time comes from any of its time-stamped frames (positions too, accepted or not:
+    :meth:`~companion.flight.view.VehicleTelemetry._tick_clock`). The flight loop runs its machine on it
+    only once that time is known (:meth:`FlightLoop.tick`), so no deadline is ever set on the wall clock
+    and then compared with the vehicle's."""
 
     def __init__(self, wall: Callable[[], float] = time.monotonic) -> None:
         self.wall = wall
