@@ -145,8 +145,9 @@ def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: f
     whole zoo unidentified); ω_o at the defaults' ratio to ω_c. (Measured with the 1.4 cap: across the
     zoo the stiff micro_30g and racer_250 tracked 30–43 % better in calm air, wind and turbulence, the
     rest unchanged, the worst cell 7 % worse; over MAVLink against the bundled SITL, identified at ω_c 3.0,
-    bsnn's disturbed helix went from 0.049 to 0.037 m.) (Measured on heavy_550 in turbulence: without the √kp_upper, bsnn's gains
-    reached the corner and saturated the rotors 45 % of the time; with it bsnn was the best of the three.)"""
+    bsnn's disturbed helix went from 0.049 to 0.037 m.) (Measured on heavy_550 in turbulence: without the
+    √kp_upper, bsnn's gains reached the corner and saturated the rotors 45 % of the time; with it bsnn was
+    the best of the three.)"""
     lag = (2.0 / reference_rad_s + found.attitude_time_constant_s + found.thrust_time_constant_s
            + found.thrust_delay_s)
     omega_c = min(raise_max * omega_c_default, margin / lag / math.sqrt(kp_upper))
