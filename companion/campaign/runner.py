@@ -79,16 +79,20 @@ def execute_run(run: Run) -> dict[str, Any]:
 
 def _judge(run: Run, metrics: dict[str, Any]) -> tuple[str, str | None]:
     """A run's status. A MAVLink run is judged by the SITL's ground truth as well as by the companion:
-    a vehicle left armed, a touchdown faster than :data:`TRUTH_IMPACT_SPEED_M_S`, or an excursion beyond
-    :data:`TRUTH_MAX_DISTANCE_M` fails the run whatever the companion's exit code says."""
+    a vehicle left armed, a touchdown faster than the companion's own impact speed (``[touchdown]
+    impact_speed_m_s``), or an excursion beyond its geofence radius fails the run whatever the
+    companion's exit code says."""
     rmse = metrics.get("rmse_position_m")
     if run.runner == "mavlink":
+        companion = run.tables.get("companion", {})
+        impact = companion.get("touchdown", {}).get("impact_speed_m_s", TRUTH_IMPACT_SPEED_M_S)
+        fence = companion.get("geofence", {}).get("radius_m", TRUTH_MAX_DISTANCE_M)
         if metrics.get("truth_armed"):
             return "failed", "the SITL's truth: the vehicle was left armed"
-        if (metrics.get("truth_max_touchdown_speed_m_s") or 0.0) > TRUTH_IMPACT_SPEED_M_S:
+        if (metrics.get("truth_max_touchdown_speed_m_s") or 0.0) > impact:
             return "failed", (f"the SITL's truth: a touchdown at {metrics['truth_max_touchdown_speed_m_s']:.1f} m/s "
-                              f"(an impact: > {TRUTH_IMPACT_SPEED_M_S} m/s)")
-        if (metrics.get("truth_max_distance_m") or 0.0) > TRUTH_MAX_DISTANCE_M:
+                              f"(an impact: > {impact} m/s)")
+        if (metrics.get("truth_max_distance_m") or 0.0) > fence:
             return "failed", f"the SITL's truth: {metrics['truth_max_distance_m']:.1f} m from the start"
         if metrics.get("exit_code") != 0:
             return "failed", f"companion exit {metrics.get('exit_code')}: {metrics.get('result', '')}"
@@ -102,8 +106,8 @@ def _judge(run: Run, metrics: dict[str, Any]) -> tuple[str, str | None]:
 TRUTH_METRICS = ("max_distance_m", "max_altitude_m", "max_tilt_deg", "touchdown_count", "max_touchdown_speed_m_s",
                  "armed", "mode", "on_ground")
 """What a MAVLink run's row keeps of the SITL's ground truth (``sitl run --truth-summary``), as ``truth_*``."""
-TRUTH_IMPACT_SPEED_M_S = 1.2  # the companion's own impact threshold ([touchdown] impact_speed_m_s)
-TRUTH_MAX_DISTANCE_M = 50.0  # the default geofence radius
+TRUTH_IMPACT_SPEED_M_S = 1.2  # without a companion table: its default [touchdown] impact_speed_m_s
+TRUTH_MAX_DISTANCE_M = 50.0  # ... and its default geofence radius
 
 
 def _deadline(timeout_s: float) -> Any:

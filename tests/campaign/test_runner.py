@@ -33,3 +33,16 @@ def test_the_truth_fails_a_flight_whatever_the_companion_says(flight, change, re
 
 def test_a_clean_flight_is_ok(flight):
     assert _judge(flight, GOOD) == ("ok", None)
+
+
+def test_the_limits_are_the_runs_own_companion_config(flight):
+    import copy
+
+    tables = copy.deepcopy(flight.tables)
+    tables["companion"]["geofence"]["radius_m"] = 5.0
+    tables["companion"]["touchdown"]["impact_speed_m_s"] = 0.5
+    tight = dataclasses.replace(flight, tables=tables)
+    assert _judge(flight, {**GOOD, "truth_max_distance_m": 6.0}) == ("ok", None)
+    assert "6.0 m from the start" in str(_judge(tight, {**GOOD, "truth_max_distance_m": 6.0,
+                                                           "truth_max_touchdown_speed_m_s": 0.4})[1])
+    assert "touchdown at 0.7 m/s" in str(_judge(tight, GOOD)[1])
