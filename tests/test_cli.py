@@ -14,6 +14,24 @@ def run(*args, timeout=120):
                           timeout=timeout, cwd=REPO)
 
 
+@pytest.fixture
+def cli(capsys, monkeypatch):
+    """``cli(*args)``: ``companion.cli.main`` in this process (what ``python -m companion.cli`` runs, less the
+    interpreter's start-up), its exit status and output as a CompletedProcess; argparse's exits included."""
+    from companion.cli import main
+
+    monkeypatch.chdir(REPO)
+
+    def call(*args: str) -> subprocess.CompletedProcess:
+        try:
+            code = main(list(args))
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else 2
+        out, err = capsys.readouterr()
+        return subprocess.CompletedProcess(["companion", *args], code, out, err)
+    return call
+
+
 @pytest.mark.slow  # an offline flight of 2 simulated seconds with its plots
 def test_sim_writes_a_report(tmp_path):
     out = tmp_path / "rep"
@@ -51,10 +69,10 @@ CASES = [
 
 
 @pytest.mark.parametrize("label,which,text,key,reason", CASES, ids=[c[0] for c in CASES])
-def test_bad_config_names_file_key_and_reason(tmp_path, label, which, text, key, reason):
+def test_bad_config_names_file_key_and_reason(cli, tmp_path, label, which, text, key, reason):
     path = _bad(tmp_path, f"{which}.toml", text)
     flag = {"companion": "--config", "vehicle": "--vehicle", "scenario": "--scenario"}[which]
-    r = run("sim", flag, str(path), "--duration", "1", "--report", str(tmp_path / "out"), "--quiet")
+    r = cli("sim", flag, str(path), "--duration", "1", "--report", str(tmp_path / "out"), "--quiet")
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     line = r.stderr.strip()
@@ -62,20 +80,20 @@ def test_bad_config_names_file_key_and_reason(tmp_path, label, which, text, key,
     assert not (tmp_path / "out").exists()  # nothing half-written
 
 
-def test_missing_file(tmp_path):
+def test_missing_file(cli, tmp_path):
     missing = tmp_path / "nope.toml"
-    r = run("sim", "--scenario", str(missing), "--quiet")
+    r = cli("sim", "--scenario", str(missing), "--quiet")
     assert r.returncode == 2 and str(missing) in r.stderr and "file not found" in r.stderr
     assert "Traceback" not in r.stderr
 
 
-def test_bad_argument_is_a_usage_error():
-    r = run("sim", "--controller", "mpc")
+def test_bad_argument_is_a_usage_error(cli):
+    r = cli("sim", "--controller", "mpc")
     assert r.returncode == 2 and "invalid choice" in r.stderr
 
 
-def test_nonpositive_duration_is_refused():
-    r = run("sim", "--duration", "-3", "--quiet")
+def test_nonpositive_duration_is_refused(cli):
+    r = cli("sim", "--duration", "-3", "--quiet")
     assert r.returncode == 2 and "--duration" in r.stderr and "must be > 0" in r.stderr
 
 
