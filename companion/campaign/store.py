@@ -68,7 +68,7 @@ class RunStore:
         self._keys: set[str] = set()
         self._failed: set[str] = set()  # keys held only by failed or timed-out rows
         for p in _parts(Path(out_dir)):
-            t = pq.read_table(p)
+            t = pq.read_table(p, columns=[c for c in ("key", "status") if c in pq.read_schema(p).names])
             status = t.column("status").to_pylist() if "status" in t.column_names else None
             for i, k in enumerate(t.column("key").to_pylist()):
                 ok = status is None or status[i] == "ok"
