@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import logging
 import math
 import signal
@@ -16,7 +15,7 @@ import sys
 from pathlib import Path
 
 from mavlink_bridge.cliargs import bounded_float, log_level, output_file
-from mavlink_bridge.common.configfile import builtin_config, load
+from mavlink_bridge.common.configfile import builtin_config, load, write_json_atomic
 from mavlink_bridge.common.schema import ConfigError, build
 from mavlink_bridge.mavlink.connection import ConnectionSpec, parse_connection
 from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
@@ -173,20 +172,13 @@ def cmd_run(args) -> int:
             pass
         shell.close()  # persists the signing timestamps
         if truth_path is not None:
-            _write_truth(truth_path, sim.truth_summary())
+            write_json_atomic(truth_path, sim.truth_summary(), indent=1)
     finally:
         for ep in endpoints:
             ep.close()
         if telemetry is not None:
             telemetry.close()
     return 0
-
-
-def _write_truth(path: Path, summary: dict) -> None:
-    """Atomically (a reader never sees half a file)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=1) + "\n")
-    tmp.replace(path)
 
 
 def _trusted(text: str | None) -> frozenset[int] | None:

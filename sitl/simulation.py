@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mavlink_bridge.common.frames import Quaternion, Vector3, quat_conjugate, quat_rotate
+from mavlink_bridge.common.frames import Quaternion, Vector3, quat_conjugate, quat_rotate, tilt_rad
 from mavlink_bridge.common.schema import param
 from sitl.autopilot.control import Estimate
 from sitl.autopilot.modes import Autopilot, AutopilotConfig
@@ -50,7 +50,7 @@ class FlightTruth:
     verdict a test or a campaign judges a flight by, whatever the companion reports.
 
     Updated once per autopilot period: the largest horizontal distance from the start (m) and altitude above
-    the ground (m, up), the largest tilt (rad, from the body z axis, ``acos(1 - 2(qx² + qy²))``), every touchdown
+    the ground (m, up), the largest tilt (rad, :func:`~mavlink_bridge.common.frames.tilt_rad`), every touchdown
     (an airborne plant reaching the ground, ``d ≥ 0``) with its downward speed (m/s), leaving out ground
     chatter (back within ``MIN_AIRBORNE_S`` of lifting off, slower than ``MIN_TOUCHDOWN_SPEED_M_S``), and
     the time airborne.
@@ -84,11 +84,11 @@ class FlightTruth:
             if self._on_ground_before:
                 self._lift_t = plant.t - dt_s
         self._on_ground_before = plant.on_ground
-        if not plant.paper:
-            c = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])
-            tilt = math.acos(max(-1.0, min(1.0, c)))
+        if plant.paper:  # Euler angles in the state
+            c = math.cos(x[6]) * math.cos(x[7])
+            tilt = math.acos(1.0 if c > 1.0 else (-1.0 if c < -1.0 else c))
         else:
-            tilt = math.acos(max(-1.0, min(1.0, math.cos(x[6]) * math.cos(x[7]))))
+            tilt = tilt_rad((x[6], x[7], x[8], x[9]))
         if tilt > self.max_tilt_rad:
             self.max_tilt_rad = tilt
         if plant.contacts != self._contacts_seen and plant.last_contact is not None:

@@ -14,6 +14,7 @@ from mavlink_bridge.common.frames import (
     quat_from_euler,
     quat_multiply,
     quat_rotate,
+    tilt_rad,
     wrap_pi,
 )
 
@@ -68,3 +69,12 @@ def test_euler_rates_against_finite_differences_of_the_attitude():
     dq = quat_multiply(quat_conjugate(q0), q1)  # body-frame increment: ≈ (1, ω h / 2)
     omega = tuple(2.0 * c / h for c in dq[1:])
     assert omega == pytest.approx(euler_rates_to_body_rates(roll, pitch, dr, dp, dy), abs=1e-5)
+
+
+@pytest.mark.parametrize("roll,pitch,yaw", [(0.0, 0.0, 2.0), (0.3, 0.0, 0.0), (0.0, -0.5, 1.0), (0.4, 0.6, -2.5),
+                                            (math.pi, 0.0, 0.0)])
+def test_tilt_is_the_angle_of_the_body_z_axis_from_down(roll, pitch, yaw):
+    q = quat_from_euler(roll, pitch, yaw)
+    down_b = quat_rotate(q, (0.0, 0.0, 1.0))  # the body z axis in NED
+    assert tilt_rad(q) == pytest.approx(math.acos(max(-1.0, min(1.0, down_b[2]))), abs=1e-9)
+    assert tilt_rad(q) == pytest.approx(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))), abs=1e-9)

@@ -12,6 +12,7 @@ metric). Never raises for a run that fails: the failure is the row.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -151,8 +152,6 @@ def _identified(truth: ZooVehicle, companion: CompanionConfig) -> CompanionConfi
     """What the zoo bench does once per vehicle: the identification hover on the calm vehicle (its truth,
     not the run's scenario), then the bandwidths it picks; the defaults kept if it refuses. Cached per
     worker, so every scenario and seed of a vehicle flies the same identified config."""
-    import dataclasses
-
     from companion.control.identify import IdentificationError
     from companion.offline.split import identify_vehicle, tuned
 

@@ -55,7 +55,7 @@ from companion.flight.recorder import FlightRecorder
 from companion.flight.safety import TouchdownMonitor
 from companion.flight.view import VehicleTelemetry
 from companion.guidance.mission import Mission, MissionConfig
-from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler, tilt_rad
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.commands import CommandTracker
 from mavlink_bridge.mavlink.modes import MavAutopilot, MavCmd, MavType, mode_name
@@ -447,8 +447,7 @@ class FlightLoop:
         else:
             a = self.telemetry.attitude
             if a is not None:
-                roll, pitch, _ = euler_from_quat((a.q1, a.q2, a.q3, a.q4))
-                tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))))
+                tilt = math.degrees(tilt_rad((a.q1, a.q2, a.q3, a.q4)))
                 limit = self.config.controller.limits.tilt_max_deg + ENVELOPE_TILT_MARGIN_DEG
                 if tilt > limit:
                     breach = f"{tilt:.0f}° of tilt (limit {limit:.0f}°)"
@@ -661,8 +660,7 @@ class FlightLoop:
         p, a = tel.position, tel.attitude
         if p is None or a is None or mission is None:
             return False
-        roll, pitch, _ = euler_from_quat((a.q1, a.q2, a.q3, a.q4))
-        level = math.cos(roll) * math.cos(pitch) > math.cos(math.radians(15.0))
+        level = tilt_rad((a.q1, a.q2, a.q3, a.q4)) < math.radians(15.0)
         return mission.start[2] - p.z < self.config.touchdown.touchdown_altitude_m and abs(p.vz) < 0.2 and level
 
     def _result(self, code: int, message: str) -> FlightResult:

@@ -19,7 +19,8 @@ from typing import Any, TypeVar
 
 from mavlink_bridge.common.schema import ConfigError, build
 
-__all__ = ["read_table", "write_table", "dump_table", "load", "merge_tables", "builtin_config", "builtin_config_dir"]
+__all__ = ["read_table", "write_table", "dump_table", "write_json_atomic", "load", "merge_tables", "builtin_config",
+           "builtin_config_dir"]
 
 T = TypeVar("T")
 
@@ -80,6 +81,16 @@ def write_table(path: str | Path, table: dict[str, Any]) -> Path:
     """Write ``table`` as a TOML file (:func:`dump_table`); returns the path."""
     p = Path(path)
     p.write_text(dump_table(table))
+    return p
+
+
+def write_json_atomic(path: str | Path, data: Any, indent: int | None = None) -> Path:
+    """Write ``data`` as JSON to ``path`` through a temporary file and a rename: a reader never sees half
+    a file, and a crash mid-write leaves the old one. Errors (OSError) are the caller's."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=indent) + "\n")
+    tmp.replace(p)
     return p
 
 

@@ -60,6 +60,14 @@ def euler_from_quat(q_nb: Quaternion) -> Vector3:
     return roll, math.asin(s), yaw
 
 
+def tilt_rad(q_nb: Quaternion) -> float:
+    """The tilt of the body z axis (FRD down) from NED down, rad in [0, π], of a unit ``q_nb``:
+    ``acos(1 − 2(q_x² + q_y²))``, which is ``acos(cos φ cos θ)`` in Z-Y-X Euler angles."""
+    _, x, y, _ = q_nb
+    c = 1.0 - 2.0 * (x * x + y * y)
+    return math.acos(1.0 if c > 1.0 else (-1.0 if c < -1.0 else c))
+
+
 def quat_multiply(a: Quaternion, b: Quaternion) -> Quaternion:
     """Hamilton product ``a ⊗ b``."""
     aw, ax, ay, az = a

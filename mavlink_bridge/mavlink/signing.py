@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import hmac
 import json
-import os
 import struct
 import time
 from collections.abc import Callable
@@ -26,6 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_bridge.common.configfile import write_json_atomic
 
 __all__ = ["Signing", "load_key", "timestamp_now", "EPOCH_2015_S", "NEW_STREAM_WINDOW", "SigningKeyError"]
 
@@ -155,6 +156,4 @@ class Signing:
             return
         data = {"timestamp": self.state.timestamp,
                 "streams": [[*k, t] for k, t in self.state.stream_timestamps.items()]}
-        tmp = self.state_file.with_name(self.state_file.name + ".tmp")
-        tmp.write_text(json.dumps(data) + "\n")
-        os.replace(tmp, self.state_file)
+        write_json_atomic(self.state_file, data)
