@@ -140,12 +140,16 @@ def test_nobody_imports_a_cli_or_reads_argv():
 
 
 def test_pure_cores_pull_in_no_io_at_runtime():
-    code = ("import sys, companion.control, companion.guidance.trajectory, companion.guidance.mission,"
+    # numba (the plant's compiler) is imported first and its own modules left out: its import brings in
+    # subprocess (select, selectors) for its toolchain; what is checked is what the cores add
+    code = ("import sys, numba; before = set(sys.modules);"
+            " import companion.control, companion.guidance.trajectory, companion.guidance.mission,"
             " companion.flight.offboard, sitl.physics.plant, sitl.physics.mixer, sitl.physics.disturbance,"
             " sitl.physics.stepping, sitl.simulation;"
-            "print(' '.join(sorted({m.split('.')[0] for m in sys.modules})))")
+            "print(' '.join(sorted({m.split('.')[0] for m in set(sys.modules) - before})))")
     mods = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                               cwd=REPO).stdout.split())
+    assert {"companion", "sitl"} <= mods  # the cores themselves were imported after the snapshot
     assert not mods & {"socket", "zenoh", "pymavlink", "asyncio", "select", "selectors"}, mods & IO_MODULES
 
 

@@ -18,9 +18,13 @@ attitude lag, and the external wrench).
 """
 from __future__ import annotations
 
+import gc
+import operator
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from itertools import chain
 from typing import cast
 
 import numpy as np
@@ -38,6 +42,43 @@ from sitl.physics.stepping import advance_plant, measure
 from sitl.scenario import ScenarioConfig
 
 __all__ = ["SimResult", "simulate", "compute_metrics"]
+
+
+_STATUS_FIELDS = operator.itemgetter(STATUS_INDEX["disturbance_estimate"], STATUS_INDEX["kp"], STATUS_INDEX["kd"],
+                                     STATUS_INDEX["ki"])
+_SCALAR_COLUMNS = ("t_s", "thrust_n", "thrust_cmd_n", "mixer_saturated", "mass_kg")
+
+
+def _columns(names: tuple[str, ...], records: list[tuple], n: int) -> tuple[FlightLog, np.ndarray, np.ndarray]:
+    """The per-step records as log columns (n rows each), the channels' ``(ξ̂, k_p, k_d, k_i)`` as an
+    ``(n, 6, 4)`` array, and the plant's mass (kg, n). Each column is read straight out of the records
+    (``np.fromiter`` over a flat chain, half the cost of ``np.asarray`` on nested tuples)."""
+    columns = dict(zip(names, zip(*records))) if records else {k: () for k in names}
+    status_rows = chain.from_iterable(columns.pop("channel_status"))  # six ChannelStatus rows a step
+    status = np.fromiter(chain.from_iterable(map(_STATUS_FIELDS, status_rows)), float, 24 * n).reshape(n, 6, 4)
+    log: dict[str, np.ndarray] = {}
+    for k, v in columns.items():
+        dtype = bool if k == "mixer_saturated" else float
+        if k in _SCALAR_COLUMNS:
+            log[k] = np.fromiter(v, dtype, n)
+        else:
+            width = len(v[0]) if n else 1
+            log[k] = np.fromiter(chain.from_iterable(v), dtype, width * n).reshape(n, width)
+    mass = log.pop("mass_kg")
+    return cast(FlightLog, log), status, mass
+
+
+@contextmanager
+def _cycle_collector_paused() -> Iterator[None]:
+    """Pause Python's cycle collector over the loop: the loop makes no reference cycles (tuples of floats,
+    freed by reference counting), and the collector kept scanning the growing log (10 % of a run)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 @dataclass
@@ -89,41 +130,35 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
                                       ctl.attitude.pitch, ctl.attitude.yaw)
     nominal = [ch.nominal for ch in chans]
     tick = max(1, n // 100)
-    for k in range(n):
-        t = k * dt_c
-        q, euler, rates_b = plant.attitude()
-        x = plant.x
-        pos, vel = (x[0], x[1], x[2]), (x[3], x[4], x[5])
-        pos_m, vel_m, q_m, rates_m = measure(noise, pos, vel, q, rates_b)
-        rot = plant.rotors
-        state = VehicleState(pos_m, vel_m, q_m, rates_m, True, False, rot[0] - rot[1] + rot[2] - rot[3])
-        ref = traj.sample(t)
-        cmd = ctl.update(t, state, ref, dt_c)
-        mix = mixer.mix(cmd.thrust_n, cmd.torque_frd_n_m)
-        ctl.apply_actuation(mix.thrust_n, mix.torque_frd_n_m, euler[0], euler[1])
-        wrench = advance_plant(plant, mix.rotor_speed_rad_s, dist, t, n_sub, dt_p, m0)
-        sp = cmd.setpoint
-        record((t, pos, vel, euler, rates_b, ref.position_ned_m, (sp.roll_rad, sp.pitch_rad, ref.yaw_rad),
-                mix.thrust_n, cmd.thrust_n, mix.torque_frd_n_m, mix.rotor_speed_rad_s, mix.saturated, wrench,
-                plant.mass_kg, (c0.status_row, c1.status_row, c2.status_row, c3.status_row, c4.status_row,
-                 c5.status_row),
-                (c0.v_applied, c1.v_applied, c2.v_applied, c3.v_applied, c4.v_applied, c5.v_applied)))
-        if progress is not None and k % tick == 0:
-            progress(k / n)
+    with _cycle_collector_paused():
+        for k in range(n):
+            t = k * dt_c
+            q, euler, rates_b = plant.attitude()
+            x = plant.x
+            pos, vel = (x[0], x[1], x[2]), (x[3], x[4], x[5])
+            pos_m, vel_m, q_m, rates_m = measure(noise, pos, vel, q, rates_b)
+            rot = plant.rotors
+            state = VehicleState(pos_m, vel_m, q_m, rates_m, True, False, rot[0] - rot[1] + rot[2] - rot[3])
+            ref = traj.sample(t)
+            cmd = ctl.update(t, state, ref, dt_c)
+            mix = mixer.mix(cmd.thrust_n, cmd.torque_frd_n_m)
+            ctl.apply_actuation(mix.thrust_n, mix.torque_frd_n_m, euler[0], euler[1])
+            wrench = advance_plant(plant, mix.rotor_speed_rad_s, dist, t, n_sub, dt_p, m0)
+            sp = cmd.setpoint
+            record((t, pos, vel, euler, rates_b, ref.position_ned_m, (sp.roll_rad, sp.pitch_rad, ref.yaw_rad),
+                    mix.thrust_n, cmd.thrust_n, mix.torque_frd_n_m, mix.rotor_speed_rad_s, mix.saturated, wrench,
+                    plant.mass_kg, (c0.status_row, c1.status_row, c2.status_row, c3.status_row, c4.status_row,
+                     c5.status_row),
+                    (c0.v_applied, c1.v_applied, c2.v_applied, c3.v_applied, c4.v_applied, c5.v_applied)))
+            if progress is not None and k % tick == 0:
+                progress(k / n)
     if progress is not None:
         progress(1.0)
-    columns = dict(zip(names, zip(*records))) if records else {k: () for k in names}
-    status = np.asarray(columns.pop("channel_status"), dtype=float).reshape(n, 6, -1)  # ChannelStatus fields
-    mass = np.asarray(columns.pop("mass_kg"), dtype=float)
-    log = cast(FlightLog, {k: np.asarray(v, dtype=bool if k == "mixer_saturated" else float).reshape(n, -1)
-                           if k not in ("t_s", "thrust_n", "thrust_cmd_n", "mixer_saturated")
-                           else np.asarray(v, dtype=bool if k == "mixer_saturated" else float)
-                           for k, v in columns.items()})
+    log, status, mass = _columns(names, records, n)
     w = log["wrench_applied"]
     log["xi_external"] = np.hstack([w[:, :3] / mass[:, None], w[:, 3:] / np.asarray([jx, jy, jz])[None, :]])
-    log["xi_hat"] = status[:, :, STATUS_INDEX["disturbance_estimate"]]
-    gains = [STATUS_INDEX["kp"], STATUS_INDEX["kd"], STATUS_INDEX["ki"]]
-    log["gains_rel"] = status[:, :, gains] / np.asarray(nominal)[None, :, :]
+    log["xi_hat"] = status[:, :, 0]
+    log["gains_rel"] = status[:, :, 1:] / np.asarray(nominal)[None, :, :]
     # lumped disturbance over each period: ξ = mean γ̈_true − v_applied (the last period has no successor)
     gamma_dot = np.hstack([log["velocity_ned_m_s"], log["rates_frd_rad_s"]])  # what the channels see
     lumped = np.full((n, 6), np.nan)

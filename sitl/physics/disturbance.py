@@ -282,6 +282,15 @@ class Disturbances:
             w[p.axis] += p.value(t)
         return w[0], w[1], w[2], w[3], w[4], w[5]
 
+    def block(self, t_s: float, n: int, dt: float) -> np.ndarray:
+        """The wrenches of ``n`` sub-steps of ``dt`` s from ``t_s``, each sampled at its midpoint
+        ``t_s + j dt + dt/2``: an ``(n, 6)`` array (NED force N, torque N·m)."""
+        return np.array([self.sample(t_s + j * dt + 0.5 * dt) for j in range(n)])
+
+    def masses(self, base_mass_kg: float, t_s: float, n: int, dt: float) -> list[float]:
+        """The vehicle's mass (kg) at the start ``t_s + j dt`` of each of ``n`` sub-steps."""
+        return [base_mass_kg + self.extra_mass_kg(t_s + j * dt) for j in range(n)]
+
     def on_grid(self, times: np.ndarray) -> GridDisturbances:
         """The same disturbances for a run that samples exactly ``times`` (s, increasing): the
         ``time_only`` parts are evaluated ahead, vectorised; the others (turbulence) as they go."""
@@ -303,7 +312,7 @@ class GridDisturbances:
         for p in dist.parts:
             if p.time_only:
                 table[:, p.axis] += p.values(times)
-        self._rows: list[list[float]] = table.tolist()
+        self._table = table
         self._live = [p for p in dist.parts if not p.time_only]
         self._i = 0
 
@@ -314,16 +323,36 @@ class GridDisturbances:
     def extra_mass_kg(self, t: float) -> float:
         return self.base.extra_mass_kg(t)
 
+    def masses(self, base_mass_kg: float, t_s: float, n: int, dt: float) -> list[float]:
+        return self.base.masses(base_mass_kg, t_s, n, dt)
+
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
         """The wrench at ``t`` (s): NED force (N) and torque (N·m)."""
         i = self._i
         if i < len(self.times) and self.times[i] == t:
             self._i = i + 1
-            w = list(self._rows[i])
+            w = self._table[i].tolist()
             for p in self._live:
                 w[p.axis] += p.value(t)
             return w[0], w[1], w[2], w[3], w[4], w[5]
         return self.base.sample(t)
+
+    def block(self, t_s: float, n: int, dt: float) -> np.ndarray:
+        """:meth:`Disturbances.block`: the next ``n`` rows of the table when they are these midpoints
+        (the stateful parts added, in time order), else sampled one by one."""
+        i, times = self._i, self.times
+        if i + n > len(times) or any(times[i + j] != t_s + j * dt + 0.5 * dt for j in range(n)):
+            return np.array([self.sample(t_s + j * dt + 0.5 * dt) for j in range(n)])
+        self._i = i + n
+        rows = self._table[i:i + n]
+        if not self._live:
+            return rows
+        rows = rows.copy()
+        for j in range(n):
+            t = times[i + j]
+            for p in self._live:
+                rows[j, p.axis] += p.value(t)
+        return rows
 
 
 class SensorNoise:

@@ -1,4 +1,4 @@
-"""The quadrotor plant: the paper's eq. 7 model or the full rigid body (eqs. 3–4), RK4 on plain floats.
+"""The quadrotor plant: the paper's eq. 7 model or the full rigid body (eqs. 3–4), classic RK4.
 
 ``paper`` (eq. 7, with z down; CONTROL.md §1–2), state ``[n, e, d, v_n, v_e, v_d, φ, θ, ψ, φ̇, θ̇, ψ̇]``:
 
@@ -23,8 +23,12 @@ of eq. 7 prints ``(J_x − J_z)``, but Euler's equations (and the paper's own eq
     J \\dot ω = −ω × J ω − J_r Ω\\,(ω × e_3) + τ + d_τ
 
 Rotors: first-order lag ``τ_m ω̇_i = ω_{cmd,i} − ω_i`` solved exactly over each step; forces use the
-step-averaged speed (zero-order hold over one physics step, 1 ms by default). Disturbances are held
+step-averaged speed (zero-order hold over one physics step, 1 ms by default). Disturbances, and the
+vehicle's quadratic body drag and rotor drag (:meth:`Plant.aero_drag`, at the step's start), are held
 over a step too. A ground plane at ``d = 0`` stops the vehicle (the SITL lands on it).
+
+The rigid body, every flight's model by default, steps in compiled code (:mod:`sitl.physics.kernel`,
+several sub-steps per call); the paper's model, and the rigid body's reference, on Python floats.
 """
 from __future__ import annotations
 
@@ -33,8 +37,11 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from mavlink_bridge.common.frames import euler_from_quat, euler_rates_to_body_rates, quat_from_euler
 from sitl.physics.airframe import VehicleConfig
+from sitl.physics.kernel import OUT, advance_rigid
 
 __all__ = ["Plant", "PlantState", "Wrench"]
 
@@ -72,10 +79,14 @@ class Plant:
         Initial rotor speed; ``None`` starts at the hover speed.
     ground : bool
         Whether a ground plane at ``d = 0`` exists.
+    compiled : bool
+        Step the rigid body with the compiled kernel (default); ``False`` runs the same math on Python
+        floats (the reference the kernel is tested against). The paper's model always runs on floats.
     """
 
     def __init__(self, vehicle: VehicleConfig, position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 yaw_rad: float = 0.0, rotor_speed_rad_s: float | None = None, ground: bool = True) -> None:
+                 yaw_rad: float = 0.0, rotor_speed_rad_s: float | None = None, ground: bool = True,
+                 compiled: bool = True) -> None:
         self.vehicle = vehicle
         self.paper = vehicle.model == "paper"
         self.mass_kg = vehicle.mass_kg
@@ -88,7 +99,7 @@ class Plant:
         self.g = vehicle.gravity_m_s2
         self.tau_m = vehicle.motor_time_constant_s
         self.drag = vehicle.linear_drag_n_s_m
-        self.quadratic_drag = vehicle.quadratic_drag_n_s2_m2  # applied by sitl.physics.stepping
+        self.quadratic_drag = vehicle.quadratic_drag_n_s2_m2  # with rotor drag, in aero_drag
         self.rotor_drag = vehicle.rotor_drag_1_s
         self.w_min, self.w_max = vehicle.rotor_speed_min_rad_s, vehicle.rotor_speed_max_rad_s
         n, e, d = position_ned_m
@@ -110,6 +121,12 @@ class Plant:
         self._decay_dt = -1.0
         self._decay = 0.0
         self._avg = 0.0
+        self.compiled = compiled and not self.paper
+        # the kernel's buffers and parameters (sitl.physics.kernel.PARAMS order)
+        self._params = np.array([self.kf, self.km / self.kf, self.l, self.tau_m, self.w_min, self.w_max,
+                                 self.jx, self.jy, self.jz, self.jr, self.drag, self.g, self.quadratic_drag,
+                                 self.rotor_drag, 1.0 if ground else 0.0])
+        self._xa, self._ra, self._ca, self._out = np.empty(13), np.empty(4), np.empty(4), np.empty(len(OUT))
 
     # -- dynamics --------------------------------------------------------------------------------
 
@@ -137,110 +154,25 @@ class Plant:
 
     def _deriv_rigid(self, s: Sequence[float], u: float, tp: float, tq: float, tr: float, om: float,
                      dist: Wrench) -> tuple[float, ...]:
-        """Eqs. 3–4 with a unit quaternion, module docstring."""
+        """Eqs. 3–4 with a unit quaternion, module docstring (grouped as the compiled kernel groups them,
+        so that the two agree to the last bit)."""
         m = self.mass_kg
         _, _, _, vn, ve, vd, qw, qx, qy, qz, p, q, r = s
         um = u / m
-        k = self.drag / m
+        kd = self.drag / m
+        fx, fy, fz = dist[0] / m, dist[1] / m, self.g + dist[2] / m
         jx, jy, jz, jr = self.jx, self.jy, self.jz, self.jr
         return (vn, ve, vd,
-                -um * 2.0 * (qx * qz + qw * qy) + dist[0] / m - k * vn,  # −(u/m) × body z axis in NED
-                -um * 2.0 * (qy * qz - qw * qx) + dist[1] / m - k * ve,
-                -um * (1.0 - 2.0 * (qx * qx + qy * qy)) + self.g + dist[2] / m - k * vd,
+                -um * 2.0 * (qx * qz + qw * qy) + fx - kd * vn,  # −(u/m) × body z axis in NED
+                -um * 2.0 * (qy * qz - qw * qx) + fy - kd * ve,
+                -um * (1.0 - 2.0 * (qx * qx + qy * qy)) + fz - kd * vd,
                 -0.5 * (qx * p + qy * q + qz * r),
                 0.5 * (qw * p + qy * r - qz * q),
                 0.5 * (qw * q + qz * p - qx * r),
                 0.5 * (qw * r + qx * q - qy * p),
-                ((jy - jz) * q * r - jr * om * q + tp + dist[3]) / jx,
-                ((jz - jx) * p * r + jr * om * p + tq + dist[4]) / jy,
-                ((jx - jy) * p * q + tr + dist[5]) / jz)
-
-    def _rk4_rigid(self, x: list[float], u: float, tp: float, tq: float, tr: float, om: float,
-                   dist: Wrench, dt: float) -> list[float]:
-        """RK4 of eqs. 3–4 written out on scalars (the default model's hot path; same math as
-        :meth:`_deriv_rigid`, which the tests hold it to). Positions feed no derivative, so they are
-        integrated from the four stage velocities."""
-        m = self.mass_kg
-        um = u / m
-        kd = self.drag / m
-        g = self.g
-        fx, fy, fz = dist[0] / m, dist[1] / m, g + dist[2] / m
-        jx, jy, jz, jr = self.jx, self.jy, self.jz, self.jr
-        cx, cy, cz = (jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz
-        gx, gy = jr * om / jx, jr * om / jy
-        ax, ay, az = (tp + dist[3]) / jx, (tq + dist[4]) / jy, (tr + dist[5]) / jz
-        h2, h6 = 0.5 * dt, dt / 6.0
-        _, _, _, vn, ve, vd, qw, qx, qy, qz, p, q, r = x
-        # DELIBERATE REPETITION: the four RK4 stages are the same derivative written out four times on
-        # scalars (no function call, no tuple per stage: 12 -> 6.4 µs a step); tests/sitl/test_plant.py
-        # checks it against _rk4 on _deriv_rigid, the one-loop form of the same math.
-        # stage 1
-        an1 = -um * 2.0 * (qx * qz + qw * qy) + fx - kd * vn
-        ae1 = -um * 2.0 * (qy * qz - qw * qx) + fy - kd * ve
-        ad1 = -um * (1.0 - 2.0 * (qx * qx + qy * qy)) + fz - kd * vd
-        dw1 = -0.5 * (qx * p + qy * q + qz * r)
-        dx1 = 0.5 * (qw * p + qy * r - qz * q)
-        dy1 = 0.5 * (qw * q + qz * p - qx * r)
-        dz1 = 0.5 * (qw * r + qx * q - qy * p)
-        dp1 = cx * q * r - gx * q + ax
-        dq1 = cy * p * r + gy * p + ay
-        dr1 = cz * p * q + az
-        # stage 2
-        vn2, ve2, vd2 = vn + h2 * an1, ve + h2 * ae1, vd + h2 * ad1
-        w2, x2, y2, z2 = qw + h2 * dw1, qx + h2 * dx1, qy + h2 * dy1, qz + h2 * dz1
-        p2, q2, r2 = p + h2 * dp1, q + h2 * dq1, r + h2 * dr1
-        an2 = -um * 2.0 * (x2 * z2 + w2 * y2) + fx - kd * vn2
-        ae2 = -um * 2.0 * (y2 * z2 - w2 * x2) + fy - kd * ve2
-        ad2 = -um * (1.0 - 2.0 * (x2 * x2 + y2 * y2)) + fz - kd * vd2
-        dw2 = -0.5 * (x2 * p2 + y2 * q2 + z2 * r2)
-        dx2 = 0.5 * (w2 * p2 + y2 * r2 - z2 * q2)
-        dy2 = 0.5 * (w2 * q2 + z2 * p2 - x2 * r2)
-        dz2 = 0.5 * (w2 * r2 + x2 * q2 - y2 * p2)
-        dp2 = cx * q2 * r2 - gx * q2 + ax
-        dq2 = cy * p2 * r2 + gy * p2 + ay
-        dr2 = cz * p2 * q2 + az
-        # stage 3
-        vn3, ve3, vd3 = vn + h2 * an2, ve + h2 * ae2, vd + h2 * ad2
-        w3, x3, y3, z3 = qw + h2 * dw2, qx + h2 * dx2, qy + h2 * dy2, qz + h2 * dz2
-        p3, q3, r3 = p + h2 * dp2, q + h2 * dq2, r + h2 * dr2
-        an3 = -um * 2.0 * (x3 * z3 + w3 * y3) + fx - kd * vn3
-        ae3 = -um * 2.0 * (y3 * z3 - w3 * x3) + fy - kd * ve3
-        ad3 = -um * (1.0 - 2.0 * (x3 * x3 + y3 * y3)) + fz - kd * vd3
-        dw3 = -0.5 * (x3 * p3 + y3 * q3 + z3 * r3)
-        dx3 = 0.5 * (w3 * p3 + y3 * r3 - z3 * q3)
-        dy3 = 0.5 * (w3 * q3 + z3 * p3 - x3 * r3)
-        dz3 = 0.5 * (w3 * r3 + x3 * q3 - y3 * p3)
-        dp3 = cx * q3 * r3 - gx * q3 + ax
-        dq3 = cy * p3 * r3 + gy * p3 + ay
-        dr3 = cz * p3 * q3 + az
-        # stage 4
-        vn4, ve4, vd4 = vn + dt * an3, ve + dt * ae3, vd + dt * ad3
-        w4, x4, y4, z4 = qw + dt * dw3, qx + dt * dx3, qy + dt * dy3, qz + dt * dz3
-        p4, q4, r4 = p + dt * dp3, q + dt * dq3, r + dt * dr3
-        an4 = -um * 2.0 * (x4 * z4 + w4 * y4) + fx - kd * vn4
-        ae4 = -um * 2.0 * (y4 * z4 - w4 * x4) + fy - kd * ve4
-        ad4 = -um * (1.0 - 2.0 * (x4 * x4 + y4 * y4)) + fz - kd * vd4
-        dw4 = -0.5 * (x4 * p4 + y4 * q4 + z4 * r4)
-        dx4 = 0.5 * (w4 * p4 + y4 * r4 - z4 * q4)
-        dy4 = 0.5 * (w4 * q4 + z4 * p4 - x4 * r4)
-        dz4 = 0.5 * (w4 * r4 + x4 * q4 - y4 * p4)
-        dp4 = cx * q4 * r4 - gx * q4 + ax
-        dq4 = cy * p4 * r4 + gy * p4 + ay
-        dr4 = cz * p4 * q4 + az
-        self.accel = (an1, ae1, ad1)
-        return [x[0] + h6 * (vn + 2.0 * (vn2 + vn3) + vn4),
-                x[1] + h6 * (ve + 2.0 * (ve2 + ve3) + ve4),
-                x[2] + h6 * (vd + 2.0 * (vd2 + vd3) + vd4),
-                vn + h6 * (an1 + 2.0 * (an2 + an3) + an4),
-                ve + h6 * (ae1 + 2.0 * (ae2 + ae3) + ae4),
-                vd + h6 * (ad1 + 2.0 * (ad2 + ad3) + ad4),
-                qw + h6 * (dw1 + 2.0 * (dw2 + dw3) + dw4),
-                qx + h6 * (dx1 + 2.0 * (dx2 + dx3) + dx4),
-                qy + h6 * (dy1 + 2.0 * (dy2 + dy3) + dy4),
-                qz + h6 * (dz1 + 2.0 * (dz2 + dz3) + dz4),
-                p + h6 * (dp1 + 2.0 * (dp2 + dp3) + dp4),
-                q + h6 * (dq1 + 2.0 * (dq2 + dq3) + dq4),
-                r + h6 * (dr1 + 2.0 * (dr2 + dr3) + dr4)]
+                (jy - jz) / jx * q * r - jr * om / jx * q + (tp + dist[3]) / jx,
+                (jz - jx) / jy * p * r + jr * om / jy * p + (tq + dist[4]) / jy,
+                (jx - jy) / jz * p * q + (tr + dist[5]) / jz)
 
     @staticmethod
     def _rk4(x: list[float], k1: tuple[float, ...], deriv: Callable[..., tuple[float, ...]], args: tuple[Any, ...],
@@ -251,12 +183,91 @@ class Plant:
         k3 = deriv(tuple([a + h2 * b for a, b in zip(x, k2)]), *args)
         k4 = deriv(tuple([a + dt * b for a, b in zip(x, k3)]), *args)
         h6 = dt / 6.0
-        return [a + h6 * (b + c + c + d + d + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
+        return [a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
 
     def step(self, dt: float, rotor_cmd_rad_s: tuple[float, float, float, float],
              disturbance: Wrench = NO_WRENCH) -> None:
         """Advance ``dt`` seconds under rotor speed commands (rad/s, clipped to the rotor limits; a
-        command of exactly 0 stops that motor, as when disarmed)."""
+        command of exactly 0 stops that motor, as when disarmed) and the external ``disturbance``
+        (the vehicle's own drag is added to it)."""
+        self.advance(dt, rotor_cmd_rad_s, (self.mass_kg,), (disturbance,))
+
+    def advance(self, dt: float, rotor_cmd_rad_s: Sequence[float], masses_kg: Sequence[float],
+                wrenches: Sequence[Wrench] | np.ndarray) -> Wrench:
+        """``len(masses_kg)`` sub-steps of ``dt`` s with the rotor commands held: sub-step ``j`` flies
+        with mass ``masses_kg[j]`` (kg) under the external wrench ``wrenches[j]`` (NED force N, torque
+        N·m), to which the vehicle's drag is added. Returns the applied wrench (drag included), averaged.
+
+        The rigid body runs compiled (:func:`sitl.physics.kernel.advance_rigid`); the paper's model, and
+        the rigid body with ``compiled=False``, run :meth:`_advance_python`, the same math on floats.
+        """
+        if not self.compiled:
+            return self._advance_python(dt, rotor_cmd_rad_s, masses_kg, wrenches)
+        xa, ra, ca, out = self._xa, self._ra, self._ca, self._out
+        xa[:] = self.x
+        ra[:] = self.rotors
+        ca[:] = rotor_cmd_rad_s
+        advance_rigid(xa, ra, ca, np.ascontiguousarray(wrenches, dtype=float).reshape(-1, 6),
+                      np.array(masses_kg, dtype=float), self._params, dt, self.t, self.thrust_n,
+                      self.on_ground, out)
+        self.x = xa.tolist()
+        self.rotors = ra.tolist()
+        (m0, m1, m2, m3, m4, m5, l0, l1, l2, l3, l4, l5, an, ae, ad, u, tx, ty, tz,
+         on_ground, contacts, contact_t, contact_v, t) = out.tolist()
+        self.mass_kg = masses_kg[-1]
+        self.thrust_n, self.torque, self.accel = u, (tx, ty, tz), (an, ae, ad)
+        self.disturbance = (l0, l1, l2, l3, l4, l5)
+        self.on_ground = on_ground > 0.5
+        if contacts > 0.0:
+            self.contacts += int(contacts)
+            self.last_contact = (contact_t, contact_v)
+        self.t = t
+        return m0, m1, m2, m3, m4, m5
+
+    def _advance_python(self, dt: float, rotor_cmd_rad_s: Sequence[float], masses_kg: Sequence[float],
+                        wrenches: Sequence[Wrench] | np.ndarray) -> Wrench:
+        """:meth:`advance` on Python floats (the paper's model; the compiled kernel's reference)."""
+        if isinstance(wrenches, np.ndarray):
+            wrenches = [(a, b, c, d, e, f) for a, b, c, d, e, f in wrenches.tolist()]
+        w0 = w1 = w2 = w3 = w4 = w5 = 0.0
+        drag = self.quadratic_drag > 0.0 or self.rotor_drag > 0.0
+        for m, w in zip(masses_kg, wrenches):
+            self.mass_kg = m
+            if drag:
+                d = self.aero_drag()
+                w = (w[0] + d[0], w[1] + d[1], w[2] + d[2], w[3], w[4], w[5])
+            self._step_python(dt, rotor_cmd_rad_s, w)
+            w0 += w[0]; w1 += w[1]; w2 += w[2]; w3 += w[3]; w4 += w[4]; w5 += w[5]  # noqa: E702
+        k = 1.0 / len(masses_kg)
+        return w0 * k, w1 * k, w2 * k, w3 * k, w4 * k, w5 * k
+
+    def aero_drag(self) -> tuple[float, float, float]:
+        """Quadratic body drag and rotor drag (NED force, N) at the current state, held over one sub-step.
+
+        Body drag ``F = −k_q |v| v``; rotor drag (blade flapping and induced drag, Kai, Hamel and Samson
+        2017; RotorPy's ``rotor_drag``) opposes the body-horizontal velocity in proportion to the thrust
+        (of the step before): ``F_b,xy = −k_r m (u / m g) v_b,xy``. (Linear drag is in the equations.)
+        """
+        vn, ve, vd = self.x[3], self.x[4], self.x[5]
+        k = self.quadratic_drag * math.sqrt(vn * vn + ve * ve + vd * vd)
+        fn, fe, fd = -k * vn, -k * ve, -k * vd
+        if self.rotor_drag > 0.0:
+            q, _, _ = self.attitude()
+            w, x, y, z = q
+            # body velocity = Rᵀ v; rotor drag on its x, y components; back to NED with R
+            r00, r01 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z)
+            r10, r11 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z)
+            r20, r21 = 2 * (x * z - w * y), 2 * (y * z + w * x)
+            bx = r00 * vn + r10 * ve + r20 * vd
+            by = r01 * vn + r11 * ve + r21 * vd
+            c = -self.rotor_drag * self.thrust_n / self.g  # m (u / m g) k_r, with the sign
+            fn += c * (r00 * bx + r01 * by)
+            fe += c * (r10 * bx + r11 * by)
+            fd += c * (r20 * bx + r21 * by)
+        return fn, fe, fd
+
+    def _step_python(self, dt: float, rotor_cmd_rad_s: Sequence[float], disturbance: Wrench) -> None:
+        """One sub-step on Python floats: rotors, RK4 of the model, the ground (module docstring)."""
         if dt != self._decay_dt:
             self._decay_dt = dt
             self._decay = math.exp(-dt / self.tau_m)
@@ -279,13 +290,12 @@ class Plant:
         tp, tq, tr = (f2 - f4) * l, (f3 - f1) * l, kappa * (f1 - f2 + f3 - f4)
         om = wa[0] - wa[1] + wa[2] - wa[3]
         self.thrust_n, self.torque, self.disturbance = u, (tp, tq, tr), disturbance
-        if self.paper:
-            args = (u, tp, tq, tr, om, disturbance)
-            k1 = self._deriv_paper(self.x, *args)
-            x = self._rk4(self.x, k1, self._deriv_paper, args, dt)
-            self.accel = (k1[3], k1[4], k1[5])
-        else:
-            x = self._rk4_rigid(self.x, u, tp, tq, tr, om, disturbance, dt)
+        args = (u, tp, tq, tr, om, disturbance)
+        deriv = self._deriv_paper if self.paper else self._deriv_rigid
+        k1 = deriv(self.x, *args)
+        x = self._rk4(self.x, k1, deriv, args, dt)
+        self.accel = (k1[3], k1[4], k1[5])
+        if not self.paper:
             qn = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
             x[6] /= qn
             x[7] /= qn

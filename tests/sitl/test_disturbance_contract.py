@@ -63,6 +63,27 @@ def test_the_grid_gives_the_same_wrench_as_sampling_as_it_goes():
     assert off == pytest.approx(direct.sample(10.0), abs=1e-12) and grid._i == len(times)
 
 
+def test_blocks_of_sub_steps_equal_sampling_each_midpoint():
+    # the plant's path: n sub-steps at once, on the grid (served from the table) and off it (sampled)
+    entries = tuple(build(DisturbanceConfig, e) for e in ENTRIES.values())
+    n_sub, dt_p, dt_c = 4, 0.001, 0.004
+    times = np.array([(k * dt_c + j * dt_p) + 0.5 * dt_p for k in range(750) for j in range(n_sub)])
+    direct = Disturbances(entries, PayloadConfig(), np.random.default_rng(3))
+    grid = Disturbances(entries, PayloadConfig(), np.random.default_rng(3)).on_grid(times)
+    plain = Disturbances(entries, PayloadConfig(), np.random.default_rng(3))
+    a = np.array([direct.sample(float(t)) for t in times])
+    b = np.vstack([grid.block(k * dt_c, n_sub, dt_p) for k in range(750)])
+    c = np.vstack([plain.block(k * dt_c, n_sub, dt_p) for k in range(750)])
+    assert b.shape == c.shape == (3000, 6) and np.any(b[:, AXES.index("yaw")] != 0.0)
+    np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(c, a)
+    assert grid._i == len(times)  # every block came from the table
+    late = grid.block(3.0005, 2, dt_p)  # off the grid's end: sampled one by one
+    assert late.shape == (2, 6) and grid._i == len(times)
+    payload = Disturbances((), PayloadConfig(mass_kg=0.2, t0_s=3.0), np.random.default_rng(1))
+    assert payload.masses(1.0, 2.998, 4, dt_p) == [1.0, 1.0, 1.2, 1.2]
+
+
 def test_only_the_step_kinds_report_a_step_time():
     for kind, table in ENTRIES.items():
         d = Disturbances((build(DisturbanceConfig, table),), PayloadConfig(), np.random.default_rng(1))

@@ -52,23 +52,67 @@ def test_quaternion_stays_unit_while_tumbling():
     assert max(abs(w) for w in p.state().angular_velocity_frd_rad_s) > 1.0  # it really tumbled
 
 
-def test_unrolled_rk4_equals_the_generic_rk4_on_the_same_derivative():
-    """The rigid body's hand-written RK4 is the classic RK4 of ``_deriv_rigid``, to rounding."""
-    p = Plant(VehicleConfig(), (0.0, 0.0, -10.0))
+def _wrench(rng: np.random.Generator, std: float) -> tuple[float, float, float, float, float, float]:
+    d0, d1, d2, d3, d4, d5 = (float(d) for d in rng.normal(0, std, 6))
+    return d0, d1, d2, d3, d4, d5
+
+
+@pytest.mark.parametrize("drag", [(0.0, 0.0), (0.05, 0.0), (0.0, 0.3), (0.05, 0.2)])
+def test_compiled_rigid_body_equals_its_python_reference_bit_for_bit(drag):
+    """The kernel (sitl.physics.kernel) and Plant._advance_python are the same math in the same order:
+    a flight that tumbles under random commands and wrenches, changes mass, stops its motors, lands
+    hard several times and takes a NaN command agrees to the last bit in state, rotors, thrust,
+    acceleration, applied wrench and touchdowns."""
+    v = VehicleConfig(quadratic_drag_n_s2_m2=drag[0], rotor_drag_1_s=drag[1])
+    fast, ref = (Plant(v, (0.0, 0.0, -3.0), 0.4, compiled=c) for c in (True, False))
+    assert fast.compiled and not ref.compiled
+    rng = np.random.default_rng(7)
+    w = v.hover_rotor_speed_rad_s
+    for k in range(2500):
+        if k % 700 < 80:
+            cmd = (0.0, 0.0, 0.0, 0.0)  # motors stopped: it falls and touches down
+        elif k == 1234:
+            cmd = (math.nan, w, w, w)
+        else:
+            c0, c1, c2, c3 = (float(c) for c in w * rng.uniform(0.6, 1.5, 4))
+            cmd = (c0, c1, c2, c3)
+        masses = [v.mass_kg * (1.0 + 0.2 * (k > 1500))] * 4
+        wrenches = [_wrench(rng, 0.3) for _ in range(4)]
+        assert fast.advance(0.001, cmd, masses, wrenches) == ref.advance(0.001, cmd, masses, wrenches)
+        assert fast.x == ref.x and fast.rotors == ref.rotors
+        assert (fast.thrust_n, fast.torque, fast.accel, fast.disturbance, fast.on_ground, fast.t) == \
+            (ref.thrust_n, ref.torque, ref.accel, ref.disturbance, ref.on_ground, ref.t)
+    assert fast.contacts == ref.contacts >= 3
+    assert fast.last_contact == ref.last_contact
+    assert max(abs(c) for c in fast.x[10:13]) > 0.0 or fast.on_ground
+
+
+def test_rigid_body_derivative_is_eqs_3_4():
+    """_deriv_rigid against eqs. 3–4 written with numpy: m v̇ = −u R e₃ + m g e₃ − k v + d_F,
+    q̇ = ½ q ⊗ (0, ω), J ω̇ = −ω × Jω − J_r Ω (ω × e₃) + τ + d_τ."""
+    v = VehicleConfig(linear_drag_n_s_m=0.1)
+    p = Plant(v, (0.0, 0.0, -10.0), compiled=False)
     rng = np.random.default_rng(1)
+    jm = np.diag(v.inertia_kg_m2)
     for _ in range(50):
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
-        x = [*rng.normal(size=3), *rng.normal(size=3), *q, *rng.normal(0, 2.0, 3)]
+        vel, om_b = rng.normal(size=3), rng.normal(0, 2.0, 3)
+        x = [*rng.normal(size=3), *vel, *q, *om_b]
         u = float(rng.uniform(0, 20))
-        tau = (float(rng.normal(0, 0.3)), float(rng.normal(0, 0.3)), float(rng.normal(0, 0.3)))
+        t0, t1, t2 = (float(t) for t in rng.normal(0, 0.3, 3))
         om = float(rng.normal(0, 50))
-        d0, d1, d2, d3, d4, d5 = (float(d) for d in rng.normal(0, 0.5, 6))
-        dist = (d0, d1, d2, d3, d4, d5)
-        fast = p._rk4_rigid(list(x), u, *tau, om, dist, 0.001)
-        k1 = p._deriv_rigid(tuple(x), u, *tau, om, dist)
-        slow = Plant._rk4(list(x), k1, p._deriv_rigid, (u, *tau, om, dist), 0.001)
-        np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)
+        dist = _wrench(rng, 0.5)
+        got = np.array(p._deriv_rigid(tuple(float(c) for c in x), u, t0, t1, t2, om, dist))
+        w_, x_, y_, z_ = q
+        body_z = np.array([2 * (x_ * z_ + w_ * y_), 2 * (y_ * z_ - w_ * x_), 1 - 2 * (x_ * x_ + y_ * y_)])
+        acc = (-u * body_z + v.mass_kg * v.gravity_m_s2 * np.array([0, 0, 1.0]) - 0.1 * vel
+               + np.array(dist[:3])) / v.mass_kg
+        qdot = 0.5 * np.array([-x_ * om_b[0] - y_ * om_b[1] - z_ * om_b[2], w_ * om_b[0] + y_ * om_b[2] - z_ * om_b[1],
+                               w_ * om_b[1] + z_ * om_b[0] - x_ * om_b[2], w_ * om_b[2] + x_ * om_b[1] - y_ * om_b[0]])
+        wdot = np.linalg.solve(jm, -np.cross(om_b, jm @ om_b) - v.rotor_inertia_kg_m2 * om * np.cross(om_b, [0, 0, 1.0])
+                               + np.array([t0, t1, t2]) + np.array(dist[3:]))
+        np.testing.assert_allclose(got, np.concatenate([vel, acc, qdot, wdot]), rtol=1e-12, atol=1e-12)
 
 
 def _excite(model: str, amp: float):
