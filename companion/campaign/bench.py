@@ -3,13 +3,15 @@ over the bare simulations, and what a 10,000-run campaign costs.
 
 The same 24 offline runs (bsnn and ladrc, turbulence, 12 seeds, 8 s flights at 1 kHz physics and
 250 Hz control) are flown three ways in one process tree: bare (``execute_run`` in a loop, in this
-process), through a ``LocalCluster`` of 1 worker, then of 2. The runner's overhead is the 1-worker
+process), through a ``LocalCluster`` of 1 worker, then of 2; each way twice, interleaved, and the
+faster of the two counts. The runner's overhead is the 1-worker
 campaign's wall time (from the first submission to the last row stored) over the bare loop's; the
 cluster's start is reported on its own. The metrics must be bit-identical across the three.
 """
 from __future__ import annotations
 
 import json
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -44,17 +46,24 @@ def run_campaign_bench(out_dir: str | Path = "out/bench") -> str:
     (tmp / "bench.toml").write_text(SPEC)
     spec = load_spec(tmp / "bench.toml")
     runs = spec.runs()
-    t0 = time.perf_counter()
-    bare = [execute_run(r) for r in runs]
-    bare_s = time.perf_counter() - t0
-    sim_s = sum(float(r["wall_s"]) for r in bare)
-    results = {}
-    for n in (1, 2):
+    # each way twice, interleaved, and the faster of the two counts: on this VM one measurement moves by
+    # 5-10 % from one minute to the next, and the first bare loop pays this process's warm-up
+    bare: list[dict[str, Any]] = []
+    bare_s = math.inf
+    results: dict[int, tuple[Any, float]] = {}
+    for rep in range(2):
         t0 = time.perf_counter()
-        res = run_campaign(spec, tmp / f"w{n}", workers=n, progress=False)
-        results[n] = (res, time.perf_counter() - t0)
-    identical = all({r["key"]: _metrics(r) for r in read_rows(tmp / f"w{n}")}
-                    == {r["key"]: _metrics(r) for r in bare} for n in (1, 2))
+        rows = [execute_run(r) for r in runs]
+        if time.perf_counter() - t0 < bare_s:
+            bare, bare_s = rows, time.perf_counter() - t0
+        for n in (1, 2):
+            t0 = time.perf_counter()
+            res = run_campaign(spec, tmp / f"w{n}-{rep}", workers=n, progress=False)
+            if n not in results or res.run_wall_s < results[n][0].run_wall_s:
+                results[n] = (res, time.perf_counter() - t0)
+    sim_s = sum(float(r["wall_s"]) for r in bare)
+    identical = all({r["key"]: _metrics(r) for r in read_rows(tmp / f"w{n}-{rep}")}
+                    == {r["key"]: _metrics(r) for r in bare} for n in (1, 2) for rep in range(2))
     one, two = results[1][0], results[2][0]
     overhead = one.run_wall_s / bare_s - 1.0
     scaling = one.run_wall_s / two.run_wall_s

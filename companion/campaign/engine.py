@@ -91,8 +91,14 @@ def _client(scheduler: str | None, workers: int | None, connect_timeout_s: float
         dashboard: str | None = "127.0.0.1:0"
     except ImportError:
         dashboard = None
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           scheduler_port=0, dashboard_address=dashboard, silence_logs=logging.ERROR)
+    import dask
+
+    # a worker's statistical profiler samples every thread's stack every 10 ms, taking the GIL from the
+    # run: it cost each run 7-15 % (the campaign bench, bare loop against one worker). Its event-loop tick,
+    # memory and system monitors were measured too and cost nothing that could be seen.
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               scheduler_port=0, dashboard_address=dashboard, silence_logs=logging.ERROR)
     try:
         client = Client(cluster, set_as_default=False)
         try:
