@@ -110,10 +110,22 @@ def _client(scheduler: str | None, workers: int | None, connect_timeout_s: float
 
 
 def _warm_up() -> None:
-    """Import the simulators on a worker before its first run (once per worker process, not per run)."""
+    """Prepare a worker process for its runs (once per worker, not per run): import the simulators; move
+    what the worker holds so far (Dask's state, every module) out of the cycle collector's sight
+    (``gc.freeze``), so that its full collections stop walking it; and let the run's thread keep the GIL
+    50 ms at a time instead of 5 (``sys.setswitchinterval``), so that the worker's event loop, which wakes
+    every 20 ms, interrupts a run less often (a heartbeat waits at most 50 ms more). Measured on one
+    worker, 24 runs: 3.26–3.36 s as the worker comes, 3.08–3.12 s with both, 3.04–3.10 s in a bare loop.
+    """
+    import gc
+
     import companion.campaign.runner  # noqa: F401
     import companion.offline.sim  # noqa: F401
     import companion.offline.split  # noqa: F401
+
+    gc.collect()
+    gc.freeze()
+    sys.setswitchinterval(0.05)
 
 
 class _Progress:
