@@ -201,6 +201,10 @@ class Plant:
         The rigid body runs compiled (:func:`sitl.physics.kernel.advance_rigid`); the paper's model, and
         the rigid body with ``compiled=False``, run :meth:`_advance_python`, the same math on floats.
         """
+        if len(masses_kg) != len(wrenches) or not len(masses_kg) or len(rotor_cmd_rad_s) != 4:
+            # the kernel reads what it is given without bounds checks: the shapes are checked here
+            raise ValueError(f"{len(masses_kg)} masses, {len(wrenches)} wrenches and {len(rotor_cmd_rad_s)} "
+                             "rotor commands: one mass and one wrench per sub-step (at least one), four rotors")
         if not self.compiled:
             return self._advance_python(dt, rotor_cmd_rad_s, masses_kg, wrenches)
         xa, ra, ca, out = self._xa, self._ra, self._ca, self._out

@@ -87,6 +87,16 @@ def test_compiled_rigid_body_equals_its_python_reference_bit_for_bit(drag):
     assert max(abs(c) for c in fast.x[10:13]) > 0.0 or fast.on_ground
 
 
+def test_advance_refuses_mismatched_sub_steps():
+    p = Plant(VehicleConfig(), (0.0, 0.0, -3.0))
+    w = VehicleConfig().hover_rotor_speed_rad_s
+    with pytest.raises(ValueError, match="one mass and one wrench per sub-step"):
+        p.advance(0.001, (w, w, w, w), [1.0, 1.0], [(0.0,) * 6])
+    with pytest.raises(ValueError, match="at least one"):
+        p.advance(0.001, (w, w, w, w), [], [])
+    assert p.t == 0.0  # nothing stepped
+
+
 def test_rigid_body_derivative_is_eqs_3_4():
     """_deriv_rigid against eqs. 3–4 written with numpy: m v̇ = −u R e₃ + m g e₃ − k v + d_F,
     q̇ = ½ q ⊗ (0, ω), J ω̇ = −ω × Jω − J_r Ω (ω × e₃) + τ + d_τ."""
