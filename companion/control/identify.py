@@ -27,7 +27,8 @@ from scipy.signal import lfilter
 
 from companion.control.config import ResponseConfig
 
-__all__ = ["Excitation", "Identified", "IdentificationError", "identify", "bandwidths_for"]
+__all__ = ["Excitation", "Identified", "IdentificationError", "identify", "bandwidths_for", "corner_crossover_ratio",
+           "crossover_rad_s"]
 
 DELAYS_S = tuple(0.005 * k for k in range(41))  # 0 to 200 ms
 TIME_CONSTANTS_S = tuple(float(x) for x in np.geomspace(0.005, 1.0, 60))
@@ -135,20 +136,55 @@ def identify(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
     return Identified(tau_att, d_att, tau_thr, d_thr, float(-coef[0] / coef[1]), r2_att, r2_thr)
 
 
+def crossover_rad_s(kp: float, kd: float, ki: float) -> float:
+    """Gain crossover (rad/s) of the position loop's PID on the double integrator,
+    ``|k_p + j(k_d ω − k_i/ω)| = ω²`` (the one crossing: the left side falls as ω rises, ω² grows),
+    by bisection; gains in 1/s², 1/s, 1/s³."""
+    def above(w: float) -> bool:
+        return w ** 4 >= kp * kp + (kd * w - ki / w) ** 2
+
+    lo, hi = 1e-6, 1.0
+    while not above(hi):
+        lo, hi = hi, 2.0 * hi
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if above(mid) else (mid, hi)
+    return 0.5 * (lo + hi)
+
+
+def corner_crossover_ratio(gains: tuple[float, float, float], kp_bounds: tuple[float, float],
+                           kd_bounds: tuple[float, float], ki_bounds: tuple[float, float]) -> float:
+    """How much faster than the nominal gains' the gain networks can make the position loop: the largest
+    crossover over the eight corners of the gain box (multiples of the nominal ``gains``), over the
+    nominal crossover (:func:`crossover_rad_s`). 1.26 for the default box and poles (at k_p, k_d 1.25 and
+    k_i 0.5: k_d sets the crossover as much as k_p, so it is not the √1.25 = 1.12 of k_p alone)."""
+    kp, kd, ki = gains
+    nominal = crossover_rad_s(kp, kd, ki)
+    return max(crossover_rad_s(a * kp, b * kd, c * ki) for a in kp_bounds for b in kd_bounds
+               for c in ki_bounds) / nominal
+
+
 def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,
-                   reference_rad_s: float, kp_upper: float = 1.0, margin: float = 0.7,
+                   reference_rad_s: float, corner_ratio: float = 1.0, margin: float = 0.79,
                    raise_max: float = 1.4) -> tuple[float, float]:
     """``(ω_c, ω_o)`` for the horizontal channels: ω_c = ``margin`` / (the loop's whole lag: the attitude
-    reference model 2/ω_r, the attitude loop, the thrust lag and the round trip), lowered by √``kp_upper``
-    so that the gain networks' upper k_p corner (ω² scales with k_p) respects the margin too, and at most
-    ``raise_max`` × the default (a stiff vehicle gets a faster loop than the defaults', which serve the
-    whole zoo unidentified); ω_o at the defaults' ratio to ω_c. (Measured with the 1.4 cap: across the
-    zoo the stiff micro_30g and racer_250 tracked 30–43 % better in calm air, wind and turbulence, the
-    rest unchanged, the worst cell 7 % worse; over MAVLink against the bundled SITL, identified at ω_c 3.0,
-    bsnn's disturbed helix went from 0.049 to 0.037 m.) (Measured on heavy_550 in turbulence: without the
-    √kp_upper, bsnn's gains reached the corner and saturated the rotors 45 % of the time; with it bsnn was
-    the best of the three.)"""
+    reference model 2/ω_r, the attitude loop's time constant, the thrust lag, and the dead time, the
+    attitude's or the thrust's round trip, whichever is longer: horizontal acceleration comes from the
+    tilt, so a loop that answers its setpoint later than the link's round trip adds that wait) divided by
+    ``corner_ratio`` (:func:`corner_crossover_ratio`: the gain networks' fastest corner respects the margin
+    too), and at most ``raise_max`` × the default (a stiff vehicle gets a faster loop than the defaults',
+    which serve the whole zoo unidentified); ω_o at the defaults' ratio to ω_c.
+
+    The margin 0.79 keeps the loop the earlier rule (0.7, √1.25 for the corner, the thrust's dead time)
+    gave a vehicle whose attitude waits no longer than the link (the bundled SITL over MAVLink: ω_c 3.0,
+    where bsnn's disturbed helix went from 0.049 m on the defaults to 0.037 m). Measured across the zoo
+    (readme_zoo) against that rule: on heavy_550 (0.3 s attitude loop, 80 ms motors) in turbulence bsnn
+    saturated its rotors 10–28 % of the time in 4 seeds of 5 and tilted to 45°; now never, 32°, 11 % less
+    error. The vehicles whose attitude waits longer than the link (all of the zoo but racer_250) fly a
+    loop up to 15 % slower for it: up to 27 % more RMSE for bsnn, 31 % for ladrc and 61 % for pid in calm
+    air, wind, turbulence and with a wrong mass (the ratios to pid improve: pid loses most).
+    With the 1.4 cap the stiff micro_30g and racer_250 track 30–43 % better than on the defaults."""
     lag = (2.0 / reference_rad_s + found.attitude_time_constant_s + found.thrust_time_constant_s
-           + found.thrust_delay_s)
-    omega_c = min(raise_max * omega_c_default, margin / lag / math.sqrt(kp_upper))
+           + max(found.attitude_delay_s, found.thrust_delay_s))
+    omega_c = min(raise_max * omega_c_default, margin / lag / corner_ratio)
     return omega_c, omega_o_default * omega_c / omega_c_default

@@ -17,7 +17,14 @@ import dataclasses
 import numpy as np
 
 from companion.config import CompanionConfig
-from companion.control.identify import Excitation, IdentificationError, Identified, bandwidths_for, identify
+from companion.control.identify import (
+    Excitation,
+    IdentificationError,
+    Identified,
+    bandwidths_for,
+    corner_crossover_ratio,
+    identify,
+)
 
 __all__ = ["IdentificationRun", "tuned", "overlay_toml", "SETTLE_S"]
 
@@ -76,10 +83,15 @@ class IdentificationRun:
 def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
     """``companion`` flying with what the identification found: the response, the thrust map from the
     hover thrust, and horizontal bandwidths within the loop's lag
-    (:func:`~companion.control.identify.bandwidths_for`)."""
+    (:func:`~companion.control.identify.bandwidths_for`), at the gain box's fastest corner."""
     c = companion.controller
+    b = c.bsnn
+    # every kind flies the same identified bandwidths (the comparisons stay paired), with the margin at
+    # the gain box's fastest corner: measured per kind instead (pid and ladrc at their nominal gains,
+    # 1.26x faster), bsnn's box cost it 20-47 % against ladrc on every identified vehicle but the stiff
+    ratio = corner_crossover_ratio(c.position_xy.gains, b.kp_bounds, b.kd_bounds, b.ki_bounds)
     wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s,
-                            c.limits.attitude_reference_rad_s, kp_upper=c.bsnn.kp_bounds[1])
+                            c.limits.attitude_reference_rad_s, corner_ratio=ratio)
     xy = dataclasses.replace(c.position_xy, omega_c_rad_s=wc, omega_o_rad_s=wo)
     m, g = c.model.mass_kg, c.model.gravity_m_s2
     thrust_map = dataclasses.replace(companion.thrust_map, kind="linear",

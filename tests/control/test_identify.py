@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 
 from companion.config import load_companion
-from companion.control.identify import Excitation, IdentificationError, bandwidths_for, identify
+from companion.control.config import ChannelConfig
+from companion.control.identify import (
+    Excitation,
+    IdentificationError,
+    bandwidths_for,
+    corner_crossover_ratio,
+    crossover_rad_s,
+    identify,
+)
 from companion.offline.split import companion_for, identify_vehicle, tuned
 from sitl.zoo import load_zoo
 
@@ -83,9 +91,30 @@ def test_the_margin_holds_for_the_gain_boxs_upper_corner():
     roll = np.array([ex.roll_offset(x) for x in t])
     thrust = 0.4 * np.array([ex.thrust_factor(x) for x in t])
     found = identify(DT, roll, _first_order(roll, 0.1, 0.3), thrust, 9.81 - 24.5 * _first_order(thrust, 0.1, 0.08))
-    lag = 2 / 20.0 + found.attitude_time_constant_s + found.thrust_time_constant_s + found.thrust_delay_s
-    wc, wo = bandwidths_for(found, 2.5, 20.0, 20.0, kp_upper=1.25)
-    assert wc * math.sqrt(1.25) * lag == pytest.approx(0.7, rel=1e-6) and wo / wc == pytest.approx(8.0)
+    lag = (2 / 20.0 + found.attitude_time_constant_s + found.thrust_time_constant_s
+           + max(found.attitude_delay_s, found.thrust_delay_s))
+    wc, wo = bandwidths_for(found, 2.5, 20.0, 20.0, corner_ratio=1.26)
+    assert wc * 1.26 * lag == pytest.approx(0.79, rel=1e-6) and wo / wc == pytest.approx(8.0)
+
+
+def test_crossover_of_the_pid_on_the_double_integrator():
+    # |kp + j(kd w - ki/w)| = w^2 at the crossover; a pure k_p crosses at sqrt(k_p)
+    for kp, kd, ki in ((1.8, 2.1, 0.5), (4.0, 0.0, 0.0), (0.3, 5.0, 2.0)):
+        w = crossover_rad_s(kp, kd, ki)
+        assert w ** 4 == pytest.approx(kp * kp + (kd * w - ki / w) ** 2, rel=1e-9)
+    assert crossover_rad_s(4.0, 0.0, 0.0) == pytest.approx(2.0, rel=1e-9)
+
+
+def test_the_gain_boxs_fastest_corner_is_more_than_its_kp_corner():
+    box = ((0.8, 1.25), (0.8, 1.25), (0.5, 1.25))
+    # with k_p alone the corner is sqrt(1.25) faster; k_d (and a low k_i) make the default box faster still
+    assert corner_crossover_ratio((4.0, 0.0, 0.0), (0.8, 1.25), (1.0, 1.0), (1.0, 1.0)) == pytest.approx(
+        math.sqrt(1.25), rel=1e-6)
+    slow, fast = (ChannelConfig(omega_c_rad_s=w).gains for w in (1.0, 3.0))
+    ratio = corner_crossover_ratio(slow, *box)
+    assert ratio == pytest.approx(corner_crossover_ratio(fast, *box), rel=1e-6)  # the bandwidth scales out
+    assert 1.2 < ratio < 1.3 and ratio > math.sqrt(1.25) + 0.1
+    assert corner_crossover_ratio(slow, (1.0, 1.0), (1.0, 1.0), (1.0, 1.0)) == pytest.approx(1.0)
 
 
 def test_a_stiff_vehicle_gets_a_faster_loop_than_the_defaults_but_at_most_1_4_times():
@@ -96,10 +125,11 @@ def test_a_stiff_vehicle_gets_a_faster_loop_than_the_defaults_but_at_most_1_4_ti
     for tau, expect_capped in ((0.08, False), (0.005, True)):
         found = identify(DT, roll, _first_order(roll, 0.0, tau), thrust,
                          9.81 - 24.5 * _first_order(thrust, 0.0, 0.01))
-        lag = 2 / 20.0 + found.attitude_time_constant_s + found.thrust_time_constant_s + found.thrust_delay_s
-        wc, wo = bandwidths_for(found, 2.5, 20.0, 20.0, kp_upper=1.25)
+        lag = (2 / 20.0 + found.attitude_time_constant_s + found.thrust_time_constant_s
+           + max(found.attitude_delay_s, found.thrust_delay_s))
+        wc, wo = bandwidths_for(found, 2.5, 20.0, 20.0, corner_ratio=1.26)
         assert wc > 2.5 and wo / wc == pytest.approx(8.0)
         if expect_capped:
             assert wc == pytest.approx(1.4 * 2.5)
         else:
-            assert wc * math.sqrt(1.25) * lag == pytest.approx(0.7, rel=1e-6) and wc < 1.4 * 2.5
+            assert wc * 1.26 * lag == pytest.approx(0.79, rel=1e-6) and wc < 1.4 * 2.5
