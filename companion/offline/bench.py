@@ -139,11 +139,12 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
     with ProcessPoolExecutor(max_workers=workers) as pool:
         results = list(pool.map(_run_one, jobs))
     table_wall = time.perf_counter() - wall0
-    # the simulator's speed, alone on the machine: the reference case at 1 kHz physics / 250 Hz control
-    ref_speed = _run_one(("bsnn", base.with_kind("bsnn"), builtin_config_dir() / "scenarios" / "helix_disturbed.toml",
-                          vehicle_path))["sim_speed_x"]
-    pid_speed = _run_one(("pid", base.with_kind("pid"), builtin_config_dir() / "scenarios" / "helix_disturbed.toml",
-                          vehicle_path))["sim_speed_x"]
+    # the simulator's speed, alone on the machine: the reference case at 1 kHz physics / 250 Hz control,
+    # five runs each (one run moves by 5-10 % on this VM), the median reported with the range
+    helix = builtin_config_dir() / "scenarios" / "helix_disturbed.toml"
+    speeds = {kind: sorted(_run_one((kind, base.with_kind(kind), helix, vehicle_path))["sim_speed_x"]
+                           for _ in range(5)) for kind in ("bsnn", "pid")}
+    ref_speed, pid_speed = statistics.median(speeds["bsnn"]), statistics.median(speeds["pid"])
 
     by = {(r["scenario"], r["variant"]): r for r in results}
     lines = [
@@ -198,12 +199,14 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
               f"{cost['bsnn']['six_channel_us'] / bare:.2f}; "
               f"target ≤ 30 µs: {'met' if cost['bsnn']['six_channel_us'] <= 30 else 'NOT met'}", "",
               "## Simulator speed (1 kHz physics, 250 Hz control, helix_disturbed, alone on the machine)", "",
-              f"- bsnn: {ref_speed:.1f}× real time; pid: {pid_speed:.1f}× real time (target ≥ 60× for bsnn: "
-              f"{'met' if ref_speed >= 60 else 'NOT met'}; 38× before the wrench's time-only parts were "
-              "precomputed and the log became one record per step)", ""]
+              f"- bsnn: {ref_speed:.1f}× real time (median of 5; {speeds['bsnn'][0]:.1f}–{speeds['bsnn'][-1]:.1f}); "
+              f"pid: {pid_speed:.1f}× ({speeds['pid'][0]:.1f}–{speeds['pid'][-1]:.1f}); target ≥ 60× for bsnn: "
+              f"{'met' if ref_speed >= 60 else 'NOT met'} (38–45× before the rigid body's step was compiled, "
+              "sitl/physics/kernel.py)", ""]
     text = "\n".join(lines)
     (out / "bench.md").write_text(text)
     (out / "bench.json").write_text(json.dumps({"runs": results, "update_cost_us": cost,
-                                                "sim_speed_x": {"bsnn": ref_speed, "pid": pid_speed}},
+                                                "sim_speed_x": {"bsnn": ref_speed, "pid": pid_speed},
+                                                "sim_speed_x_runs": speeds},
                                                indent=1, default=str))
     return text
