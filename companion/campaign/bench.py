@@ -51,6 +51,7 @@ def run_campaign_bench(out_dir: str | Path = "out/bench") -> str:
     bare: list[dict[str, Any]] = []
     bare_s = math.inf
     results: dict[int, tuple[Any, float]] = {}
+    best_dir: dict[int, Path] = {}
     for rep in range(2):
         t0 = time.perf_counter()
         rows = [execute_run(r) for r in runs]
@@ -61,11 +62,15 @@ def run_campaign_bench(out_dir: str | Path = "out/bench") -> str:
             res = run_campaign(spec, tmp / f"w{n}-{rep}", workers=n, progress=False)
             if n not in results or res.run_wall_s < results[n][0].run_wall_s:
                 results[n] = (res, time.perf_counter() - t0)
+                best_dir[n] = tmp / f"w{n}-{rep}"
     sim_s = sum(float(r["wall_s"]) for r in bare)
     identical = all({r["key"]: _metrics(r) for r in read_rows(tmp / f"w{n}-{rep}")}
                     == {r["key"]: _metrics(r) for r in bare} for n in (1, 2) for rep in range(2))
     one, two = results[1][0], results[2][0]
     overhead = one.run_wall_s / bare_s - 1.0
+    # the overhead split: the runs' own time inside the worker against the bare loop's, and the rest
+    inside_s = sum(float(r["wall_s"]) for r in read_rows(best_dir[1]))
+    in_worker, runner_own = inside_s / sim_s - 1.0, one.run_wall_s / inside_s - 1.0
     scaling = one.run_wall_s / two.run_wall_s
     per_run_s = two.run_wall_s / len(runs) * 2  # worker-seconds per 8 s run at 2 workers
     speed = 8.0 / (sim_s / len(runs))
@@ -85,7 +90,9 @@ def run_campaign_bench(out_dir: str | Path = "out/bench") -> str:
               f"{'met' if scaling >= 1.8 else 'NOT met'}).",
               f"- Runner overhead at 1 worker over the bare simulations: **{100 * overhead:+.1f} %** "
               f"(target ≤ 5 %: {'met' if overhead <= 0.05 else 'NOT met'}); the cluster's start and stop, "
-              f"{results[1][1] - one.run_wall_s:.1f} s, is paid once per campaign.",
+              f"{results[1][1] - one.run_wall_s:.1f} s, is paid once per campaign. Of it: the runs themselves, "
+              f"timed inside the worker process, {100 * in_worker:+.1f} % against the same runs in the bare "
+              f"loop; the runner's own work (scheduling, transfer, the store) {100 * runner_own:+.1f} %.",
               f"- Metrics bit-identical across the bare loop and both clusters: **{'yes' if identical else 'NO'}**.",
               f"- Per run in a campaign: {per_run_s:.2f} worker-s for an 8 s flight ({speed:.0f}× real time "
               "inside the simulator).",
@@ -99,7 +106,8 @@ def run_campaign_bench(out_dir: str | Path = "out/bench") -> str:
     (out / "campaign.json").write_text(json.dumps({
         "runs": len(runs), "bare_s": bare_s, "sim_s": sim_s,
         "workers": {n: {"run_wall_s": r.run_wall_s, "total_s": t} for n, (r, t) in results.items()},
-        "scaling_1_to_2": scaling, "overhead_1_worker": overhead, "bit_identical": identical,
+        "scaling_1_to_2": scaling, "overhead_1_worker": overhead, "overhead_runs_in_worker": in_worker,
+        "overhead_runner_own": runner_own, "bit_identical": identical,
         "worker_hours_10k_40s": flight_40s_worker_s * 10_000 / 3600}, indent=1) + "\n")
     if not identical:
         raise RuntimeError("campaign metrics differ from the bare runs: see campaign.md")
