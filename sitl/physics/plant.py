@@ -207,12 +207,14 @@ class Plant:
                              "rotor commands: one mass and one wrench per sub-step (at least one), four rotors")
         if not self.compiled:
             return self._advance_python(dt, rotor_cmd_rad_s, masses_kg, wrenches)
+        w = np.ascontiguousarray(wrenches, dtype=float)
+        if w.shape != (len(masses_kg), 6):
+            raise ValueError(f"wrenches of shape {w.shape}: one row of six (NED force, torque) per sub-step")
         xa, ra, ca, out = self._xa, self._ra, self._ca, self._out
         xa[:] = self.x
         ra[:] = self.rotors
         ca[:] = rotor_cmd_rad_s
-        advance_rigid(xa, ra, ca, np.ascontiguousarray(wrenches, dtype=float).reshape(-1, 6),
-                      np.array(masses_kg, dtype=float), self._params, dt, self.t, self.thrust_n,
+        advance_rigid(xa, ra, ca, w, np.array(masses_kg, dtype=float), self._params, dt, self.t, self.thrust_n,
                       self.on_ground, out)
         self.x = xa.tolist()
         self.rotors = ra.tolist()

@@ -94,6 +94,8 @@ def test_advance_refuses_mismatched_sub_steps():
         p.advance(0.001, (w, w, w, w), [1.0, 1.0], [(0.0,) * 6])
     with pytest.raises(ValueError, match="at least one"):
         p.advance(0.001, (w, w, w, w), [], [])
+    with pytest.raises(ValueError, match="one row of six"):  # six rows of five: not five rows of six
+        p.advance(0.001, (w, w, w, w), [1.0] * 6, np.zeros((6, 5)))
     assert p.t == 0.0  # nothing stepped
 
 
