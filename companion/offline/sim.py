@@ -71,7 +71,7 @@ def _columns(names: tuple[str, ...], records: list[tuple], n: int) -> tuple[Flig
 @contextmanager
 def _cycle_collector_paused() -> Iterator[None]:
     """Pause Python's cycle collector over the loop: the loop makes no reference cycles (tuples of floats,
-    freed by reference counting), and the collector kept scanning the growing log (10 % of a run)."""
+    freed by reference counting), and the collector kept scanning the growing log (2–10 % of a run)."""
     enabled = gc.isenabled()
     gc.disable()
     try:
