@@ -88,7 +88,8 @@ def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
     b = c.bsnn
     # every kind flies the same identified bandwidths (the comparisons stay paired), with the margin at
     # the gain box's fastest corner: measured per kind instead (pid and ladrc at their nominal gains,
-    # 1.26x faster), bsnn's box cost it 20-47 % against ladrc on every identified vehicle but the stiff
+    # 1.26x faster), bsnn's box cost it 20-47 % against ladrc on every identified vehicle but the two
+    # stiff ones the 1.4x cap holds (docs/controller.md)
     ratio = corner_crossover_ratio(c.position_xy.gains, b.kp_bounds, b.kd_bounds, b.ki_bounds)
     wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s,
                             c.limits.attitude_reference_rad_s, corner_ratio=ratio)
