@@ -11,9 +11,9 @@ and what the telemetry showed it fits, by least squares over a grid of dead time
 The dead time seen is the round trip (setpoint delay + telemetry delay + the loop's own sampling);
 it is split evenly between the two directions, which the telemetry alone cannot tell apart. From the
 response the bandwidths follow (:func:`bandwidths_for`): the position loop's ω_c is held below
-``margin / T`` where ``T`` is the loop's whole lag, with the observer at the same ratio to ω_c as the
-defaults. A hover whose response is too small to fit is refused (:class:`IdentificationError`), and the
-caller keeps its defaults.
+``margin / T`` where ``T`` is the loop's whole lag, with the observer at 12 ω_c (the defaults': 8 ω_c).
+A hover whose response is too small to fit is refused (:class:`IdentificationError`), and the caller
+keeps its defaults.
 """
 from __future__ import annotations
 
@@ -166,14 +166,16 @@ def corner_crossover_ratio(gains: tuple[float, float, float], kp_bounds: tuple[f
 
 def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,
                    reference_rad_s: float, corner_ratio: float = 1.0, margin: float = 0.79,
-                   raise_max: float = 1.4) -> tuple[float, float]:
+                   raise_max: float = 1.4, observer_ratio: float = 1.5) -> tuple[float, float]:
     """``(ω_c, ω_o)`` for the horizontal channels: ω_c = ``margin`` / (the loop's whole lag: the attitude
     reference model 2/ω_r, the attitude loop's time constant, the thrust lag, and the dead time, the
     attitude's or the thrust's round trip, whichever is longer: horizontal acceleration comes from the
     tilt, so a loop that answers its setpoint later than the link's round trip adds that wait) divided by
     ``corner_ratio`` (:func:`corner_crossover_ratio`: the gain networks' fastest corner respects the margin
     too), and at most ``raise_max`` × the default (a stiff vehicle gets a faster loop than the defaults',
-    which serve the whole zoo unidentified); ω_o at the defaults' ratio to ω_c.
+    which serve the whole zoo unidentified); ω_o at ``observer_ratio`` × the defaults' ratio to ω_c (12 ω_c:
+    the identified response is in the observer's input, so ξ̂ can be faster than on the defaults, which
+    must serve a vehicle they do not know).
 
     The margin 0.79 keeps the loop the earlier rule (0.7, √1.25 for the corner, the thrust's dead time)
     gave a vehicle whose attitude waits no longer than the link (the bundled SITL over MAVLink: ω_c 3.0,
@@ -183,8 +185,11 @@ def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: f
     error. The vehicles whose attitude waits longer than the link (all of the zoo but racer_250) fly a
     loop up to 15 % slower for it: up to 27 % more RMSE for bsnn, 31 % for ladrc and 61 % for pid in calm
     air, wind, turbulence and with a wrong mass (the ratios to pid improve: pid loses most).
-    With the 1.4 cap the stiff micro_30g and racer_250 track 30–43 % better than on the defaults."""
+    With the 1.4 cap the stiff micro_30g and racer_250 track 30–43 % better than on the defaults.
+    The observer at 12 ω_c rather than 8 ω_c (readme_zoo): bsnn 4–10 % less error in turbulence and 11–17 %
+    in steady wind, calm air within 3 %, 1–3 % more with a wrong mass, no new rotor saturation; over
+    MAVLink (ω_o 36 instead of 24) the disturbed helix 0.037 → 0.034 m, turbulence 0.050 → 0.045 m."""
     lag = (2.0 / reference_rad_s + found.attitude_time_constant_s + found.thrust_time_constant_s
            + max(found.attitude_delay_s, found.thrust_delay_s))
     omega_c = min(raise_max * omega_c_default, margin / lag / corner_ratio)
-    return omega_c, omega_o_default * omega_c / omega_c_default
+    return omega_c, observer_ratio * omega_o_default * omega_c / omega_c_default
