@@ -320,9 +320,6 @@ class GridDisturbances:
     def step_time_s(self) -> float | None:
         return self.base.step_time_s
 
-    def extra_mass_kg(self, t: float) -> float:
-        return self.base.extra_mass_kg(t)
-
     def masses(self, base_mass_kg: float, t_s: float, n: int, dt: float) -> list[float]:
         return self.base.masses(base_mass_kg, t_s, n, dt)
 

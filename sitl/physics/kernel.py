@@ -26,7 +26,10 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["PARAMS", "OUT", "advance_rigid"]
+__all__ = ["PARAMS", "OUT", "WORK_SIZE", "advance_rigid"]
+
+WORK_SIZE = 4 + 4 + 13 + 4 * 13
+"""Length of :func:`advance_rigid`'s scratch: clipped commands, mean rotor speeds, an RK4 stage, four slopes."""
 
 PARAMS = ("kf", "kappa", "arm_m", "tau_m_s", "w_min", "w_max", "jx", "jy", "jz", "jr", "linear_drag",
           "g", "quadratic_drag", "rotor_drag", "ground")
@@ -41,17 +44,19 @@ OUT = ("w_mean0", "w_mean1", "w_mean2", "w_mean3", "w_mean4", "w_mean5",
 
 # The signature is given, so the kernel compiles (or loads from its cache) when this module is imported,
 # before a SITL opens its link: a lazy first-call compile stalled the first flight step by a second.
-@njit("void(f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8, f8, f8, b1, f8[::1])", cache=True)
+@njit("void(f8[::1], f8[::1], f8[::1], f8[:, ::1], f8[::1], f8[::1], f8, f8, f8, b1, f8[::1], f8[::1])",
+      cache=True)
 def advance_rigid(x: np.ndarray, rotors: np.ndarray, cmd: np.ndarray, wrench: np.ndarray, mass: np.ndarray,
                   p: np.ndarray, dt: float, t: float, thrust_prev: float, on_ground: bool,
-                  out: np.ndarray) -> None:  # pragma: no cover - compiled; its Python twin is tested against it
+                  out: np.ndarray, work: np.ndarray) -> None:  # pragma: no cover - compiled; its Python twin is tested
     """Advance ``len(mass)`` sub-steps of ``dt`` s (module docstring); ``x`` (13) and ``rotors`` (4)
     in place.
 
     ``cmd`` rotor speed commands (rad/s, held), ``wrench`` the external wrench per sub-step (n × 6: NED
     force N, FRD torque N·m, before drag), ``mass`` kg per sub-step, ``p`` the parameters in
     :data:`PARAMS` order, ``t`` the time at the start (s), ``thrust_prev`` the thrust of the step
-    before (N). Writes :data:`OUT` into ``out``.
+    before (N). Writes :data:`OUT` into ``out``; ``work`` (:data:`WORK_SIZE`) is its scratch, so that a
+    call allocates nothing.
     """
     kf, kappa, arm, tau_m = p[0], p[1], p[2], p[3]
     w_lo, w_hi = p[4], p[5]
@@ -59,7 +64,8 @@ def advance_rigid(x: np.ndarray, rotors: np.ndarray, cmd: np.ndarray, wrench: np
     lin, g, kq, kr, ground = p[10], p[11], p[12], p[13], p[14] > 0.5
     decay = math.exp(-dt / tau_m)
     avg = tau_m / dt * (1.0 - decay)
-    c = np.empty(4)
+    c, wa, s = work[0:4], work[4:8], work[8:21]
+    k = work[21:73].reshape((4, 13))
     for i in range(4):
         ci = cmd[i]
         if ci != 0.0:
@@ -67,9 +73,6 @@ def advance_rigid(x: np.ndarray, rotors: np.ndarray, cmd: np.ndarray, wrench: np
         c[i] = ci
     cx, cy, cz = (jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz
     h2, h6 = 0.5 * dt, dt / 6.0
-    wa = np.empty(4)
-    s = np.empty(13)
-    k = np.empty((4, 13))
     for i in range(12):
         out[i] = 0.0
     out[12] = out[13] = out[14] = 0.0

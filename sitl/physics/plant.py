@@ -41,7 +41,7 @@ import numpy as np
 
 from mavlink_bridge.common.frames import euler_from_quat, euler_rates_to_body_rates, quat_from_euler
 from sitl.physics.airframe import VehicleConfig
-from sitl.physics.kernel import OUT, advance_rigid
+from sitl.physics.kernel import OUT, WORK_SIZE, advance_rigid
 
 __all__ = ["Plant", "PlantState", "Wrench"]
 
@@ -127,6 +127,7 @@ class Plant:
                                  self.jx, self.jy, self.jz, self.jr, self.drag, self.g, self.quadratic_drag,
                                  self.rotor_drag, 1.0 if ground else 0.0])
         self._xa, self._ra, self._ca, self._out = np.empty(13), np.empty(4), np.empty(4), np.empty(len(OUT))
+        self._work = np.empty(WORK_SIZE)
 
     # -- dynamics --------------------------------------------------------------------------------
 
@@ -215,7 +216,7 @@ class Plant:
         ra[:] = self.rotors
         ca[:] = rotor_cmd_rad_s
         advance_rigid(xa, ra, ca, w, np.array(masses_kg, dtype=float), self._params, dt, self.t, self.thrust_n,
-                      self.on_ground, out)
+                      self.on_ground, out, self._work)
         self.x = xa.tolist()
         self.rotors = ra.tolist()
         (m0, m1, m2, m3, m4, m5, l0, l1, l2, l3, l4, l5, an, ae, ad, u, tx, ty, tz,
