@@ -10,8 +10,9 @@ and what the telemetry showed it fits, by least squares over a grid of dead time
 
 The dead time seen is the round trip (setpoint delay + telemetry delay + the loop's own sampling);
 it is split evenly between the two directions, which the telemetry alone cannot tell apart. From the
-response the bandwidths follow (:func:`bandwidths_for`): the position loop's ω_c is held below
-``margin / T`` where ``T`` is the loop's whole lag, with the observer at 12 ω_c (the defaults': 8 ω_c).
+response the bandwidths follow: the attitude reference model's ω_r from the vehicle's own attitude lag
+(:func:`reference_bandwidth_for`), then the position loop's ω_c held below ``margin / T`` where ``T`` is the
+loop's whole lag, with the observer at 12 ω_c (the defaults': 8 ω_c) (:func:`bandwidths_for`).
 A hover whose response is too small to fit is refused (:class:`IdentificationError`), and the caller
 keeps its defaults.
 """
@@ -28,7 +29,7 @@ from scipy.signal import lfilter
 from companion.control.config import ResponseConfig
 
 __all__ = ["Excitation", "Identified", "IdentificationError", "identify", "bandwidths_for", "corner_crossover_ratio",
-           "crossover_rad_s"]
+           "crossover_rad_s", "reference_bandwidth_for"]
 
 DELAYS_S = tuple(0.005 * k for k in range(41))  # 0 to 200 ms
 TIME_CONSTANTS_S = tuple(float(x) for x in np.geomspace(0.005, 1.0, 60))
@@ -162,6 +163,29 @@ def corner_crossover_ratio(gains: tuple[float, float, float], kp_bounds: tuple[f
     nominal = crossover_rad_s(kp, kd, ki)
     return max(crossover_rad_s(a * kp, b * kd, c * ki) for a in kp_bounds for b in kd_bounds
                for c in ki_bounds) / nominal
+
+
+def reference_bandwidth_for(found: Identified, omega_r_default: float, lag_fraction: float = 0.125,
+                            omega_r_max: float = 60.0) -> float:
+    """ω_r (rad/s) of the attitude reference model (:class:`~companion.control.controller.ReferenceModel`)
+    once the vehicle's attitude response is known: its lag ``2/ω_r`` at ``lag_fraction`` of the vehicle's
+    own (τ_att + d_att), so ω_r = 16 / (τ_att + d_att) by default, never below the default (which must
+    smooth the setpoint for a vehicle it does not know) and at most ``omega_r_max`` (or the default, if that
+    is higher).
+
+    The shaping is lag the companion adds itself: at the defaults' 20 rad/s its 0.1 s was half the
+    horizontal loop's lag on the stiff micro_30g and two thirds on racer_250. Measured across the zoo
+    (readme_zoo, 450 runs, against ω_r 20 everywhere): bsnn's RMSE 10–51 % lower in steady wind and
+    turbulence, up to 36 % in calm air and 27 % with a wrong mass (the median of the 30 cells 24 % lower;
+    ladrc gains as much, pid 14 %), payload steps within 3 %; the worst cells racer_250 calm (+1 %) and 25 %
+    heavier (+5 %), where the 1.4× cap on ω_c already holds. Rotor saturation at worst 0.7 % (1.3 % before).
+    The limits, measured: ω_r 100 on racer_250 (rate P 150 /s) put the shaped rate feed-forward's noise into
+    its rotors, saturated 10 % of the time (0.1 % at 60); a uniform 40 saturated the sluggish heavy_550 19 %
+    of the time in one turbulent seed of three, where this rule gives it 30 (no saturation); a lag fraction
+    of 1/5 was 5–16 % worse than 1/8 on px4_330, iris_450 and heavy_550 (the others reach 60 either way)."""
+    own_lag = found.attitude_time_constant_s + found.attitude_delay_s
+    wanted = 2.0 / (lag_fraction * own_lag) if own_lag > 0.0 else math.inf
+    return min(max(omega_r_default, wanted), max(omega_r_default, omega_r_max))
 
 
 def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,

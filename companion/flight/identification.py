@@ -24,6 +24,7 @@ from companion.control.identify import (
     bandwidths_for,
     corner_crossover_ratio,
     identify,
+    reference_bandwidth_for,
 )
 
 __all__ = ["IdentificationRun", "tuned", "overlay_toml", "SETTLE_S"]
@@ -82,8 +83,9 @@ class IdentificationRun:
 
 def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
     """``companion`` flying with what the identification found: the response, the thrust map from the
-    hover thrust, and horizontal bandwidths within the loop's lag
-    (:func:`~companion.control.identify.bandwidths_for`), at the gain box's fastest corner."""
+    hover thrust, the attitude reference model's bandwidth from the vehicle's own attitude lag
+    (:func:`~companion.control.identify.reference_bandwidth_for`), and horizontal bandwidths within the
+    loop's lag (:func:`~companion.control.identify.bandwidths_for`), at the gain box's fastest corner."""
     c = companion.controller
     b = c.bsnn
     # every kind flies the same identified bandwidths (the comparisons stay paired), with the margin at
@@ -91,14 +93,16 @@ def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
     # 1.26x faster), bsnn's box cost it 20-47 % against ladrc on every identified vehicle but the two
     # stiff ones the 1.4x cap holds (docs/controller.md)
     ratio = corner_crossover_ratio(c.position_xy.gains, b.kp_bounds, b.kd_bounds, b.ki_bounds)
-    wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s,
-                            c.limits.attitude_reference_rad_s, corner_ratio=ratio)
+    wr = reference_bandwidth_for(found, c.limits.attitude_reference_rad_s)
+    wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s, wr, corner_ratio=ratio)
     xy = dataclasses.replace(c.position_xy, omega_c_rad_s=wc, omega_o_rad_s=wo)
+    limits = dataclasses.replace(c.limits, attitude_reference_rad_s=wr)
     m, g = c.model.mass_kg, c.model.gravity_m_s2
     thrust_map = dataclasses.replace(companion.thrust_map, kind="linear",
                                      max_thrust_n=m * g / found.hover_thrust_normalized)
     return dataclasses.replace(companion, thrust_map=thrust_map,
-                               controller=dataclasses.replace(c, position_xy=xy, response=found.response()))
+                               controller=dataclasses.replace(c, position_xy=xy, limits=limits,
+                                                                 response=found.response()))
 
 
 def overlay_toml(companion: CompanionConfig, thrust_map: bool = True) -> str:
@@ -107,7 +111,8 @@ def overlay_toml(companion: CompanionConfig, thrust_map: bool = True) -> str:
     c = companion.controller
     r = c.response
     return (f"[controller.position_xy]\nomega_c_rad_s = {c.position_xy.omega_c_rad_s:.3f}\n"
-            f"omega_o_rad_s = {c.position_xy.omega_o_rad_s:.2f}\n\n[controller.response]\n"
+            f"omega_o_rad_s = {c.position_xy.omega_o_rad_s:.2f}\n\n[controller.limits]\n"
+            f"attitude_reference_rad_s = {c.limits.attitude_reference_rad_s:.2f}\n\n[controller.response]\n"
             f"attitude_time_constant_s = {r.attitude_time_constant_s:.3f}\n"
             f"attitude_delay_s = {r.attitude_delay_s:.3f}\n"
             f"thrust_time_constant_s = {r.thrust_time_constant_s:.3f}\nsetpoint_delay_s = {r.setpoint_delay_s:.3f}\n"

@@ -13,11 +13,14 @@ from companion.control.config import ChannelConfig
 from companion.control.identify import (
     Excitation,
     IdentificationError,
+    Identified,
     bandwidths_for,
     corner_crossover_ratio,
     crossover_rad_s,
     identify,
+    reference_bandwidth_for,
 )
+from companion.flight.identification import overlay_toml
 from companion.offline.split import companion_for, identify_vehicle, tuned
 from sitl.zoo import load_zoo
 
@@ -133,3 +136,32 @@ def test_a_stiff_vehicle_gets_a_faster_loop_than_the_defaults_but_at_most_1_4_ti
             assert wc == pytest.approx(1.4 * 2.5)
         else:
             assert wc * 1.26 * lag == pytest.approx(0.79, rel=1e-6) and wc < 1.4 * 2.5
+
+
+def _found(tau_att: float, d_att: float) -> Identified:
+    return Identified(tau_att, d_att, 0.03, 0.02, 0.4, 0.99, 0.99)
+
+
+def test_the_reference_model_follows_the_vehicles_own_attitude_lag_between_the_default_and_its_cap():
+    # its lag 2/w_r at an eighth of the vehicle's tau + d: 16 / (tau + d)
+    assert reference_bandwidth_for(_found(0.30, 0.10), 20.0) == pytest.approx(40.0, rel=1e-12)
+    assert reference_bandwidth_for(_found(0.20, 0.10), 20.0) == pytest.approx(16.0 / 0.3, rel=1e-12)
+    assert reference_bandwidth_for(_found(0.02, 0.01), 20.0) == 60.0  # a stiff vehicle: the cap
+    assert reference_bandwidth_for(_found(0.0, 0.0), 20.0) == 60.0
+    assert reference_bandwidth_for(_found(0.80, 0.20), 20.0) == 20.0  # a sluggish one keeps the default
+    assert reference_bandwidth_for(_found(0.02, 0.01), 80.0) == 80.0  # a user's faster default is kept
+
+
+def test_tuned_flies_the_identified_reference_bandwidth_and_counts_its_lag():
+    base = load_companion(None)
+    zoo = load_zoo("os4")
+    found = identify_vehicle(zoo, companion_for(zoo, base))
+    cfg = tuned(companion_for(zoo, base), found)
+    wr = cfg.controller.limits.attitude_reference_rad_s
+    assert wr == pytest.approx(reference_bandwidth_for(found, base.controller.limits.attitude_reference_rad_s))
+    assert wr > base.controller.limits.attitude_reference_rad_s
+    lag = 2 / wr + found.attitude_time_constant_s + found.thrust_time_constant_s + max(found.attitude_delay_s,
+                                                                                     found.thrust_delay_s)
+    ratio = corner_crossover_ratio(base.controller.position_xy.gains, (0.8, 1.25), (0.8, 1.25), (0.5, 1.25))
+    assert cfg.controller.position_xy.omega_c_rad_s * ratio * lag == pytest.approx(0.79, rel=1e-6)
+    assert f"attitude_reference_rad_s = {wr:.2f}" in overlay_toml(cfg)
