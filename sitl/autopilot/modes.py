@@ -467,6 +467,14 @@ class Autopilot:
                 rates: tuple[float, ...] = (0.0, 0.0, 0.0)
             else:
                 rates = tuple(0.0 if sp.type_mask & (1 << i) else sp.rates[i] for i in range(3))
+                if self.px4:
+                    # PX4 (src/modules/mavlink/mavlink_receiver.cpp, handle_message_set_attitude_target): with the
+                    # attitude not ignored it publishes a vehicle_attitude_setpoint of q_d and thrust and, of the
+                    # rates, only body_yaw_rate, as yaw_sp_move_rate (the yaw feed-forward); roll and pitch rates
+                    # are dropped (a rates-only setpoint is its other branch). ArduCopter (GCS_Mavlink.cpp, the
+                    # same handler) passes all three to mode_guided.set_angle(attitude_quat, ang_vel_body, ...),
+                    # which its attitude controller takes as a feed-forward (input_quaternion): all three kept.
+                    rates = (0.0, 0.0, rates[2])
             thrust = sp.thrust
             if not self.px4 and not int(self.params.get("GUID_OPTIONS", 0)) & 8:
                 # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude
