@@ -10,6 +10,7 @@ from mavlink_bridge.common.frames import (
     body_rates_to_euler_rates,
     euler_from_quat,
     euler_rates_to_body_rates,
+    fold_roll_pitch_rates,
     quat_conjugate,
     quat_from_euler,
     quat_multiply,
@@ -78,3 +79,15 @@ def test_tilt_is_the_angle_of_the_body_z_axis_from_down(roll, pitch, yaw):
     down_b = quat_rotate(q, (0.0, 0.0, 1.0))  # the body z axis in NED
     assert tilt_rad(q) == pytest.approx(math.acos(max(-1.0, min(1.0, down_b[2]))), abs=1e-9)
     assert tilt_rad(q) == pytest.approx(math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch)))), abs=1e-9)
+
+
+def test_folding_the_roll_and_pitch_rates_turns_the_setpoint_by_rate_times_lead_and_leaves_yaw():
+    q = quat_from_euler(0.1, -0.2, 0.7)
+    assert fold_roll_pitch_rates(q, (0.0, 0.0, 0.5), 0.15) == q  # a yaw rate alone: PX4 keeps it, no fold
+    folded = fold_roll_pitch_rates(q, (0.4, -0.3, 0.5), 0.15)
+    d = quat_multiply(quat_conjugate(q), folded)  # the turn, in the body frame
+    # a rotation vector of lead (p, q, 0): 0.06 and -0.045 rad about body x and y, none about z
+    assert 2.0 * d[1] / d[0] == pytest.approx(0.06, rel=1e-3)
+    assert 2.0 * d[2] / d[0] == pytest.approx(-0.045, rel=1e-3)
+    assert d[3] == pytest.approx(0.0, abs=1e-12)
+    assert math.isclose(sum(c * c for c in folded), 1.0, rel_tol=1e-12)

@@ -113,6 +113,19 @@ class ResponseConfig:
     def round_trip_s(self) -> float:
         return self.setpoint_delay_s + self.telemetry_delay_s
 
+    @property
+    def rate_fold_lead_s(self) -> float:
+        """How far ahead (s) the attitude setpoint carries the roll and pitch rate feed-forward for an
+        autopilot that drops it (:func:`~mavlink_bridge.common.frames.fold_roll_pitch_rates`): the identified
+        ``attitude_time_constant_s`` (it is below the loop's 1/P on every zoo vehicle but the sluggish
+        heavy_550, so the fold leads no more than a rate feed-forward would), or 1/6.5 s unknown, PX4's
+        default MC_ROLL_P / MC_PITCH_P of 6.5 /s."""
+        return self.attitude_time_constant_s if self.attitude_time_constant_s > 0.0 else 1.0 / PX4_ATTITUDE_P_DEFAULT
+
+
+PX4_ATTITUDE_P_DEFAULT = 6.5
+"""PX4's default MC_ROLL_P and MC_PITCH_P (1/s): its attitude loop turns the angle error into a rate setpoint."""
+
 
 @dataclass(frozen=True, slots=True)
 class LimitsConfig:

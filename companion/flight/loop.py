@@ -55,7 +55,7 @@ from companion.flight.recorder import FlightRecorder
 from companion.flight.safety import TouchdownMonitor
 from companion.flight.view import VehicleTelemetry
 from companion.guidance.mission import Mission, MissionConfig
-from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler, tilt_rad
+from mavlink_bridge.common.frames import euler_from_quat, fold_roll_pitch_rates, quat_from_euler, tilt_rad
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.commands import CommandTracker
 from mavlink_bridge.mavlink.modes import MavAutopilot, MavCmd, MavType, mode_name
@@ -595,6 +595,8 @@ class FlightLoop:
                                                      thrust_normalized, roll_now, state.velocity_ned_m_s[2])
                 if roll != sp.roll_rad:  # a doublet: the attitude it shapes, no rate feed-forward
                     q_sp, rates_ff = quat_from_euler(roll, sp.pitch_rad, sp.yaw_rad), (0.0, 0.0, 0.0)
+            if not self.profile.uses_rate_feedforward:  # PX4: the roll and pitch rates ride in the attitude
+                q_sp = fold_roll_pitch_rates(q_sp, rates_ff, self.config.controller.response.rate_fold_lead_s)
             self.recorder.step(t_flight, state, ref, sp, thrust_normalized, [ch.status for ch in self._channels],
                                self._nominals, mission_phase, self.link.target)
             error_m = math.dist(state.position_ned_m, ref.position_ned_m)

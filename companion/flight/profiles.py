@@ -38,6 +38,9 @@ class Profile:
     offboard_mode: int = 0
     needs_params = False
     spool_up_s = 0.0
+    uses_rate_feedforward = True
+    """Whether the autopilot takes SET_ATTITUDE_TARGET's roll and pitch rates beside the attitude (as a
+    feed-forward); when not, the flight loop folds them into the attitude setpoint."""
     imu_message_id = M.MAVLINK_MSG_ID_HIGHRES_IMU
     """The accelerometer message the autopilot sends (HIGHRES_IMU: m/s²)."""
     """After arming, how long the vehicle holds its motors before it flies what it is sent (the mission clock,
@@ -99,6 +102,9 @@ class Px4Profile(Profile):
 
     name = "px4"
     offboard_mode = Px4Main.OFFBOARD
+    # mavlink_receiver.cpp, handle_message_set_attitude_target: with the attitude given only body_yaw_rate is
+    # kept (yaw_sp_move_rate); ArduCopter passes all three to set_angle (sitl/autopilot/modes.py has both)
+    uses_rate_feedforward = False
 
     def is_offboard(self, custom_mode: int) -> bool:
         return px4_decode(custom_mode)[0] == Px4Main.OFFBOARD

@@ -30,7 +30,7 @@ from companion.flight.identification import tuned
 from companion.guidance.trajectory import Trajectory, TrajectoryConfig
 from companion.offline.metrics import compute_metrics
 from companion.offline.sim import SimResult
-from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
+from mavlink_bridge.common.frames import euler_from_quat, fold_roll_pitch_rates, quat_from_euler
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.modes import CopterMode, MavCmd, Px4Main
 from sitl.scenario import ScenarioConfig
@@ -91,6 +91,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     if not ap.armed or ap.mode.value != "OFFBOARD":
         raise RuntimeError(f"the simulated autopilot did not take offboard control ({ap.mode.value})")
     ctl = ThrustAttitudeController(ctl_cfg, dt)
+    fold_lead = ctl_cfg.response.rate_fold_lead_s
     chans = (ctl.position.x, ctl.position.y, ctl.position.z)
     nominal = np.asarray([ch.nominal for ch in chans])
     need_accel = ctl_cfg.observer_input == "accelerometer"
@@ -108,7 +109,9 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
         ref = traj.sample(t)
         sp = ctl.update(t, state, ref, dt)
         thrust_norm = companion.thrust_map.normalise(sp.thrust_n, m_nom, g)
-        sim.submit_setpoint(sim.t, sp.q_nb, thrust_norm, sp.body_rate_ff_frd_rad_s, 0)
+        # the flight loop's profile: PX4 drops the roll and pitch rates, so they ride in the attitude
+        q_sp = fold_roll_pitch_rates(sp.q_nb, sp.body_rate_ff_frd_rad_s, fold_lead) if ap.px4 else sp.q_nb
+        sim.submit_setpoint(sim.t, q_sp, thrust_norm, sp.body_rate_ff_frd_rad_s, 0)
         true_q, _, _ = sim.plant.attitude()
         x = sim.plant.x
         cols["t_s"].append(t)

@@ -103,6 +103,19 @@ def quat_normalize(q: Quaternion) -> Quaternion:
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
+def fold_roll_pitch_rates(q_nb: Quaternion, rates_frd_rad_s: Vector3, lead_s: float) -> Quaternion:
+    """The attitude setpoint ``q_nb`` turned on by the roll and pitch body rates (rad/s, FRD) over ``lead_s``
+    (s): ``q ⊗ exp(½ lead (p, q, 0))``. For an autopilot that drops the body-rate feed-forward (PX4) this
+    carries it in the angle: with an attitude loop ``ω_sp = P (q_sp ⊖ q)`` and ``lead = 1/P`` it asks for
+    the same rate, ``P (q_r ⊖ q) + ω_ff``, to first order. Yaw is left alone (PX4 keeps the yaw rate)."""
+    rx, ry = lead_s * rates_frd_rad_s[0], lead_s * rates_frd_rad_s[1]
+    angle = math.sqrt(rx * rx + ry * ry)
+    if not angle > 0.0:
+        return q_nb
+    s = math.sin(0.5 * angle) / angle
+    return quat_normalize(quat_multiply(q_nb, (math.cos(0.5 * angle), rx * s, ry * s, 0.0)))
+
+
 def quat_rotate(q_nb: Quaternion, v_b: Vector3) -> Vector3:
     """Rotate a body-frame vector into NED with unit ``q_nb``: ``v_n = q ⊗ v_b ⊗ q*``."""
     w, x, y, z = q_nb
