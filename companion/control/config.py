@@ -124,7 +124,9 @@ class ResponseConfig:
 
 
 PX4_ATTITUDE_P_DEFAULT = 6.5
-"""PX4's default MC_ROLL_P and MC_PITCH_P (1/s): its attitude loop turns the angle error into a rate setpoint."""
+"""PX4's default MC_ROLL_P and MC_PITCH_P (1/s; mc_att_control_params.c, ``PARAM_DEFINE_FLOAT(MC_ROLL_P, 6.5f)``,
+4.0 in some releases and forks): its attitude loop turns the angle error into a rate setpoint. Of the two,
+the higher: a fold over 1/6.5 s leads less than the 1/4 s a 4.0 loop would want, never more."""
 
 
 @dataclass(frozen=True, slots=True)
