@@ -94,8 +94,8 @@ class ResponseConfig:
     Used three ways, all zero (off) by default: the ``attitude`` observer input predicts with the thrust
     delayed by the round trip and lagged by ``thrust_time_constant_s``; with ``compensate_latency`` the
     position error compares the (delayed) measurement with the reference of ``telemetry_delay_s`` ago, and
-    the acceleration feed-forward leads by the setpoint's delay, the attitude loop's time constant and the
-    attitude reference model's lag (``2/ω_r``).
+    the acceleration feed-forward leads by the attitude's dead time and the attitude reference model's lag
+    (``2/ω_r``); the attitude loop's own lag is the rate feed-forward's to remove (:attr:`rate_fold_lead_s`).
     """
 
     attitude_time_constant_s: float = param(0.0, unit="s", min=0.0, max=2.0,

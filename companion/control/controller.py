@@ -178,7 +178,11 @@ class ThrustAttitudeController:
         self._behind_s = resp.telemetry_delay_s if on else 0.0
         dead = (max(0.0, resp.attitude_delay_s - resp.telemetry_delay_s) if resp.attitude_delay_s > 0.0
                 else resp.setpoint_delay_s)  # setpoint to the vehicle's own attitude, in its time
-        self._lead_s = (dead + resp.attitude_time_constant_s + 2.0 / lim.attitude_reference_rad_s
+        # not the attitude loop's time constant: the setpoint's rate feed-forward (ArduCopter takes it, PX4 gets
+        # it folded into the attitude, profiles.py) makes the vehicle follow the shaped reference without that
+        # lag; counted again it made the vehicle run behind on a circle (readme_zoo: the calm circle 10-80 %,
+        # turbulence 5-48 %, 25 % heavier 2-68 % more bsnn error with it, docs/controller.md)
+        self._lead_s = (dead + 2.0 / lim.attitude_reference_rad_s
                         if on and resp.attitude_time_constant_s > 0.0 else 0.0)
         self._compensating = self._lead_s > 0.0 or self._behind_s > 0.0
         self._t = 0.0
