@@ -131,3 +131,20 @@ def test_an_impossible_zoo_file_is_refused_with_the_key(tmp_path, old, new, key)
                 ["companion.cli", "sim", "--zoo", str(bad), "--duration", "1"]):
         r = subprocess.run([sys.executable, "-m", *cli], cwd=REPO, capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and key in r.stderr and str(bad) in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("kind", ["ladrc", "bsnn"])
+def test_px4_dropping_the_rates_is_made_up_by_the_fold_into_the_attitude(kind, monkeypatch):
+    """PX4 drops SET_ATTITUDE_TARGET's roll and pitch rates (the SITL's PX4 personality too); the companion
+    turns the attitude setpoint by them over 1/6.5 s instead, which for the os4's P loop (6.5 /s, PX4's
+    default) asks for the same rate. Without the fold the defaults' observer loop runs without that
+    feed-forward and oscillates in wind (over MAVLink: bsnn 0.56 m on the disturbed helix, 2x pid)."""
+    import companion.offline.split as split
+
+    zoo = load_zoo("os4")
+    assert zoo.autopilot.personality == "px4" and zoo.autopilot.attitude_p[0] == pytest.approx(6.5)
+    wind = ScenarioConfig(duration_s=12.0, disturbance=_wind(zoo))
+    folded = simulate_split(zoo, _config(zoo, kind), wind, HOVER).metrics
+    monkeypatch.setattr(split, "fold_roll_pitch_rates", lambda q, rates, lead: q)
+    dropped = simulate_split(zoo, _config(zoo, kind), wind, HOVER).metrics
+    assert folded["rmse_position_m"] < 0.5 * dropped["rmse_position_m"], (folded, dropped)

@@ -172,3 +172,21 @@ def test_arducopters_land_detector_needs_low_throttle_for_a_second():
     assert not ap.landed
     _fly(sim, 0.05, 0.4)
     assert ap.landed
+
+
+def test_px4_drops_the_roll_and_pitch_rate_feed_forward_and_arducopter_uses_it():
+    """PX4's mavlink_receiver keeps only the yaw rate beside an attitude; ArduCopter's set_angle takes all
+    three as a feed-forward. A level setpoint with 1 rad/s of roll rate: PX4 stays level, ArduCopter rolls
+    to where its P loop balances the feed-forward, 1/P rad."""
+    px4 = _px4_offboard_in_the_air()
+    ardu = _guided_nogps(8)
+    ardu.plant.x[2] = -5.0  # in the air, as the PX4 one (only the attitude is compared)
+    rolls = {}
+    for name, sim in (("px4", px4), ("ardupilot", ardu)):
+        ap = sim.autopilot
+        for _ in range(150):
+            ap.on_setpoint(sim.t, (1.0, 0.0, 0.0, 0.0), ap.hover_thrust, (1.0, 0.0, 0.0), 0)
+            sim.advance(0.01)
+        rolls[name] = sim.plant.state().euler_rad[0]
+    assert abs(rolls["px4"]) < 0.01
+    assert rolls["ardupilot"] == pytest.approx(1.0 / ardu.autopilot.config.attitude_p[0], rel=0.2)
