@@ -345,7 +345,11 @@ def test_the_identification_hover_flown_over_mavlink_finds_the_vehicle_and_publi
     v = load_vehicle(REPO / "configs" / "vehicles" / "os4_plus.toml")
     hover_truth = v.mass_kg * v.gravity_m_s2 / v.max_thrust_n
     assert abs(found["hover_thrust_normalized"] - hover_truth) < 0.05 * hover_truth, found
-    assert 0.03 < found["attitude_time_constant_s"] < 0.3 and found["thrust_r2"] > 0.8, found
+    # the attitude loop as offline: 1/P (plus its rate loop) within 25 %, a clean fit (the recorded roll is
+    # the one sent, the PX4 fold included; the steps on the vehicle's clock)
+    att = found["attitude_time_constant_s"] + found["attitude_delay_s"]
+    assert att == pytest.approx(1.0 / 6.5, rel=0.25) and found["attitude_r2"] > 0.95, found
+    assert found["thrust_r2"] > 0.8, found
     assert "omega_c_rad_s" in (tmp_path / "id" / "overlay.toml").read_text()
     assert s["counts"]["uav/1/companion/identified"] == 1  # once, at the end
     record = s["samples"]["uav/1/companion/identified"][0]

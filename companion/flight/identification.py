@@ -40,6 +40,7 @@ class IdentificationRun:
         self.ex = excitation
         self.settle_s = settle_s
         self._held = (0.0, 0.0)
+        self.t_s: list[float] = []  # the vehicle's time of each recorded step
         self.roll_cmd: list[float] = []
         self.roll_meas: list[float] = []
         self.thrust_cmd: list[float] = []
@@ -64,6 +65,7 @@ class IdentificationRun:
             thrust_normalized = min(max(self._held[1] * ex.thrust_factor(t), 0.0), 1.0)
         else:
             self._held = (roll_rad, thrust_normalized)
+        self.t_s.append(t_segment_s)
         self.roll_cmd.append(roll_rad)
         self.roll_meas.append(roll_measured_rad)
         self.thrust_cmd.append(thrust_normalized)
@@ -72,13 +74,31 @@ class IdentificationRun:
 
     def result(self, dt_s: float) -> Identified:
         """The fit over what was recorded (each command against the next step's measurement); raises
-        :class:`IdentificationError` when the hover did not determine the response."""
+        :class:`IdentificationError` when the hover did not determine the response.
+
+        The steps are resampled onto a uniform ``dt_s`` grid of the vehicle's time first (the commands held
+        from one step to the next, the measurements interpolated): over a link the loop skips a position
+        now and then and steps twice on another, and a fit that took the recorded steps for evenly spaced
+        compressed the response's time. Against the bundled SITL in lockstep it found τ 0.056 s and no dead
+        time (R² 0.72) where the same hover's telemetry, fitted by its time stamps, shows 0.097 s after
+        0.055 s (R² 0.997), as the same autopilot does offline."""
         n = len(self.roll_cmd)
         if n < int(0.8 * self.ex.duration_s / dt_s):
             raise IdentificationError(f"the excitation was cut short: {n} steps recorded of "
                                       f"{int(self.ex.duration_s / dt_s)}")
-        az = np.diff(np.asarray(self.vz)) / dt_s
-        return identify(dt_s, self.roll_cmd[:-1], self.roll_meas[1:], self.thrust_cmd[:-1], az)
+        t = np.asarray(self.t_s)
+        if not np.all(np.diff(t) > 0.0):  # a step at a time already recorded: keep the newest of each
+            keep = np.append(np.diff(t) > 0.0, True)
+            t = t[keep]
+        else:
+            keep = np.ones(len(t), dtype=bool)
+        grid = np.arange(t[0], t[-1], dt_s)
+        held = np.clip(np.searchsorted(t, grid + 1e-9, side="right") - 1, 0, len(t) - 1)
+        roll_cmd, thrust = np.asarray(self.roll_cmd)[keep][held], np.asarray(self.thrust_cmd)[keep][held]
+        roll_meas = np.interp(grid, t, np.asarray(self.roll_meas)[keep])
+        vz = np.interp(grid, t, np.asarray(self.vz)[keep])
+        az = np.diff(vz) / dt_s
+        return identify(dt_s, roll_cmd[:-1], roll_meas[1:], thrust[:-1], az)
 
 
 def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:

@@ -586,17 +586,21 @@ class FlightLoop:
             sp = self.controller.update(t_flight, state, ref, dt)
             m_kg, g = self.config.controller.model.mass_kg, self.config.controller.model.gravity_m_s2
             q_sp, rates_ff = sp.q_nb, sp.body_rate_ff_frd_rad_s
+            if not self.profile.uses_rate_feedforward:  # PX4: the roll and pitch rates ride in the attitude
+                q_sp = fold_roll_pitch_rates(q_sp, rates_ff, self.config.controller.response.rate_fold_lead_s)
             thrust_normalized = self.config.thrust_map.normalise(sp.thrust_n, m_kg, g)
             type_mask = 0
             ident = self.identification
             if ident is not None and mission_phase == "mission" and self._descent is None:
+                # what is recorded is the roll sent (the fold's included: PX4's loop answers that angle; a
+                # recorded sp.roll_rad had the vehicle answer faster than its setpoint, and the fit took the
+                # bundled SITL's 0.1 s loop after 0.05 s for 0.052 s with no dead time, R² 0.73)
+                roll_sent, pitch_sent, _ = euler_from_quat(q_sp)
                 roll_now = euler_from_quat(state.q_nb)[0]
-                roll, thrust_normalized = ident.step(t_flight - self.mission.t_takeoff, sp.roll_rad,
+                roll, thrust_normalized = ident.step(t_flight - self.mission.t_takeoff, roll_sent,
                                                      thrust_normalized, roll_now, state.velocity_ned_m_s[2])
-                if roll != sp.roll_rad:  # a doublet: the attitude it shapes, no rate feed-forward
-                    q_sp, rates_ff = quat_from_euler(roll, sp.pitch_rad, sp.yaw_rad), (0.0, 0.0, 0.0)
-            if not self.profile.uses_rate_feedforward:  # PX4: the roll and pitch rates ride in the attitude
-                q_sp = fold_roll_pitch_rates(q_sp, rates_ff, self.config.controller.response.rate_fold_lead_s)
+                if roll != roll_sent:  # a doublet: the attitude it shapes, no rate feed-forward
+                    q_sp, rates_ff = quat_from_euler(roll, pitch_sent, sp.yaw_rad), (0.0, 0.0, 0.0)
             self.recorder.step(t_flight, state, ref, sp, thrust_normalized, [ch.status for ch in self._channels],
                                self._nominals, mission_phase, self.link.target)
             error_m = math.dist(state.position_ned_m, ref.position_ned_m)

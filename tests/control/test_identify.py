@@ -165,3 +165,36 @@ def test_tuned_flies_the_identified_reference_bandwidth_and_counts_its_lag():
     ratio = corner_crossover_ratio(base.controller.position_xy.gains, (0.8, 1.25), (0.8, 1.25), (0.5, 1.25))
     assert cfg.controller.position_xy.omega_c_rad_s * ratio * lag == pytest.approx(0.79, rel=1e-6)
     assert f"attitude_reference_rad_s = {wr:.2f}" in overlay_toml(cfg)
+
+
+def test_an_identification_hover_stepped_unevenly_is_fitted_on_the_vehicles_clock():
+    """Over a link in lockstep the loop's steps come 8 and 12 ms apart (a 4 ms lockstep period, 100 Hz
+    telemetry): resampled onto the vehicle's clock the fit recovers the loop (0.1 s after 0.05 s)."""
+    from companion.flight.identification import IdentificationRun
+
+    run = IdentificationRun(Excitation(), settle_s=0.0)
+    tau, delay, h = 0.1, 0.05, 0.001
+    fine_t = np.arange(0.0, 7.5, h)
+    cmd_fine = np.zeros_like(fine_t)  # the roll sent, held between steps
+    roll = np.zeros_like(fine_t)
+    t, k, sent = 0.0, 0, 0.0
+    step_times = []
+    while t < 7.4:
+        step_times.append(t)
+        t += 0.008 if k % 2 == 0 else 0.012
+        k += 1
+    j = 0
+    for i, ti in enumerate(fine_t[1:], start=1):
+        if j < len(step_times) and ti >= step_times[j]:
+            meas = roll[i - 1]
+            sent, _ = run.step(step_times[j], 0.0, 0.4, meas, 0.0)
+            j += 1
+        cmd_fine[i] = sent
+        lagged = cmd_fine[max(0, i - int(round(delay / h)))]
+        roll[i] = roll[i - 1] + h / tau * (lagged - roll[i - 1])
+    # the thrust doublet is open loop too: a vertical speed that answers it at once (the roll is checked)
+    dts = np.diff(np.asarray(run.t_s), prepend=run.t_s[0])
+    run.vz = list(-24.5 * np.cumsum((np.asarray(run.thrust_cmd) - 0.4) * dts))
+    found = run.result(0.01)
+    assert found.attitude_time_constant_s + found.attitude_delay_s == pytest.approx(tau + delay + 0.01, abs=0.02)
+    assert found.attitude_r2 > 0.98
