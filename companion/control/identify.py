@@ -173,15 +173,16 @@ def reference_bandwidth_for(found: Identified, omega_r_default: float, lag_fract
     smooth the setpoint for a vehicle it does not know) and at most ``omega_r_max`` (or the default, if that
     is higher).
 
-    The shaping is lag the companion adds itself: at the defaults' 20 rad/s its 0.1 s was half the
-    horizontal loop's lag on the stiff micro_30g and two thirds on racer_250. Measured across the zoo
-    (readme_zoo, 450 runs, against ω_r 20 everywhere): bsnn's RMSE 10–51 % lower in steady wind and
-    turbulence, up to 36 % in calm air and 27 % with a wrong mass (the median of the 30 cells 24 % lower;
-    ladrc gains as much, pid 14 %), payload steps within 3 %; the worst cells racer_250 calm (+1 %) and 25 %
-    heavier (+5 %), where the 1.4× cap on ω_c already holds. Rotor saturation at worst 0.7 % (1.3 % before).
-    The limits, measured: ω_r 100 on racer_250 (rate P 150 /s) put the shaped rate feed-forward's noise into
-    its rotors, saturated 10 % of the time (0.1 % at 60); a uniform 40 saturated the sluggish heavy_550 19 %
-    of the time in one turbulent seed of three, where this rule gives it 30 (no saturation); a lag fraction
+    The shaping is lag the companion adds itself: at the defaults' 20 rad/s its 0.1 s was half the horizontal
+    loop's lag on the stiff micro_30g and two thirds on racer_250. Measured across the zoo (readme_zoo, 450
+    runs, against ω_r 20 everywhere; with the SITL still applying the PX4 personality's roll and pitch rate
+    feed-forward, which the fold now stands in for, docs/controller.md): bsnn's RMSE 10–51 % lower in steady
+    wind and turbulence, up to 36 % in calm air and 27 % with a wrong mass (the median of the 30 cells 24 %
+    lower; ladrc gains as much, pid 14 %), payload steps within 3 %; the worst cells racer_250 calm (+1 %) and
+    25 % heavier (+5 %), where the 1.4× cap on ω_c already holds. Rotor saturation at worst 0.7 % (1.3 %
+    before). The limits, measured: ω_r 100 on racer_250 (rate P 150 /s) put the shaped rate feed-forward's noise
+    into its rotors, saturated 10 % of the time (0.1 % at 60); a uniform 40 saturated the sluggish heavy_550
+    19 % of the time in one turbulent seed of three, where this rule gives it 30 (no saturation); a lag fraction
     of 1/5 was 5–16 % worse than 1/8 on px4_330, iris_450 and heavy_550 (the others reach 60 either way)."""
     own_lag = found.attitude_time_constant_s + found.attitude_delay_s
     wanted = 2.0 / (lag_fraction * own_lag) if own_lag > 0.0 else math.inf

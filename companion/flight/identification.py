@@ -77,11 +77,10 @@ class IdentificationRun:
         :class:`IdentificationError` when the hover did not determine the response.
 
         The steps are resampled onto a uniform ``dt_s`` grid of the vehicle's time first (the commands held
-        from one step to the next, the measurements interpolated): over a link the loop skips a position
-        now and then and steps twice on another, and a fit that took the recorded steps for evenly spaced
-        compressed the response's time. Against the bundled SITL in lockstep it found τ 0.056 s and no dead
-        time (R² 0.72) where the same hover's telemetry, fitted by its time stamps, shows 0.097 s after
-        0.055 s (R² 0.997), as the same autopilot does offline."""
+        from one step to the next, the measurements interpolated): over a link the steps are not evenly
+        spaced (in lockstep at a 4 ms period they come 8 and 12 ms apart) and the fit assumes they are.
+        (The misfit the MAVLink hover had, the bundled SITL's 0.1 s loop after 0.05 s taken for 0.052 s
+        with no dead time, came from the roll it recorded, not from this; see the flight loop.)"""
         n = len(self.roll_cmd)
         if n < int(0.8 * self.ex.duration_s / dt_s):
             raise IdentificationError(f"the excitation was cut short: {n} steps recorded of "
