@@ -73,7 +73,11 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     n = int(round(duration * control_rate_hz))
     traj = Trajectory(trajectory)
     ref0 = traj.sample(0.0)
-    sim = SimulatedVehicle(zoo.vehicle, zoo.autopilot, scenario, position_ned_m=ref0.position_ned_m,
+    # the run starts in the air, its motors already turning: ArduCopter's arming delay and spool-up (which hold
+    # a vehicle armed on the ground at idle) would drop it 2 m first
+    autopilot = (zoo.autopilot if zoo.autopilot.personality == "px4"
+                 else dataclasses.replace(zoo.autopilot, arming_delay_s=0.0, spool_time_s=0.0))
+    sim = SimulatedVehicle(zoo.vehicle, autopilot, scenario, position_ned_m=ref0.position_ned_m,
                            transport=zoo.transport)
     ap = sim.autopilot
     ctl_cfg = companion.controller

@@ -148,3 +148,17 @@ def test_px4_dropping_the_rates_is_made_up_by_the_fold_into_the_attitude(kind, m
     monkeypatch.setattr(split, "fold_roll_pitch_rates", lambda q, rates, lead: q)
     dropped = simulate_split(zoo, _config(zoo, kind), wind, HOVER).metrics
     assert folded["rmse_position_m"] < 0.5 * dropped["rmse_position_m"], (folded, dropped)
+
+
+def test_the_fold_flies_px4_as_arducopter_flies_with_the_rates():
+    """The same os4 behind PX4 (rates dropped, the companion's fold over 1/6.5 s) and behind ArduCopter (the
+    rates taken as a feed-forward): for a P attitude loop of 6.5 /s the two ask for the same rate, so the
+    flights agree (and ArduCopter, started in the air, does not sit out its arming delay and spool-up)."""
+    px4 = load_zoo("os4")
+    ardu = dataclasses.replace(px4, autopilot=dataclasses.replace(px4.autopilot, personality="ardupilot"))
+    wind = ScenarioConfig(duration_s=12.0, disturbance=_wind(px4))
+    for scenario, trajectory in ((ScenarioConfig(duration_s=12.0), CIRCLE), (wind, HOVER)):
+        rmse = [simulate_split(z, _config(z, "bsnn"), scenario, trajectory).metrics["rmse_position_m"]
+                for z in (px4, ardu)]
+        assert rmse[0] == pytest.approx(rmse[1], rel=0.05), rmse
+        assert rmse[0] < 0.02, rmse
