@@ -86,6 +86,12 @@ class ModelConfig:
 
 
 
+PX4_ATTITUDE_P_DEFAULT = 6.5
+"""PX4's default MC_ROLL_P and MC_PITCH_P (1/s; mc_att_control_params.c, ``PARAM_DEFINE_FLOAT(MC_ROLL_P, 6.5f)``,
+4.0 in some releases and forks): its attitude loop turns the angle error into a rate setpoint. Of the two,
+the higher: a fold over 1/6.5 s leads less than the 1/4 s a 4.0 loop would want, never more."""
+
+
 @dataclass(frozen=True, slots=True)
 class ResponseConfig:
     """How the vehicle answers a setpoint, as the companion believes it (configured, or identified by
@@ -121,12 +127,6 @@ class ResponseConfig:
         heavy_550, so the fold leads no more than a rate feed-forward would), or 1/6.5 s unknown, PX4's
         default MC_ROLL_P / MC_PITCH_P of 6.5 /s."""
         return self.attitude_time_constant_s if self.attitude_time_constant_s > 0.0 else 1.0 / PX4_ATTITUDE_P_DEFAULT
-
-
-PX4_ATTITUDE_P_DEFAULT = 6.5
-"""PX4's default MC_ROLL_P and MC_PITCH_P (1/s; mc_att_control_params.c, ``PARAM_DEFINE_FLOAT(MC_ROLL_P, 6.5f)``,
-4.0 in some releases and forks): its attitude loop turns the angle error into a rate setpoint. Of the two,
-the higher: a fold over 1/6.5 s leads less than the 1/4 s a 4.0 loop would want, never more."""
 
 
 @dataclass(frozen=True, slots=True)

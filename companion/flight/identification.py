@@ -86,11 +86,8 @@ class IdentificationRun:
             raise IdentificationError(f"the excitation was cut short: {n} steps recorded of "
                                       f"{int(self.ex.duration_s / dt_s)}")
         t = np.asarray(self.t_s)
-        if not np.all(np.diff(t) > 0.0):  # a step at a time already recorded: keep the newest of each
-            keep = np.append(np.diff(t) > 0.0, True)
-            t = t[keep]
-        else:
-            keep = np.ones(len(t), dtype=bool)
+        keep = np.append(np.diff(t) > 0.0, True)  # a step at a time already recorded: keep the newest of each
+        t = t[keep]
         grid = np.arange(t[0], t[-1], dt_s)
         held = np.clip(np.searchsorted(t, grid + 1e-9, side="right") - 1, 0, len(t) - 1)
         roll_cmd, thrust = np.asarray(self.roll_cmd)[keep][held], np.asarray(self.thrust_cmd)[keep][held]

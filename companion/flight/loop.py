@@ -55,7 +55,7 @@ from companion.flight.recorder import FlightRecorder
 from companion.flight.safety import TouchdownMonitor
 from companion.flight.view import VehicleTelemetry
 from companion.guidance.mission import Mission, MissionConfig
-from mavlink_bridge.common.frames import euler_from_quat, fold_roll_pitch_rates, quat_from_euler, tilt_rad
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler, tilt_rad
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.commands import CommandTracker
 from mavlink_bridge.mavlink.modes import MavAutopilot, MavCmd, MavType, mode_name
@@ -241,6 +241,7 @@ class FlightLoop:
         pos = self.controller.position
         self._channels = (pos.x, pos.y, pos.z)
         self._nominals = tuple(ch.nominal for ch in self._channels)
+        self._fold_lead_s = config.controller.response.rate_fold_lead_s  # s, for an autopilot that drops rates
         m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
         self._hover_normalized = config.thrust_map.normalise(m_kg * g, m_kg, g)  # holds m g
         self.mission: Mission | None = None
@@ -585,9 +586,8 @@ class FlightLoop:
             self.recorder.reference(pos_ms, ref)
             sp = self.controller.update(t_flight, state, ref, dt)
             m_kg, g = self.config.controller.model.mass_kg, self.config.controller.model.gravity_m_s2
-            q_sp, rates_ff = sp.q_nb, sp.body_rate_ff_frd_rad_s
-            if not self.profile.uses_rate_feedforward:  # PX4: the roll and pitch rates ride in the attitude
-                q_sp = fold_roll_pitch_rates(q_sp, rates_ff, self.config.controller.response.rate_fold_lead_s)
+            rates_ff = sp.body_rate_ff_frd_rad_s
+            q_sp = self.profile.attitude_to_send(sp.q_nb, rates_ff, self._fold_lead_s)  # PX4 drops the rates
             thrust_normalized = self.config.thrust_map.normalise(sp.thrust_n, m_kg, g)
             type_mask = 0
             ident = self.identification

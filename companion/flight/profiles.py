@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from mavlink_bridge.common.frames import Quaternion, Vector3, fold_roll_pitch_rates
 from mavlink_bridge.mavlink.commands import AcceptTest, ack_test
 from mavlink_bridge.mavlink.modes import CopterMode, MavAutopilot, MavCmd, Px4Main, px4_decode
 from mavlink_bridge.mavlink.wire import mavlink as M
@@ -48,6 +49,12 @@ class Profile:
 
     def is_offboard(self, custom_mode: int) -> bool:
         raise NotImplementedError
+
+    def attitude_to_send(self, q_nb: Quaternion, rates_frd_rad_s: Vector3, lead_s: float) -> Quaternion:
+        """The attitude setpoint for ``q_nb`` with its roll and pitch rate feed-forward (rad/s, FRD): ``q_nb``
+        itself when the autopilot takes the rates, turned by them over ``lead_s`` (s) when it drops them
+        (:func:`~mavlink_bridge.common.frames.fold_roll_pitch_rates`)."""
+        return q_nb if self.uses_rate_feedforward else fold_roll_pitch_rates(q_nb, rates_frd_rad_s, lead_s)
 
     def setpoint(self, mav: Any, time_boot_ms: int, target: int, q_nb: tuple[float, float, float, float],
                  rates_frd_rad_s: tuple[float, float, float], thrust_normalized: float, type_mask: int) -> Any:

@@ -27,10 +27,11 @@ from companion.control import ThrustAttitudeController, VehicleState, hover_refe
 from companion.control.channel import STATUS_INDEX
 from companion.control.identify import Excitation, IdentificationError, Identified, identify
 from companion.flight.identification import tuned
+from companion.flight.profiles import profile_for
 from companion.guidance.trajectory import Trajectory, TrajectoryConfig
 from companion.offline.metrics import compute_metrics
 from companion.offline.sim import SimResult
-from mavlink_bridge.common.frames import euler_from_quat, fold_roll_pitch_rates, quat_from_euler
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.modes import CopterMode, MavCmd, Px4Main
 from sitl.scenario import ScenarioConfig
@@ -96,6 +97,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
         raise RuntimeError(f"the simulated autopilot did not take offboard control ({ap.mode.value})")
     ctl = ThrustAttitudeController(ctl_cfg, dt)
     fold_lead = ctl_cfg.response.rate_fold_lead_s
+    profile = profile_for(autopilot.personality)  # what the flight loop's profile sends (PX4 drops the rates)
     chans = (ctl.position.x, ctl.position.y, ctl.position.z)
     nominal = np.asarray([ch.nominal for ch in chans])
     need_accel = ctl_cfg.observer_input == "accelerometer"
@@ -113,8 +115,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
         ref = traj.sample(t)
         sp = ctl.update(t, state, ref, dt)
         thrust_norm = companion.thrust_map.normalise(sp.thrust_n, m_nom, g)
-        # the flight loop's profile: PX4 drops the roll and pitch rates, so they ride in the attitude
-        q_sp = fold_roll_pitch_rates(sp.q_nb, sp.body_rate_ff_frd_rad_s, fold_lead) if ap.px4 else sp.q_nb
+        q_sp = profile.attitude_to_send(sp.q_nb, sp.body_rate_ff_frd_rad_s, fold_lead)
         sim.submit_setpoint(sim.t, q_sp, thrust_norm, sp.body_rate_ff_frd_rad_s, 0)
         true_q, _, _ = sim.plant.attitude()
         x = sim.plant.x

@@ -139,13 +139,13 @@ def test_px4_dropping_the_rates_is_made_up_by_the_fold_into_the_attitude(kind, m
     turns the attitude setpoint by them over 1/6.5 s instead, which for the os4's P loop (6.5 /s, PX4's
     default) asks for the same rate. Without the fold the defaults' observer loop runs without that
     feed-forward and oscillates in wind (over MAVLink: bsnn 0.56 m on the disturbed helix, 2x pid)."""
-    import companion.offline.split as split
+    import companion.flight.profiles as profiles
 
     zoo = load_zoo("os4")
     assert zoo.autopilot.personality == "px4" and zoo.autopilot.attitude_p[0] == pytest.approx(6.5)
     wind = ScenarioConfig(duration_s=12.0, disturbance=_wind(zoo))
     folded = simulate_split(zoo, _config(zoo, kind), wind, HOVER).metrics
-    monkeypatch.setattr(split, "fold_roll_pitch_rates", lambda q, rates, lead: q)
+    monkeypatch.setattr(profiles, "fold_roll_pitch_rates", lambda q, rates, lead: q)
     dropped = simulate_split(zoo, _config(zoo, kind), wind, HOVER).metrics
     assert folded["rmse_position_m"] < 0.5 * dropped["rmse_position_m"], (folded, dropped)
 
