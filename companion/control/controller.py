@@ -210,6 +210,7 @@ class ThrustAttitudeController:
         roll, pitch, _ = euler_from_quat(state.q_nb)
         for axis, ch in enumerate((self.position.x, self.position.y, self.position.z)):
             ch.reset(state.position_ned_m[axis], state.velocity_ned_m_s[axis])
+        self.position.reset()
         self._roll_ref.reset(roll)
         self._pitch_ref.reset(pitch)
         self._started = True

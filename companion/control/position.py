@@ -39,7 +39,7 @@ class PositionStage:
 
     __slots__ = ("x", "y", "z", "mass", "g", "tilt_max", "u_min", "u_max", "gz_min",
                  "thrust_saturated", "tilt_saturated", "observer_input", "thrust_tau", "thrust_delay", "_u_cmd",
-                 "_u_eff", "_a_prev", "_u_line", "_t_line")
+                 "_u_eff", "_primed", "_a_prev", "_u_line", "_t_line")
 
     def __init__(self, config: ControllerConfig, dt: float) -> None:
         self.x = make_channel(config, "position_xy", dt)
@@ -60,7 +60,20 @@ class PositionStage:
         self._t_line = 0.0  # the dead-time line's own clock, s
         self._u_cmd: float | None = None  # the thrust (N) commanded at the last step, after its limits
         self._u_eff = 0.0  # the thrust the observer believes the rotors produce now (first-order lag)
+        self._primed = False  # whether the dead-time line and the lag start from a first command
         self._a_prev: tuple[float, float, float] | None = None
+
+    def reset(self) -> None:
+        """Forget the thrust in flight: the first command after this is taken as what the rotors already
+        produce (the vehicle in equilibrium, as the channels' ξ̂ = 0 assumes). Starting the lag from zero
+        thrust made the observer read a hovering vehicle as held up by g: ξ̂_z swung upward, the thrust fell
+        and heavy_550 dropped 0.11 m at every start."""
+        self._u_line.clear()
+        self._t_line = 0.0
+        self._u_cmd = None
+        self._u_eff = 0.0
+        self._primed = False
+        self._a_prev = None
 
     def thrust_applied(self, thrust_n: float) -> None:
         """Report the thrust the rotors produce (N), when the caller knows it (the offline simulator)."""
@@ -167,6 +180,10 @@ class PositionStage:
         self.thrust_saturated = thr_sat
         self.tilt_saturated = tilt_sat
         self._u_cmd = u
+        if not self._primed:  # the first command after a reset: the thrust already in flight (reset())
+            self._primed = True
+            self._u_eff = u
+            self._u_line.append((self._t_line, u))
         if thr_sat or tilt_sat or gz != g - vz:
             self._report_applied(u, ctilt, cphi, roll_ref, pitch_ref, cy, sy)
         return u, roll_ref, pitch_ref

@@ -11,6 +11,7 @@ from companion.control import (
     ControllerConfig,
     PaperController,
     Reference,
+    ResponseConfig,
     ThrustAttitudeController,
     VehicleState,
     controller_for_mass,
@@ -34,6 +35,22 @@ def test_hover_equilibrium_gives_weight_and_level(kind, cls):
     assert sp.q_nb == pytest.approx(LEVEL, abs=1e-9)
     if cls is PaperController:
         assert out.torque_frd_n_m == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["ladrc", "bsnn"])
+def test_hover_equilibrium_holds_through_a_modelled_thrust_lag_and_after_a_reset(kind):
+    # the attitude observer input predicts with the thrust delayed by the round trip and lagged by the motors:
+    # started (and restarted) in equilibrium it must believe the rotors already give the weight. Starting the lag
+    # from zero thrust read the hover as held up by g: the thrust fell by a third, heavy_550 dropped 0.11 m
+    response = ResponseConfig(thrust_time_constant_s=0.08, setpoint_delay_s=0.04, telemetry_delay_s=0.05)
+    cfg = ControllerConfig(kind=kind, observer_input="attitude", response=response)
+    weight = cfg.model.mass_kg * cfg.model.gravity_m_s2
+    ctl = ThrustAttitudeController(cfg, 0.01)
+    state = VehicleState((1.0, 2.0, -3.0), (0.0, 0.0, 0.0), LEVEL)
+    for restart in range(2):
+        thrusts = [ctl.update(k * 0.01, state, hover_reference(1.0, 2.0, 3.0), 0.01).thrust_n for k in range(60)]
+        assert thrusts == pytest.approx([weight] * 60, rel=1e-6), restart
+        ctl.reset(state)
 
 
 def test_contract_every_kind_returns_finite_typed_output():
