@@ -29,7 +29,7 @@ from scipy.signal import lfilter
 from companion.control.config import ResponseConfig
 
 __all__ = ["Excitation", "Identified", "IdentificationError", "identify", "bandwidths_for", "corner_crossover_ratio",
-           "crossover_rad_s", "reference_bandwidth_for"]
+           "crossover_rad_s", "reference_bandwidth_for", "vertical_bandwidths_for"]
 
 DELAYS_S = tuple(0.005 * k for k in range(41))  # 0 to 200 ms
 TIME_CONSTANTS_S = tuple(float(x) for x in np.geomspace(0.005, 1.0, 60))
@@ -187,6 +187,32 @@ def reference_bandwidth_for(found: Identified, omega_r_default: float, lag_fract
     own_lag = found.attitude_time_constant_s + found.attitude_delay_s
     wanted = 2.0 / (lag_fraction * own_lag) if own_lag > 0.0 else math.inf
     return min(max(omega_r_default, wanted), max(omega_r_default, omega_r_max))
+
+
+def vertical_bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,
+                            corner_ratio: float = 1.0, margin: float = 0.6, raise_max: float = 1.4,
+                            observer_ratio: float = 2.0) -> tuple[float, float]:
+    """``(ω_c, ω_o)`` for the vertical channel: ω_c = ``margin`` / (the thrust's whole lag: the motors'
+    time constant and the link's round trip) / ``corner_ratio`` (:func:`corner_crossover_ratio` of the
+    vertical gains), at most ``raise_max`` × the default; ω_o at ``observer_ratio`` × the defaults' ratio to
+    ω_c (6 ω_c on the defaults, so 12 ω_c: the horizontal channels' identified ratio, for the same reason,
+    the identified thrust response is in the observer's input).
+
+    The defaults' ω_c 3 rad/s, ω_o 18 rad/s served every vehicle alike, though the thrust lag across the zoo
+    runs from 26 ms (racer_250) to 171 ms (heavy_550: 80 ms motors, 90 ms round trip). On heavy_550 the
+    observer-based loop had little phase left there: ladrc overshot a payload step by 80 % and at ω_c 3.5
+    nearly oscillated (pid, with no observer in its loop, held 3.5). The margin is where ladrc and bsnn
+    fly the payload step best on heavy_550 (one seed, ω_o 12 ω_c; bsnn RMSE 0.0202 m at margin 0.45, 0.0184
+    at 0.5, 0.0175 at 0.54, 0.0171 at 0.6, 0.0181 at 0.65 = ω_c 3): ω_c 2.78 there; every other zoo vehicle
+    is held at the 1.4× cap, 4.2 rad/s. Measured across the zoo (readme_zoo, 450 runs, against the defaults'
+    z bandwidths): bsnn's payload-step RMSE 53–62 % lower on the five stiffer vehicles and 14 % on heavy_550,
+    25 % heavier 15–56 % lower on the five, every other cell within 2.5 %; no new rotor saturation (0.1 % at most).
+    pid, flying the same bandwidths, gains as much on the stiffer five and loses 18 % on heavy_550's
+    payload step (the lower ω_c): bsnn ÷ pid there 0.65 → 0.47."""
+    lag = found.thrust_time_constant_s + found.thrust_delay_s
+    cap = raise_max * omega_c_default
+    omega_c = min(cap, margin / lag / corner_ratio) if lag > 0.0 else cap
+    return omega_c, observer_ratio * omega_o_default * omega_c / omega_c_default
 
 
 def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,

@@ -25,6 +25,7 @@ from companion.control.identify import (
     corner_crossover_ratio,
     identify,
     reference_bandwidth_for,
+    vertical_bandwidths_for,
 )
 
 __all__ = ["IdentificationRun", "tuned", "overlay_toml", "SETTLE_S"]
@@ -100,8 +101,9 @@ class IdentificationRun:
 def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
     """``companion`` flying with what the identification found: the response, the thrust map from the
     hover thrust, the attitude reference model's bandwidth from the vehicle's own attitude lag
-    (:func:`~companion.control.identify.reference_bandwidth_for`), and horizontal bandwidths within the
-    loop's lag (:func:`~companion.control.identify.bandwidths_for`), at the gain box's fastest corner."""
+    (:func:`~companion.control.identify.reference_bandwidth_for`), and horizontal and vertical bandwidths
+    within their loops' lags (:func:`~companion.control.identify.bandwidths_for`,
+    :func:`~companion.control.identify.vertical_bandwidths_for`), at the gain box's fastest corner."""
     c = companion.controller
     b = c.bsnn
     # every kind flies the same identified bandwidths (the comparisons stay paired), with the margin at
@@ -112,12 +114,16 @@ def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
     wr = reference_bandwidth_for(found, c.limits.attitude_reference_rad_s)
     wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s, wr, corner_ratio=ratio)
     xy = dataclasses.replace(c.position_xy, omega_c_rad_s=wc, omega_o_rad_s=wo)
+    ratio_z = corner_crossover_ratio(c.position_z.gains, b.kp_bounds, b.kd_bounds, b.ki_bounds)
+    wcz, woz = vertical_bandwidths_for(found, c.position_z.omega_c_rad_s, c.position_z.omega_o_rad_s,
+                                       corner_ratio=ratio_z)
+    z = dataclasses.replace(c.position_z, omega_c_rad_s=wcz, omega_o_rad_s=woz)
     limits = dataclasses.replace(c.limits, attitude_reference_rad_s=wr)
     m, g = c.model.mass_kg, c.model.gravity_m_s2
     thrust_map = dataclasses.replace(companion.thrust_map, kind="linear",
                                      max_thrust_n=m * g / found.hover_thrust_normalized)
     return dataclasses.replace(companion, thrust_map=thrust_map,
-                               controller=dataclasses.replace(c, position_xy=xy, limits=limits,
+                               controller=dataclasses.replace(c, position_xy=xy, position_z=z, limits=limits,
                                                                  response=found.response()))
 
 
@@ -127,7 +133,9 @@ def overlay_toml(companion: CompanionConfig, thrust_map: bool = True) -> str:
     c = companion.controller
     r = c.response
     return (f"[controller.position_xy]\nomega_c_rad_s = {c.position_xy.omega_c_rad_s:.3f}\n"
-            f"omega_o_rad_s = {c.position_xy.omega_o_rad_s:.2f}\n\n[controller.limits]\n"
+            f"omega_o_rad_s = {c.position_xy.omega_o_rad_s:.2f}\n\n"
+            f"[controller.position_z]\nomega_c_rad_s = {c.position_z.omega_c_rad_s:.3f}\n"
+            f"omega_o_rad_s = {c.position_z.omega_o_rad_s:.2f}\n\n[controller.limits]\n"
             f"attitude_reference_rad_s = {c.limits.attitude_reference_rad_s:.2f}\n\n[controller.response]\n"
             f"attitude_time_constant_s = {r.attitude_time_constant_s:.3f}\n"
             f"attitude_delay_s = {r.attitude_delay_s:.3f}\n"

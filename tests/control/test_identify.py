@@ -19,6 +19,7 @@ from companion.control.identify import (
     crossover_rad_s,
     identify,
     reference_bandwidth_for,
+    vertical_bandwidths_for,
 )
 from companion.flight.identification import overlay_toml
 from companion.offline.split import companion_for, identify_vehicle, tuned
@@ -165,6 +166,26 @@ def test_tuned_flies_the_identified_reference_bandwidth_and_counts_its_lag():
     ratio = corner_crossover_ratio(base.controller.position_xy.gains, (0.8, 1.25), (0.8, 1.25), (0.5, 1.25))
     assert cfg.controller.position_xy.omega_c_rad_s * ratio * lag == pytest.approx(0.79, rel=1e-6)
     assert f"attitude_reference_rad_s = {wr:.2f}" in overlay_toml(cfg)
+
+
+def test_the_vertical_loop_follows_the_thrusts_own_lag_between_its_cap_and_the_observer_at_twelve_omega_c():
+    slow = Identified(0.34, 0.195, 0.08, 0.09, 0.6, 0.99, 0.99)  # heavy_550: 80 ms motors, 90 ms round trip
+    wc, wo = vertical_bandwidths_for(slow, 3.0, 18.0, corner_ratio=1.26)
+    assert wc == pytest.approx(0.6 / 0.17 / 1.26, rel=1e-12) and wc < 3.0
+    assert wo == pytest.approx(12.0 * wc, rel=1e-12)
+    stiff = Identified(0.02, 0.01, 0.011, 0.015, 0.3, 0.99, 0.99)  # racer_250
+    assert vertical_bandwidths_for(stiff, 3.0, 18.0, corner_ratio=1.26) == pytest.approx((4.2, 50.4), rel=1e-12)
+    assert vertical_bandwidths_for(Identified(0.02, 0.0, 0.0, 0.0, 0.3, 0.9, 0.9), 3.0, 18.0)[0] == pytest.approx(4.2)
+    # tuned flies them, and the overlay carries them back into a config
+    base = load_companion(None)
+    zoo = load_zoo("heavy_550")
+    found = identify_vehicle(zoo, companion_for(zoo, base))
+    cfg = tuned(companion_for(zoo, base), found)
+    ratio = corner_crossover_ratio(base.controller.position_z.gains, (0.8, 1.25), (0.8, 1.25), (0.5, 1.25))
+    z = cfg.controller.position_z
+    assert z.omega_c_rad_s * ratio * (found.thrust_time_constant_s + found.thrust_delay_s) == pytest.approx(0.6)
+    assert z.omega_o_rad_s == pytest.approx(12.0 * z.omega_c_rad_s)
+    assert f"[controller.position_z]\nomega_c_rad_s = {z.omega_c_rad_s:.3f}" in overlay_toml(cfg)
 
 
 def test_an_identification_hover_stepped_unevenly_is_fitted_on_the_vehicles_clock():
