@@ -208,7 +208,10 @@ def vertical_bandwidths_for(found: Identified, omega_c_default: float, omega_o_d
     z bandwidths): bsnn's payload-step RMSE 53–62 % lower on the five stiffer vehicles and 14 % on heavy_550,
     25 % heavier 15–56 % lower on the five, every other cell within 2.5 %; no new rotor saturation (0.1 % at most).
     pid, flying the same bandwidths, gains as much on the stiffer five and loses 18 % on heavy_550's
-    payload step (the lower ω_c): bsnn ÷ pid there 0.65 → 0.47."""
+    payload step (the lower ω_c): bsnn ÷ pid there 0.65 → 0.47. The price is a noisier thrust command: in
+    the zoo's steady-wind hover bsnn's thrust varies by 3.0 % of the weight (std) on racer_250 and micro_30g,
+    1.2 % on the defaults' vertical bandwidths (pid 1.4 %), for the same RMSE there. An observer at 18 ω_c
+    gained another 10 % on the payload steps for 4.5 %, and was refused; 9 ω_c gave 2.4 % for 6–14 % more error."""
     lag = found.thrust_time_constant_s + found.thrust_delay_s
     cap = raise_max * omega_c_default
     omega_c = min(cap, margin / lag / corner_ratio) if lag > 0.0 else cap
