@@ -17,7 +17,7 @@ from companion.guidance.trajectory import TrajectoryConfig
 from companion.offline.split import companion_for, simulate_split
 from mavlink_bridge.common.schema import ConfigError
 from sitl.physics.disturbance import DisturbanceConfig
-from sitl.scenario import ScenarioConfig
+from sitl.scenario import PayloadConfig, ScenarioConfig
 from sitl.zoo import ZooVehicle, load_zoo
 
 pytestmark = pytest.mark.slow  # closed-loop flights of 12-20 simulated seconds
@@ -162,3 +162,32 @@ def test_the_fold_flies_px4_as_arducopter_flies_with_the_rates():
                 for z in (px4, ardu)]
         assert rmse[0] == pytest.approx(rmse[1], rel=0.05), rmse
         assert rmse[0] < 0.02, rmse
+
+
+def test_the_identified_vertical_loop_takes_a_payload_behind_slow_motors_and_a_long_link():
+    """heavy_550 (80 ms motors, 40 ms each way) picks up a quarter of its mass while hovering. After its
+    identification hover the vertical loop flies within the thrust's lag (vertical_bandwidths_for): the
+    observer-based loop then beats the same loop on the defaults' vertical bandwidths (ω_c 3, ω_o 18), and
+    pid at the same bandwidths by half. (Its start, too: the observer once read the hover as held up by g.)"""
+    from companion.offline.split import identify_vehicle, tuned
+
+    zoo = load_zoo("heavy_550")
+    plain = companion_for(zoo, load_companion(None))
+    flown = tuned(plain, identify_vehicle(zoo, plain))
+    z = flown.controller.position_z
+    assert z.omega_c_rad_s < plain.controller.position_z.omega_c_rad_s  # a 0.17 s lag: slower than the default
+    old_z = dataclasses.replace(z, omega_c_rad_s=3.0, omega_o_rad_s=18.0)
+    m = zoo.vehicle.mass_kg
+    scenario = ScenarioConfig(duration_s=12.0, payload=PayloadConfig(0.25 * m, 4.0))
+
+    def fly(cfg: CompanionConfig, kind: str) -> dict:
+        cfg = dataclasses.replace(cfg, controller=cfg.controller.with_kind(kind))
+        return simulate_split(zoo, cfg, scenario, HOVER).metrics
+
+    before = dataclasses.replace(flown, controller=dataclasses.replace(flown.controller, position_z=old_z))
+    rmse = {k: fly(flown, k)["rmse_position_m"] for k in ("pid", "bsnn")}
+    assert rmse["bsnn"] < 0.55 * rmse["pid"], rmse
+    assert rmse["bsnn"] < 0.9 * fly(before, "bsnn")["rmse_position_m"], rmse
+    start = simulate_split(zoo, dataclasses.replace(flown, controller=flown.controller.with_kind("ladrc")),
+                           ScenarioConfig(duration_s=3.0), HOVER).log
+    assert np.abs(start["position_ned_m"][:, 2] + 2.0).max() < 0.04  # it dropped 0.11 m
