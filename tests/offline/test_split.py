@@ -15,6 +15,7 @@ import pytest
 from companion.config import CompanionConfig, load_companion
 from companion.guidance.trajectory import TrajectoryConfig
 from companion.offline.split import companion_for, simulate_split
+from mavlink_bridge.common.records import Metrics
 from mavlink_bridge.common.schema import ConfigError
 from sitl.physics.disturbance import DisturbanceConfig
 from sitl.scenario import PayloadConfig, ScenarioConfig
@@ -180,7 +181,7 @@ def test_the_identified_vertical_loop_takes_a_payload_behind_slow_motors_and_a_l
     m = zoo.vehicle.mass_kg
     scenario = ScenarioConfig(duration_s=12.0, payload=PayloadConfig(0.25 * m, 4.0))
 
-    def fly(cfg: CompanionConfig, kind: str) -> dict:
+    def fly(cfg: CompanionConfig, kind: str) -> Metrics:
         cfg = dataclasses.replace(cfg, controller=cfg.controller.with_kind(kind))
         return simulate_split(zoo, cfg, scenario, HOVER).metrics
 
