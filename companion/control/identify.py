@@ -12,7 +12,8 @@ The dead time seen is the round trip (setpoint delay + telemetry delay + the loo
 it is split evenly between the two directions, which the telemetry alone cannot tell apart. From the
 response the bandwidths follow: the attitude reference model's ω_r from the vehicle's own attitude lag
 (:func:`reference_bandwidth_for`), then the position loop's ω_c held below ``margin / T`` where ``T`` is the
-loop's whole lag, with the observer at 12 ω_c (the defaults': 8 ω_c) (:func:`bandwidths_for`).
+loop's whole lag, with the observer at 12 ω_c (the defaults': 8 ω_c) (:func:`bandwidths_for`), and the
+vertical loop's within the thrust's lag, its observer at 12 ω_c too (:func:`vertical_bandwidths_for`).
 A hover whose response is too small to fit is refused (:class:`IdentificationError`), and the caller
 keeps its defaults.
 """

@@ -88,8 +88,10 @@ def run_zoo_bench(out_dir: str | Path, seeds: int = 5, workers: int = 2,
         try:
             ident = identify_vehicle(zoo, plain)
             configs[v] = tuned(plain, ident)
-            found[v] = {**dataclasses.asdict(ident), "omega_c_rad_s": configs[v].controller.position_xy.omega_c_rad_s,
-                        "omega_o_rad_s": configs[v].controller.position_xy.omega_o_rad_s}
+            ctl = configs[v].controller
+            found[v] = {**dataclasses.asdict(ident), "omega_c_rad_s": ctl.position_xy.omega_c_rad_s,
+                        "omega_o_rad_s": ctl.position_xy.omega_o_rad_s, "omega_c_z_rad_s": ctl.position_z.omega_c_rad_s,
+                        "omega_o_z_rad_s": ctl.position_z.omega_o_rad_s}
         except IdentificationError as exc:
             configs[v] = plain
             found[v] = {"error": str(exc)}
@@ -102,18 +104,20 @@ def run_zoo_bench(out_dir: str | Path, seeds: int = 5, workers: int = 2,
     lines = ["# The vehicle zoo", "",
              "## What the identification hover found (companion.control.identify), against the zoo files' truth", "",
              "| vehicle | τ_att [s] (1/P) | dead time att. [s] | τ_thrust [s] (motor) | dead time thrust [s] "
-             "(round trip) | hover thrust (truth) | ω_c, ω_o [rad/s] |", "|---|---|---|---|---|---|---|"]
+             "(round trip) | hover thrust (truth) | ω_c, ω_o [rad/s] | vertical ω_c, ω_o [rad/s] |",
+             "|---|---|---|---|---|---|---|---|"]
     for v in names:
         z, f = load_zoo(v), found[v]
         if "error" in f:
-            lines.append(f"| {v} | refused: {f['error']} | | | | | defaults |")
+            lines.append(f"| {v} | refused: {f['error']} | | | | | defaults | defaults |")
             continue
         rt = z.transport.setpoint_delay_s + z.transport.telemetry_delay_s
         lines.append(f"| {v} | {f['attitude_time_constant_s']:.3f} ({1 / z.autopilot.attitude_p[0]:.3f}) | "
                      f"{f['attitude_delay_s']:.3f} | {f['thrust_time_constant_s']:.3f} "
                      f"({z.vehicle.motor_time_constant_s:.3f}) | {f['thrust_delay_s']:.3f} ({rt:.3f}) | "
                      f"{f['hover_thrust_normalized']:.3f} ({z.vehicle.mass_kg * G / z.vehicle.max_thrust_n:.3f}) | "
-                     f"{f['omega_c_rad_s']:.2f}, {f['omega_o_rad_s']:.1f} |")
+                     f"{f['omega_c_rad_s']:.2f}, {f['omega_o_rad_s']:.1f} | "
+                     f"{f['omega_c_z_rad_s']:.2f}, {f['omega_o_z_rad_s']:.1f} |")
     lines += ["", "## Tracking across the zoo, after identification", "",
              f"{len(rows)} flights offline behind each vehicle's own autopilot: default.toml with only the mass and "
              f"the thrust map changed, then what its identification hover found; {seeds} seeds per cell (turbulence "

@@ -169,7 +169,7 @@ def test_the_identified_vertical_loop_takes_a_payload_behind_slow_motors_and_a_l
     """heavy_550 (80 ms motors, 40 ms each way) picks up a quarter of its mass while hovering. After its
     identification hover the vertical loop flies within the thrust's lag (vertical_bandwidths_for): the
     observer-based loop then beats the same loop on the defaults' vertical bandwidths (ω_c 3, ω_o 18), and
-    pid at the same bandwidths by half. (Its start, too: the observer once read the hover as held up by g.)"""
+    pid at the same bandwidths by 45 % or more. (Its start, too: the observer once read the hover as held up by g.)"""
     from companion.offline.split import identify_vehicle, tuned
 
     zoo = load_zoo("heavy_550")
