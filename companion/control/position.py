@@ -39,7 +39,7 @@ class PositionStage:
 
     __slots__ = ("x", "y", "z", "mass", "g", "tilt_max", "u_min", "u_max", "gz_min",
                  "thrust_saturated", "tilt_saturated", "observer_input", "thrust_tau", "thrust_delay", "_u_cmd",
-                 "_u_eff", "_primed", "_a_prev", "_u_line", "_t_line")
+                 "_u_eff", "_a_prev", "_u_line", "_t_line")
 
     def __init__(self, config: ControllerConfig, dt: float) -> None:
         self.x = make_channel(config, "position_xy", dt)
@@ -58,9 +58,8 @@ class PositionStage:
         self.thrust_delay = config.response.round_trip_s
         self._u_line: deque[tuple[float, float]] = deque()  # (time s, thrust N) of the commands in the dead time
         self._t_line = 0.0  # the dead-time line's own clock, s
-        self._u_cmd: float | None = None  # the thrust (N) commanded at the last step, after its limits
+        self._u_cmd: float | None = None  # N, the last step's command after its limits (None: none since reset)
         self._u_eff = 0.0  # the thrust the observer believes the rotors produce now (first-order lag)
-        self._primed = False  # whether the dead-time line and the lag start from a first command
         self._a_prev: tuple[float, float, float] | None = None
 
     def reset(self) -> None:
@@ -72,7 +71,6 @@ class PositionStage:
         self._t_line = 0.0
         self._u_cmd = None
         self._u_eff = 0.0
-        self._primed = False
         self._a_prev = None
 
     def thrust_applied(self, thrust_n: float) -> None:
@@ -179,11 +177,10 @@ class PositionStage:
             u, thr_sat = self.u_min, True
         self.thrust_saturated = thr_sat
         self.tilt_saturated = tilt_sat
-        self._u_cmd = u
-        if not self._primed:  # the first command after a reset: the thrust already in flight (reset())
-            self._primed = True
+        if self._u_cmd is None:  # the first command after a reset: the thrust already in flight (reset())
             self._u_eff = u
             self._u_line.append((self._t_line, u))
+        self._u_cmd = u
         if thr_sat or tilt_sat or gz != g - vz:
             self._report_applied(u, ctilt, cphi, roll_ref, pitch_ref, cy, sy)
         return u, roll_ref, pitch_ref
