@@ -167,6 +167,16 @@ class GainNetworks:
             stamp[j] = now
             j += 1
 
+    def carry_from(self, old: GainNetworks) -> bool:
+        """Continue with ``old``'s learnt weights ρ (factors on the nominal gains, so they carry over to
+        other nominal gains); False, and nothing changed, when the bases differ."""
+        if len(old._stamp) != len(self._stamp) or old.basis.order != self.basis.order:
+            return False
+        self.weights = [list(row) for row in old.weights]
+        self._stamp = list(old._stamp)
+        self._clock = old._clock
+        return True
+
     def snapshot(self) -> list[list[float]]:
         """A copy of the weights ρ (3 × count), brought up to date with leakage."""
         out = []

@@ -18,12 +18,15 @@ is closed: disarmed, landed, or ``dt`` out of range.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 from companion.control.bsnn import GainNetworks
 from companion.control.config import BsnnConfig, ChannelConfig
 from companion.control.leso import Leso
 from mavlink_bridge.common.frames import wrap_pi
+
+if TYPE_CHECKING:
+    from companion.control.template import Channel
 
 __all__ = ["AdaptivePidChannel", "ChannelStatus", "STATUS_INDEX"]
 
@@ -118,6 +121,35 @@ class AdaptivePidChannel:
         self.saturated = False
         self._input = self._xi_measured = None
         self._xi_filtered = 0.0
+
+    def carry_from(self, old: Channel, disturbance_shift: float, v_applied: float) -> None:
+        """Take over the flight ``old`` was flying, retuned to this channel's config (bumpless transfer).
+
+        The estimates (γ̂, γ̂̇, ξ̂), the learnt weights and the saturation flag carry over; ξ̂ moves by
+        ``disturbance_shift`` (the change of the model the caller made: a new thrust map turns part of
+        what ξ̂ held into known input) and ``v_applied`` is the last input in the new model's terms. The
+        integral is rescaled to keep ``k_i ∫e`` as it was under the new nominal ``k_i``; a channel without
+        disturbance cancellation (``pid``) takes the shift into its integral instead, which is where it
+        holds the disturbance. A channel of another form starts from ``old``'s estimates with ξ̂ = 0."""
+        if not isinstance(old, AdaptivePidChannel):
+            st = old.status
+            self.reset(st.position_estimate, st.rate_estimate)
+            return
+        ki_old, ki_new = old.nominal[2], self.nominal[2]
+        contribution = ki_old * old.integral + (0.0 if self.compensate else disturbance_shift)
+        integral = contribution / ki_new if ki_new > 0.0 else 0.0
+        lim = self._ilimit
+        self.integral = lim if integral > lim else (-lim if integral < -lim else integral)
+        obs = self.observer
+        if obs is not None and (old.observer is None or not obs.carry_from(old.observer, disturbance_shift)):
+            obs.reset(float(old._last[6]), float(old._last[7]))  # γ̂, γ̂̇ of its last step
+        if self.networks is not None and old.networks is not None:
+            self.networks.carry_from(old.networks)
+        self.v_applied = v_applied
+        self.saturated = old.saturated
+        self._xi_filtered = old._xi_filtered + disturbance_shift
+        self._input = self._xi_measured = None
+        self._last = old._last
 
     def observe(self, realised: float, xi_measured: float | None = None) -> None:
         """What the plant really did over the last period, for the next :meth:`update`'s observer.

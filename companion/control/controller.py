@@ -215,6 +215,24 @@ class ThrustAttitudeController:
         self._pitch_ref.reset(pitch)
         self._started = True
 
+    def carry_from(self, old: ThrustAttitudeController, thrust_scale: float = 1.0) -> None:
+        """Take over the flight ``old`` was flying, under this controller's config (a retune in the air,
+        after an identification hover): bumpless, the estimates and learnt gains carried over, not reset.
+
+        The channels and the thrust in flight: :meth:`PositionStage.carry_from` (``thrust_scale``: this
+        config's newtons per one of ``old``'s, a new thrust map). The shaped attitude references continue
+        from where they are, at this config's bandwidth; the event counters add up."""
+        self.position.carry_from(old.position, thrust_scale)
+        for new_ref, old_ref in ((self._roll_ref, old._roll_ref), (self._pitch_ref, old._pitch_ref)):
+            new_ref.reset(old_ref.x, old_ref.v)
+        self._ref_accel, self._ref_accel_prev = old._ref_accel, old._ref_accel_prev
+        self._t, self._started = old._t, old._started
+        self.invalid_input_events += old.invalid_input_events
+        self.nonfinite_output_events += old.nonfinite_output_events
+        self.dt_out_of_range_events += old.dt_out_of_range_events
+        last = old._last
+        self._last = last._replace(thrust_n=thrust_scale * last.thrust_n)
+
     def _check_dt(self, dt: float) -> tuple[float, bool]:
         if dt < self._dt_min or dt > self._dt_max:
             self.dt_out_of_range_events += 1

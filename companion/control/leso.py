@@ -133,6 +133,17 @@ class Leso:
         self.z = head + [0.0] * self.extension
         self._ready = True
 
+    def carry_from(self, old: Leso, disturbance_shift: float = 0.0) -> bool:
+        """Continue from ``old``'s estimates (same form and order; this observer's own bandwidth from here
+        on), with ``disturbance_shift`` added to ξ̂ (the channel's acceleration unit). False, and nothing
+        changed, when the forms differ."""
+        if old.output != self.output or old.extension != self.extension:
+            return False
+        self.z = list(old.z)
+        self.z[self._xi] += disturbance_shift
+        self._ready = old._ready
+        return True
+
     def step(self, y: float, v_prev: float, dt: float, y_dot: float = 0.0) -> None:
         """Predict with the input ``v_prev`` applied over the last ``dt`` s, then correct.
 

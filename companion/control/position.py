@@ -73,6 +73,32 @@ class PositionStage:
         self._u_eff = 0.0
         self._a_prev = None
 
+    def carry_from(self, old: PositionStage, thrust_scale: float = 1.0) -> None:
+        """Take over the flight ``old`` was flying (a retune in the air: this stage's config from here on).
+
+        ``thrust_scale`` is how many of this stage's newtons one of ``old``'s is: the rotor output a
+        command of ``u`` N gave is ``thrust_scale · u`` in the new thrust map's terms (a new map from an
+        identified hover thrust: new max thrust ÷ old). The thrust in flight is rescaled, and each
+        channel's ξ̂ moves by what the old model's realised acceleration ``a`` loses to the new one
+        (eq. 7 run forward, NED: ``a = g e₃ + F`` with the thrust's part ``F`` scaled,
+        ``Δξ̂ = a − (g e₃ + thrust_scale F) = (1 − thrust_scale) F``): a vehicle the old map had
+        hovering on ξ̂ hovers on the new map with ξ̂ = 0, at the same normalised thrust. ``a`` is the last
+        period's realised acceleration, or the channels' commands for the ``commanded`` input."""
+        k = thrust_scale
+        self._u_line = deque((t, k * u) for t, u in old._u_line)
+        self._t_line = old._t_line
+        self._u_cmd = None if old._u_cmd is None else k * old._u_cmd
+        self._u_eff = k * old._u_eff
+        g = self.g
+        a = old._a_prev if old._a_prev is not None else (old.x.v_applied, old.y.v_applied, old.z.v_applied)
+        force = (a[0], a[1], a[2] - g)  # m/s², the thrust's part of the acceleration in the old model
+        a_new = (k * force[0], k * force[1], g + k * force[2])
+        self._a_prev = None if old._a_prev is None else a_new
+        for new_ch, old_ch, f, an in zip((self.x, self.y, self.z), (old.x, old.y, old.z), force, a_new):
+            new_ch.carry_from(old_ch, (1.0 - k) * f, an)
+        self.thrust_saturated = old.thrust_saturated
+        self.tilt_saturated = old.tilt_saturated
+
     def thrust_applied(self, thrust_n: float) -> None:
         """Report the thrust the rotors produce (N), when the caller knows it (the offline simulator)."""
         if math.isfinite(thrust_n):

@@ -18,8 +18,9 @@ A **controller** (:class:`Controller`) turns a measured :class:`~companion.contr
 A **channel** (:class:`Channel`) is one disturbed double integrator ``γ̈ = v + ξ`` (paper eq. 12);
 ``update`` returns the virtual control ``v`` (m/s² or rad/s²), ``apply`` reports the input really
 applied after downstream limits, ``observe`` what the plant realised (the acceleration of the measured
-attitude and thrust, and the accelerometer's disturbance) for the next step's observer, ``status`` the
-last step's record.
+attitude and thrust, and the accelerometer's disturbance) for the next step's observer, ``carry_from``
+takes over a flight from another channel (a retune in the air: its estimates, with ξ̂ moved by a change
+of model), ``status`` the last step's record.
 
 Adding a controller: register a :class:`~companion.control.registry.ControllerKind` with
 :func:`~companion.control.registry.register_controller`. Most are configurations of the existing
@@ -66,6 +67,8 @@ class Channel(Protocol):
     def apply(self, v_applied: float) -> None: ...
 
     def observe(self, realised: float, xi_measured: float | None = None) -> None: ...
+
+    def carry_from(self, old: Channel, disturbance_shift: float, v_applied: float) -> None: ...
 
     @property
     def status(self) -> ChannelStatus: ...

@@ -123,6 +123,10 @@ class _PdChannel:
     def observe(self, realised: float, xi_measured: float | None = None) -> None:
         self.inner.observe(realised, xi_measured)
 
+    def carry_from(self, old: Channel, disturbance_shift: float, v_applied: float) -> None:
+        self.inner.carry_from(old.inner if isinstance(old, _PdChannel) else old, disturbance_shift, v_applied)
+        self.v_applied = v_applied
+
     @property
     def status(self) -> ChannelStatus:
         return self.inner.status

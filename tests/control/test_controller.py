@@ -168,3 +168,50 @@ def test_controller_for_mass_builds_from_defaults():
     ctl = controller_for_mass(1.2, "ladrc", 0.01)
     sp = ctl.update(0.0, VehicleState((0, 0, -1), (0, 0, 0), LEVEL), hover_reference(0, 0, 1.0), 0.01)
     assert sp.thrust_n == pytest.approx(1.2 * 9.81)
+
+
+def _fly_point_mass(ctl, state, thrust_gain, steps, t0=0.0, dt=0.01, push_n_m_s2=0.8):
+    """A point mass that takes the commanded attitude at once and gives ``thrust_gain`` × the commanded thrust,
+    in a steady push to the north; returns the last state, the largest distance from the hover point and the
+    thrusts commanded."""
+    m, g = ctl.config.model.mass_kg, ctl.config.model.gravity_m_s2
+    ref = hover_reference(0.0, 0.0, 2.0)
+    worst, thrusts = 0.0, []
+    for k in range(steps):
+        sp = ctl.update(t0 + k * dt, state, ref, dt)
+        thrusts.append(sp.thrust_n)
+        w, x, y, z = sp.q_nb
+        f = thrust_gain * sp.thrust_n / m  # specific thrust along body −z, m/s²
+        acc = (-2.0 * f * (x * z + w * y) + push_n_m_s2, -2.0 * f * (y * z - w * x),
+               g - f * (w * w - x * x - y * y + z * z))
+        vel = tuple(v + a * dt for v, a in zip(state.velocity_ned_m_s, acc))
+        pos = tuple(p + v * dt for p, v in zip(state.position_ned_m, vel))
+        state = VehicleState(pos, vel, sp.q_nb)
+        worst = max(worst, math.dist(pos, ref.position_ned_m))
+    return state, worst, thrusts
+
+
+@pytest.mark.parametrize("kind", CONTROLLER_KINDS)
+def test_a_retune_in_the_air_carries_the_estimates_over_bumpless(kind):
+    # the in-flight identification's handover: a vehicle whose rotors give 15 % more than the old thrust map says
+    # hovers in a push on ξ̂ (or pid's integral). Retuned (new bandwidths, the thrust map corrected: its newtons
+    # are 1.15 of the old), the new controller must command the same rotor output and hold the hover; a new
+    # controller started from the measurement (ξ̂ = 0, no integral) drops and drifts. (pid has no observer: its
+    # shift comes from the commands, and goes into its integral)
+    old_cfg = ControllerConfig(kind=kind, observer_input="attitude")
+    xy, z = old_cfg.position_xy, old_cfg.position_z
+    new_cfg = dataclasses.replace(
+        old_cfg, position_xy=dataclasses.replace(xy, omega_c_rad_s=1.3 * xy.omega_c_rad_s, omega_o_rad_s=40.0),
+        position_z=dataclasses.replace(z, omega_c_rad_s=1.4 * z.omega_c_rad_s, omega_o_rad_s=50.0))
+    gain = 1.15
+    old = ThrustAttitudeController(old_cfg, 0.01)
+    state, _, thrusts = _fly_point_mass(old, VehicleState((0.0, 0.0, -2.0), (0.0, 0.0, 0.0), LEVEL), gain, 1500)
+    assert math.dist(state.position_ned_m, (0.0, 0.0, -2.0)) < 2e-3  # settled in the push, on the old map
+    carried = ThrustAttitudeController(new_cfg, 0.01)
+    carried.carry_from(old, thrust_scale=gain)
+    _, worst, after = _fly_point_mass(carried, state, 1.0, 300, t0=15.0)
+    assert after[0] == pytest.approx(gain * thrusts[-1], rel=2e-3)  # the same rotor output, in the new newtons
+    assert worst < 2e-4
+    fresh = ThrustAttitudeController(new_cfg, 0.01)
+    _, worst_fresh, _ = _fly_point_mass(fresh, state, 1.0, 300, t0=15.0)
+    assert worst_fresh > 5.0 * worst
