@@ -155,7 +155,7 @@ def _fly_or_exit(cfg: Any, mission: Any, connection: str, out: Path, quiet: bool
 def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
     """Take off, hover, the doublets, land (:mod:`companion.flight.identification`); the result printed, in
     the report folder (identified.json, overlay.toml) and on Zenoh (``uav/<id>/companion/identified``)."""
-    from companion.flight.identification import IdentificationRun, overlay_toml, tuned
+    from companion.flight.identification import IdentificationRun
     from companion.guidance.mission import MissionConfig, SegmentConfig
     from companion.guidance.trajectory import TrajectoryConfig
     from mavlink_bridge.mavlink.connection import parse_connection
@@ -176,13 +176,7 @@ def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
     res = _fly_or_exit(cfg, mission, str(spec), out, args.quiet, identification=run)
     if isinstance(res, int):
         return res
-    summary: dict[str, Any] = {"exit_code": res.exit_code, "result": res.message,
-                               "identification_error": res.identification_error}
-    if res.identified is not None:
-        summary["identified"] = dataclasses.asdict(res.identified)
-        overlay = overlay_toml(tuned(cfg, res.identified))
-        (out / "overlay.toml").write_text(overlay)
-    (out / "identified.json").write_text(json.dumps(summary, indent=2) + "\n")
+    overlay = _write_identification(out, cfg, res)
     print(f"companion: {res.message or 'finished'} (exit {res.exit_code}); report: {out}/")
     if res.exit_code != 0:
         return res.exit_code
@@ -193,6 +187,22 @@ def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
     print(f"# overlay on default.toml for this vehicle (also in {out}/overlay.toml):")
     print(overlay, end="")
     return 0
+
+
+def _write_identification(out: Path, cfg: Any, res: Any) -> str:
+    """identified.json (what the hover found, or why nothing) and, when it found something, overlay.toml
+    (the keys :func:`~companion.flight.identification.tuned` changes) in ``out``; returns the overlay."""
+    from companion.flight.identification import overlay_toml, tuned
+
+    summary: dict[str, Any] = {"exit_code": res.exit_code, "result": res.message,
+                               "identification_error": res.identification_error}
+    overlay = ""
+    if res.identified is not None:
+        summary["identified"] = dataclasses.asdict(res.identified)
+        overlay = overlay_toml(tuned(cfg, res.identified))
+        (out / "overlay.toml").write_text(overlay)
+    (out / "identified.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return overlay
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -216,6 +226,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         print(run_flight_bench(args.out))
         print(f"written: {args.out}/flights.md, {args.out}/flights.json")
     return 0
+
+
+IN_FLIGHT_TAIL_S = 4.0
+"""``fly --identify``: the hover after the doublets, s, on the retuned controller, before the mission starts
+(the vehicle back on its hover: the bundled SITL was 4 cm off a second after the thrust doublet)."""
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
@@ -259,12 +274,26 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise ConfigError("--connect", f"{spec}: the companion flies over UDP (udpin:, udpout:, udp://), TCP "
                           "(tcp:HOST:PORT) or a serial device (serial:/dev/ttyUSB0:921600)")
     out = output_dir(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}", "--report")
-    res = _fly_or_exit(cfg, mission_cfg, str(spec), out, args.quiet)
+    run = None
+    if args.identify:  # the identification hover first, then the mission on what it found
+        from companion.control.identify import Excitation
+        from companion.flight.identification import IdentificationRun
+        from companion.guidance.mission import SegmentConfig
+        from companion.guidance.trajectory import TrajectoryConfig
+
+        run = IdentificationRun(Excitation(), tail_s=IN_FLIGHT_TAIL_S)
+        hover = SegmentConfig(duration_s=run.segment_s, trajectory=TrajectoryConfig(kind="hover"))
+        mission_cfg = dataclasses.replace(mission_cfg, segment=(hover, *mission_cfg.segment))
+    res = _fly_or_exit(cfg, mission_cfg, str(spec), out, args.quiet, identification=run, retune=True)
     if isinstance(res, int):
         return res
     metrics: dict[str, Any] = {"controller": cfg.controller.kind, "mission": mission_cfg.name,
                                "exit_code": res.exit_code,
                "result": res.message, **res.stats.as_dict()}
+    if run is not None:
+        metrics["identified"] = dataclasses.asdict(res.identified) if res.identified is not None else None
+        metrics["identification_error"] = res.identification_error
+        _write_identification(out, cfg, res)
     if res.log is not None:
         in_mission = res.log["in_mission"]
         part = _rows(res.log, in_mission) if in_mission.sum() > 10 else res.log
@@ -408,6 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--lockstep", action="store_true", help="drive the loop by telemetry (a lockstep SITL)")
     f.add_argument("--quiet", action="store_true")
     f.add_argument("--no-plots", action="store_true", help="metrics.json and the log only (campaign runs)")
+    f.add_argument("--identify", action="store_true",
+                   help="an identification hover after take-off (doublets, 13 s), then the mission on the "
+                        "bandwidths and thrust map it found (identified.json, overlay.toml in the report)")
     f.add_argument("--signing-key-file", metavar="PATH", help="MAVLink 2 signing with the 32-byte key in PATH "
                    "(64 hex digits); timestamps persist in PATH.timestamps.json ([link] signing_key_file)")
     f.add_argument("--zenoh", action="store_true", help="publish telemetry over Zenoh ([zenoh] of the config)")

@@ -35,6 +35,10 @@ class ThrustMapConfig:
     max_thrust_n: float = param(20.0, max=10000, unit="N", gt=0.0)
     hover_throttle: float = param(0.325, gt=0.0, lt=1.0)
 
+    def full_scale_n(self, mass_kg: float, gravity_m_s2: float) -> float:
+        """The thrust (N) this map takes a normalised thrust of 1 for (``normalise`` is linear up to it)."""
+        return self.max_thrust_n if self.kind == "linear" else mass_kg * gravity_m_s2 / self.hover_throttle
+
     def normalise(self, thrust_n: float, mass_kg: float, gravity_m_s2: float) -> float:
         x = thrust_n / self.max_thrust_n if self.kind == "linear" else \
             self.hover_throttle * thrust_n / (mass_kg * gravity_m_s2)

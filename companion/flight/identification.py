@@ -8,6 +8,11 @@ so the response is the vehicle's alone, as offline in :func:`companion.offline.s
 Each control step records the roll and thrust sent and the roll and vertical velocity measured; the fit is
 :func:`companion.control.identify.identify` (least squares of a dead time and a first-order lag).
 
+Nothing holds the vehicle during an open-loop doublet: in calm air one strays 0.3 m at most (the bundled
+SITL), but under a changing force it keeps going (the SITL's helix_disturbed: 0.46 m sideways, then 1.1 m
+up). A vehicle more than ``MAX_EXCURSION_M`` from the hover ends the excitation there: the controller has
+it back at once, and the identification is refused (the flight goes on with the config's own bandwidths).
+
 Pure: the flight loop feeds it and asks for the result.
 """
 from __future__ import annotations
@@ -28,18 +33,24 @@ from companion.control.identify import (
     vertical_bandwidths_for,
 )
 
-__all__ = ["IdentificationRun", "tuned", "overlay_toml", "SETTLE_S"]
+__all__ = ["IdentificationRun", "tuned", "overlay_toml", "SETTLE_S", "MAX_EXCURSION_M"]
 
 SETTLE_S = 3.0
 """Plain hover before the first doublet, s: the take-off's transient gone."""
+MAX_EXCURSION_M = 0.5
+"""How far (m) from the hover reference the vehicle may stray while the excitation runs (module docstring)."""
 
 
 class IdentificationRun:
     """The doublets and the record of one identification hover (module docstring)."""
 
-    def __init__(self, excitation: Excitation, settle_s: float = SETTLE_S) -> None:
+    def __init__(self, excitation: Excitation, settle_s: float = SETTLE_S, tail_s: float = 1.0,
+                 max_excursion_m: float = MAX_EXCURSION_M) -> None:
         self.ex = excitation
         self.settle_s = settle_s
+        self.tail_s = tail_s
+        self.max_excursion_m = max_excursion_m
+        self.strayed: str | None = None  # why the excitation was ended early
         self._held = (0.0, 0.0)
         self.t_s: list[float] = []  # the vehicle's time of each recorded step
         self.roll_cmd: list[float] = []
@@ -49,15 +60,26 @@ class IdentificationRun:
 
     @property
     def segment_s(self) -> float:
-        """How long the hover segment must last: the settling, the doublets, and a second after."""
-        return self.settle_s + self.ex.duration_s + 1.0
+        """How long the hover segment must last: the settling, the doublets, and ``tail_s`` after (the
+        vehicle back where it was before a mission starts)."""
+        return self.settle_s + self.ex.duration_s + self.tail_s
+
+    @property
+    def excitation_end_s(self) -> float:
+        """When the excitation is over, s into the hover segment."""
+        return self.settle_s + self.ex.duration_s
 
     def step(self, t_segment_s: float, roll_rad: float, thrust_normalized: float, roll_measured_rad: float,
-             vz_m_s: float) -> tuple[float, float]:
+             vz_m_s: float, excursion_m: float = 0.0) -> tuple[float, float]:
         """The roll (rad) and normalised thrust to send at ``t_segment_s`` into the hover segment, given what
-        the controller asks for; records the step while the excitation runs."""
+        the controller asks for and how far (m) the vehicle is from the hover; records the step while the
+        excitation runs."""
         t = t_segment_s - self.settle_s
-        if t < 0.0 or t > self.ex.duration_s:
+        if 0.0 <= t <= self.ex.duration_s and self.strayed is None and excursion_m > self.max_excursion_m:
+            self.strayed = (f"the vehicle strayed {excursion_m:.2f} m from the hover {t:.1f} s into the excitation "
+                            f"(at most {self.max_excursion_m:.2f} m): a disturbance too strong to identify in; the "
+                            "excitation was ended there")
+        if t < 0.0 or t > self.ex.duration_s or self.strayed is not None:
             self._held = (roll_rad, thrust_normalized)
             return roll_rad, thrust_normalized
         ex = self.ex
@@ -82,6 +104,8 @@ class IdentificationRun:
         spaced (in lockstep at a 4 ms period they come 8 and 12 ms apart) and the fit assumes they are.
         (The misfit the MAVLink hover had, the bundled SITL's 0.1 s loop after 0.05 s taken for 0.052 s
         with no dead time, came from the roll it recorded, not from this; see the flight loop.)"""
+        if self.strayed is not None:
+            raise IdentificationError(self.strayed)
         n = len(self.roll_cmd)
         if n < int(0.8 * self.ex.duration_s / dt_s):
             raise IdentificationError(f"the excitation was cut short: {n} steps recorded of "

@@ -37,7 +37,7 @@ import numpy as np
 from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
 from companion.control.identify import IdentificationError, Identified
-from companion.flight.identification import IdentificationRun
+from companion.flight.identification import IdentificationRun, tuned
 from companion.flight.offboard import (
     EXIT_COMMAND_FAILED,
     EXIT_CONFIG,
@@ -213,15 +213,25 @@ class FlightLoop:
         Wall-clock limit of the whole flight: the machine is interrupted (lands) when it is reached.
     identification : IdentificationRun or None
         An identification flight (:mod:`companion.flight.identification`): its doublets shape the setpoints
-        of the mission's first segment (a hover), and the result comes with the flight's.
+        of the mission's first segment (a hover, flight phase ``identify``: outside the mission's metrics), and
+        the result comes with the flight's.
+    retune : bool
+        With ``identification``: fly the rest of the mission on what it found (``companion fly --identify``).
+        Once the excitation is over the fit is made, published and logged, and the controller is replaced by
+        one on the tuned config (:func:`~companion.flight.identification.tuned`) that takes over the running
+        one's estimates (:meth:`~companion.control.ThrustAttitudeController.carry_from`: bumpless, the new
+        thrust map's change of model moved into ξ̂). A fit refused keeps the defaults, with a warning.
     """
 
     def __init__(self, config: CompanionConfig, mission_config: MissionConfig, link: Any, clock: Clock,
                  recorder: FlightRecorder, *, stop: Callable[[], bool] = lambda: False,
                  progress: Callable[[str], None] | None = None, wall_timeout_s: float = 600.0,
-                 identification: IdentificationRun | None = None) -> None:
+                 identification: IdentificationRun | None = None, retune: bool = False) -> None:
         self.identification = identification
+        self.retune = retune and identification is not None
         self._identified_published = False
+        self._identified: Identified | None = None
+        self._identification_error: str | None = None
         self.config = config
         self.mission_config = mission_config
         self.link = link
@@ -237,13 +247,7 @@ class FlightLoop:
         self.telemetry = VehicleTelemetry(lc.profile)
         self.commands = CommandTracker(self._send, lc.command_timeout_s, lc.command_retries)
         self.machine = OffboardMachine(config.offboard)
-        self.controller = ThrustAttitudeController(config.controller, self.dt_nominal)
-        pos = self.controller.position
-        self._channels = (pos.x, pos.y, pos.z)
-        self._nominals = tuple(ch.nominal for ch in self._channels)
-        self._fold_lead_s = config.controller.response.rate_fold_lead_s  # s, for an autopilot that drops rates
-        m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
-        self._hover_normalized = config.thrust_map.normalise(m_kg * g, m_kg, g)  # holds m g
+        self._use(config, ThrustAttitudeController(config.controller, self.dt_nominal))
         self.mission: Mission | None = None
         self._descent: Callable[[float], Reference] | None = None  # an early landing's reference
         self._flight_t0_ms: int | None = None
@@ -499,7 +503,12 @@ class FlightLoop:
     def _mission_phase(self) -> str:
         if self.mission is None or self._flight_t0_ms is None:
             return "takeoff"
-        return self.mission.phase(self._t_flight())
+        t = self._t_flight()
+        phase = self.mission.phase(t)
+        ident = self.identification
+        if phase == "mission" and ident is not None and t - self.mission.t_takeoff < ident.segment_s:
+            return "identify"  # the identification hover: not part of the mission's metrics
+        return phase
 
     def _start(self, name: str, now: float) -> None:
         """Start the machine's command ``name``. ``params`` first reads what it will change (PARAM_REQUEST_READ,
@@ -579,7 +588,12 @@ class FlightLoop:
         error_m: float | None = None
         if d.control == "fly" and self.mission is not None:
             t_flight = self._t_flight()
-            if (self.machine.phase is Phase.LANDING and mission_phase in ("takeoff", "mission")
+            ident = self.identification
+            if (ident is not None and self.retune and not self._identified_published
+                    and mission_phase in ("identify", "mission")
+                    and t_flight - self.mission.t_takeoff >= ident.excitation_end_s):
+                self._retune()
+            if (self.machine.phase is Phase.LANDING and mission_phase in ("takeoff", "identify", "mission")
                     and self._descent is None):  # an early landing descends from where it is
                 self._descent = self.mission.descent_from(state.position_ned_m, t_flight, yaw_now)
             ref = self._descent(t_flight) if self._descent is not None else self.mission.sample(t_flight)
@@ -590,15 +604,15 @@ class FlightLoop:
             q_sp = self.profile.attitude_to_send(sp.q_nb, rates_ff, self._fold_lead_s)  # PX4 drops the rates
             thrust_normalized = self.config.thrust_map.normalise(sp.thrust_n, m_kg, g)
             type_mask = 0
-            ident = self.identification
-            if ident is not None and mission_phase == "mission" and self._descent is None:
+            if ident is not None and mission_phase == "identify" and self._descent is None:
                 # what is recorded is the roll sent (the fold's included: PX4's loop answers that angle; a
                 # recorded sp.roll_rad had the vehicle answer faster than its setpoint, and the fit took the
                 # bundled SITL's 0.1 s loop after 0.05 s for 0.052 s with no dead time, R² 0.73)
                 roll_sent, pitch_sent, _ = euler_from_quat(q_sp)
                 roll_now = euler_from_quat(state.q_nb)[0]
                 roll, thrust_normalized = ident.step(t_flight - self.mission.t_takeoff, roll_sent,
-                                                     thrust_normalized, roll_now, state.velocity_ned_m_s[2])
+                                                     thrust_normalized, roll_now, state.velocity_ned_m_s[2],
+                                                     math.dist(state.position_ned_m, ref.position_ned_m))
                 if roll != roll_sent:  # a doublet: the attitude it shapes, no rate feed-forward
                     q_sp, rates_ff = quat_from_euler(roll, pitch_sent, sp.yaw_rad), (0.0, 0.0, 0.0)
             self.recorder.step(t_flight, state, ref, sp, thrust_normalized, [ch.status for ch in self._channels],
@@ -626,6 +640,51 @@ class FlightLoop:
                 self.progress(f"{self.machine.phase.value:<12} {mode:<9} {'armed' if tel.armed else 'disarmed':<8} "
                               f"alt {-state.position_ned_m[2]:5.2f} m  error {err}")
         return None
+
+    def _publish_identification(self) -> None:
+        """The identification hover's fit, once: kept for the result, logged and published."""
+        assert self.identification is not None
+        self._identified_published = True
+        try:
+            self._identified = self.identification.result(self.dt_nominal)
+        except IdentificationError as exc:
+            self._identification_error = str(exc)
+        found = self._identified
+        self.recorder.identified(self.link.target, asdict(found) if found else None, self._identification_error)
+
+    def _retune(self) -> None:
+        """The identification hover is over: fit, and fly on (``retune``, class docstring). The carry-over's
+        thrust scale is the new thrust map's newtons per one of the old map's at the same normalised thrust."""
+        self._publish_identification()
+        found = self._identified
+        if found is None:
+            if self.progress:
+                self.progress(f"warning: identification refused ({self._identification_error}): flying on the "
+                              "config's own bandwidths")
+            return
+        config = tuned(self.config, found)
+        m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
+        thrust_scale = config.thrust_map.full_scale_n(m_kg, g) / self.config.thrust_map.full_scale_n(m_kg, g)
+        controller = ThrustAttitudeController(config.controller, self.dt_nominal)
+        controller.carry_from(self.controller, thrust_scale)
+        self._use(config, controller)
+        if self.progress:
+            c = config.controller
+            self.progress(f"identified: attitude τ {found.attitude_time_constant_s:.3f} s after "
+                          f"{found.attitude_delay_s:.3f} s, thrust τ {found.thrust_time_constant_s:.3f} s after "
+                          f"{found.thrust_delay_s:.3f} s, hover thrust {found.hover_thrust_normalized:.3f}; flying on "
+                          f"ω_c {c.position_xy.omega_c_rad_s:.2f} / {c.position_z.omega_c_rad_s:.2f} rad/s (xy / z)")
+
+    def _use(self, config: CompanionConfig, controller: ThrustAttitudeController) -> None:
+        """Fly on ``config`` with ``controller`` from the next step."""
+        self.config = config
+        self.controller = controller
+        pos = controller.position
+        self._channels = (pos.x, pos.y, pos.z)
+        self._nominals = tuple(ch.nominal for ch in self._channels)
+        self._fold_lead_s = config.controller.response.rate_fold_lead_s  # s, for an autopilot that drops rates
+        m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
+        self._hover_normalized = config.thrust_map.normalise(m_kg * g, m_kg, g)  # holds m g
 
     def _end(self, now: float, d: Decision) -> FlightResult | None:
         """The machine has ended. A vehicle left armed on the ground is disarmed first: asked, and after half of
@@ -707,16 +766,9 @@ class FlightLoop:
             link_rtt_p50_s=float(np.median(self._rtts)) if self._rtts else None,
             link_rtt_max_s=max(self._rtts) if self._rtts else None,
             wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
-        result = FlightResult(code, message, log, stats)
         if self.identification is not None and not self._identified_published:
-            self._identified_published = True
-            try:
-                result.identified = self.identification.result(self.dt_nominal)
-            except IdentificationError as exc:
-                result.identification_error = str(exc)
-            self.recorder.identified(self.link.target, asdict(result.identified) if result.identified else None,
-                                     result.identification_error)
-        return result
+            self._publish_identification()
+        return FlightResult(code, message, log, stats, self._identified, self._identification_error)
 
 
 _FALLBACK_PROFILE = Px4Profile()

@@ -64,9 +64,10 @@ def _signing(config: CompanionConfig) -> Signing | None:
 def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: str | None = None,
         tlog_path: Path | None = None, stop: Callable[[], bool] = lambda: False,
         progress: Callable[[str], None] | None = None, wall_timeout_s: float = 600.0,
-        identification: IdentificationRun | None = None) -> FlightResult:
+        identification: IdentificationRun | None = None, retune: bool = False) -> FlightResult:
     """Connect, take control in offboard, fly the mission, land; returns the exit code and the records
-    (with ``identification``, the identification hover's result too)."""
+    (with ``identification``, the identification hover's result too; with ``retune``, the rest of the
+    mission flown on it: :class:`~companion.flight.loop.FlightLoop`)."""
     link = _open_link(connection or config.link.connection, config)
     # keys are uav/<the vehicle's sysid>/...: the alive/stats keys use the configured target (1) until
     # the vehicle's HEARTBEAT came
@@ -75,7 +76,7 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     link.listeners.append(recorder.received)
     clock = LockstepClock() if config.link.lockstep else WallClock()
     loop = FlightLoop(config, mission_config, link, clock, recorder, stop=stop, progress=progress,
-                      wall_timeout_s=wall_timeout_s, identification=identification)
+                      wall_timeout_s=wall_timeout_s, identification=identification, retune=retune)
     try:
         while True:
             msgs = link.poll(loop.wait_s())

@@ -219,3 +219,20 @@ def test_an_identification_hover_stepped_unevenly_is_fitted_on_the_vehicles_cloc
     found = run.result(0.01)
     assert found.attitude_time_constant_s + found.attitude_delay_s == pytest.approx(tau + delay + 0.01, abs=0.02)
     assert found.attitude_r2 > 0.98
+
+
+def test_a_vehicle_that_strays_during_the_excitation_gets_its_controller_back_and_a_refusal():
+    """Open-loop doublets hold nothing: beyond MAX_EXCURSION_M from the hover the excitation ends there (what
+    the controller asks goes out unchanged from that step) and the fit is refused with the distance."""
+    from companion.flight.identification import MAX_EXCURSION_M, IdentificationRun
+
+    ex = Excitation()
+    run = IdentificationRun(ex, settle_s=0.0)
+    t_doublet = ex.roll_start_s + 0.1
+    assert run.step(t_doublet - 0.2, 0.01, 0.4, 0.0, 0.0) == (0.01, 0.4)  # before the doublet: held from here
+    assert run.step(t_doublet, 0.015, 0.45, 0.0, 0.0, excursion_m=0.3) == (pytest.approx(0.01 + ex.roll_rad), 0.4)
+    assert run.step(t_doublet + 0.01, 0.02, 0.41, 0.0, 0.0, excursion_m=MAX_EXCURSION_M + 0.01) == (0.02, 0.41)
+    t_thrust = ex.thrust_start_s + 0.1  # no later doublet either
+    assert run.step(t_thrust, 0.03, 0.42, 0.0, 0.0, excursion_m=0.0) == (0.03, 0.42)
+    with pytest.raises(IdentificationError, match=r"strayed 0\.51 m"):
+        run.result(0.01)
