@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -64,6 +65,30 @@ def test_wrong_mass_or_thrust_map_in_the_companion_config_is_absorbed(flight, tm
     r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet")
     assert r.returncode == 0, r.stdout + r.stderr
     assert m["rmse_position_m"] < 0.1 and m["max_error_position_m"] < 0.4
+
+
+def test_fly_identify_finds_the_vehicle_after_take_off_and_flies_the_mission_retuned(flight, tmp_path):
+    """`fly --identify` with a thrust map 30 % wrong: the hover after take-off finds the SITL's own hover
+    thrust and attitude loop (P 6.5 /s), the controller is retuned in the air, and the mission (its own
+    8 s hover; the identification hover is outside its metrics) flies on it without a bump, better than the
+    same flight on the wrong map alone (which the observer absorbs)."""
+    from companion.offline.configs import load_vehicle
+
+    cfg = flight_overlay(tmp_path / "wrong.toml", "[thrust_map]\nmax_thrust_n = 26.0")
+    r, m = flight(scenario="helix_calm").fly("--controller", "bsnn", "--config", str(cfg), "--identify", "--quiet",
+                                             report="identified", mission="hover")
+    assert r.returncode == 0 and m["exit_code"] == 0, r.stdout + r.stderr
+    v = load_vehicle(REPO / "configs" / "vehicles" / "os4_plus.toml")
+    found = m["identified"]
+    assert found["hover_thrust_normalized"] == pytest.approx(v.mass_kg * v.gravity_m_s2 / v.max_thrust_n, rel=0.05)
+    assert found["attitude_time_constant_s"] + found["attitude_delay_s"] == pytest.approx(1.0 / 6.5, rel=0.25)
+    overlay = tomllib.loads((tmp_path / "identified" / "overlay.toml").read_text())
+    assert overlay["thrust_map"]["max_thrust_n"] == pytest.approx(v.max_thrust_n, rel=0.05)
+    assert m["duration_s"] == pytest.approx(8.0, abs=0.1)  # the mission's hover alone
+    assert m["max_error_position_m"] < 0.005 and m["nan_events"] == 0  # no bump at the handover
+    _, plain = flight(scenario="helix_calm").fly("--controller", "bsnn", "--config", str(cfg), "--quiet",
+                                                 report="plain", mission="hover")
+    assert m["rmse_position_m"] < 0.5 * plain["rmse_position_m"], (m["rmse_position_m"], plain["rmse_position_m"])
 
 
 def test_a_model_error_beyond_the_channel_limit_fails_honestly(flight, tmp_path):

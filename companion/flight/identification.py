@@ -3,8 +3,9 @@ what it finds (also what the offline zoo tools fly with).
 
 During the hover segment of an identification mission, after ``settle_s`` of plain hover, the doublets of
 an :class:`~companion.control.identify.Excitation` are added to the setpoint: while one is active the
-controller's last roll and thrust are held and the doublet added to them (open loop for the pulse pair,
-so the response is the vehicle's alone, as offline in :func:`companion.offline.split.identify_vehicle`).
+controller's last output on its channel (the roll, or the thrust) is held and the doublet added to it
+(open loop for the pulse pair, so the response is the vehicle's alone); the other channel stays closed.
+Offline, :func:`companion.offline.split.identify_vehicle` holds both, from a hover in equilibrium.
 Each control step records the roll and thrust sent and the roll and vertical velocity measured; the fit is
 :func:`companion.control.identify.identify` (least squares of a dead time and a first-order lag).
 
@@ -82,12 +83,20 @@ class IdentificationRun:
         if t < 0.0 or t > self.ex.duration_s or self.strayed is not None:
             self._held = (roll_rad, thrust_normalized)
             return roll_rad, thrust_normalized
+        # a doublet opens its own channel alone, from the output held at its start; the other stays closed.
+        # (Holding both, the thrust doublet held a roll still recovering from the roll doublet: the bundled
+        # SITL drifted 0.5 m sideways in calm air with a 30 % wrong thrust map)
         ex = self.ex
-        if ex.roll_offset(t) != 0.0 or ex.thrust_factor(t) != 1.0:  # a doublet: open loop from the held output
-            roll_rad = self._held[0] + ex.roll_offset(t)
-            thrust_normalized = min(max(self._held[1] * ex.thrust_factor(t), 0.0), 1.0)
+        held_roll, held_thrust = self._held
+        if ex.roll_offset(t) != 0.0:
+            roll_rad = held_roll + ex.roll_offset(t)
         else:
-            self._held = (roll_rad, thrust_normalized)
+            held_roll = roll_rad
+        if ex.thrust_factor(t) != 1.0:
+            thrust_normalized = min(max(held_thrust * ex.thrust_factor(t), 0.0), 1.0)
+        else:
+            held_thrust = thrust_normalized
+        self._held = (held_roll, held_thrust)
         self.t_s.append(t_segment_s)
         self.roll_cmd.append(roll_rad)
         self.roll_meas.append(roll_measured_rad)

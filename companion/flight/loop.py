@@ -610,11 +610,17 @@ class FlightLoop:
                 # bundled SITL's 0.1 s loop after 0.05 s for 0.052 s with no dead time, R² 0.73)
                 roll_sent, pitch_sent, _ = euler_from_quat(q_sp)
                 roll_now = euler_from_quat(state.q_nb)[0]
+                asked = thrust_normalized
                 roll, thrust_normalized = ident.step(t_flight - self.mission.t_takeoff, roll_sent,
                                                      thrust_normalized, roll_now, state.velocity_ned_m_s[2],
                                                      math.dist(state.position_ned_m, ref.position_ned_m))
                 if roll != roll_sent:  # a doublet: the attitude it shapes, no rate feed-forward
                     q_sp, rates_ff = quat_from_euler(roll, pitch_sent, sp.yaw_rad), (0.0, 0.0, 0.0)
+                if thrust_normalized != asked and asked > 0.0:
+                    # the thrust the rotors get is the doublet's: the observer predicts with it (the measured
+                    # attitude it has already), or it reads the doublet as a disturbance and the hover after
+                    # the pulse is off. Thrust maps are linear in the thrust
+                    self.controller.position.thrust_applied(sp.thrust_n * thrust_normalized / asked)
             self.recorder.step(t_flight, state, ref, sp, thrust_normalized, [ch.status for ch in self._channels],
                                self._nominals, mission_phase, self.link.target)
             error_m = math.dist(state.position_ned_m, ref.position_ned_m)

@@ -230,7 +230,8 @@ def test_a_vehicle_that_strays_during_the_excitation_gets_its_controller_back_an
     run = IdentificationRun(ex, settle_s=0.0)
     t_doublet = ex.roll_start_s + 0.1
     assert run.step(t_doublet - 0.2, 0.01, 0.4, 0.0, 0.0) == (0.01, 0.4)  # before the doublet: held from here
-    assert run.step(t_doublet, 0.015, 0.45, 0.0, 0.0, excursion_m=0.3) == (pytest.approx(0.01 + ex.roll_rad), 0.4)
+    # the roll doublet opens the roll alone (held from the step before, plus the pulse); the thrust stays closed
+    assert run.step(t_doublet, 0.015, 0.45, 0.0, 0.0, excursion_m=0.3) == (pytest.approx(0.01 + ex.roll_rad), 0.45)
     assert run.step(t_doublet + 0.01, 0.02, 0.41, 0.0, 0.0, excursion_m=MAX_EXCURSION_M + 0.01) == (0.02, 0.41)
     t_thrust = ex.thrust_start_s + 0.1  # no later doublet either
     assert run.step(t_thrust, 0.03, 0.42, 0.0, 0.0, excursion_m=0.0) == (0.03, 0.42)
