@@ -228,11 +228,6 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-IN_FLIGHT_TAIL_S = 4.0
-"""``fly --identify``: the hover after the doublets, s, on the retuned controller, before the mission starts
-(the vehicle back on its hover: the bundled SITL was 4 cm off a second after the thrust doublet)."""
-
-
 def cmd_fly(args: argparse.Namespace) -> int:
     from companion.config import load_mission
     from companion.guidance.mission import Mission
@@ -276,12 +271,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
     out = output_dir(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}", "--report")
     run = None
     if args.identify:  # the identification hover first, then the mission on what it found
-        from companion.control.identify import Excitation
         from companion.flight.identification import IdentificationRun
         from companion.guidance.mission import SegmentConfig
         from companion.guidance.trajectory import TrajectoryConfig
 
-        run = IdentificationRun(Excitation(), tail_s=IN_FLIGHT_TAIL_S)
+        run = IdentificationRun.in_flight()
         hover = SegmentConfig(duration_s=run.segment_s, trajectory=TrajectoryConfig(kind="hover"))
         mission_cfg = dataclasses.replace(mission_cfg, segment=(hover, *mission_cfg.segment))
     res = _fly_or_exit(cfg, mission_cfg, str(spec), out, args.quiet, identification=run, retune=True)

@@ -91,6 +91,28 @@ def test_fly_identify_finds_the_vehicle_after_take_off_and_flies_the_mission_ret
     assert m["rmse_position_m"] < 0.5 * plain["rmse_position_m"], (m["rmse_position_m"], plain["rmse_position_m"])
 
 
+def test_fly_identify_in_the_disturbed_helix_identifies_in_that_air_and_flies_inside_its_target(flight, tmp_path):
+    """The demo's scenario (sinusoidal forces on every axis, a payload, a gust): the in-flight hover's closed-loop
+    roll doublet and short thrust doublet keep the vehicle near its hover, the thrust fit around its doublet
+    sees through the changing vertical force, and the mission flies on what was found inside the issue's
+    0.040 m (0.029 m measured; 0.050 m on the defaults). With the dedicated hover's open-loop doublets and
+    whole-record fit the vehicle strayed past 0.5 m and the fit was refused."""
+    import numpy as np
+
+    r, m = flight(scenario="helix_disturbed").fly("--controller", "bsnn", "--identify", "--quiet")
+    assert r.returncode == 0 and m["exit_code"] == 0, r.stdout + r.stderr
+    found = m["identified"]
+    assert found is not None, m["identification_error"]
+    assert found["attitude_r2"] > 0.95 and found["thrust_r2"] > 0.95, found
+    assert found["attitude_time_constant_s"] + found["attitude_delay_s"] == pytest.approx(1.0 / 6.5, rel=0.25)
+    log = np.load(tmp_path / "rep" / "log.npz")
+    hover = (log["t_s"] > 4.0) & (log["t_s"] < 4.0 + 13.0)  # the identification hover (outside the mission)
+    assert hover.sum() > 1000 and not log["in_mission"][hover].any()
+    strayed = np.linalg.norm(log["position_ned_m"][hover] - log["reference_ned_m"][hover], axis=1).max()
+    assert strayed < 0.3
+    assert m["rmse_position_m"] < 0.040
+
+
 def test_a_model_error_beyond_the_channel_limit_fails_honestly(flight, tmp_path):
     """−30 % mass belief plus the disturbed scenario's payload: ξ_z ≈ 7.4 m/s² > the 6 m/s² limit. The
     vehicle sinks to the ground mid-mission; that is reported as a failure (exit 6), after a landing."""

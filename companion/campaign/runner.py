@@ -199,7 +199,7 @@ def run_mavlink(run: Run) -> dict[str, Any]:
                     *vehicle_args]
         fly_cmd = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
                    "--config", str(tmp / "companion.toml"), "--mission", run.mission, "--report", str(tmp / "r"),
-                   "--lockstep", "--quiet", "--no-plots"]
+                   "--lockstep", "--quiet", "--no-plots", *(["--identify"] if t.get("identify") else [])]
         sitl = subprocess.Popen(sitl_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             try:

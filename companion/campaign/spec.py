@@ -422,9 +422,10 @@ def load_spec(path: str | Path) -> CampaignSpec:
         scenarios=_str_list(table, "scenarios", err),
         seeds=_seeds(table, err), companion=companion, mission=mission, timeout_s=float(timeout),
         sweeps=tuple(sweeps), identify=identify)
-    if identify and (spec.runners != ("offline",) or not all(v.startswith("zoo:") for v in spec.vehicles)):
-        raise err("identify", "the identification hover is for offline runs of zoo vehicles (runners = "
-                  "[\"offline\"], every vehicle zoo:<name>)")
+    if identify and "offline" in spec.runners and not all(v.startswith("zoo:") for v in spec.vehicles):
+        # offline, a zoo vehicle's calm hover (split.identify_vehicle); over MAVLink, fly --identify: any vehicle
+        raise err("identify", "offline, the identification hover is for zoo vehicles (every vehicle zoo:<name>); "
+                  "MAVLink runs fly it in the flight (fly --identify) on any vehicle")
     if spec.size > MAX_RUNS:
         raise err("", f"expands to {spec.size} runs (at most {MAX_RUNS})")
     return spec

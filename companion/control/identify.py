@@ -93,20 +93,34 @@ def _lagged(u: np.ndarray, dt: float, delay_s: float, tau_s: float) -> np.ndarra
     return y
 
 
-def _fit(u: np.ndarray, y: np.ndarray, dt: float, affine: bool) -> tuple[float, float, float, np.ndarray]:
-    """Best (delay, τ, R², coefficients) of ``y ≈ c0 + c1 · lag(u)`` (affine) or ``y ≈ lag(u)``."""
+def _fit(u: np.ndarray, y: np.ndarray, dt: float, affine: bool, window: tuple[int, int] | None = None,
+         drift_order: int = 0) -> tuple[float, float, float, np.ndarray]:
+    """Best (delay, τ, R², coefficients) of ``y ≈ c0 + c1 · lag(u)`` (affine) or ``y ≈ lag(u)``.
+
+    With ``window`` (sample indices ``[i0, i1)``) only those samples are fitted (the lag still runs over
+    the whole record, so its state at ``i0`` is right), and with ``drift_order`` > 0 (affine) a polynomial
+    in time of that order joins ``c0``: a disturbance that changes slowly over the window (and the slow part
+    of a loop's thrust against it). ``c0`` is then ``ȳ − c1 · mean(lag(u))`` over the window, as the plain
+    affine fit's intercept is, and R² is over the window."""
+    i0, i1 = window if window is not None else (0, len(y))
+    yw = y[i0:i1]
+    s = np.linspace(-1.0, 1.0, len(yw))
+    drift = [s ** k for k in range(1, drift_order + 1)] if affine else []
     best = (math.inf, 0.0, 0.0, np.zeros(2))
-    var = float(np.var(y)) * len(y)
+    var = float(np.var(yw)) * len(yw)
     for tau in TIME_CONSTANTS_S:
         for d in DELAYS_S:
-            x = _lagged(u, dt, d, tau)
+            x = _lagged(u, dt, d, tau)[i0:i1]
             if affine:
-                a = np.column_stack([np.ones_like(x), x])
-                coef, *_ = np.linalg.lstsq(a, y, rcond=None)
-                sse = float(np.sum((a @ coef - y) ** 2))
+                a = np.column_stack([np.ones_like(x), *drift, x])
+                c, *_ = np.linalg.lstsq(a, yw, rcond=None)
+                sse = float(np.sum((a @ c - yw) ** 2))
+                # c0 as the plain affine fit has it, āz − c1 x̄: −c0/c1 is then the thrust that held the vehicle
+                # over the window (its mean, less what its mean acceleration says was too much)
+                coef = np.array([float(np.mean(yw) - c[-1] * np.mean(x)), c[-1]]) if drift else c
             else:
                 coef = np.array([0.0, 1.0])
-                sse = float(np.sum((x - y) ** 2))
+                sse = float(np.sum((x - yw) ** 2))
             if sse < best[0]:
                 best = (sse, d, tau, coef)
     sse, d, tau, coef = best
@@ -118,9 +132,14 @@ Samples = Sequence[float] | np.ndarray[Any, Any]
 
 def identify(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
              thrust_normalized: Samples, vertical_accel_ned_m_s2: Samples,
-             min_r2: float = 0.7, min_roll_rad: float = math.radians(0.5)) -> Identified:
+             min_r2: float = 0.7, min_roll_rad: float = math.radians(0.5),
+             thrust_window: tuple[int, int] | None = None, drift_order: int = 0) -> Identified:
     """Fit the response (module docstring) from samples ``dt`` s apart: the roll setpoint sent and the
-    roll measured (rad), the normalised thrust sent and the measured NED vertical acceleration (m/s²)."""
+    roll measured (rad), the normalised thrust sent and the measured NED vertical acceleration (m/s²).
+
+    ``thrust_window`` and ``drift_order`` fit the thrust over the samples around its doublet alone, with a
+    slow drift beside it (:func:`_fit`): in the air of a mission, where the vertical force changes (the
+    in-flight hover, :mod:`companion.flight.identification`)."""
     rs, rm = np.asarray(roll_setpoint_rad, float), np.asarray(roll_measured_rad, float)
     th, az = np.asarray(thrust_normalized, float), np.asarray(vertical_accel_ned_m_s2, float)
     if not all(np.isfinite(x).all() for x in (rs, rm, th, az)) or len(rs) < 50:
@@ -130,7 +149,7 @@ def identify(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
                                   f"(at least {2 * math.degrees(min_roll_rad):.1f}° needed), the thrust "
                                   f"{np.ptp(th):.3f}; the hover is held with the default bandwidths")
     d_att, tau_att, r2_att, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
-    d_thr, tau_thr, r2_thr, coef = _fit(th, az, dt, affine=True)
+    d_thr, tau_thr, r2_thr, coef = _fit(th, az, dt, affine=True, window=thrust_window, drift_order=drift_order)
     if r2_att < min_r2 or r2_thr < min_r2 or not coef[1] < 0.0:
         raise IdentificationError(f"the response does not fit a lag and a delay (R² attitude {r2_att:.2f}, "
                                   f"thrust {r2_thr:.2f}); the hover is held with the default bandwidths")

@@ -1,5 +1,6 @@
-"""The identification hover flown over MAVLink (``companion identify --connect``), and the config tuned by
-what it finds (also what the offline zoo tools fly with).
+"""The identification hover flown over MAVLink (``companion identify --connect``, or in the flight itself:
+``companion fly --identify``), and the config tuned by what it finds (also what the offline zoo tools fly
+with).
 
 During the hover segment of an identification mission, after ``settle_s`` of plain hover, the doublets of
 an :class:`~companion.control.identify.Excitation` are added to the setpoint: while one is active the
@@ -13,6 +14,19 @@ Nothing holds the vehicle during an open-loop doublet: in calm air one strays 0.
 SITL), but under a changing force it keeps going (the SITL's helix_disturbed: 0.46 m sideways, then 1.1 m
 up). A vehicle more than ``MAX_EXCURSION_M`` from the hover ends the excitation there: the controller has
 it back at once, and the identification is refused (the flight goes on with the config's own bandwidths).
+
+In the mission's own air (:meth:`IdentificationRun.in_flight`, what ``fly --identify`` flies) three things
+differ, each measured against the bundled SITL under the readme_mavlink scenarios:
+
+- the roll doublet is added to what the controller asks at every step (closed loop): the roll fit is the
+  roll sent against the roll measured either way, and came out the same in calm air (τ 0.097 s after
+  0.035 s, R² 0.998), while the open-loop roll doublet let the disturbed helix and turbulence carry the
+  vehicle past 0.5 m;
+- the pulses last 0.3 s, not 0.6 (the drift a pulse pair leaves grows with its square; the thrust's lag is
+  25 ms here, 171 ms on the slowest zoo vehicle), and the thrust doublet is 10 %, not 6 %;
+- the thrust is fitted over its doublet's samples alone (0.3 s before to 0.5 s after), with a quadratic
+  drift beside it: a changing vertical force, and the loop's thrust against it, otherwise swamp the
+  doublet (R² 0.33–0.41 in the disturbed helix over the whole record, 0.99 around the doublet).
 
 Pure: the flight loop feeds it and asks for the result.
 """
@@ -40,14 +54,26 @@ SETTLE_S = 3.0
 """Plain hover before the first doublet, s: the take-off's transient gone."""
 MAX_EXCURSION_M = 0.5
 """How far (m) from the hover reference the vehicle may stray while the excitation runs (module docstring)."""
+IN_FLIGHT_PULSE_S = 0.3
+IN_FLIGHT_THRUST_FRACTION = 0.1
+IN_FLIGHT_DRIFT_ORDER = 2
+IN_FLIGHT_TAIL_S = 4.0
+"""``fly --identify`` (module docstring): 0.3 s pulses, a 10 % thrust doublet, its fit with a quadratic drift,
+and 4 s of hover after the doublets on the retuned controller before the mission starts."""
+THRUST_WINDOW_BEFORE_S = 0.3
+THRUST_WINDOW_AFTER_S = 0.5
+"""The thrust fit's window with a drift: from this long before the thrust doublet to this long after it, s."""
 
 
 class IdentificationRun:
     """The doublets and the record of one identification hover (module docstring)."""
 
     def __init__(self, excitation: Excitation, settle_s: float = SETTLE_S, tail_s: float = 1.0,
-                 max_excursion_m: float = MAX_EXCURSION_M) -> None:
+                 max_excursion_m: float = MAX_EXCURSION_M, roll_closed: bool = False,
+                 thrust_drift_order: int = 0) -> None:
         self.ex = excitation
+        self.roll_closed = roll_closed
+        self.thrust_drift_order = thrust_drift_order
         self.settle_s = settle_s
         self.tail_s = tail_s
         self.max_excursion_m = max_excursion_m
@@ -58,6 +84,12 @@ class IdentificationRun:
         self.roll_meas: list[float] = []
         self.thrust_cmd: list[float] = []
         self.vz: list[float] = []
+
+    @classmethod
+    def in_flight(cls) -> IdentificationRun:
+        """The hover ``fly --identify`` flies in the mission's own air (module docstring)."""
+        return cls(Excitation(pulse_s=IN_FLIGHT_PULSE_S, thrust_fraction=IN_FLIGHT_THRUST_FRACTION),
+                   tail_s=IN_FLIGHT_TAIL_S, roll_closed=True, thrust_drift_order=IN_FLIGHT_DRIFT_ORDER)
 
     @property
     def segment_s(self) -> float:
@@ -89,7 +121,7 @@ class IdentificationRun:
         ex = self.ex
         held_roll, held_thrust = self._held
         if ex.roll_offset(t) != 0.0:
-            roll_rad = held_roll + ex.roll_offset(t)
+            roll_rad = (roll_rad if self.roll_closed else held_roll) + ex.roll_offset(t)
         else:
             held_roll = roll_rad
         if ex.thrust_factor(t) != 1.0:
@@ -128,7 +160,14 @@ class IdentificationRun:
         roll_meas = np.interp(grid, t, np.asarray(self.roll_meas)[keep])
         vz = np.interp(grid, t, np.asarray(self.vz)[keep])
         az = np.diff(vz) / dt_s
-        return identify(dt_s, roll_cmd[:-1], roll_meas[1:], thrust[:-1], az)
+        window = None
+        if self.thrust_drift_order > 0:  # the thrust doublet's samples alone (their times from the grid's start)
+            ex, t_ex0 = self.ex, grid[0] - self.settle_s
+            i0 = int(round((ex.thrust_start_s - THRUST_WINDOW_BEFORE_S - t_ex0) / dt_s))
+            i1 = int(round((ex.thrust_start_s + 2.0 * ex.pulse_s + THRUST_WINDOW_AFTER_S - t_ex0) / dt_s))
+            window = (max(0, i0), min(len(az), i1))
+        return identify(dt_s, roll_cmd[:-1], roll_meas[1:], thrust[:-1], az, thrust_window=window,
+                        drift_order=self.thrust_drift_order)
 
 
 def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:

@@ -111,9 +111,10 @@ def test_bad_specs_name_the_file_the_key_and_the_reason(tmp_path, extra, key, re
     ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nseeds = { start = 1, count = 0 }\n', "count"),
     ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nseeds = { start = 1, count = 100000000 }\n', "count"),
     ('controllers = ["pid"]\nscenarios = ["hover_calm"]\ntimeout_s = 1e9\n', "timeout_s"),
-    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nidentify = true\n', "for offline runs of zoo vehicles"),
-    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nvehicles = ["zoo:os4"]\nrunners = ["mavlink"]\n'
-     'identify = true\n', "for offline runs of zoo vehicles"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nidentify = true\n', "offline, the identification hover is "
+     "for zoo vehicles"),
+    ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nrunners = ["offline", "mavlink"]\n'
+     'identify = true\n', "offline, the identification hover is for zoo vehicles"),
     ('controllers = ["pid"]\nscenarios = ["hover_calm"]\nidentify = "yes"\n', "true or false"),
     ('controllers = ["pid"]\nscenarios = ["hover_calm"]\n[[sweep]]\nkey = "vehicle.mass_kg"\n'
      'range = { start = 1.0, stop = 2.0, num = 1000000 }\n', "num"),
@@ -152,6 +153,12 @@ def test_the_cli_refuses_an_output_that_is_a_file(tmp_path):
     res = subprocess.run([sys.executable, "-m", "companion.cli", "campaign", "report", str(tmp_path / "none")],
                          capture_output=True, text=True, timeout=60, cwd=REPO)
     assert res.returncode == 2 and "not a campaign folder" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_mavlink_runs_of_any_vehicle_may_identify_in_the_flight(tmp_path):
+    text = 'controllers = ["bsnn"]\nscenarios = ["hover_calm"]\nrunners = ["mavlink"]\nidentify = true\n'
+    (run,) = load_spec(_spec(tmp_path, text)).runs()
+    assert run.runner == "mavlink" and run.tables["identify"] is True  # the runner flies fly --identify
 
 
 def test_identify_is_part_of_the_key(tmp_path):

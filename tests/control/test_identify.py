@@ -54,6 +54,35 @@ def test_a_known_lag_and_delay_are_recovered_from_synthetic_data():
     assert found.hover_thrust_normalized == pytest.approx(9.81 / 24.5, rel=1e-3)
 
 
+def test_the_in_flight_thrust_fit_sees_its_doublet_through_a_changing_vertical_force():
+    """The mission's air: a vertical force of 1.2 m/s² at 0.12 Hz (the bundled SITL's helix_disturbed) and a
+    controller cancelling most of it in the thrust it sends. Over the whole record the thrust the loop sends
+    explains little of the acceleration (refused); fitted around the doublet with a slow drift beside it
+    (the in-flight hover's fit), the lag, the delay and the thrust that held the vehicle come back."""
+    from companion.flight.identification import IdentificationRun
+
+    run = IdentificationRun.in_flight()
+    ex = run.ex
+    t = np.arange(0.0, ex.duration_s, DT)
+    roll = np.array([ex.roll_offset(x) for x in t])
+    force = 1.2 * np.sin(2 * np.pi * 0.12 * t + 1.0)  # m/s², NED down
+    cancel = 0.9 * force / 24.5  # the loop's thrust against 90 % of it (what it knows of it, from ξ̂)
+    thrust = (0.4 + cancel) * np.array([ex.thrust_factor(x) for x in t])
+    az = 9.81 - 24.5 * _first_order(thrust, 0.01, 0.03) + force
+    with pytest.raises(IdentificationError, match="does not fit"):
+        identify(DT, roll, _first_order(roll, 0.04, 0.1), thrust, az)
+    i0 = int(round((ex.thrust_start_s - 0.3) / DT))
+    i1 = int(round((ex.thrust_start_s + 2 * ex.pulse_s + 0.5) / DT))
+    found = identify(DT, roll, _first_order(roll, 0.04, 0.1), thrust, az, thrust_window=(i0, i1),
+                     drift_order=run.thrust_drift_order)
+    assert found.thrust_time_constant_s == pytest.approx(0.03, rel=0.2)
+    assert found.thrust_delay_s == pytest.approx(0.01, abs=0.011)
+    # the hover thrust in that air: what held the vehicle against its weight and the window's mean force
+    held = (9.81 + np.mean(force[i0:i1])) / 24.5
+    assert found.hover_thrust_normalized == pytest.approx(held, rel=0.01)
+    assert found.thrust_r2 > 0.95
+
+
 @pytest.mark.parametrize("name", ["os4", "px4_330", "iris_450"])
 def test_against_a_zoo_vehicle_the_hover_thrust_and_the_responses_come_back(name):
     zoo = load_zoo(name)
