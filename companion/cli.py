@@ -153,9 +153,10 @@ def _fly_or_exit(cfg: Any, mission: Any, connection: str, out: Path, quiet: bool
 
 
 def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
-    """Take off, hover, the doublets, land (:mod:`companion.flight.identification`); the result printed, in
-    the report folder (identified.json, overlay.toml) and on Zenoh (``uav/<id>/companion/identified``)."""
-    from companion.flight.identification import IdentificationRun
+    """Take off, hover, the doublets, land (:mod:`companion.flight.identification`), on the cautious config an
+    unknown vehicle gets; the result printed, in the report folder (identified.json, overlay.toml, the
+    config's own tuned by it) and on Zenoh (``uav/<id>/companion/identified``)."""
+    from companion.flight.identification import IdentificationRun, cautious
     from companion.guidance.mission import MissionConfig, SegmentConfig
     from companion.guidance.trajectory import TrajectoryConfig
     from mavlink_bridge.mavlink.connection import parse_connection
@@ -173,7 +174,7 @@ def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
     hover = SegmentConfig(duration_s=run.segment_s, trajectory=TrajectoryConfig(kind="hover"))
     mission = MissionConfig(name="identification", takeoff_altitude_m=2.0, takeoff_time_s=4.0, segment=(hover,))
     out = output_dir(args.report or "out/identify", "--report")
-    res = _fly_or_exit(cfg, mission, str(spec), out, args.quiet, identification=run)
+    res = _fly_or_exit(cautious(cfg), mission, str(spec), out, args.quiet, identification=run)  # an unknown vehicle
     if isinstance(res, int):
         return res
     overlay = _write_identification(out, cfg, res)
@@ -269,16 +270,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
         raise ConfigError("--connect", f"{spec}: the companion flies over UDP (udpin:, udpout:, udp://), TCP "
                           "(tcp:HOST:PORT) or a serial device (serial:/dev/ttyUSB0:921600)")
     out = output_dir(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}", "--report")
-    run = None
-    if args.identify:  # the identification hover first, then the mission on what it found
-        from companion.flight.identification import IdentificationRun
+    run, flown = None, cfg
+    if args.identify:  # take off cautious, the identification hover, then the mission on what it found
+        from companion.flight.identification import IdentificationRun, cautious
         from companion.guidance.mission import SegmentConfig
         from companion.guidance.trajectory import TrajectoryConfig
 
-        run = IdentificationRun.in_flight()
+        run, flown = IdentificationRun.in_flight(), cautious(cfg)
         hover = SegmentConfig(duration_s=run.segment_s, trajectory=TrajectoryConfig(kind="hover"))
         mission_cfg = dataclasses.replace(mission_cfg, segment=(hover, *mission_cfg.segment))
-    res = _fly_or_exit(cfg, mission_cfg, str(spec), out, args.quiet, identification=run, retune=True)
+    res = _fly_or_exit(flown, mission_cfg, str(spec), out, args.quiet, identification=run, retune=True,
+                       tune_from=cfg)
     if isinstance(res, int):
         return res
     metrics: dict[str, Any] = {"controller": cfg.controller.kind, "mission": mission_cfg.name,
@@ -331,6 +333,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             fly_args += ["--zenoh-listen", args.zenoh_endpoint]
         if args.mission:
             fly_args += ["--mission", args.mission]
+        if args.identify:
+            fly_args += ["--identify"]
         code = main(fly_args)
     finally:
         sitl.terminate()
@@ -450,6 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--report", default="out/demo", help="output folder")
     d.add_argument("--zenoh-endpoint", default="tcp/127.0.0.1:7447", help="where the programs meet on Zenoh")
     d.add_argument("--no-zenoh", action="store_true", help="publish nothing over Zenoh")
+    d.add_argument("--identify", action="store_true", help="fly the identification hover first (fly --identify)")
     d.set_defaults(func=cmd_demo)
     ident = sub.add_parser("identify", help="the identification hover, offline against a zoo vehicle or flown "
                            "over MAVLink: the vehicle's response and the bandwidths to fly it with")

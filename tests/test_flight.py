@@ -113,6 +113,31 @@ def test_fly_identify_in_the_disturbed_helix_identifies_in_that_air_and_flies_in
     assert m["rmse_position_m"] < 0.040
 
 
+def test_fly_identify_flies_the_slowest_zoo_vehicle_over_mavlink(flight, tmp_path):
+    """heavy_550 (a 0.3 s PX4-style attitude loop, 80 ms motors, 40 ms of link each way) behind the SITL, the
+    companion told only its mass and thrust map: on the defaults it limit-cycles into the ground (impacts at
+    1.4 m/s in the zoo campaign over MAVLink); `fly --identify` takes off on the cautious config, identifies
+    the vehicle in the steady wind and flies the hover mission on what it found, and the SITL's own truth
+    says it landed softly and disarmed."""
+    from companion.config import load_companion
+    from companion.offline.split import companion_for
+    from sitl.zoo import load_zoo
+
+    believed = companion_for(load_zoo("heavy_550"), load_companion(None))
+    lim, t_max = believed.controller.limits, believed.thrust_map.max_thrust_n  # its weight and maximum thrust
+    cfg = flight_overlay(tmp_path / "heavy.toml", f"[controller.model]\nmass_kg = {believed.controller.model.mass_kg}\n"
+                         f"[controller.limits]\nthrust_min_n = {lim.thrust_min_n}\nthrust_max_n = {lim.thrust_max_n}\n"
+                         f"[thrust_map]\nmax_thrust_n = {t_max}")
+    f = flight("--zoo", "heavy_550", scenario="zoo_hover_wind")
+    r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--identify", "--quiet", mission="hover")
+    assert r.returncode == 0 and m["exit_code"] == 0, r.stdout + r.stderr
+    assert m["identified"] is not None, m["identification_error"]
+    assert m["identified"]["attitude_time_constant_s"] + m["identified"]["attitude_delay_s"] > 0.25  # a slow loop
+    assert m["rmse_position_m"] < 0.1 and m["max_error_position_m"] < 0.3
+    truth = f.truth()
+    assert not truth["armed"] and truth["on_ground"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
+
+
 def test_a_model_error_beyond_the_channel_limit_fails_honestly(flight, tmp_path):
     """−30 % mass belief plus the disturbed scenario's payload: ξ_z ≈ 7.4 m/s² > the 6 m/s² limit. The
     vehicle sinks to the ground mid-mission; that is reported as a failure (exit 6), after a landing."""

@@ -15,7 +15,8 @@ response the bandwidths follow: the attitude reference model's ω_r from the veh
 loop's whole lag, with the observer at 12 ω_c (the defaults': 8 ω_c) (:func:`bandwidths_for`), and the
 vertical loop's within the thrust's lag, its observer at 12 ω_c too (:func:`vertical_bandwidths_for`).
 A hover whose response is too small to fit is refused (:class:`IdentificationError`), and the caller
-keeps its defaults.
+keeps its defaults. In a mission's own air (:func:`identify_in_flight`) the thrust is fitted over its
+doublet's samples alone, on the measured vertical velocity, with a slow drift beside it.
 """
 from __future__ import annotations
 
@@ -29,8 +30,9 @@ from scipy.signal import lfilter
 
 from companion.control.config import ResponseConfig
 
-__all__ = ["Excitation", "Identified", "IdentificationError", "identify", "bandwidths_for", "corner_crossover_ratio",
-           "crossover_rad_s", "reference_bandwidth_for", "vertical_bandwidths_for"]
+__all__ = ["Excitation", "Identified", "IdentificationError", "ThrustNotIdentified", "identify", "identify_in_flight",
+           "bandwidths_for", "corner_crossover_ratio", "crossover_rad_s", "reference_bandwidth_for",
+           "vertical_bandwidths_for"]
 
 DELAYS_S = tuple(0.005 * k for k in range(41))  # 0 to 200 ms
 TIME_CONSTANTS_S = tuple(float(x) for x in np.geomspace(0.005, 1.0, 60))
@@ -38,6 +40,14 @@ TIME_CONSTANTS_S = tuple(float(x) for x in np.geomspace(0.005, 1.0, 60))
 
 class IdentificationError(ValueError):
     """The excited hover does not determine the response (too little excitation, or a poor fit)."""
+
+
+class ThrustNotIdentified(IdentificationError):
+    """The attitude loop fitted, the thrust did not: ``attitude`` is its (τ s, dead time s, R²)."""
+
+    def __init__(self, message: str, attitude: tuple[float, float, float]) -> None:
+        super().__init__(message)
+        self.attitude = attitude
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,36 +103,53 @@ def _lagged(u: np.ndarray, dt: float, delay_s: float, tau_s: float) -> np.ndarra
     return y
 
 
-def _fit(u: np.ndarray, y: np.ndarray, dt: float, affine: bool, window: tuple[int, int] | None = None,
-         drift_order: int = 0) -> tuple[float, float, float, np.ndarray]:
-    """Best (delay, τ, R², coefficients) of ``y ≈ c0 + c1 · lag(u)`` (affine) or ``y ≈ lag(u)``.
-
-    With ``window`` (sample indices ``[i0, i1)``) only those samples are fitted (the lag still runs over
-    the whole record, so its state at ``i0`` is right), and with ``drift_order`` > 0 (affine) a polynomial
-    in time of that order joins ``c0``: a disturbance that changes slowly over the window (and the slow part
-    of a loop's thrust against it). ``c0`` is then ``ȳ − c1 · mean(lag(u))`` over the window, as the plain
-    affine fit's intercept is, and R² is over the window."""
-    i0, i1 = window if window is not None else (0, len(y))
-    yw = y[i0:i1]
-    s = np.linspace(-1.0, 1.0, len(yw))
-    drift = [s ** k for k in range(1, drift_order + 1)] if affine else []
+def _fit(u: np.ndarray, y: np.ndarray, dt: float, affine: bool) -> tuple[float, float, float, np.ndarray]:
+    """Best (delay, τ, R², coefficients) of ``y ≈ c0 + c1 · lag(u)`` (affine) or ``y ≈ lag(u)``."""
     best = (math.inf, 0.0, 0.0, np.zeros(2))
-    var = float(np.var(yw)) * len(yw)
+    var = float(np.var(y)) * len(y)
+    for tau in TIME_CONSTANTS_S:
+        for d in DELAYS_S:
+            x = _lagged(u, dt, d, tau)
+            if affine:
+                a = np.column_stack([np.ones_like(x), x])
+                coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+                sse = float(np.sum((a @ coef - y) ** 2))
+            else:
+                coef = np.array([0.0, 1.0])
+                sse = float(np.sum((x - y) ** 2))
+            if sse < best[0]:
+                best = (sse, d, tau, coef)
+    sse, d, tau, coef = best
+    return d, tau, 1.0 - sse / var if var > 0 else 0.0, coef
+
+
+def _fit_velocity(u: np.ndarray, v: np.ndarray, dt: float, window: tuple[int, int],
+                  drift_order: int) -> tuple[float, float, float, np.ndarray]:
+    """Best (delay, τ, R², coefficients) of the vertical velocity over ``window`` (sample indices ``[i0, i1)``)
+    as the integral of ``c0 + drift(t) + c1 · lag(u)``: an acceleration model fitted on the velocity, which
+    is measured, not differentiated (a telemetry velocity with 1 cm/s of noise, differentiated at 100 Hz,
+    gives 3 m/s² of noise against a 10 % doublet's 1 m/s²). ``drift`` is a polynomial in time of
+    ``drift_order`` without a constant: a vertical force that changes slowly over the window (and the slow
+    part of a loop's thrust against it). The lag runs over the whole record, so its state at ``i0`` is
+    right. ``c0`` comes back as ``āz − c1 · mean(lag(u))`` over the window (``āz`` the velocity's change over
+    the window's length), as the plain affine fit's intercept is; R² is the velocity's, over the window."""
+    i0, i1 = window
+    n = i1 - i0
+    yw = v[i0 + 1:i1 + 1] - v[i0]  # the velocity after each sample of the window, from its start
+    s = np.linspace(-1.0, 1.0, n)
+    drift = [np.cumsum(s ** k) * dt for k in range(1, drift_order + 1)]
+    ones = np.cumsum(np.ones(n)) * dt
+    best = (math.inf, 0.0, 0.0, np.zeros(2))
+    var = float(np.var(yw)) * n
     for tau in TIME_CONSTANTS_S:
         for d in DELAYS_S:
             x = _lagged(u, dt, d, tau)[i0:i1]
-            if affine:
-                a = np.column_stack([np.ones_like(x), *drift, x])
-                c, *_ = np.linalg.lstsq(a, yw, rcond=None)
-                sse = float(np.sum((a @ c - yw) ** 2))
-                # c0 as the plain affine fit has it, āz − c1 x̄: −c0/c1 is then the thrust that held the vehicle
-                # over the window (its mean, less what its mean acceleration says was too much)
-                coef = np.array([float(np.mean(yw) - c[-1] * np.mean(x)), c[-1]]) if drift else c
-            else:
-                coef = np.array([0.0, 1.0])
-                sse = float(np.sum((x - yw) ** 2))
+            a = np.column_stack([ones, *drift, np.cumsum(x) * dt])
+            c, *_ = np.linalg.lstsq(a, yw, rcond=None)
+            sse = float(np.sum((a @ c - yw) ** 2))
             if sse < best[0]:
-                best = (sse, d, tau, coef)
+                mean_az = float(yw[-1]) / (n * dt)
+                best = (sse, d, tau, np.array([mean_az - c[-1] * float(np.mean(x)), c[-1]]))
     sse, d, tau, coef = best
     return d, tau, 1.0 - sse / var if var > 0 else 0.0, coef
 
@@ -132,27 +159,53 @@ Samples = Sequence[float] | np.ndarray[Any, Any]
 
 def identify(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
              thrust_normalized: Samples, vertical_accel_ned_m_s2: Samples,
-             min_r2: float = 0.7, min_roll_rad: float = math.radians(0.5),
-             thrust_window: tuple[int, int] | None = None, drift_order: int = 0) -> Identified:
+             min_r2: float = 0.7, min_roll_rad: float = math.radians(0.5)) -> Identified:
     """Fit the response (module docstring) from samples ``dt`` s apart: the roll setpoint sent and the
-    roll measured (rad), the normalised thrust sent and the measured NED vertical acceleration (m/s²).
-
-    ``thrust_window`` and ``drift_order`` fit the thrust over the samples around its doublet alone, with a
-    slow drift beside it (:func:`_fit`): in the air of a mission, where the vertical force changes (the
-    in-flight hover, :mod:`companion.flight.identification`)."""
+    roll measured (rad), the normalised thrust sent and the measured NED vertical acceleration (m/s²)."""
     rs, rm = np.asarray(roll_setpoint_rad, float), np.asarray(roll_measured_rad, float)
     th, az = np.asarray(thrust_normalized, float), np.asarray(vertical_accel_ned_m_s2, float)
     if not all(np.isfinite(x).all() for x in (rs, rm, th, az)) or len(rs) < 50:
         raise IdentificationError("the identification hover left too few or non-finite samples")
+    _check_excitation(rs, rm, th, min_roll_rad)
+    d_att, tau_att, r2_att, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
+    d_thr, tau_thr, r2_thr, coef = _fit(th, az, dt, affine=True)
+    return _identified(tau_att, d_att, r2_att, tau_thr, d_thr, r2_thr, coef, min_r2)
+
+
+def identify_in_flight(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
+                       thrust_normalized: Samples, vertical_velocity_ned_m_s: Samples, thrust_window: tuple[int, int],
+                       drift_order: int = 2, min_r2: float = 0.7) -> Identified:
+    """:func:`identify` for the hover flown in a mission's own air (``fly --identify``,
+    :mod:`companion.flight.identification`): the attitude as there, the thrust fitted on the measured vertical
+    velocity (NED, m/s; one sample more than the commands) over ``thrust_window`` alone, the thrust doublet's
+    samples, with a slow drift beside it (:func:`_fit_velocity`)."""
+    rs, rm = np.asarray(roll_setpoint_rad, float), np.asarray(roll_measured_rad, float)
+    th, vz = np.asarray(thrust_normalized, float), np.asarray(vertical_velocity_ned_m_s, float)
+    i0, i1 = max(0, thrust_window[0]), min(len(th), len(vz) - 1, thrust_window[1])
+    if not all(np.isfinite(x).all() for x in (rs, rm, th, vz)) or len(rs) < 50 or i1 - i0 < 20:
+        raise IdentificationError("the identification hover left too few or non-finite samples")
+    _check_excitation(rs, rm, th[i0:i1], math.radians(0.5))
+    d_att, tau_att, r2_att, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
+    d_thr, tau_thr, r2_thr, coef = _fit_velocity(th, vz, dt, (i0, i1), drift_order)
+    return _identified(tau_att, d_att, r2_att, tau_thr, d_thr, r2_thr, coef, min_r2)
+
+
+def _check_excitation(rs: np.ndarray, rm: np.ndarray, th: np.ndarray, min_roll_rad: float) -> None:
     if min(np.ptp(rs), np.ptp(rm)) < 2 * min_roll_rad or np.ptp(th) < 0.04 * max(float(np.mean(th)), 1e-3):
         raise IdentificationError(f"excitation too small: the roll setpoint spanned {math.degrees(np.ptp(rs)):.2f}° "
                                   f"(at least {2 * math.degrees(min_roll_rad):.1f}° needed), the thrust "
                                   f"{np.ptp(th):.3f}; the hover is held with the default bandwidths")
-    d_att, tau_att, r2_att, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
-    d_thr, tau_thr, r2_thr, coef = _fit(th, az, dt, affine=True, window=thrust_window, drift_order=drift_order)
+
+
+def _identified(tau_att: float, d_att: float, r2_att: float, tau_thr: float, d_thr: float, r2_thr: float,
+                coef: np.ndarray, min_r2: float) -> Identified:
     if r2_att < min_r2 or r2_thr < min_r2 or not coef[1] < 0.0:
-        raise IdentificationError(f"the response does not fit a lag and a delay (R² attitude {r2_att:.2f}, "
-                                  f"thrust {r2_thr:.2f}); the hover is held with the default bandwidths")
+        message = (f"the response does not fit a lag and a delay (R² attitude {r2_att:.2f}, thrust {r2_thr:.2f}"
+                   f"{'' if coef[1] < 0.0 else ', the thrust gain of the wrong sign'}); the hover is held with the "
+                   "default bandwidths")
+        if r2_att >= min_r2:
+            raise ThrustNotIdentified(message, (tau_att, d_att, r2_att))
+        raise IdentificationError(message)
     # a_z = c0 + c1 u (NED, down): c0 ≈ g with no thrust, c1 = −T_max/m; at hover a_z = 0
     return Identified(tau_att, d_att, tau_thr, d_thr, float(-coef[0] / coef[1]), r2_att, r2_thr)
 

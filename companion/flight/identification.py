@@ -12,8 +12,9 @@ Each control step records the roll and thrust sent and the roll and vertical vel
 
 Nothing holds the vehicle during an open-loop doublet: in calm air one strays 0.3 m at most (the bundled
 SITL), but under a changing force it keeps going (the SITL's helix_disturbed: 0.46 m sideways, then 1.1 m
-up). A vehicle more than ``MAX_EXCURSION_M`` from the hover ends the excitation there: the controller has
-it back at once, and the identification is refused (the flight goes on with the config's own bandwidths).
+up). A vehicle that moves more than ``MAX_EXCURSION_M`` from where it was when an open-loop doublet began
+ends the excitation there: the controller has it back at once, and the identification is refused (the
+flight goes on without it).
 
 In the mission's own air (:meth:`IdentificationRun.in_flight`, what ``fly --identify`` flies) three things
 differ, each measured against the bundled SITL under the readme_mavlink scenarios:
@@ -26,13 +27,16 @@ differ, each measured against the bundled SITL under the readme_mavlink scenario
   25 ms here, 171 ms on the slowest zoo vehicle), and the thrust doublet is 10 %, not 6 %;
 - the thrust is fitted over its doublet's samples alone (0.3 s before to 0.5 s after), with a quadratic
   drift beside it: a changing vertical force, and the loop's thrust against it, otherwise swamp the
-  doublet (R² 0.33–0.41 in the disturbed helix over the whole record, 0.99 around the doublet).
+  doublet (R² 0.33–0.41 in the disturbed helix over the whole record, 0.99 around the doublet); and it is
+  fitted on the measured vertical velocity, not on its derivative (the zoo's 1 cm/s of velocity noise,
+  differentiated at 100 Hz, left R² 0.22–0.47 on every zoo vehicle over MAVLink).
 
 Pure: the flight loop feeds it and asks for the result.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -44,11 +48,12 @@ from companion.control.identify import (
     bandwidths_for,
     corner_crossover_ratio,
     identify,
+    identify_in_flight,
     reference_bandwidth_for,
     vertical_bandwidths_for,
 )
 
-__all__ = ["IdentificationRun", "tuned", "overlay_toml", "SETTLE_S", "MAX_EXCURSION_M"]
+__all__ = ["IdentificationRun", "tuned", "cautious", "overlay_toml", "SETTLE_S", "MAX_EXCURSION_M", "SLOWEST_RESPONSE"]
 
 SETTLE_S = 3.0
 """Plain hover before the first doublet, s: the take-off's transient gone."""
@@ -78,6 +83,7 @@ class IdentificationRun:
         self.tail_s = tail_s
         self.max_excursion_m = max_excursion_m
         self.strayed: str | None = None  # why the excitation was ended early
+        self._error_at_open: tuple[float, float, float] | None = None  # position less the hover's at a doublet, m
         self._held = (0.0, 0.0)
         self.t_s: list[float] = []  # the vehicle's time of each recorded step
         self.roll_cmd: list[float] = []
@@ -103,22 +109,32 @@ class IdentificationRun:
         return self.settle_s + self.ex.duration_s
 
     def step(self, t_segment_s: float, roll_rad: float, thrust_normalized: float, roll_measured_rad: float,
-             vz_m_s: float, excursion_m: float = 0.0) -> tuple[float, float]:
+             vz_m_s: float, position_error_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[float, float]:
         """The roll (rad) and normalised thrust to send at ``t_segment_s`` into the hover segment, given what
-        the controller asks for and how far (m) the vehicle is from the hover; records the step while the
-        excitation runs."""
+        the controller asks for and the vehicle's position less the hover's (NED, m); records the step while
+        the excitation runs. The guard watches the open-loop doublets alone (while the controller holds the
+        vehicle, its wander is the controller's, on whatever bandwidths it flies): how far the vehicle moves,
+        relative to the hover, from where it was when the doublet opened its channel."""
         t = t_segment_s - self.settle_s
-        if 0.0 <= t <= self.ex.duration_s and self.strayed is None and excursion_m > self.max_excursion_m:
-            self.strayed = (f"the vehicle strayed {excursion_m:.2f} m from the hover {t:.1f} s into the excitation "
-                            f"(at most {self.max_excursion_m:.2f} m): a disturbance too strong to identify in; the "
-                            "excitation was ended there")
+        ex = self.ex
+        active = 0.0 <= t <= ex.duration_s and self.strayed is None
+        open_loop = active and ((ex.roll_offset(t) != 0.0 and not self.roll_closed) or ex.thrust_factor(t) != 1.0)
+        if not open_loop:
+            self._error_at_open = None
+        elif self._error_at_open is None:
+            self._error_at_open = position_error_ned_m
+        else:
+            moved_m = math.dist(position_error_ned_m, self._error_at_open)
+            if moved_m > self.max_excursion_m:
+                self.strayed = (f"the vehicle moved {moved_m:.2f} m during an open-loop doublet {t:.1f} s into the "
+                                f"excitation (at most {self.max_excursion_m:.2f} m): a disturbance too strong to "
+                                "identify in; the excitation was ended there")
         if t < 0.0 or t > self.ex.duration_s or self.strayed is not None:
             self._held = (roll_rad, thrust_normalized)
             return roll_rad, thrust_normalized
         # a doublet opens its own channel alone, from the output held at its start; the other stays closed.
         # (Holding both, the thrust doublet held a roll still recovering from the roll doublet: the bundled
         # SITL drifted 0.5 m sideways in calm air with a 30 % wrong thrust map)
-        ex = self.ex
         held_roll, held_thrust = self._held
         if ex.roll_offset(t) != 0.0:
             roll_rad = (roll_rad if self.roll_closed else held_roll) + ex.roll_offset(t)
@@ -159,15 +175,14 @@ class IdentificationRun:
         roll_cmd, thrust = np.asarray(self.roll_cmd)[keep][held], np.asarray(self.thrust_cmd)[keep][held]
         roll_meas = np.interp(grid, t, np.asarray(self.roll_meas)[keep])
         vz = np.interp(grid, t, np.asarray(self.vz)[keep])
-        az = np.diff(vz) / dt_s
-        window = None
         if self.thrust_drift_order > 0:  # the thrust doublet's samples alone (their times from the grid's start)
             ex, t_ex0 = self.ex, grid[0] - self.settle_s
             i0 = int(round((ex.thrust_start_s - THRUST_WINDOW_BEFORE_S - t_ex0) / dt_s))
             i1 = int(round((ex.thrust_start_s + 2.0 * ex.pulse_s + THRUST_WINDOW_AFTER_S - t_ex0) / dt_s))
-            window = (max(0, i0), min(len(az), i1))
-        return identify(dt_s, roll_cmd[:-1], roll_meas[1:], thrust[:-1], az, thrust_window=window,
-                        drift_order=self.thrust_drift_order)
+            return identify_in_flight(dt_s, roll_cmd[:-1], roll_meas[1:], thrust[:-1], vz, (i0, i1),
+                                      self.thrust_drift_order)
+        az = np.diff(vz) / dt_s
+        return identify(dt_s, roll_cmd[:-1], roll_meas[1:], thrust[:-1], az)
 
 
 def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
@@ -197,6 +212,23 @@ def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
     return dataclasses.replace(companion, thrust_map=thrust_map,
                                controller=dataclasses.replace(c, position_xy=xy, position_z=z, limits=limits,
                                                                  response=found.response()))
+
+
+SLOWEST_RESPONSE = Identified(attitude_time_constant_s=0.34, attitude_delay_s=0.195, thrust_time_constant_s=0.081,
+                              thrust_delay_s=0.09, hover_thrust_normalized=0.5, attitude_r2=1.0, thrust_r2=1.0)
+"""The slowest response the companion takes off into unidentified (``fly --identify``): the zoo's heavy_550 (a
+0.3 s PX4-style attitude loop, 80 ms motors, 40 ms of link each way) as its identification hover measures it
+(``companion identify --zoo heavy_550``). Its hover thrust is not used."""
+
+
+def cautious(companion: CompanionConfig) -> CompanionConfig:
+    """``companion`` with the bandwidths and response model :func:`tuned` gives the :data:`SLOWEST_RESPONSE`,
+    its own thrust map kept: what ``fly --identify`` takes off and flies its identification hover on, before
+    it knows the vehicle. The defaults themselves limit-cycle behind heavy_550's loop (offline, steady wind:
+    rotor saturation 53–73 %, 2–3 m; over MAVLink, impacts); this flies it (bsnn 0.043 m) and the stiff ones
+    too (racer_250 0.010 m, micro_30g 0.007 m, iris_450 0.017 m; ``companion sim --zoo NAME --scenario
+    configs/scenarios/zoo_hover_wind.toml --config`` its overlay)."""
+    return dataclasses.replace(tuned(companion, SLOWEST_RESPONSE), thrust_map=companion.thrust_map)
 
 
 def overlay_toml(companion: CompanionConfig, thrust_map: bool = True) -> str:

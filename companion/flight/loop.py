@@ -26,6 +26,7 @@ answering) are injected, and so is the link (any
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -36,8 +37,8 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
-from companion.control.identify import IdentificationError, Identified
-from companion.flight.identification import IdentificationRun, tuned
+from companion.control.identify import IdentificationError, Identified, ThrustNotIdentified
+from companion.flight.identification import SLOWEST_RESPONSE, IdentificationRun, tuned
 from companion.flight.offboard import (
     EXIT_COMMAND_FAILED,
     EXIT_CONFIG,
@@ -218,20 +219,28 @@ class FlightLoop:
     retune : bool
         With ``identification``: fly the rest of the mission on what it found (``companion fly --identify``).
         Once the excitation is over the fit is made, published and logged, and the controller is replaced by
-        one on the tuned config (:func:`~companion.flight.identification.tuned`) that takes over the running
-        one's estimates (:meth:`~companion.control.ThrustAttitudeController.carry_from`: bumpless, the new
-        thrust map's change of model moved into ξ̂). A fit refused keeps the defaults, with a warning.
+        one on ``tune_from`` tuned by it (:func:`~companion.flight.identification.tuned`) that takes over the
+        running one's estimates (:meth:`~companion.control.ThrustAttitudeController.carry_from`: bumpless, the
+        new thrust map's change of model moved into ξ̂). A fit of the attitude alone (the thrust refused:
+        :class:`~companion.control.identify.ThrustNotIdentified`) retunes on it, the vertical loop and the
+        thrust map kept; a fit refused keeps ``config``; both with a warning.
+    tune_from : CompanionConfig or None
+        The config a retune tunes (default ``config``; ``fly --identify`` flies a cautious ``config`` until
+        then, :func:`~companion.flight.identification.cautious`).
     """
 
     def __init__(self, config: CompanionConfig, mission_config: MissionConfig, link: Any, clock: Clock,
                  recorder: FlightRecorder, *, stop: Callable[[], bool] = lambda: False,
                  progress: Callable[[str], None] | None = None, wall_timeout_s: float = 600.0,
-                 identification: IdentificationRun | None = None, retune: bool = False) -> None:
+                 identification: IdentificationRun | None = None, retune: bool = False,
+                 tune_from: CompanionConfig | None = None) -> None:
         self.identification = identification
         self.retune = retune and identification is not None
+        self.tune_from = tune_from or config
         self._identified_published = False
         self._identified: Identified | None = None
         self._identification_error: str | None = None
+        self._attitude_only: tuple[float, float, float] | None = None  # τ s, dead time s, R² of a partial fit
         self.config = config
         self.mission_config = mission_config
         self.link = link
@@ -613,7 +622,9 @@ class FlightLoop:
                 asked = thrust_normalized
                 roll, thrust_normalized = ident.step(t_flight - self.mission.t_takeoff, roll_sent,
                                                      thrust_normalized, roll_now, state.velocity_ned_m_s[2],
-                                                     math.dist(state.position_ned_m, ref.position_ned_m))
+                                                     (state.position_ned_m[0] - ref.position_ned_m[0],
+                                                      state.position_ned_m[1] - ref.position_ned_m[1],
+                                                      state.position_ned_m[2] - ref.position_ned_m[2]))
                 if roll != roll_sent:  # a doublet: the attitude it shapes, no rate feed-forward
                     q_sp, rates_ff = quat_from_euler(roll, pitch_sent, sp.yaw_rad), (0.0, 0.0, 0.0)
                 if thrust_normalized != asked and asked > 0.0:
@@ -653,6 +664,9 @@ class FlightLoop:
         self._identified_published = True
         try:
             self._identified = self.identification.result(self.dt_nominal)
+        except ThrustNotIdentified as exc:
+            self._identification_error = str(exc)
+            self._attitude_only = exc.attitude
         except IdentificationError as exc:
             self._identification_error = str(exc)
         found = self._identified
@@ -663,17 +677,31 @@ class FlightLoop:
         thrust scale is the new thrust map's newtons per one of the old map's at the same normalised thrust."""
         self._publish_identification()
         found = self._identified
-        if found is None:
+        if found is None and self._attitude_only is not None:  # the attitude alone: retune on it, thrust kept
+            tau, delay, r2 = self._attitude_only
+            slow = SLOWEST_RESPONSE
+            partial = dataclasses.replace(slow, attitude_time_constant_s=tau, attitude_delay_s=delay, attitude_r2=r2,
+                                          thrust_r2=0.0)
+            config = dataclasses.replace(tuned(self.tune_from, partial), thrust_map=self.config.thrust_map)
+            self._identification_error = (f"{self._identification_error}; retuned on the attitude alone (τ {tau:.3f} s "
+                                          f"after {delay:.3f} s), the vertical loop as cautious as before and the "
+                                          "thrust map as configured")
+        elif found is None:
             if self.progress:
-                self.progress(f"warning: identification refused ({self._identification_error}): flying on the "
-                              "config's own bandwidths")
+                self.progress(f"warning: identification refused ({self._identification_error}): flying on "
+                              "without it")
             return
-        config = tuned(self.config, found)
+        else:
+            config = tuned(self.tune_from, found)
         m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
         thrust_scale = config.thrust_map.full_scale_n(m_kg, g) / self.config.thrust_map.full_scale_n(m_kg, g)
         controller = ThrustAttitudeController(config.controller, self.dt_nominal)
         controller.carry_from(self.controller, thrust_scale)
         self._use(config, controller)
+        if found is None:
+            if self.progress:
+                self.progress(f"warning: {self._identification_error}")
+            return
         if self.progress:
             c = config.controller
             self.progress(f"identified: attitude τ {found.attitude_time_constant_s:.3f} s after "

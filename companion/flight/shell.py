@@ -64,7 +64,8 @@ def _signing(config: CompanionConfig) -> Signing | None:
 def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: str | None = None,
         tlog_path: Path | None = None, stop: Callable[[], bool] = lambda: False,
         progress: Callable[[str], None] | None = None, wall_timeout_s: float = 600.0,
-        identification: IdentificationRun | None = None, retune: bool = False) -> FlightResult:
+        identification: IdentificationRun | None = None, retune: bool = False,
+        tune_from: CompanionConfig | None = None) -> FlightResult:
     """Connect, take control in offboard, fly the mission, land; returns the exit code and the records
     (with ``identification``, the identification hover's result too; with ``retune``, the rest of the
     mission flown on it: :class:`~companion.flight.loop.FlightLoop`)."""
@@ -76,7 +77,8 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
     link.listeners.append(recorder.received)
     clock = LockstepClock() if config.link.lockstep else WallClock()
     loop = FlightLoop(config, mission_config, link, clock, recorder, stop=stop, progress=progress,
-                      wall_timeout_s=wall_timeout_s, identification=identification, retune=retune)
+                      wall_timeout_s=wall_timeout_s, identification=identification, retune=retune,
+                      tune_from=tune_from)
     try:
         while True:
             msgs = link.poll(loop.wait_s())

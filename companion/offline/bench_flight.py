@@ -20,11 +20,14 @@ __all__ = ["run_flight_bench", "fly_once"]
 
 REPO = Path(__file__).resolve().parent.parent
 SCENARIOS = ("helix_calm", "helix_disturbed", "step_wind", "turbulence", "mass_mismatch")
+TARGETS_M = {"helix_disturbed": 0.040, "step_wind": 0.020, "turbulence": 0.075, "helix_calm": 0.015}
+"""Issue 9's targets for ``bsnn`` over MAVLink (RMSE, m; the wind step also ≤ 0.6× ``pid``)."""
+WIND_STEP_RATIO = 0.6
 
 
 def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: bool = True,
-             loop_rate_hz: float = 100.0) -> dict:
-    """One flight; returns its metrics.json (with ``exit_code``)."""
+             loop_rate_hz: float = 100.0, identify: bool = False) -> dict:
+    """One flight (``identify``: ``fly --identify``); returns its metrics.json (with ``exit_code``)."""
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="bench-flight-"))
     (tmp / "c.toml").write_text(f"[link]\nloop_rate_hz = {loop_rate_hz}\n")  # an overlay on default.toml
@@ -54,7 +57,7 @@ def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: 
                 str(tmp / "r"),
                 "--quiet",
             ]
-            + (["--lockstep"] if lockstep else []),
+            + (["--lockstep"] if lockstep else []) + (["--identify"] if identify else []),
             cwd=REPO,
             capture_output=True,
             timeout=600,
@@ -84,6 +87,7 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
     jobs = [(k, s) for s in SCENARIOS for k in ("pid", "ladrc", "bsnn")]
     with ThreadPoolExecutor(2) as ex:
         flights = dict(zip(jobs, ex.map(lambda j: fly_once(*j), jobs)))
+        identified = dict(zip(jobs, ex.map(lambda j: fly_once(j[0], j[1], identify=True), jobs)))
         realtime = dict(zip((100.0, 250.0), ex.map(lambda r: fly_once("bsnn", None, "hover", False, r),
                                                    (100.0, 250.0))))
     offline = _offline_rmse()
@@ -109,6 +113,33 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
     lines += ["", "The offline column flies the paper's full scheme with its own fast torque loop and the",
               "default config; over MAVLink the vehicle's slower attitude loop sits inside the position loop",
               "(configs/companion/default.toml), and the mission includes the scenario-independent take-off.",
+              "", "## After the identification hover in the flight (`fly --identify`)", "",
+              "The same flights with the 13 s identification hover after take-off and the controller retuned in",
+              "the air. The scenarios' disturbances keep their own clock, so the mission meets them 13 s later",
+              "(the wind's step falls in the take-off): not paired with the table above.", "",
+              "| scenario | controller | exit | RMSE [m] | ÷ pid | max err [m] | identified |",
+              "|---|---|---|---|---|---|---|"]
+    for s in SCENARIOS:
+        pid = identified[("pid", s)].get("rmse_position_m")
+        for k in ("pid", "ladrc", "bsnn"):
+            m = identified[(k, s)]
+            r = m.get("rmse_position_m")
+            ratio = f"{r / pid:.2f}" if r is not None and pid else "—"
+            found = "yes" if m.get("identified") else f"refused: {m.get('identification_error')}"
+            lines.append(f"| {s} | {k} | {m['exit_code']} | {r if r is None else f'{r:.4f}'} | {ratio} | "
+                         f"{m.get('max_error_position_m', float('nan')):.3f} | {found} |")
+    lines += ["", "## bsnn against issue 9's targets over MAVLink", "",
+              "| scenario | target [m] | defaults | after `fly --identify` |", "|---|---|---|---|"]
+    for s, target in TARGETS_M.items():
+        cells = []
+        for table in (flights, identified):
+            r, pid = table[("bsnn", s)].get("rmse_position_m"), table[("pid", s)].get("rmse_position_m")
+            met = r is not None and r <= target and (s != "step_wind" or bool(pid and r <= WIND_STEP_RATIO * pid))
+            ratio = f", {r / pid:.2f}× pid" if s == "step_wind" and r is not None and pid else ""
+            cells.append(f"{r if r is None else f'{r:.4f}'}{ratio} {'✓' if met else '✗'}")
+        extra = f" and ≤ {WIND_STEP_RATIO}× pid" if s == "step_wind" else ""
+        lines.append(f"| {s} | {target}{extra} | {cells[0]} | {cells[1]} |")
+    lines += ["",
               "", "## Real-time loop (bsnn, hover mission, SITL at 1×)", "",
               "| loop rate | achieved [Hz] | wall period p50 [ms] | p99 [ms] | vehicle dt p50 / p99 [ms] | exit |",
               "|---|---|---|---|---|---|"]
@@ -124,5 +155,7 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "flights.md").write_text(text)
-    (out / "flights.json").write_text(json.dumps({f"{k}/{s}": m for (k, s), m in flights.items()}, indent=1))
+    (out / "flights.json").write_text(json.dumps({**{f"{k}/{s}": m for (k, s), m in flights.items()},
+                                                  **{f"{k}/{s}/identified": m for (k, s), m in identified.items()}},
+                                                 indent=1))
     return text

@@ -18,6 +18,7 @@ from companion.control.identify import (
     corner_crossover_ratio,
     crossover_rad_s,
     identify,
+    identify_in_flight,
     reference_bandwidth_for,
     vertical_bandwidths_for,
 )
@@ -54,11 +55,12 @@ def test_a_known_lag_and_delay_are_recovered_from_synthetic_data():
     assert found.hover_thrust_normalized == pytest.approx(9.81 / 24.5, rel=1e-3)
 
 
-def test_the_in_flight_thrust_fit_sees_its_doublet_through_a_changing_vertical_force():
-    """The mission's air: a vertical force of 1.2 m/s² at 0.12 Hz (the bundled SITL's helix_disturbed) and a
-    controller cancelling most of it in the thrust it sends. Over the whole record the thrust the loop sends
-    explains little of the acceleration (refused); fitted around the doublet with a slow drift beside it
-    (the in-flight hover's fit), the lag, the delay and the thrust that held the vehicle come back."""
+def test_the_in_flight_thrust_fit_sees_its_doublet_through_a_changing_vertical_force_and_a_noisy_velocity():
+    """The mission's air: a vertical force of 1.2 m/s² at 0.12 Hz (the bundled SITL's helix_disturbed), a
+    controller cancelling most of it in the thrust it sends, and 1 cm/s of noise on the measured velocity (the
+    zoo's). Over the whole record the dedicated hover's fit is refused; the in-flight fit (around the doublet,
+    on the velocity, a slow drift beside it) brings the lag, the delay and the thrust that held the vehicle
+    back."""
     from companion.flight.identification import IdentificationRun
 
     run = IdentificationRun.in_flight()
@@ -69,18 +71,19 @@ def test_the_in_flight_thrust_fit_sees_its_doublet_through_a_changing_vertical_f
     cancel = 0.9 * force / 24.5  # the loop's thrust against 90 % of it (what it knows of it, from ξ̂)
     thrust = (0.4 + cancel) * np.array([ex.thrust_factor(x) for x in t])
     az = 9.81 - 24.5 * _first_order(thrust, 0.01, 0.03) + force
+    vz = np.concatenate([[0.0], np.cumsum(az) * DT]) + np.random.default_rng(3).normal(0.0, 0.01, len(t) + 1)
+    roll_meas = _first_order(roll, 0.04, 0.1)
     with pytest.raises(IdentificationError, match="does not fit"):
-        identify(DT, roll, _first_order(roll, 0.04, 0.1), thrust, az)
+        identify(DT, roll, roll_meas, thrust, np.diff(vz) / DT)
     i0 = int(round((ex.thrust_start_s - 0.3) / DT))
     i1 = int(round((ex.thrust_start_s + 2 * ex.pulse_s + 0.5) / DT))
-    found = identify(DT, roll, _first_order(roll, 0.04, 0.1), thrust, az, thrust_window=(i0, i1),
-                     drift_order=run.thrust_drift_order)
-    assert found.thrust_time_constant_s == pytest.approx(0.03, rel=0.2)
+    found = identify_in_flight(DT, roll, roll_meas, thrust, vz, (i0, i1), run.thrust_drift_order)
+    assert found.thrust_time_constant_s == pytest.approx(0.03, rel=0.3)
     assert found.thrust_delay_s == pytest.approx(0.01, abs=0.011)
     # the hover thrust in that air: what held the vehicle against its weight and the window's mean force
     held = (9.81 + np.mean(force[i0:i1])) / 24.5
     assert found.hover_thrust_normalized == pytest.approx(held, rel=0.01)
-    assert found.thrust_r2 > 0.95
+    assert found.thrust_r2 > 0.9
 
 
 @pytest.mark.parametrize("name", ["os4", "px4_330", "iris_450"])
@@ -251,18 +254,43 @@ def test_an_identification_hover_stepped_unevenly_is_fitted_on_the_vehicles_cloc
 
 
 def test_a_vehicle_that_strays_during_the_excitation_gets_its_controller_back_and_a_refusal():
-    """Open-loop doublets hold nothing: beyond MAX_EXCURSION_M from the hover the excitation ends there (what
-    the controller asks goes out unchanged from that step) and the fit is refused with the distance."""
+    """Open-loop doublets hold nothing: a vehicle that moves more than MAX_EXCURSION_M from where it was when an
+    open-loop doublet began ends the excitation there (what the controller asks goes out unchanged from that
+    step) and the fit is refused with the distance. Wander while the controller holds the vehicle (a slow
+    integral in a steady wind, a cautious loop in gusts) is the controller's, not counted."""
     from companion.flight.identification import MAX_EXCURSION_M, IdentificationRun
 
     ex = Excitation()
     run = IdentificationRun(ex, settle_s=0.0)
     t_doublet = ex.roll_start_s + 0.1
-    assert run.step(t_doublet - 0.2, 0.01, 0.4, 0.0, 0.0) == (0.01, 0.4)  # before the doublet: held from here
+    assert run.step(0.0, 0.01, 0.4, 0.0, 0.0, (0.0, 0.6, 0.0)) == (0.01, 0.4)
+    assert run.step(t_doublet - 0.2, 0.01, 0.4, 0.0, 0.0, (0.0, 1.9, 0.0)) == (0.01, 0.4)  # closed loop: held from here
     # the roll doublet opens the roll alone (held from the step before, plus the pulse); the thrust stays closed
-    assert run.step(t_doublet, 0.015, 0.45, 0.0, 0.0, excursion_m=0.3) == (pytest.approx(0.01 + ex.roll_rad), 0.45)
-    assert run.step(t_doublet + 0.01, 0.02, 0.41, 0.0, 0.0, excursion_m=MAX_EXCURSION_M + 0.01) == (0.02, 0.41)
+    assert run.step(t_doublet, 0.015, 0.45, 0.0, 0.0, (0.0, 0.9, 0.0)) == (pytest.approx(0.01 + ex.roll_rad), 0.45)
+    moved = (0.0, 0.9 + MAX_EXCURSION_M + 0.01, 0.0)
+    assert run.step(t_doublet + 0.01, 0.02, 0.41, 0.0, 0.0, moved) == (0.02, 0.41)
     t_thrust = ex.thrust_start_s + 0.1  # no later doublet either
-    assert run.step(t_thrust, 0.03, 0.42, 0.0, 0.0, excursion_m=0.0) == (0.03, 0.42)
-    with pytest.raises(IdentificationError, match=r"strayed 0\.51 m"):
+    assert run.step(t_thrust, 0.03, 0.42, 0.0, 0.0, (0.0, 0.0, 0.0)) == (0.03, 0.42)
+    with pytest.raises(IdentificationError, match=r"moved 0\.51 m during an open-loop doublet"):
         run.result(0.01)
+
+
+def test_an_attitude_that_fits_and_a_thrust_that_does_not_says_so_with_the_attitude():
+    """The in-flight fit whose velocity does not answer the thrust doublet (gusts, noise) but whose roll
+    answers its doublet: refused as ThrustNotIdentified, carrying the attitude's τ and dead time, on which the
+    flight retunes its horizontal loop alone."""
+    from companion.control.identify import ThrustNotIdentified
+    from companion.flight.identification import IdentificationRun
+
+    run = IdentificationRun.in_flight()
+    ex = run.ex
+    t = np.arange(0.0, ex.duration_s, DT)
+    roll = np.array([ex.roll_offset(x) for x in t])
+    thrust = 0.4 * np.array([ex.thrust_factor(x) for x in t])
+    vz = np.random.default_rng(5).normal(0.0, 0.3, len(t) + 1)  # gusts: nothing of the doublet in it
+    i0 = int(round((ex.thrust_start_s - 0.3) / DT))
+    i1 = int(round((ex.thrust_start_s + 2 * ex.pulse_s + 0.5) / DT))
+    with pytest.raises(ThrustNotIdentified) as exc:
+        identify_in_flight(DT, roll, _first_order(roll, 0.04, 0.1), thrust, vz, (i0, i1), run.thrust_drift_order)
+    tau, delay, r2 = exc.value.attitude
+    assert tau == pytest.approx(0.1, rel=0.1) and delay == pytest.approx(0.04, abs=0.011) and r2 > 0.98

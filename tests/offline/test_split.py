@@ -192,3 +192,23 @@ def test_the_identified_vertical_loop_takes_a_payload_behind_slow_motors_and_a_l
     start = simulate_split(zoo, dataclasses.replace(flown, controller=flown.controller.with_kind("ladrc")),
                            ScenarioConfig(duration_s=3.0), HOVER).log
     assert np.abs(start["position_ned_m"][:, 2] + 2.0).max() < 0.04  # it dropped 0.11 m
+
+
+@pytest.mark.parametrize("name", ["heavy_550", "racer_250"])
+def test_the_cautious_config_an_unknown_vehicle_takes_off_on_flies_the_slowest_and_a_stiff_one(name):
+    """What `fly --identify` takes off and identifies on before it knows the vehicle: the defaults tuned for the
+    zoo's slowest (heavy_550's measured response), the thrust map kept. The defaults themselves limit-cycle
+    behind heavy_550's 0.3 s loop and 80 ms link (rotors saturated half the time); the cautious config holds
+    it in a steady wind, and the stiff racer_250 too, with no limit cycle."""
+    from companion.flight.identification import cautious
+
+    zoo = load_zoo(name)
+    plain = _config(zoo, "bsnn")
+    scenario = ScenarioConfig(duration_s=12.0, disturbance=_wind(zoo))
+    res = simulate_split(zoo, cautious(plain), scenario, HOVER)
+    assert res.metrics["rmse_position_m"] < 0.1 and (res.metrics["rotor_saturation_fraction"] or 0.0) < 0.01
+    thrust = res.log["thrust_cmd_n"][400:] / (zoo.vehicle.mass_kg * G)
+    assert thrust.std() < 0.03
+    if name == "heavy_550":  # the regression: the defaults on the slowest vehicle
+        m = simulate_split(zoo, plain, scenario, HOVER).metrics
+        assert (m["rotor_saturation_fraction"] or 0.0) > 0.2
