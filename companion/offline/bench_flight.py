@@ -10,6 +10,7 @@ import json
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -83,6 +84,20 @@ def _offline_rmse() -> dict:
     return out
 
 
+def _rows(flights: dict, last: Callable[[str, str, dict], str]) -> list[str]:
+    """A table's rows: scenario, controller, exit, RMSE, ÷ pid, max error, then ``last(scenario, kind, metrics)``."""
+    rows = []
+    for s in SCENARIOS:
+        pid = flights[("pid", s)].get("rmse_position_m")
+        for k in ("pid", "ladrc", "bsnn"):
+            m = flights[(k, s)]
+            r = m.get("rmse_position_m")
+            ratio = f"{r / pid:.2f}" if r is not None and pid else "—"
+            rows.append(f"| {s} | {k} | {m['exit_code']} | {r if r is None else f'{r:.4f}'} | {ratio} | "
+                        f"{m.get('max_error_position_m', float('nan')):.3f} | {last(s, k, m)} |")
+    return rows
+
+
 def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
     jobs = [(k, s) for s in SCENARIOS for k in ("pid", "ladrc", "bsnn")]
     with ThreadPoolExecutor(2) as ex:
@@ -101,15 +116,7 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
         "| lockstep speed |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for s in SCENARIOS:
-        pid = flights[("pid", s)].get("rmse_position_m")
-        for k in ("pid", "ladrc", "bsnn"):
-            m = flights[(k, s)]
-            r = m.get("rmse_position_m")
-            ratio = f"{r / pid:.2f}" if r is not None and pid else "—"
-            lines.append(f"| {s} | {k} | {m['exit_code']} | {r if r is None else f'{r:.4f}'} | {ratio} | "
-                         f"{m.get('max_error_position_m', float('nan')):.3f} | {offline[(s, k)]:.4f} | "
-                         f"{m.get('sim_speed_x') or 0:.1f}× |")
+    lines += _rows(flights, lambda s, k, m: f"{offline[(s, k)]:.4f} | {m.get('sim_speed_x') or 0:.1f}×")
     lines += ["", "The offline column flies the paper's full scheme with its own fast torque loop and the",
               "default config; over MAVLink the vehicle's slower attitude loop sits inside the position loop",
               "(configs/companion/default.toml), and the mission includes the scenario-independent take-off.",
@@ -119,15 +126,8 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
               "(the wind's step falls in the take-off): not paired with the table above.", "",
               "| scenario | controller | exit | RMSE [m] | ÷ pid | max err [m] | identified |",
               "|---|---|---|---|---|---|---|"]
-    for s in SCENARIOS:
-        pid = identified[("pid", s)].get("rmse_position_m")
-        for k in ("pid", "ladrc", "bsnn"):
-            m = identified[(k, s)]
-            r = m.get("rmse_position_m")
-            ratio = f"{r / pid:.2f}" if r is not None and pid else "—"
-            found = "yes" if m.get("identified") else f"refused: {m.get('identification_error')}"
-            lines.append(f"| {s} | {k} | {m['exit_code']} | {r if r is None else f'{r:.4f}'} | {ratio} | "
-                         f"{m.get('max_error_position_m', float('nan')):.3f} | {found} |")
+    lines += _rows(identified, lambda s, k, m: "yes" if m.get("identified") else
+                   f"refused: {m.get('identification_error')}")
     lines += ["", "## bsnn against issue 9's targets over MAVLink", "",
               "| scenario | target [m] | defaults | after `fly --identify` |", "|---|---|---|---|"]
     for s, target in TARGETS_M.items():
