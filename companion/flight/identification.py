@@ -16,8 +16,9 @@ up). A vehicle that moves more than ``MAX_EXCURSION_M`` from where it was when a
 ends the excitation there: the controller has it back at once, and the identification is refused (the
 flight goes on without it).
 
-In the mission's own air (:meth:`IdentificationRun.in_flight`, what ``fly --identify`` flies) three things
-differ, each measured against the bundled SITL under the readme_mavlink scenarios:
+In the mission's own air (:meth:`IdentificationRun.in_flight`, what ``fly --identify`` flies, taking off on
+:func:`cautious` before it knows the vehicle) three things differ, each measured against the bundled SITL
+under the readme_mavlink scenarios:
 
 - the roll doublet is added to what the controller asks at every step (closed loop): the roll fit is the
   roll sent against the roll measured either way, and came out the same in calm air (τ 0.097 s after
