@@ -34,6 +34,8 @@ __all__ = ["Excitation", "Identified", "IdentificationError", "ThrustNotIdentifi
            "bandwidths_for", "corner_crossover_ratio", "crossover_rad_s", "reference_bandwidth_for",
            "vertical_bandwidths_for"]
 
+MIN_ROLL_RAD = math.radians(0.5)
+"""The smallest roll (rad) each way the doublet must take the setpoint and the vehicle to be fitted."""
 DELAYS_S = tuple(0.005 * k for k in range(41))  # 0 to 200 ms
 TIME_CONSTANTS_S = tuple(float(x) for x in np.geomspace(0.005, 1.0, 60))
 
@@ -139,6 +141,7 @@ def _fit_velocity(u: np.ndarray, v: np.ndarray, dt: float, window: tuple[int, in
     s = np.linspace(-1.0, 1.0, n)
     drift = [np.cumsum(s ** k) * dt for k in range(1, drift_order + 1)]
     ones = np.cumsum(np.ones(n)) * dt
+    mean_az = float(yw[-1]) / (n * dt)  # m/s², NED, over the window
     best = (math.inf, 0.0, 0.0, np.zeros(2))
     var = float(np.var(yw)) * n
     for tau in TIME_CONSTANTS_S:
@@ -148,7 +151,6 @@ def _fit_velocity(u: np.ndarray, v: np.ndarray, dt: float, window: tuple[int, in
             c, *_ = np.linalg.lstsq(a, yw, rcond=None)
             sse = float(np.sum((a @ c - yw) ** 2))
             if sse < best[0]:
-                mean_az = float(yw[-1]) / (n * dt)
                 best = (sse, d, tau, np.array([mean_az - c[-1] * float(np.mean(x)), c[-1]]))
     sse, d, tau, coef = best
     return d, tau, 1.0 - sse / var if var > 0 else 0.0, coef
@@ -159,7 +161,7 @@ Samples = Sequence[float] | np.ndarray[Any, Any]
 
 def identify(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
              thrust_normalized: Samples, vertical_accel_ned_m_s2: Samples,
-             min_r2: float = 0.7, min_roll_rad: float = math.radians(0.5)) -> Identified:
+             min_r2: float = 0.7, min_roll_rad: float = MIN_ROLL_RAD) -> Identified:
     """Fit the response (module docstring) from samples ``dt`` s apart: the roll setpoint sent and the
     roll measured (rad), the normalised thrust sent and the measured NED vertical acceleration (m/s²)."""
     rs, rm = np.asarray(roll_setpoint_rad, float), np.asarray(roll_measured_rad, float)
@@ -184,7 +186,7 @@ def identify_in_flight(dt: float, roll_setpoint_rad: Samples, roll_measured_rad:
     i0, i1 = max(0, thrust_window[0]), min(len(th), len(vz) - 1, thrust_window[1])
     if not all(np.isfinite(x).all() for x in (rs, rm, th, vz)) or len(rs) < 50 or i1 - i0 < 20:
         raise IdentificationError("the identification hover left too few or non-finite samples")
-    _check_excitation(rs, rm, th[i0:i1], math.radians(0.5))
+    _check_excitation(rs, rm, th[i0:i1], MIN_ROLL_RAD)
     d_att, tau_att, r2_att, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
     d_thr, tau_thr, r2_thr, coef = _fit_velocity(th, vz, dt, (i0, i1), drift_order)
     return _identified(tau_att, d_att, r2_att, tau_thr, d_thr, r2_thr, coef, min_r2)

@@ -41,7 +41,7 @@ import math
 
 import numpy as np
 
-from companion.config import CompanionConfig
+from companion.config import CompanionConfig, ThrustMapConfig
 from companion.control.identify import (
     Excitation,
     IdentificationError,
@@ -54,7 +54,8 @@ from companion.control.identify import (
     vertical_bandwidths_for,
 )
 
-__all__ = ["IdentificationRun", "tuned", "cautious", "overlay_toml", "SETTLE_S", "MAX_EXCURSION_M", "SLOWEST_RESPONSE"]
+__all__ = ["IdentificationRun", "tuned", "tuned_on_attitude", "cautious", "overlay_toml", "SETTLE_S", "MAX_EXCURSION_M",
+           "SLOWEST_RESPONSE"]
 
 SETTLE_S = 3.0
 """Plain hover before the first doublet, s: the take-off's transient gone."""
@@ -220,6 +221,18 @@ SLOWEST_RESPONSE = Identified(attitude_time_constant_s=0.34, attitude_delay_s=0.
 """The slowest response the companion takes off into unidentified (``fly --identify``): the zoo's heavy_550 (a
 0.3 s PX4-style attitude loop, 80 ms motors, 40 ms of link each way) as its identification hover measures it
 (``companion identify --zoo heavy_550``). Its hover thrust is not used."""
+
+
+def tuned_on_attitude(companion: CompanionConfig, attitude: tuple[float, float, float],
+                      thrust_map: ThrustMapConfig) -> CompanionConfig:
+    """``companion`` tuned on a fit of the attitude alone (τ s, dead time s, R²; the thrust refused:
+    :class:`~companion.control.identify.ThrustNotIdentified`): the horizontal loop and the reference model
+    from the vehicle's attitude, the vertical loop as for the :data:`SLOWEST_RESPONSE`, and ``thrust_map``
+    (the one flown so far) kept."""
+    tau, delay, r2 = attitude
+    partial = dataclasses.replace(SLOWEST_RESPONSE, attitude_time_constant_s=tau, attitude_delay_s=delay,
+                                  attitude_r2=r2, thrust_r2=0.0)
+    return dataclasses.replace(tuned(companion, partial), thrust_map=thrust_map)
 
 
 def cautious(companion: CompanionConfig) -> CompanionConfig:

@@ -26,7 +26,6 @@ answering) are injected, and so is the link (any
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -38,7 +37,7 @@ import numpy as np
 from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
 from companion.control.identify import IdentificationError, Identified, ThrustNotIdentified
-from companion.flight.identification import SLOWEST_RESPONSE, IdentificationRun, tuned
+from companion.flight.identification import IdentificationRun, tuned, tuned_on_attitude
 from companion.flight.offboard import (
     EXIT_COMMAND_FAILED,
     EXIT_CONFIG,
@@ -240,7 +239,6 @@ class FlightLoop:
         self._identified_published = False
         self._identified: Identified | None = None
         self._identification_error: str | None = None
-        self._attitude_only: tuple[float, float, float] | None = None  # τ s, dead time s, R² of a partial fit
         self.config = config
         self.mission_config = mission_config
         self.link = link
@@ -608,6 +606,8 @@ class FlightLoop:
             ref = self._descent(t_flight) if self._descent is not None else self.mission.sample(t_flight)
             self.recorder.reference(pos_ms, ref)
             sp = self.controller.update(t_flight, state, ref, dt)
+            p_m, r_m = state.position_ned_m, ref.position_ned_m
+            error_ned_m = (p_m[0] - r_m[0], p_m[1] - r_m[1], p_m[2] - r_m[2])  # m, NED: the vehicle less its reference
             m_kg, g = self.config.controller.model.mass_kg, self.config.controller.model.gravity_m_s2
             rates_ff = sp.body_rate_ff_frd_rad_s
             q_sp = self.profile.attitude_to_send(sp.q_nb, rates_ff, self._fold_lead_s)  # PX4 drops the rates
@@ -622,9 +622,7 @@ class FlightLoop:
                 asked = thrust_normalized
                 roll, thrust_normalized = ident.step(t_flight - self.mission.t_takeoff, roll_sent,
                                                      thrust_normalized, roll_now, state.velocity_ned_m_s[2],
-                                                     (state.position_ned_m[0] - ref.position_ned_m[0],
-                                                      state.position_ned_m[1] - ref.position_ned_m[1],
-                                                      state.position_ned_m[2] - ref.position_ned_m[2]))
+                                                     error_ned_m)
                 if roll != roll_sent:  # a doublet: the attitude it shapes, no rate feed-forward
                     q_sp, rates_ff = quat_from_euler(roll, pitch_sent, sp.yaw_rad), (0.0, 0.0, 0.0)
                 if thrust_normalized != asked and asked > 0.0:
@@ -634,7 +632,7 @@ class FlightLoop:
                     self.controller.position.thrust_applied(sp.thrust_n * thrust_normalized / asked)
             self.recorder.step(t_flight, state, ref, sp, thrust_normalized, [ch.status for ch in self._channels],
                                self._nominals, mission_phase, self.link.target)
-            error_m = math.dist(state.position_ned_m, ref.position_ned_m)
+            error_m = math.hypot(*error_ned_m)
         else:  # level at the heading it has: at the hover thrust estimate ("hold_level"), or idle
             q_sp, rates_ff, type_mask = quat_from_euler(0.0, 0.0, yaw_now), (0.0, 0.0, 0.0), TYPE_MASK_IGNORE_RATES
             thrust_normalized = self._hover_normalized if d.control == "hold_level" else 0.0
@@ -658,41 +656,45 @@ class FlightLoop:
                               f"alt {-state.position_ned_m[2]:5.2f} m  error {err}")
         return None
 
-    def _publish_identification(self) -> None:
-        """The identification hover's fit, once: kept for the result, logged and published."""
+    def _fit_identification(self) -> tuple[float, float, float] | None:
+        """The identification hover's fit, once, kept for the result; the attitude's (τ s, dead time s, R²)
+        when it fitted and the thrust did not."""
         assert self.identification is not None
         self._identified_published = True
         try:
             self._identified = self.identification.result(self.dt_nominal)
         except ThrustNotIdentified as exc:
             self._identification_error = str(exc)
-            self._attitude_only = exc.attitude
+            return exc.attitude
         except IdentificationError as exc:
             self._identification_error = str(exc)
+        return None
+
+    def _publish_identification(self) -> None:
+        """What the fit found (or why nothing), logged and published."""
         found = self._identified
         self.recorder.identified(self.link.target, asdict(found) if found else None, self._identification_error)
 
     def _retune(self) -> None:
-        """The identification hover is over: fit, and fly on (``retune``, class docstring). The carry-over's
-        thrust scale is the new thrust map's newtons per one of the old map's at the same normalised thrust."""
-        self._publish_identification()
+        """The identification hover is over: fit, publish, and fly on (``retune``, class docstring). The
+        carry-over's thrust scale is the new thrust map's newtons per one of the old map's at the same
+        normalised thrust."""
+        attitude_only = self._fit_identification()
         found = self._identified
-        if found is None and self._attitude_only is not None:  # the attitude alone: retune on it, thrust kept
-            tau, delay, r2 = self._attitude_only
-            slow = SLOWEST_RESPONSE
-            partial = dataclasses.replace(slow, attitude_time_constant_s=tau, attitude_delay_s=delay, attitude_r2=r2,
-                                          thrust_r2=0.0)
-            config = dataclasses.replace(tuned(self.tune_from, partial), thrust_map=self.config.thrust_map)
+        if found is not None:
+            config = tuned(self.tune_from, found)
+        elif attitude_only is not None:
+            config = tuned_on_attitude(self.tune_from, attitude_only, self.config.thrust_map)
+            tau, delay, _ = attitude_only
             self._identification_error = (f"{self._identification_error}; retuned on the attitude alone (τ {tau:.3f} s "
                                           f"after {delay:.3f} s), the vertical loop as cautious as before and the "
                                           "thrust map as configured")
-        elif found is None:
+        self._publish_identification()
+        if found is None and attitude_only is None:
             if self.progress:
                 self.progress(f"warning: identification refused ({self._identification_error}): flying on "
                               "without it")
             return
-        else:
-            config = tuned(self.tune_from, found)
         m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
         thrust_scale = config.thrust_map.full_scale_n(m_kg, g) / self.config.thrust_map.full_scale_n(m_kg, g)
         controller = ThrustAttitudeController(config.controller, self.dt_nominal)
@@ -801,6 +803,7 @@ class FlightLoop:
             link_rtt_max_s=max(self._rtts) if self._rtts else None,
             wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
         if self.identification is not None and not self._identified_published:
+            self._fit_identification()
             self._publish_identification()
         return FlightResult(code, message, log, stats, self._identified, self._identification_error)
 
