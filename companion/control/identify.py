@@ -265,7 +265,7 @@ def reference_bandwidth_for(found: Identified, omega_r_default: float, lag_fract
 
 
 def vertical_bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,
-                            corner_ratio: float = 1.0, margin: float = 0.6, raise_max: float = 1.4,
+                            corner_ratio: float = 1.0, margin: float = 0.4, raise_max: float = 1.4,
                             observer_ratio: float = 2.0) -> tuple[float, float]:
     """``(ω_c, ω_o)`` for the vertical channel: ω_c = ``margin`` / (the thrust's whole lag: the motors'
     time constant and the link's round trip) / ``corner_ratio`` (:func:`corner_crossover_ratio` of the
@@ -274,19 +274,25 @@ def vertical_bandwidths_for(found: Identified, omega_c_default: float, omega_o_d
     the identified thrust response is in the observer's input).
 
     The defaults' ω_c 3 rad/s, ω_o 18 rad/s served every vehicle alike, though the thrust lag across the zoo
-    runs from 26 ms (racer_250) to 171 ms (heavy_550: 80 ms motors, 90 ms round trip). On heavy_550 the
-    observer-based loop had little phase left there: ladrc overshot a payload step by 80 % and at ω_c 3.5
-    nearly oscillated (pid, with no observer in its loop, held 3.5). The margin is where ladrc and bsnn
-    fly the payload step best on heavy_550 (one seed, ω_o 12 ω_c; bsnn RMSE 0.0202 m at margin 0.45, 0.0184
-    at 0.5, 0.0175 at 0.54, 0.0171 at 0.6, 0.0181 at 0.65 = ω_c 3): ω_c 2.78 there; every other zoo vehicle
-    is held at the 1.4× cap, 4.2 rad/s. Measured across the zoo (readme_zoo, 450 runs, against the defaults'
-    z bandwidths): bsnn's payload-step RMSE 53–62 % lower on the five stiffer vehicles and 14 % on heavy_550,
-    25 % heavier 15–56 % lower on the five, every other cell within 2.5 %; no new rotor saturation (0.1 % at most).
-    pid, flying the same bandwidths, gains as much on the stiffer five and loses 18 % on heavy_550's
-    payload step (the lower ω_c): bsnn ÷ pid there 0.65 → 0.47. The price is a noisier thrust command: in
-    the zoo's steady-wind hover bsnn's thrust varies by 3.0 % of the weight (std) on racer_250 and micro_30g,
-    1.2 % on the defaults' vertical bandwidths (pid 1.4 %), for the same RMSE there. An observer at 18 ω_c
-    gained another 10 % on the payload steps for 4.5 %, and was refused; 9 ω_c gave 2.4 % for 6–14 % more error."""
+    runs from 26 ms (racer_250) to 171 ms (heavy_550: 80 ms motors, 90 ms round trip). Every zoo vehicle but
+    heavy_550 (and iris_450, offline, just under it) is held at the 1.4× cap, 4.2 rad/s.
+
+    The margin is what survives the fit's own error. It was 0.6, where ladrc and bsnn flew heavy_550's
+    payload step best offline, on the dedicated hover's fit (ω_c 2.78; bsnn 0.0171 m against 0.0202 at 0.45):
+    an observer-based loop there had about 20 % of ω_c to spare (at 3.5 ladrc nearly oscillated). The
+    in-flight fit (``fly --identify``) reads heavy_550's thrust lag 12 % shorter in calm air (0.151 s) and up
+    to 23 % shorter in turbulence (0.131 s), which put ω_c at 3.1–3.6 and ω_o at 38–43: over MAVLink the
+    vertical loop limit-cycled at 1.15 Hz (the normalised thrust's std 0.3), ladrc flew the zoo's turbulent
+    circle at 0.30–0.39 m in 2 seeds of 3, bsnn at 0.35–0.48 m with two landings judged impacts, and one bsnn
+    payload step at 0.50 m. Offline the same 23 % short lag limit-cycles ladrc and bsnn in calm air (thrust
+    std 12 N on a 27 N vehicle). Measured over MAVLink (zoo_circle_turbulence and zoo_payload_step after
+    ``fly --identify``, seeds 1–3 to 5): at 0.5 bsnn still flew one turbulent seed at 0.43 m, at 0.45 at
+    0.34 m; at 0.4 every flight of both kinds came in at 0.099–0.143 m in turbulence (ladrc 0.103–0.123) and
+    0.031–0.034 m on the payload step, and 0.35 flew the same to 2 %: 0.4 is on the plateau, off the edge.
+    The price is offline, on the dedicated fit's longer lag (ω_c 1.85): heavy_550's payload step, median of 5
+    seeds, bsnn 0.0171 → 0.0234 m, ladrc 0.0184 → 0.0272, and pid, which has no observer to destabilise,
+    0.036 → 0.094 (bsnn ÷ pid 0.47 → 0.25); its other cells within 5 %, iris_450's within 6 %.
+    A slower observer (6 ω_c at margin 0.6) was worse over MAVLink: 8 of 20 flights over 0.3 m."""
     lag = found.thrust_time_constant_s + found.thrust_delay_s
     cap = raise_max * omega_c_default
     omega_c = min(cap, margin / lag / corner_ratio) if lag > 0.0 else cap

@@ -203,7 +203,7 @@ def test_tuned_flies_the_identified_reference_bandwidth_and_counts_its_lag():
 def test_the_vertical_loop_follows_the_thrusts_own_lag_between_its_cap_and_the_observer_at_twelve_omega_c():
     slow = Identified(0.34, 0.195, 0.08, 0.09, 0.6, 0.99, 0.99)  # heavy_550: 80 ms motors, 90 ms round trip
     wc, wo = vertical_bandwidths_for(slow, 3.0, 18.0, corner_ratio=1.26)
-    assert wc == pytest.approx(0.6 / 0.17 / 1.26, rel=1e-12) and wc < 3.0
+    assert wc == pytest.approx(0.4 / 0.17 / 1.26, rel=1e-12) and wc < 3.0
     assert wo == pytest.approx(12.0 * wc, rel=1e-12)
     stiff = Identified(0.02, 0.01, 0.011, 0.015, 0.3, 0.99, 0.99)  # racer_250
     assert vertical_bandwidths_for(stiff, 3.0, 18.0, corner_ratio=1.26) == pytest.approx((4.2, 50.4), rel=1e-12)
@@ -215,7 +215,7 @@ def test_the_vertical_loop_follows_the_thrusts_own_lag_between_its_cap_and_the_o
     cfg = tuned(companion_for(zoo, base), found)
     ratio = corner_crossover_ratio(base.controller.position_z.gains, (0.8, 1.25), (0.8, 1.25), (0.5, 1.25))
     z = cfg.controller.position_z
-    assert z.omega_c_rad_s * ratio * (found.thrust_time_constant_s + found.thrust_delay_s) == pytest.approx(0.6)
+    assert z.omega_c_rad_s * ratio * (found.thrust_time_constant_s + found.thrust_delay_s) == pytest.approx(0.4)
     assert z.omega_o_rad_s == pytest.approx(12.0 * z.omega_c_rad_s)
     assert f"[controller.position_z]\nomega_c_rad_s = {z.omega_c_rad_s:.3f}" in overlay_toml(cfg)
 
