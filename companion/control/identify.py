@@ -31,8 +31,8 @@ from scipy.signal import lfilter
 from companion.control.config import ResponseConfig
 
 __all__ = ["Excitation", "Identified", "IdentificationError", "ThrustNotIdentified", "identify", "identify_in_flight",
-           "bandwidths_for", "corner_crossover_ratio", "crossover_rad_s", "reference_bandwidth_for",
-           "vertical_bandwidths_for"]
+           "identify_attitude", "bandwidths_for", "corner_crossover_ratio", "crossover_rad_s",
+           "reference_bandwidth_for", "vertical_bandwidths_for"]
 
 MIN_ROLL_RAD = math.radians(0.5)
 """The smallest roll (rad) each way the doublet must take the setpoint and the vehicle to be fitted."""
@@ -190,6 +190,24 @@ def identify_in_flight(dt: float, roll_setpoint_rad: Samples, roll_measured_rad:
     d_att, tau_att, r2_att, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
     d_thr, tau_thr, r2_thr, coef = _fit_velocity(th, vz, dt, (i0, i1), drift_order)
     return _identified(tau_att, d_att, r2_att, tau_thr, d_thr, r2_thr, coef, min_r2)
+
+
+def identify_attitude(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
+                      min_r2: float = 0.7) -> tuple[float, float, float]:
+    """The attitude loop alone, as :func:`identify` fits it: ``(τ s, dead time s, R²)`` of the roll measured
+    (rad) against the roll setpoint sent, samples ``dt`` s apart. For a hover whose thrust doublet was cut
+    short (:class:`~companion.flight.identification.IdentificationRun`); raises :class:`IdentificationError`
+    when the roll did not move enough or does not fit."""
+    rs, rm = np.asarray(roll_setpoint_rad, float), np.asarray(roll_measured_rad, float)
+    if not (np.isfinite(rs).all() and np.isfinite(rm).all()) or len(rs) < 50:
+        raise IdentificationError("the identification hover left too few or non-finite roll samples")
+    if min(np.ptp(rs), np.ptp(rm)) < 2 * MIN_ROLL_RAD:
+        raise IdentificationError(f"excitation too small: the roll setpoint spanned {math.degrees(np.ptp(rs)):.2f}° "
+                                  f"(at least {2 * math.degrees(MIN_ROLL_RAD):.1f}° needed)")
+    d, tau, r2, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
+    if r2 < min_r2:
+        raise IdentificationError(f"the roll does not fit a lag and a delay (R² {r2:.2f})")
+    return tau, d, r2
 
 
 def _check_excitation(rs: np.ndarray, rm: np.ndarray, th: np.ndarray, min_roll_rad: float) -> None:

@@ -14,7 +14,9 @@ Nothing holds the vehicle during an open-loop doublet: in calm air one strays 0.
 SITL), but under a changing force it keeps going (the SITL's helix_disturbed: 0.46 m sideways, then 1.1 m
 up). A vehicle that moves more than ``MAX_EXCURSION_M`` from where it was when an open-loop doublet began
 ends the excitation there: the controller has it back at once, and the identification is refused (the
-flight goes on without it).
+flight goes on without it), or, when the roll doublet was over and recorded before the guard tripped (in the
+mission's air the roll doublet is closed loop, so only the thrust doublet can trip it), refused for the
+thrust alone: ``fly --identify`` retunes the horizontal loop on the attitude's fit.
 
 In the mission's own air (:meth:`IdentificationRun.in_flight`, what ``fly --identify`` flies, taking off on
 :func:`cautious` before it knows the vehicle) three things differ, each measured against the bundled SITL
@@ -46,9 +48,11 @@ from companion.control.identify import (
     Excitation,
     IdentificationError,
     Identified,
+    ThrustNotIdentified,
     bandwidths_for,
     corner_crossover_ratio,
     identify,
+    identify_attitude,
     identify_in_flight,
     reference_bandwidth_for,
     vertical_bandwidths_for,
@@ -67,6 +71,10 @@ IN_FLIGHT_DRIFT_ORDER = 2
 IN_FLIGHT_TAIL_S = 4.0
 """``fly --identify`` (module docstring): 0.3 s pulses, a 10 % thrust doublet, its fit with a quadratic drift,
 and 4 s of hover after the doublets on the retuned controller before the mission starts."""
+ATTITUDE_TAIL_S = 0.5
+"""How long after the roll doublet (s) the record must run for the attitude to be fitted on it alone, when
+the guard ends the excitation later (:meth:`IdentificationRun.result`): the slowest zoo vehicle's τ + dead
+time is 0.54 s, so its roll has answered the doublet's second pulse by then."""
 THRUST_WINDOW_BEFORE_S = 0.3
 THRUST_WINDOW_AFTER_S = 0.5
 """The thrust fit's window with a drift: from this long before the thrust doublet to this long after it, s."""
@@ -156,7 +164,11 @@ class IdentificationRun:
 
     def result(self, dt_s: float) -> Identified:
         """The fit over what was recorded (each command against the next step's measurement); raises
-        :class:`IdentificationError` when the hover did not determine the response.
+        :class:`IdentificationError` when the hover did not determine the response, and
+        :class:`~companion.control.identify.ThrustNotIdentified` (the attitude's fit with it) when the
+        excitation was ended after the roll doublet and its settling (:data:`ATTITUDE_TAIL_S`) were recorded:
+        a guard tripped by the thrust doublet costs the thrust alone (``fly --identify`` then retunes the
+        horizontal loop on the attitude, as for a thrust that does not fit).
 
         The steps are resampled onto a uniform ``dt_s`` grid of the vehicle's time first (the commands held
         from one step to the next, the measurements interpolated): over a link the steps are not evenly
@@ -164,19 +176,12 @@ class IdentificationRun:
         (The misfit the MAVLink hover had, the bundled SITL's 0.1 s loop after 0.05 s taken for 0.052 s
         with no dead time, came from the roll it recorded, not from this; see the flight loop.)"""
         if self.strayed is not None:
-            raise IdentificationError(self.strayed)
+            raise self._refusal_after_stray(dt_s)
         n = len(self.roll_cmd)
         if n < int(0.8 * self.ex.duration_s / dt_s):
             raise IdentificationError(f"the excitation was cut short: {n} steps recorded of "
                                       f"{int(self.ex.duration_s / dt_s)}")
-        t = np.asarray(self.t_s)
-        keep = np.append(np.diff(t) > 0.0, True)  # a step at a time already recorded: keep the newest of each
-        t = t[keep]
-        grid = np.arange(t[0], t[-1], dt_s)
-        held = np.clip(np.searchsorted(t, grid + 1e-9, side="right") - 1, 0, len(t) - 1)
-        roll_cmd, thrust = np.asarray(self.roll_cmd)[keep][held], np.asarray(self.thrust_cmd)[keep][held]
-        roll_meas = np.interp(grid, t, np.asarray(self.roll_meas)[keep])
-        vz = np.interp(grid, t, np.asarray(self.vz)[keep])
+        grid, roll_cmd, roll_meas, thrust, vz = self._resampled(dt_s)
         if self.thrust_drift_order > 0:  # the thrust doublet's samples alone (their times from the grid's start)
             ex, t_ex0 = self.ex, grid[0] - self.settle_s
             i0 = int(round((ex.thrust_start_s - THRUST_WINDOW_BEFORE_S - t_ex0) / dt_s))
@@ -185,6 +190,34 @@ class IdentificationRun:
                                       self.thrust_drift_order)
         az = np.diff(vz) / dt_s
         return identify(dt_s, roll_cmd[:-1], roll_meas[1:], thrust[:-1], az)
+
+    def _resampled(self, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The record on a uniform ``dt_s`` grid (:meth:`result`): the grid's times (s into the hover
+        segment), the roll and thrust sent (held), the roll and vertical velocity measured (interpolated)."""
+        t = np.asarray(self.t_s)
+        keep = np.append(np.diff(t) > 0.0, True)  # a step at a time already recorded: keep the newest of each
+        t = t[keep]
+        grid = np.arange(t[0], t[-1], dt_s)
+        held = np.clip(np.searchsorted(t, grid + 1e-9, side="right") - 1, 0, len(t) - 1)
+        roll_cmd, thrust = np.asarray(self.roll_cmd)[keep][held], np.asarray(self.thrust_cmd)[keep][held]
+        roll_meas = np.interp(grid, t, np.asarray(self.roll_meas)[keep])
+        vz = np.interp(grid, t, np.asarray(self.vz)[keep])
+        return grid, roll_cmd, roll_meas, thrust, vz
+
+    def _refusal_after_stray(self, dt_s: float) -> IdentificationError:
+        """What an excitation the guard ended leaves (:meth:`result`): the attitude's fit when the roll
+        doublet and :data:`ATTITUDE_TAIL_S` after it were recorded and fit, else the plain refusal."""
+        assert self.strayed is not None
+        ex = self.ex
+        roll_end_s = self.settle_s + ex.roll_start_s + 2.0 * ex.pulse_s + ATTITUDE_TAIL_S
+        if len(self.t_s) < 2 or self.t_s[-1] < roll_end_s:
+            return IdentificationError(self.strayed)
+        grid, roll_cmd, roll_meas, _, _ = self._resampled(dt_s)
+        try:
+            attitude = identify_attitude(dt_s, roll_cmd[:-1], roll_meas[1:])
+        except IdentificationError as exc:
+            return IdentificationError(f"{self.strayed}; the roll doublet before it: {exc}")
+        return ThrustNotIdentified(f"{self.strayed}: the thrust is not identified", attitude)
 
 
 def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:

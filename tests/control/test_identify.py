@@ -14,10 +14,12 @@ from companion.control.identify import (
     Excitation,
     IdentificationError,
     Identified,
+    ThrustNotIdentified,
     bandwidths_for,
     corner_crossover_ratio,
     crossover_rad_s,
     identify,
+    identify_attitude,
     identify_in_flight,
     reference_bandwidth_for,
     vertical_bandwidths_for,
@@ -271,15 +273,43 @@ def test_a_vehicle_that_strays_during_the_excitation_gets_its_controller_back_an
     assert run.step(t_doublet + 0.01, 0.02, 0.41, 0.0, 0.0, moved) == (0.02, 0.41)
     t_thrust = ex.thrust_start_s + 0.1  # no later doublet either
     assert run.step(t_thrust, 0.03, 0.42, 0.0, 0.0, (0.0, 0.0, 0.0)) == (0.03, 0.42)
-    with pytest.raises(IdentificationError, match=r"moved 0\.51 m during an open-loop doublet"):
+    with pytest.raises(IdentificationError, match=r"moved 0\.51 m during an open-loop doublet") as exc:
         run.result(0.01)
+    assert not isinstance(exc.value, ThrustNotIdentified)  # the roll doublet itself was cut: nothing to fit
+
+
+def test_a_guard_tripped_by_the_thrust_doublet_keeps_the_attitude_fitted_before_it():
+    """In the mission's air the roll doublet is closed loop and done 1.9 s before the thrust doublet opens; a
+    gust that carries the vehicle past the guard during the thrust doublet costs the thrust alone: refused as
+    ThrustNotIdentified with the attitude's τ and dead time (the vehicle's: 0.1 s after 0.04 s), on which
+    the flight retunes its horizontal loop."""
+    from companion.flight.identification import MAX_EXCURSION_M, IdentificationRun
+
+    run = IdentificationRun.in_flight()
+    ex = run.ex
+    k_delay, a = 4, 1.0 - math.exp(-DT / 0.1)
+    sent: list[float] = []
+    roll = 0.0
+    for i in range(int(run.segment_s / DT)):
+        t = i * DT
+        t_ex = t - run.settle_s
+        away = MAX_EXCURSION_M + 0.1 if t_ex > ex.thrust_start_s + 0.1 else 0.0  # the gust, mid-doublet
+        cmd, _ = run.step(t, 0.0, 0.4, roll, 0.0, (0.0, away, 0.0))
+        sent.append(cmd)
+        roll += a * ((sent[-1 - k_delay] if len(sent) > k_delay else 0.0) - roll)
+    assert run.strayed is not None
+    with pytest.raises(ThrustNotIdentified, match=r"moved 0\.60 m during an open-loop doublet") as exc:
+        run.result(DT)
+    tau, delay, r2 = exc.value.attitude
+    assert tau == pytest.approx(0.1, rel=0.15) and delay == pytest.approx(0.04, abs=0.011) and r2 > 0.98
+    with pytest.raises(IdentificationError, match="excitation too small"):  # a roll that never moved
+        identify_attitude(DT, np.zeros(300), np.zeros(300))
 
 
 def test_an_attitude_that_fits_and_a_thrust_that_does_not_says_so_with_the_attitude():
     """The in-flight fit whose velocity does not answer the thrust doublet (gusts, noise) but whose roll
     answers its doublet: refused as ThrustNotIdentified, carrying the attitude's τ and dead time, on which the
     flight retunes its horizontal loop alone."""
-    from companion.control.identify import ThrustNotIdentified
     from companion.flight.identification import IdentificationRun
 
     run = IdentificationRun.in_flight()
