@@ -49,6 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run the vehicle")
     r.add_argument("--vehicle", help="vehicle truth TOML (default: configs/vehicles/os4_plus.toml)")
     r.add_argument("--scenario", help="scenario TOML: disturbances and sensor noise (default: calm)")
+    r.add_argument("--scenario-start-s", type=bounded_float("--scenario-start-s", 0.0, 3600.0), default=0.0,
+                   metavar="S", help="start the scenario's clock S s into the run: its events meet a mission that "
+                   "starts S s later (after an identification hover) when a flight without one meets them; what acts "
+                   "from t0_s = 0 acts from the run's start (default: the run's clock)")
     r.add_argument("--autopilot", help="autopilot TOML (AutopilotConfig keys; default: built-in)")
     r.add_argument("--personality", choices=("px4", "ardupilot"), help="wire personality (default px4)")
     r.add_argument("--mavlink", action="append", metavar="CONN",
@@ -149,7 +153,8 @@ def cmd_run(args) -> int:
                 print(f"sitl: error: cannot open {spec}: {exc.strerror or exc}", file=sys.stderr)
                 return 4
             specs.append(spec)
-        sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start, transport=transport)
+        sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start, transport=transport,
+                               scenario_start_s=args.scenario_start_s)
         if args.zenoh_connect:
             from mavlink_bridge.telemetry.publisher import TelemetryPublisher, ZenohConfig
 

@@ -124,6 +124,10 @@ class SimulatedVehicle:
     position_ned_m : initial position on the ground (``d = 0``) or in the air.
     transport : TransportConfig or None
         Delays of setpoints and telemetry (none by default).
+    scenario_start_s : float
+        How long into the run (s) the scenario's clock starts: its disturbances are sampled at
+        ``t - scenario_start_s`` (:mod:`sitl.physics.disturbance`: what acts from ``t0_s = 0`` acts from the
+        run's start, later events wait for their time on that clock). 0: the run's own clock.
     """
 
     def __init__(
@@ -134,12 +138,16 @@ class SimulatedVehicle:
         autopilot_rate_hz: float = 500.0,
         position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
         transport: TransportConfig | None = None,
+        scenario_start_s: float = 0.0,
     ) -> None:
         self.vehicle = vehicle
         scenario = scenario.for_vehicle(vehicle.mass_kg, vehicle.gravity_m_s2)
         self.scenario = scenario
         rng = np.random.default_rng(scenario.seed)
-        self.disturbances = Disturbances(scenario.disturbance, scenario.payload, rng)
+        if not 0.0 <= scenario_start_s <= 3600.0:
+            raise ValueError(f"scenario_start_s must be within [0, 3600] s, got {scenario_start_s}")
+        self.scenario_start_s = scenario_start_s
+        self.disturbances = Disturbances(scenario.disturbance, scenario.payload, rng, t_first_s=-scenario_start_s)
         self.noise = SensorNoise(scenario.sensor_noise, rng)
         airborne = position_ned_m[2] < 0.0
         self.plant = Plant(vehicle, position_ned_m, rotor_speed_rad_s=None if airborne else 0.0, ground=True)
@@ -189,7 +197,8 @@ class SimulatedVehicle:
             self.mix_out = out
             self.steps += 1
             self.saturated_steps += out.saturated
-            self.wrench = advance_plant(plant, cmd, dist, self.t, self._n_sub, self._dt_p, self._m0)
+            self.wrench = advance_plant(plant, cmd, dist, self.t - self.scenario_start_s, self._n_sub, self._dt_p,
+                                        self._m0)
             self.t += self._dt_ap
             self.truth.update(plant, self._dt_ap)
 

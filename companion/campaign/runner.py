@@ -172,6 +172,7 @@ def _identified(truth: ZooVehicle, companion: CompanionConfig) -> CompanionConfi
 def run_mavlink(run: Run) -> dict[str, Any]:
     """A SITL process and a companion process in lockstep on a free loopback port; the companion's
     metrics.json (with its ``exit_code``)."""
+    from companion.flight.identification import scenario_clock_args
     from companion.offline.split import companion_for
     from mavlink_bridge.mavlink.wire import free_port
 
@@ -192,14 +193,15 @@ def run_mavlink(run: Run) -> dict[str, Any]:
         companion = dict(companion, link=dict(companion["link"], lockstep=True))
         write_table(tmp / "companion.toml", companion)
         port = free_port()
+        identify = bool(t.get("identify"))
         sitl_cmd = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}",
                     "--speed", "lockstep", "--lockstep-period", str(1.0 / companion["link"]["loop_rate_hz"]),
                     "--log-level", "WARNING", "--duration", str(run.timeout_s + 60.0),
                     "--scenario", str(tmp / "scenario.toml"), "--truth-summary", str(tmp / "truth.json"),
-                    *vehicle_args]
+                    *vehicle_args, *scenario_clock_args(identify)]
         fly_cmd = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
                    "--config", str(tmp / "companion.toml"), "--mission", run.mission, "--report", str(tmp / "r"),
-                   "--lockstep", "--quiet", "--no-plots", *(["--identify"] if t.get("identify") else [])]
+                   "--lockstep", "--quiet", "--no-plots", *(["--identify"] if identify else [])]
         sitl = subprocess.Popen(sitl_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             try:

@@ -58,8 +58,8 @@ from companion.control.identify import (
     vertical_bandwidths_for,
 )
 
-__all__ = ["IdentificationRun", "tuned", "tuned_on_attitude", "cautious", "overlay_toml", "SETTLE_S", "MAX_EXCURSION_M",
-           "SLOWEST_RESPONSE"]
+__all__ = ["IdentificationRun", "tuned", "tuned_on_attitude", "cautious", "overlay_toml", "scenario_clock_args",
+           "SETTLE_S", "MAX_EXCURSION_M", "SLOWEST_RESPONSE"]
 
 SETTLE_S = 3.0
 """Plain hover before the first doublet, s: the take-off's transient gone."""
@@ -218,6 +218,14 @@ class IdentificationRun:
         except IdentificationError as exc:
             return IdentificationError(f"{self.strayed}; the roll doublet before it: {exc}")
         return ThrustNotIdentified(f"{self.strayed}: the thrust is not identified", attitude)
+
+
+def scenario_clock_args(identify: bool) -> list[str]:
+    """The SITL's arguments (``sitl run``) that pair a ``fly --identify`` flight with a plain one: its
+    scenario's clock starts one in-flight identification hover late (``--scenario-start-s``), so a wind step
+    or a payload at ``t0_s`` meets the mission at the same instant as the plain flight's, and sinusoids at the
+    same phase (the turbulence's draws differ). Nothing without ``identify``."""
+    return ["--scenario-start-s", f"{IdentificationRun.in_flight().segment_s:g}"] if identify else []
 
 
 def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:

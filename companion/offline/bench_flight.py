@@ -14,6 +14,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from companion.flight.identification import scenario_clock_args
 from mavlink_bridge.common.configfile import builtin_config_dir
 from mavlink_bridge.mavlink.wire import free_port
 
@@ -37,7 +38,8 @@ def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: 
             "WARNING", "--duration", "600"] + (["--speed", "lockstep", "--lockstep-period", str(period)]
                                                if lockstep else ["--speed", "1"])
     if scenario:
-        sitl += ["--scenario", str(builtin_config_dir() / "scenarios" / f"{scenario}.toml")]
+        sitl += ["--scenario", str(builtin_config_dir() / "scenarios" / f"{scenario}.toml"),
+                 *scenario_clock_args(identify)]
     proc = subprocess.Popen(sitl, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         subprocess.run(

@@ -14,6 +14,15 @@ A ``[payload]`` adds ``mass_kg`` at ``t0_s`` (inertia unchanged); ``[sensor_nois
 Gaussian noise to what the controller sees (never to the truth). All randomness comes from one
 ``numpy.random.Generator`` seeded by the scenario, so runs are repeatable.
 
+Times are the scenario's clock. A run may start it late (``sitl run --scenario-start-s``: a flight whose
+mission starts later, after an identification hover, meets every event at the same instant of its mission
+as a flight without the hover); before it starts the clock reads negative, and what acts from ``t0_s = 0``
+(a constant or step, sinusoids, turbulence, a payload) acts then too: "always" means from the run's start,
+while a later event (a step or payload at ``t0_s > 0``, any gust) waits for its time on the scenario's clock.
+Sinusoids keep their phase on that clock, so they meet the mission at the same phase; turbulence runs from
+the run's start (:meth:`Disturbances.__init__`'s ``t_first_s``), statistically the same but not the same
+draws.
+
 The :class:`Disturbance` contract, stated once: built from its ``[[disturbance]]`` entry and the
 scenario's generator (``from_config``), it has an ``axis`` (index into :data:`AXES`), ``value(t)`` its
 contribution in N or N·m at simulated time ``t`` (s; sampled at increasing times, each time once per
@@ -52,6 +61,8 @@ class Disturbance(Protocol):
     def value(self, t: float) -> float: ...
 
     def values(self, ts: np.ndarray) -> np.ndarray: ...
+
+    def start(self, t_s: float) -> None: ...
 
 
 DISTURBANCE_KINDS: dict[str, type[_Kind]] = {}
@@ -128,7 +139,15 @@ class _Kind:
     def __init__(self, entry: DisturbanceConfig, rng: np.random.Generator) -> None:
         self.axis = AXES.index(entry.axis)
         self.t0 = entry.t0_s
+        self.always = entry.t0_s == 0.0  # also before the scenario's clock starts (module docstring)
         self.level = entry.value
+
+    def on(self, t: float) -> bool:
+        """Whether the disturbance acts at scenario time ``t`` (s): from ``t0_s``, or always for 0."""
+        return self.always or t >= self.t0
+
+    def start(self, t_s: float) -> None:
+        """The run's first sample comes after ``t_s`` (s, scenario time; 0 unless the clock starts late)."""
 
     @classmethod
     def check(cls, entry: DisturbanceConfig) -> None:
@@ -147,10 +166,10 @@ class Constant(_Kind):
     """``value`` from ``t0_s`` on (``t0_s = 0``: always): a steady wind force."""
 
     def value(self, t: float) -> float:
-        return self.level if t >= self.t0 else 0.0
+        return self.level if self.on(t) else 0.0
 
     def values(self, ts: np.ndarray) -> np.ndarray:
-        return np.where(ts >= self.t0, self.level, 0.0)
+        return np.where((ts >= self.t0) | self.always, self.level, 0.0)
 
 
 @register_disturbance("step")
@@ -180,7 +199,7 @@ class Sinusoids(_Kind):
             raise ConfigError("phases_deg", "needs as many entries as amplitudes, or none")
 
     def value(self, t: float) -> float:
-        if t < self.t0:
+        if not self.on(t):
             return 0.0
         tau = t - self.t0
         sin = math.sin
@@ -191,7 +210,7 @@ class Sinusoids(_Kind):
         out = np.zeros(len(ts))
         for a, omega, ph in self.terms:
             out += a * np.sin(omega * tau + ph)
-        return np.where(ts >= self.t0, out, 0.0)
+        return np.where((ts >= self.t0) | self.always, out, 0.0)
 
 
 @register_disturbance("gust")
@@ -212,7 +231,7 @@ class Gust(_Kind):
 class Turbulence(_Kind):
     """First-order Gauss–Markov noise: ``x_{k+1} = a x_k + σ √(1 − a²) w_k``, ``a = e^{−dt/τ}``
     (stationary std σ = ``value``, correlation time τ = ``tau_s``), advanced at every sample from the
-    start of the run so that its state at ``t0_s`` is already stationary."""
+    start of the run (:meth:`start`) so that its state at ``t0_s`` is already stationary."""
 
     time_only = False
 
@@ -243,7 +262,10 @@ class Turbulence(_Kind):
                 self._i = 0
             self.x = self._a * self.x + self._b * float(self._buf[self._i])
             self._i += 1
-        return self.x if t >= self.t0 else 0.0
+        return self.x if self.on(t) else 0.0
+
+    def start(self, t_s: float) -> None:
+        self._last_t = t_s
 
 
 class Disturbances:
@@ -255,13 +277,18 @@ class Disturbances:
     payload : PayloadConfig
     rng : numpy.random.Generator
         Seeded generator (the turbulence draws from it, in the order of the entries).
+    t_first_s : float
+        The scenario time the run starts at (s): 0, or minus how late the scenario's clock starts (module
+        docstring).
     """
 
     def __init__(self, entries: tuple[DisturbanceConfig, ...], payload: PayloadConfig,
-                 rng: np.random.Generator) -> None:
+                 rng: np.random.Generator, t_first_s: float = 0.0) -> None:
         self.entries = entries
         self.payload = payload
         self.parts: list[Disturbance] = [DISTURBANCE_KINDS[d.kind](d, rng) for d in entries]
+        for p in self.parts:
+            p.start(t_first_s)
 
     @property
     def step_time_s(self) -> float | None:
@@ -272,8 +299,9 @@ class Disturbances:
         return min(times) if times else None
 
     def extra_mass_kg(self, t: float) -> float:
-        """Payload mass on board at ``t`` (kg)."""
-        return self.payload.mass_kg if t >= self.payload.t0_s and self.payload.mass_kg != 0.0 else 0.0
+        """Payload mass on board at ``t`` (kg; from ``t0_s``, or always for 0)."""
+        on = t >= self.payload.t0_s or self.payload.t0_s == 0.0
+        return self.payload.mass_kg if on and self.payload.mass_kg != 0.0 else 0.0
 
     def sample(self, t: float) -> tuple[float, float, float, float, float, float]:
         """The wrench at ``t`` (s): NED force (N) and torque (N·m)."""

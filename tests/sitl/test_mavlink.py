@@ -299,6 +299,7 @@ def test_fuzz_flood_keeps_the_vehicle_hovering(sitl_factory):
     (["--sysid", "300"], "--sysid", "must be 1-255"),
     (["--offboard-loss-timeout", "-1"], "--offboard-loss-timeout", "must be > 0"),
     (["--start-ned", "1,2"], "--start-ned", "N,E,D"),
+    (["--scenario-start-s", "-13"], "--scenario-start-s", "must be > 0"),
 ])
 def test_bad_sitl_arguments_exit_2_with_the_reason(args, key, reason):
     import subprocess
