@@ -325,6 +325,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     sitl_cmd = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", *speed,
                 "--log-level", "WARNING", "--duration", "600", *zenoh]
     sitl_cmd += ["--scenario", str(scenario)]
+    if args.identify:  # the scenario meets the mission when it meets the plain demo's
+        from companion.flight.identification import scenario_clock_args
+
+        sitl_cmd += scenario_clock_args(True)
     sitl = subprocess.Popen(sitl_cmd)
     try:
         fly_args = ["fly", "--connect", f"udpin:127.0.0.1:{port}", "--controller", args.controller,
