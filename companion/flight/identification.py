@@ -212,7 +212,7 @@ class IdentificationRun:
         roll_end_s = self.settle_s + ex.roll_start_s + 2.0 * ex.pulse_s + ATTITUDE_TAIL_S
         if len(self.t_s) < 2 or self.t_s[-1] < roll_end_s:
             return IdentificationError(self.strayed)
-        grid, roll_cmd, roll_meas, _, _ = self._resampled(dt_s)
+        _, roll_cmd, roll_meas, _, _ = self._resampled(dt_s)
         try:
             attitude = identify_attitude(dt_s, roll_cmd[:-1], roll_meas[1:])
         except IdentificationError as exc:

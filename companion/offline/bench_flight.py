@@ -124,8 +124,9 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
               "(configs/companion/default.toml), and the mission includes the scenario-independent take-off.",
               "", "## After the identification hover in the flight (`fly --identify`)", "",
               "The same flights with the 13 s identification hover after take-off and the controller retuned in",
-              "the air. The scenarios' disturbances keep their own clock, so the mission meets them 13 s later",
-              "(the wind's step falls in the take-off): not paired with the table above.", "",
+              "the air. The SITL starts the scenario's clock 13 s late (`sitl run --scenario-start-s`), so every",
+              "event meets the mission when it meets the table above's: paired with it, but for turbulence, whose",
+              "draws run through the hover.", "",
               "| scenario | controller | exit | RMSE [m] | ÷ pid | max err [m] | identified |",
               "|---|---|---|---|---|---|---|"]
     lines += _rows(identified, lambda s, k, m: "yes" if m.get("identified") else

@@ -26,8 +26,9 @@ draws.
 The :class:`Disturbance` contract, stated once: built from its ``[[disturbance]]`` entry and the
 scenario's generator (``from_config``), it has an ``axis`` (index into :data:`AXES`), ``value(t)`` its
 contribution in N or N·m at simulated time ``t`` (s; sampled at increasing times, each time once per
-physics sub-step), and ``step_time_s`` (when a step-like event happens, for settling time; None if
-none). ``check(entry)`` refuses an entry it cannot use, naming the key. Adding a kind: one class with
+physics sub-step), ``step_time_s`` (when a step-like event happens, for settling time; None if
+none) and ``start(t_s)`` (told once, before the first sample, the scenario time the run starts at).
+``check(entry)`` refuses an entry it cannot use, naming the key. Adding a kind: one class with
 ``@register_disturbance("name")``; the config's ``kind`` choices, the checks and :class:`Disturbances`
 find it there (the contract test in ``tests/sitl/test_disturbance_contract.py`` runs every kind).
 A kind whose value depends on ``t`` alone (``time_only = True``, the default; turbulence is stateful and
