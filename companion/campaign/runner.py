@@ -169,39 +169,50 @@ def _identified(truth: ZooVehicle, companion: CompanionConfig) -> CompanionConfi
     return companion if found is None else tuned(companion, found)
 
 
-def run_mavlink(run: Run) -> dict[str, Any]:
-    """A SITL process and a companion process in lockstep on a free loopback port; the companion's
-    metrics.json (with its ``exit_code``)."""
+def mavlink_commands(run: Run, tmp: Path, port: int) -> tuple[list[str], list[str]]:
+    """The SITL's and the companion's command lines for ``run`` on loopback ``port``, with the configs they
+    read written into ``tmp``: the SITL in lockstep at the companion's loop period, its ground truth to
+    ``tmp/truth.json``; the companion's report in ``tmp/r``. An ``identify`` run flies ``fly --identify`` and
+    starts the scenario's clock one hover late (:func:`~companion.flight.identification.scenario_clock_args`),
+    so its events meet the mission when they meet a plain run's."""
     from companion.flight.identification import scenario_clock_args
     from companion.offline.split import companion_for
+
+    t = run.tables
+    scenario = dict(t["scenario"], reference=t["reference"])
+    write_table(tmp / "scenario.toml", scenario)
+    companion = t["companion"]
+    if run.is_zoo:  # the companion believes the zoo vehicle's spec: its mass and its thrust map
+        from companion.campaign.spec import config_table
+
+        believed = companion_for(build(ZooVehicle, t["zoo_nominal"]), build(CompanionConfig, companion))
+        companion = config_table(believed)
+        vehicle_args = ["--zoo", str(write_table(tmp / "zoo.toml", t["zoo"]))]
+    else:
+        vehicle_args = ["--vehicle", str(write_table(tmp / "vehicle.toml", t["vehicle"]))]
+    companion = dict(companion, link=dict(companion["link"], lockstep=True))
+    write_table(tmp / "companion.toml", companion)
+    identify = bool(t.get("identify"))
+    sitl_cmd = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}",
+                "--speed", "lockstep", "--lockstep-period", str(1.0 / companion["link"]["loop_rate_hz"]),
+                "--log-level", "WARNING", "--duration", str(run.timeout_s + 60.0),
+                "--scenario", str(tmp / "scenario.toml"), "--truth-summary", str(tmp / "truth.json"),
+                *vehicle_args, *scenario_clock_args(identify)]
+    fly_cmd = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
+               "--config", str(tmp / "companion.toml"), "--mission", run.mission, "--report", str(tmp / "r"),
+               "--lockstep", "--quiet", "--no-plots", *(["--identify"] if identify else [])]
+    return sitl_cmd, fly_cmd
+
+
+def run_mavlink(run: Run) -> dict[str, Any]:
+    """A SITL process and a companion process in lockstep on a free loopback port
+    (:func:`mavlink_commands`); the companion's metrics.json (with its ``exit_code``)."""
     from mavlink_bridge.mavlink.wire import free_port
 
     t = run.tables
     with tempfile.TemporaryDirectory(prefix="campaign-") as tmp_name:
         tmp = Path(tmp_name)
-        scenario = dict(t["scenario"], reference=t["reference"])
-        write_table(tmp / "scenario.toml", scenario)
-        companion = t["companion"]
-        if run.is_zoo:  # the companion believes the zoo vehicle's spec: its mass and its thrust map
-            from companion.campaign.spec import config_table
-
-            believed = companion_for(build(ZooVehicle, t["zoo_nominal"]), build(CompanionConfig, companion))
-            companion = config_table(believed)
-            vehicle_args = ["--zoo", str(write_table(tmp / "zoo.toml", t["zoo"]))]
-        else:
-            vehicle_args = ["--vehicle", str(write_table(tmp / "vehicle.toml", t["vehicle"]))]
-        companion = dict(companion, link=dict(companion["link"], lockstep=True))
-        write_table(tmp / "companion.toml", companion)
-        port = free_port()
-        identify = bool(t.get("identify"))
-        sitl_cmd = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}",
-                    "--speed", "lockstep", "--lockstep-period", str(1.0 / companion["link"]["loop_rate_hz"]),
-                    "--log-level", "WARNING", "--duration", str(run.timeout_s + 60.0),
-                    "--scenario", str(tmp / "scenario.toml"), "--truth-summary", str(tmp / "truth.json"),
-                    *vehicle_args, *scenario_clock_args(identify)]
-        fly_cmd = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-                   "--config", str(tmp / "companion.toml"), "--mission", run.mission, "--report", str(tmp / "r"),
-                   "--lockstep", "--quiet", "--no-plots", *(["--identify"] if identify else [])]
+        sitl_cmd, fly_cmd = mavlink_commands(run, tmp, free_port())
         sitl = subprocess.Popen(sitl_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         try:
             try:

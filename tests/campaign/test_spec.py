@@ -167,3 +167,27 @@ def test_identify_is_part_of_the_key(tmp_path):
     identified = load_spec(_spec(tmp_path, text + "identify = true\n")).runs()
     assert identified[0].tables["identify"] is True and "identify" not in plain[0].tables
     assert identified[0].key != plain[0].key
+
+
+def test_an_identified_mavlink_run_starts_the_scenario_clock_one_hover_late(tmp_path):
+    """The runner's command lines: an ``identify`` run flies ``fly --identify`` behind a SITL whose scenario clock
+    starts one in-flight identification hover late, so its wind step meets the mission when a plain run's does;
+    a plain run gets neither. Both parse with the programs' own parsers."""
+    from companion.campaign.runner import mavlink_commands
+    from companion.cli import build_parser as companion_parser
+    from companion.flight.identification import IdentificationRun
+    from sitl.cli import build_parser as sitl_parser
+
+    text = 'controllers = ["bsnn"]\nscenarios = ["step_wind"]\nrunners = ["mavlink"]\n'
+    for identify in (False, True):
+        (run,) = load_spec(_spec(tmp_path, text + ("identify = true\n" if identify else ""))).runs()
+        work = tmp_path / f"run-{identify}"
+        work.mkdir()
+        sitl_cmd, fly_cmd = mavlink_commands(run, work, 14999)
+        sitl_args = sitl_parser().parse_args(sitl_cmd[3:])
+        fly_args = companion_parser().parse_args(fly_cmd[3:])
+        late = IdentificationRun.in_flight().segment_s if identify else 0.0
+        assert sitl_args.scenario_start_s == late and fly_args.identify is identify
+        assert late == 0.0 or late > 10.0  # the hover: 3 s settling, 6 s of doublets, 4 s on the retuned loop
+        assert (work / "scenario.toml").is_file() and (work / "companion.toml").is_file()
+        assert sitl_args.mavlink == ["udpout:127.0.0.1:14999"] and fly_args.connect == "udpin:127.0.0.1:14999"
