@@ -169,7 +169,7 @@ def identify(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: Samples,
     if not all(np.isfinite(x).all() for x in (rs, rm, th, az)) or len(rs) < 50:
         raise IdentificationError("the identification hover left too few or non-finite samples")
     _check_excitation(rs, rm, th, min_roll_rad)
-    d_att, tau_att, r2_att, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
+    d_att, tau_att, r2_att = _fit_roll(rs, rm, dt)
     d_thr, tau_thr, r2_thr, coef = _fit(th, az, dt, affine=True)
     return _identified(tau_att, d_att, r2_att, tau_thr, d_thr, r2_thr, coef, min_r2)
 
@@ -187,7 +187,7 @@ def identify_in_flight(dt: float, roll_setpoint_rad: Samples, roll_measured_rad:
     if not all(np.isfinite(x).all() for x in (rs, rm, th, vz)) or len(rs) < 50 or i1 - i0 < 20:
         raise IdentificationError("the identification hover left too few or non-finite samples")
     _check_excitation(rs, rm, th[i0:i1], MIN_ROLL_RAD)
-    d_att, tau_att, r2_att, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
+    d_att, tau_att, r2_att = _fit_roll(rs, rm, dt)
     d_thr, tau_thr, r2_thr, coef = _fit_velocity(th, vz, dt, (i0, i1), drift_order)
     return _identified(tau_att, d_att, r2_att, tau_thr, d_thr, r2_thr, coef, min_r2)
 
@@ -201,17 +201,27 @@ def identify_attitude(dt: float, roll_setpoint_rad: Samples, roll_measured_rad: 
     rs, rm = np.asarray(roll_setpoint_rad, float), np.asarray(roll_measured_rad, float)
     if not (np.isfinite(rs).all() and np.isfinite(rm).all()) or len(rs) < 50:
         raise IdentificationError("the identification hover left too few or non-finite roll samples")
-    if min(np.ptp(rs), np.ptp(rm)) < 2 * MIN_ROLL_RAD:
+    if _roll_too_small(rs, rm, MIN_ROLL_RAD):
         raise IdentificationError(f"excitation too small: the roll setpoint spanned {math.degrees(np.ptp(rs)):.2f}° "
                                   f"(at least {2 * math.degrees(MIN_ROLL_RAD):.1f}° needed)")
-    d, tau, r2, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
+    d, tau, r2 = _fit_roll(rs, rm, dt)
     if r2 < min_r2:
         raise IdentificationError(f"the roll does not fit a lag and a delay (R² {r2:.2f})")
     return tau, d, r2
 
 
+def _fit_roll(rs: np.ndarray, rm: np.ndarray, dt: float) -> tuple[float, float, float]:
+    """(delay s, τ s, R²) of the roll measured against the roll sent (rad), both about the sent roll's mean."""
+    d, tau, r2, _ = _fit(rs - rs.mean(), rm - rs.mean(), dt, affine=False)
+    return d, tau, r2
+
+
+def _roll_too_small(rs: np.ndarray, rm: np.ndarray, min_roll_rad: float) -> bool:
+    return bool(min(np.ptp(rs), np.ptp(rm)) < 2 * min_roll_rad)
+
+
 def _check_excitation(rs: np.ndarray, rm: np.ndarray, th: np.ndarray, min_roll_rad: float) -> None:
-    if min(np.ptp(rs), np.ptp(rm)) < 2 * min_roll_rad or np.ptp(th) < 0.04 * max(float(np.mean(th)), 1e-3):
+    if _roll_too_small(rs, rm, min_roll_rad) or np.ptp(th) < 0.04 * max(float(np.mean(th)), 1e-3):
         raise IdentificationError(f"excitation too small: the roll setpoint spanned {math.degrees(np.ptp(rs)):.2f}° "
                                   f"(at least {2 * math.degrees(min_roll_rad):.1f}° needed), the thrust "
                                   f"{np.ptp(th):.3f}; the hover is held with the default bandwidths")

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from companion.flight.identification import scenario_clock_args
+from companion.flight.identification import IdentificationRun, scenario_clock_args
 from mavlink_bridge.common.configfile import builtin_config_dir
 from mavlink_bridge.mavlink.wire import free_port
 
@@ -119,12 +119,15 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     lines += _rows(flights, lambda s, k, m: f"{offline[(s, k)]:.4f} | {m.get('sim_speed_x') or 0:.1f}×")
+    hover_s = IdentificationRun.in_flight().segment_s
     lines += ["", "The offline column flies the paper's full scheme with its own fast torque loop and the",
               "default config; over MAVLink the vehicle's slower attitude loop sits inside the position loop",
               "(configs/companion/default.toml), and the mission includes the scenario-independent take-off.",
               "", "## After the identification hover in the flight (`fly --identify`)", "",
-              "The same flights with the 13 s identification hover after take-off and the controller retuned in",
-              "the air. The SITL starts the scenario's clock 13 s late (`sitl run --scenario-start-s`), so every",
+              f"The same flights with the {hover_s:g} s identification hover after take-off and the controller "
+              "retuned in",
+              f"the air. The SITL starts the scenario's clock {hover_s:g} s late (`sitl run --scenario-start-s`), so "
+              "every",
               "event meets the mission when it meets the table above's: paired with it, but for turbulence, whose",
               "draws run through the hover.", "",
               "| scenario | controller | exit | RMSE [m] | ÷ pid | max err [m] | identified |",
