@@ -34,7 +34,7 @@ from mavlink_bridge.mavlink.wire import Codec, mavlink
 from mavlink_bridge.telemetry.keys import SCHEMA, truth_key
 from sitl.simulation import SimulatedVehicle
 
-__all__ = ["MavlinkShell", "ShellStats", "DEFAULT_RATES_HZ", "LOCKSTEP"]
+__all__ = ["MavlinkShell", "ShellStats", "DEFAULT_RATES_HZ", "LOCKSTEP", "whole_ms"]
 
 log = logging.getLogger("sitl")
 LOCKSTEP = "lockstep"
@@ -83,6 +83,13 @@ LOCKSTEP_IDLE_PERIOD_S = 0.05
 MAX_TIMESYNC_PENDING = 64
 STANDARD_GRAVITY_M_S2 = 9.80665
 """1 g, the unit of MAVLink's mG (SCALED_IMU)."""
+
+
+def whole_ms(t_s: float) -> int:
+    """A simulated time (s) as MAVLink's ``time_boot_ms``, rounded: the simulator's clock is a float sum of
+    autopilot periods, and ``int()`` truncated it 1 ms early (at 500 Hz from 2.014 s on, a few stamps per
+    10⁴, each giving the companion a 9 ms then an 11 ms control period)."""
+    return round(t_s * 1000.0)
 
 
 @dataclass
@@ -181,7 +188,10 @@ class MavlinkShell:
     # -- sending ----------------------------------------------------------------------------------
 
     def _time_boot_ms(self) -> int:
-        return int(self.sim.t * 1000.0)
+        return whole_ms(self.sim.t)
+
+    def _time_usec(self) -> int:
+        return round(self.sim.t * 1e6)
 
     def send(self, msg, endpoint: Endpoint | None = None) -> None:
         data = self.codec.encode(msg)
@@ -215,7 +225,7 @@ class MavlinkShell:
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             return mav.home_position_encode(int(c.home_lat_deg * 1e7), int(c.home_lon_deg * 1e7),
                                             int(c.home_alt_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                                            0.0, 0.0, 0.0, int(sim.t * 1e6))
+                                            0.0, 0.0, 0.0, self._time_usec())
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             present, enabled, health = sensor_bits(ap.prearm_failure(sim.t) is None or ap.armed)
             drops = min(self.frames_dropped() + self.stats.foreign_target + self.stats.bad_setpoints
@@ -277,7 +287,7 @@ class MavlinkShell:
             self._imu_t, self._imu_f = sim.t, sim.noise.accelerometer(sim.measured_specific_force())
         fx, fy, fz = self._imu_f
         if mid == M.MAVLINK_MSG_ID_HIGHRES_IMU:
-            return mav.highres_imu_encode(int(sim.t * 1e6), fx, fy, fz, *rates, 0.0, 0.0, 0.0, 1013.25, 0.0, 0.0,
+            return mav.highres_imu_encode(self._time_usec(), fx, fy, fz, *rates, 0.0, 0.0, 0.0, 1013.25, 0.0, 0.0,
                                           25.0, 0b111111)
         mg = 1000.0 / STANDARD_GRAVITY_M_S2
 

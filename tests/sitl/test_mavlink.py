@@ -3,6 +3,7 @@ import math
 import os
 from typing import Any
 
+import numpy as np
 import pytest
 
 from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
@@ -127,7 +128,12 @@ def test_thrust_above_hover_climbs_and_attitude_step_is_tracked(sitl_factory):
     s = sitl_factory("--speed", LOCKSTEP)
     link = s.link()
     drv = _take_off_in_offboard(link, Lockstep(link))
-    drv.step(50, thrust=HOVER)
+    stamps = []
+    for _ in range(50):
+        drv.step(thrust=HOVER)
+        stamps.append(drv.t_ms)
+    # one lockstep period per step, to the ms: the companion takes its control period from these stamps
+    assert set(np.diff(stamps)) == {10}
     q = quat_from_euler(0.2, 0.0, 0.0)
     # attitude P 6.5 /s (τ = 0.154 s) behind a 25 /s rate loop and the 30 ms motor lag: first order
     # alone gives 0.2 (1 − e^{−0.3/0.154}) = 0.171 rad at 0.3 s; the inner lags take a little more

@@ -60,3 +60,16 @@ def test_a_vehicle_whose_scenario_starts_late_meets_the_step_that_much_later():
     assert sims[LATE_S].wrench[1] == pytest.approx(1.0)
     with pytest.raises(ValueError, match="scenario_start_s"):
         SimulatedVehicle(VehicleConfig(), AutopilotConfig(), scenario, scenario_start_s=-1.0)
+
+
+def test_the_telemetry_stamps_the_simulated_time_to_the_nearest_ms_after_a_float_sum_of_periods():
+    from sitl.shell import whole_ms
+
+    t_s, dt_ap_s = 0.0, 1.0 / 500.0  # the simulator's clock: one autopilot period at a time (advance)
+    stamps = []
+    for step in range(1, 50001):  # 100 s; a lockstep period of 10 ms is 5 autopilot periods
+        t_s += dt_ap_s
+        if step % 5 == 0:
+            stamps.append(whole_ms(t_s))
+    assert int(sum([dt_ap_s] * 1007) * 1000.0) == 2013  # what int() made of 2.014 s
+    assert stamps[201] == 2020 and set(np.diff(stamps)) == {10}
