@@ -13,14 +13,13 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
 from companion.config import DEFAULT_CONFIG, load_companion
 from mavlink_bridge.cliargs import bounded_float, check_output_dir, output_dir
 from mavlink_bridge.common.configfile import builtin_config
-from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.common.schema import ConfigError
 
 EXIT_CONFIG = 2
@@ -232,7 +231,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_fly(args: argparse.Namespace) -> int:
     from companion.config import load_mission
     from companion.guidance.mission import Mission
-    from companion.offline.metrics import compute_metrics
+    from companion.offline.metrics import compute_metrics, mission_part
     from companion.offline.report import write_report
 
     cfg = load_companion(args.config)
@@ -291,8 +290,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         metrics["identification_error"] = res.identification_error
         _write_identification(out, cfg, res)
     if res.log is not None:
-        in_mission = res.log["in_mission"]
-        part = _rows(res.log, in_mission) if in_mission.sum() > 10 else res.log
+        part = mission_part(res.log)
         metrics.update(compute_metrics(part, t_step=None))
         metrics["duration_s"] = float(part["t_s"][-1] - part["t_s"][0])
         write_report(res.log, metrics, out, f"{mission_cfg.name} · {cfg.controller.kind} (MAVLink)",
@@ -303,12 +301,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
     print(f"companion: {res.message or 'finished'} (exit {res.exit_code})"
           + (f"; mission RMSE {rmse:.3f} m" if rmse is not None else "") + f"; report: {out}/")
     return res.exit_code
-
-
-def _rows(log: FlightLog, keep: np.ndarray) -> FlightLog:
-    """The rows of ``log`` where ``keep`` is True (every column)."""
-    columns = {k: np.asarray(v)[keep] for k, v in log.items()}
-    return cast(FlightLog, columns)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -382,7 +374,7 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         if not folder.is_dir():
             raise ConfigError("campaign report", f"{folder} is not a campaign folder")
         try:
-            text = write_campaign_report(folder, seed=args.seed, plots=not args.no_plots)
+            text = write_campaign_report(folder, seed=args.seed, plots=not args.no_plots, metric=args.metric)
         except ValueError as exc:
             raise ConfigError("campaign report", str(exc)) from None
         if not args.quiet:
@@ -488,6 +480,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--connect-timeout", type=bounded_float("--connect-timeout", 0.0, 600.0), default=10.0,
                    help="s to reach the scheduler and find a worker (default 10)")
     c.add_argument("--seed", type=int, default=2026, help="report: the bootstrap's generator seed")
+    c.add_argument("--metric", default="rmse_position_m", help="report: the metric each run is scored by "
+                   "(default rmse_position_m: over MAVLink on the companion's telemetry; truth_rmse_position_m: "
+                   "every run on the simulator's truth)")
     c.add_argument("--no-plots", action="store_true", help="report: tables only")
     c.add_argument("--quiet", action="store_true", help="no progress bar / no summary on stdout")
     c.set_defaults(func=cmd_campaign)

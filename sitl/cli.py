@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from mavlink_bridge.cliargs import bounded_float, log_level, output_file
-from mavlink_bridge.common.configfile import builtin_config, load, write_json_atomic
+from mavlink_bridge.common.configfile import builtin_config, load, write_json_atomic, write_npz_atomic
 from mavlink_bridge.common.schema import ConfigError, build
 from mavlink_bridge.mavlink.connection import ConnectionSpec, parse_connection
 from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "tuning, link delays); --vehicle and --autopilot then refine nothing")
     r.add_argument("--truth-summary", metavar="PATH", help="at exit, write what really happened (JSON: largest "
                    "distance, height and tilt, every touchdown with its speed, armed or not at the end)")
+    r.add_argument("--truth-log", metavar="PATH", help="at exit, write the true position at every autopilot "
+                   "period (NumPy .npz: t_s, the time time_boot_ms stamps; position_ned_m), to score a flight on "
+                   "the truth instead of its telemetry")
     r.add_argument("--log-level", type=log_level, default="INFO", help="DEBUG, INFO, WARNING, ERROR or CRITICAL")
     r.add_argument("--zenoh-connect", metavar="ENDPOINT", help="publish ground truth over Zenoh (tcp/127.0.0.1:7447)")
     b = sub.add_parser("bench", help="lockstep speed and telemetry jitter over real UDP")
@@ -128,6 +131,7 @@ def cmd_run(args) -> int:
     signing = _signing(args)
     trusted = _trusted(args.trusted_sysids)
     truth_path = output_file(args.truth_summary, "--truth-summary") if args.truth_summary else None
+    truth_log = output_file(args.truth_log, "--truth-log") if args.truth_log else None
     start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     if args.start_ned:
         try:
@@ -154,7 +158,7 @@ def cmd_run(args) -> int:
                 return 4
             specs.append(spec)
         sim = SimulatedVehicle(vehicle, ap, scenario, position_ned_m=start, transport=transport,
-                               scenario_start_s=args.scenario_start_s)
+                               scenario_start_s=args.scenario_start_s, record_trajectory=truth_log is not None)
         if args.zenoh_connect:
             from mavlink_bridge.telemetry.publisher import TelemetryPublisher, ZenohConfig
 
@@ -178,6 +182,8 @@ def cmd_run(args) -> int:
         shell.close()  # persists the signing timestamps
         if truth_path is not None:
             write_json_atomic(truth_path, sim.truth_summary(), indent=1)
+        if truth_log is not None:
+            write_npz_atomic(truth_log, sim.truth.trajectory_arrays())
     finally:
         for ep in endpoints:
             ep.close()

@@ -13,6 +13,7 @@ state of ``telemetry_delay_s`` ago.
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
 from dataclasses import dataclass
 
@@ -53,11 +54,14 @@ class FlightTruth:
     the ground (m, up), the largest tilt (rad, :func:`~mavlink_bridge.common.frames.tilt_rad`), every touchdown
     (an airborne plant reaching the ground, ``d ≥ 0``) with its downward speed (m/s), leaving out ground
     chatter (back within ``MIN_AIRBORNE_S`` of lifting off, slower than ``MIN_TOUCHDOWN_SPEED_M_S``), and
-    the time airborne.
+    the time airborne. With ``trajectory``, also the true position at every period
+    (:meth:`trajectory_arrays`; 32 bytes a period, 58 MB an hour at 500 Hz), to score a flight on the
+    truth rather than on its noisy telemetry.
     """
 
-    def __init__(self, start_ned_m: tuple[float, float, float]) -> None:
+    def __init__(self, start_ned_m: tuple[float, float, float], trajectory: bool = False) -> None:
         self.start_ned_m = start_ned_m
+        self._trajectory: array[float] | None = array("d") if trajectory else None  # t s, then N, E, D m
         self.max_distance_m = 0.0
         self.max_altitude_m = max(0.0, -start_ned_m[2])
         self.max_tilt_rad = 0.0
@@ -70,8 +74,11 @@ class FlightTruth:
         self._on_ground_before = start_ned_m[2] >= 0.0
         self._x: list[float] = [*start_ned_m, 0.0, 0.0, 0.0]
 
-    def update(self, plant: Plant, dt_s: float) -> None:
+    def update(self, plant: Plant, dt_s: float, t_s: float) -> None:
+        """One autopilot period: the plant's state at the simulator's time ``t_s`` (s)."""
         x = self._x = plant.x
+        if self._trajectory is not None:
+            self._trajectory.extend((t_s, x[0], x[1], x[2]))
         n0, e0, _ = self.start_ned_m
         dn, de = x[0] - n0, x[1] - e0
         dist = math.sqrt(dn * dn + de * de)
@@ -101,6 +108,14 @@ class FlightTruth:
                 self.touchdowns.append((t, speed))
             self.max_touchdown_speed_m_s = max(self.max_touchdown_speed_m_s, speed)
 
+    def trajectory_arrays(self) -> dict[str, np.ndarray]:
+        """The recorded trajectory: ``t_s`` (n,) the simulator's time, s (``time_boot_ms`` / 1000 of the
+        telemetry sent at it); ``position_ned_m`` (n, 3) the true position, NED, m. Empty without
+        ``trajectory``."""
+        rows = np.frombuffer(self._trajectory, dtype=float).reshape(-1, 4) if self._trajectory else \
+            np.zeros((0, 4))
+        return {"t_s": rows[:, 0].copy(), "position_ned_m": rows[:, 1:].copy()}
+
     def summary(self, armed: bool, mode: str, on_ground: bool, t_s: float) -> dict:
         """A JSON-ready record; ``armed``, ``mode`` and ``on_ground`` are the vehicle's at the end."""
         x = self._x
@@ -128,6 +143,8 @@ class SimulatedVehicle:
         How long into the run (s) the scenario's clock starts: its disturbances are sampled at
         ``t - scenario_start_s`` (:mod:`sitl.physics.disturbance`: what acts from ``t0_s = 0`` acts from the
         run's start, later events wait for their time on that clock). 0: the run's own clock.
+    record_trajectory : bool
+        Keep the true position of every period in :attr:`truth` (:meth:`FlightTruth.trajectory_arrays`).
     """
 
     def __init__(
@@ -139,6 +156,7 @@ class SimulatedVehicle:
         position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
         transport: TransportConfig | None = None,
         scenario_start_s: float = 0.0,
+        record_trajectory: bool = False,
     ) -> None:
         self.vehicle = vehicle
         scenario = scenario.for_vehicle(vehicle.mass_kg, vehicle.gravity_m_s2)
@@ -167,7 +185,7 @@ class SimulatedVehicle:
         self._history: deque[tuple[float, Estimate, Vector3]] = deque(maxlen=n_hist)
         self._pending = 0.0
         self.wrench = (0.0,) * 6  # the external wrench of the last autopilot period (mean), N and N m
-        self.truth = FlightTruth(position_ned_m)
+        self.truth = FlightTruth(position_ned_m, trajectory=record_trajectory)
 
     def estimate(self) -> Estimate:
         p = self.plant
@@ -200,7 +218,7 @@ class SimulatedVehicle:
             self.wrench = advance_plant(plant, cmd, dist, self.t - self.scenario_start_s, self._n_sub, self._dt_p,
                                         self._m0)
             self.t += self._dt_ap
-            self.truth.update(plant, self._dt_ap)
+            self.truth.update(plant, self._dt_ap, self.t)
 
     def truth_summary(self) -> dict:
         """:meth:`FlightTruth.summary` at the current state."""

@@ -27,11 +27,24 @@ from companion.campaign.engine import CAMPAIGN_FILE
 from companion.campaign.stats import median_ci, paired_ratio_ci, summary
 from companion.campaign.store import read_rows
 
-__all__ = ["write_campaign_report", "group_stats", "paired", "METRIC", "CELL"]
+__all__ = ["write_campaign_report", "group_stats", "paired", "score", "METRIC", "TRUTH_METRIC", "CELL"]
 
-METRIC = "metric.rmse_position_m"
+METRIC = "rmse_position_m"
+"""What the report scores by default: the position RMSE of each run's own metrics.json (offline, on the
+simulator's truth; over MAVLink, on the companion's telemetry, its noise included)."""
+TRUTH_METRIC = "truth_rmse_position_m"
+"""Every run on the truth: a MAVLink run's flight on the SITL's true trajectory (the runner's
+``truth_rmse_position_m``), an offline run's ``rmse_position_m`` (which is on the truth already)."""
 CELL = ("runner", "vehicle", "scenario")
 """With the swept values, what a controller comparison holds fixed (and the seed pairs the runs)."""
+
+
+_METRIC_TEXT = {
+    METRIC: "the position RMSE, m, each run measured: offline on the simulator's truth, over MAVLink on the "
+            "companion's telemetry, its noise included; `--metric truth_rmse_position_m` scores those on the truth",
+    TRUTH_METRIC: "the position RMSE, m, on the truth: over MAVLink the SITL's true trajectory at each control step's "
+                  "time, offline the simulator's",
+}
 
 
 def _sweep_columns(rows: Sequence[dict[str, Any]]) -> list[str]:
@@ -47,14 +60,22 @@ def _order(v: Any) -> tuple[int, float, str]:
     return (0, float(v), "") if isinstance(v, (int, float)) else (1, 0.0, str(v))
 
 
-def _ok(row: dict[str, Any]) -> bool:
-    v = row.get(METRIC)
+def score(row: dict[str, Any], metric: str = METRIC) -> Any:
+    """The value ``row`` is scored by: its ``metric.<metric>`` column (:data:`TRUTH_METRIC` of an offline
+    run: its ``rmse_position_m``)."""
+    if metric == TRUTH_METRIC and row.get("runner") == "offline":
+        metric = "rmse_position_m"
+    return row.get(f"metric.{metric}")
+
+
+def _ok(row: dict[str, Any], metric: str) -> bool:
+    v = score(row, metric)
     return row.get("status") == "ok" and isinstance(v, (int, float)) and math.isfinite(v)
 
 
-def group_stats(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One entry per controller × cell: ``runs``, ``failed``, ``median``, ``p90``, ``worst`` (m; None when
-    no run succeeded)."""
+def group_stats(rows: Sequence[dict[str, Any]], metric: str = METRIC) -> list[dict[str, Any]]:
+    """One entry per controller × cell: ``runs``, ``failed`` (failed, or with no finite ``metric``),
+    ``median``, ``p90``, ``worst`` (of :func:`score`; None when no run succeeded)."""
     sweeps = _sweep_columns(rows)
     groups: dict[tuple[Any, ...], list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
@@ -62,7 +83,7 @@ def group_stats(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for key in sorted(groups, key=lambda k: tuple(str(x) for x in k)):
         members = groups[key]
-        values = [float(r[METRIC]) for r in members if _ok(r)]
+        values = [float(score(r, metric)) for r in members if _ok(r, metric)]
         med, p90, worst = summary(values) if values else (None, None, None)
         entry: dict[str, Any] = {"controller": key[0], **dict(zip(CELL, key[1:1 + len(CELL)])),
                                  **dict(zip(sweeps, key[1 + len(CELL):])), "runs": len(members),
@@ -71,7 +92,7 @@ def group_stats(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def paired(rows: Sequence[dict[str, Any]], a: str, b: str, seed: int = 2026) -> dict[str, Any]:
+def paired(rows: Sequence[dict[str, Any]], a: str, b: str, seed: int = 2026, metric: str = METRIC) -> dict[str, Any]:
     """``a`` against ``b`` on the same seeds: per cell the mean per-seed ratio RMSE_a/RMSE_b with its
     bootstrap 95 % interval, and over every pair of the campaign the median ratio with its interval.
     Only seeds where both succeeded pair up (and where ``b``'s RMSE is not exactly 0: a calm run that
@@ -80,8 +101,8 @@ def paired(rows: Sequence[dict[str, Any]], a: str, b: str, seed: int = 2026) -> 
     sweeps = _sweep_columns(rows)
     by: dict[tuple[Any, ...], dict[str, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
     for r in rows:
-        if _ok(r) and r["controller"] in (a, b):
-            by[_cell(r, sweeps)][r["controller"]][r["seed"]] = float(r[METRIC])
+        if _ok(r, metric) and r["controller"] in (a, b):
+            by[_cell(r, sweeps)][r["controller"]][r["seed"]] = float(score(r, metric))
     cells = []
     every: list[float] = []
     for cell in sorted(by, key=lambda c: tuple(str(x) for x in c)):
@@ -112,14 +133,14 @@ def _val(x: Any) -> str:
     return f"{x:g}" if isinstance(x, float) else ("—" if x is None else str(x))
 
 
-def _plots(rows: Sequence[dict[str, Any]], out: Path, controllers: Sequence[str]) -> list[str]:
+def _plots(rows: Sequence[dict[str, Any]], out: Path, controllers: Sequence[str], metric: str) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     files: list[str] = []
-    good = [r for r in rows if _ok(r)]
+    good = [r for r in rows if _ok(r, metric)]
     sweeps = [k for k in _sweep_columns(good) if len({r.get(k) for r in good}) > 1]
     for scen in sorted({r["scenario"] for r in good}):
         sub = [r for r in good if r["scenario"] == scen]
@@ -127,7 +148,7 @@ def _plots(rows: Sequence[dict[str, Any]], out: Path, controllers: Sequence[str]
         data, labels = [], []
         for v in vehicles:
             for c in controllers:
-                x = [r[METRIC] for r in sub if r["vehicle"] == v and r["controller"] == c]
+                x = [score(r, metric) for r in sub if r["vehicle"] == v and r["controller"] == c]
                 if x:
                     data.append(x)
                     labels.append(f"{c}\n{v}" if len(vehicles) > 1 else c)
@@ -147,7 +168,7 @@ def _plots(rows: Sequence[dict[str, Any]], out: Path, controllers: Sequence[str]
             xs = sorted({r[key] for r in good if r["controller"] == c}, key=_order)
             if not xs:
                 continue
-            per = [[r[METRIC] for r in good if r["controller"] == c and r[key] == x] for x in xs]
+            per = [[score(r, metric) for r in good if r["controller"] == c and r[key] == x] for x in xs]
             med = [float(np.median(p)) for p in per]
             ax.plot(xs, med, marker="o", label=c)
             ax.fill_between(xs, [float(np.percentile(p, 10)) for p in per], [float(np.percentile(p, 90)) for p in per],
@@ -171,7 +192,7 @@ def _plots(rows: Sequence[dict[str, Any]], out: Path, controllers: Sequence[str]
             grid = np.full((len(ys), len(xs)), np.nan)
             for i, y in enumerate(ys):
                 for j, x in enumerate(xs):
-                    v = [r[METRIC] for r in good if r["controller"] == c and r[kx] == x and r[ky] == y]
+                    v = [score(r, metric) for r in good if r["controller"] == c and r[kx] == x and r[ky] == y]
                     if v:
                         grid[i, j] = float(np.median(v))
             im = ax.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
@@ -188,12 +209,18 @@ def _plots(rows: Sequence[dict[str, Any]], out: Path, controllers: Sequence[str]
     return files
 
 
-def write_campaign_report(out_dir: str | Path, seed: int = 2026, plots: bool = True) -> str:
-    """Write ``summary.md``, ``summary.json`` and the plots into ``out_dir/report``; returns the markdown."""
+def write_campaign_report(out_dir: str | Path, seed: int = 2026, plots: bool = True, metric: str = METRIC) -> str:
+    """Write ``summary.md``, ``summary.json`` and the plots into ``out_dir/report``, scoring each run by
+    ``metric`` (:func:`score`); returns the markdown. ValueError when there are no rows, or no row has
+    ``metric``."""
     out_dir = Path(out_dir)
     rows = read_rows(out_dir)
     if not rows:
         raise ValueError(f"{out_dir}: no campaign results (runs/part-*.parquet) to report on")
+    if not any(isinstance(score(r, metric), (int, float)) for r in rows):
+        have = sorted({k.removeprefix("metric.") for r in rows for k, v in r.items()
+                       if k.startswith("metric.") and isinstance(v, (int, float)) and not isinstance(v, bool)})
+        raise ValueError(f"no run has the metric {metric!r}; these runs have: {', '.join(have)}")
     meta_path = out_dir / CAMPAIGN_FILE
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
     present = {r["controller"] for r in rows}
@@ -201,13 +228,14 @@ def write_campaign_report(out_dir: str | Path, seed: int = 2026, plots: bool = T
         present - set(meta.get("controllers", [])))
     report = out_dir / "report"
     report.mkdir(parents=True, exist_ok=True)
-    groups = group_stats(rows)
+    groups = group_stats(rows, metric)
     sweeps = _sweep_columns(rows)
-    comparisons = [paired(rows, a, b, seed) for i, b in enumerate(controllers) for a in controllers[i + 1:]]
+    comparisons = [paired(rows, a, b, seed, metric) for i, b in enumerate(controllers) for a in controllers[i + 1:]]
     n_failed = sum(1 for r in rows if r.get("status") != "ok")
     lines = [f"# Campaign {meta.get('name', out_dir.name)}", "", meta.get("description", ""), "",
              f"{len(rows)} runs ({n_failed} failed or timed out), {len({r['seed'] for r in rows})} seeds. "
-             "Position RMSE [m] of the runs that succeeded; failures are counted, never averaged in.", "",
+             f"Scored by `{metric}` ({_METRIC_TEXT.get(metric, 'a metric of metrics.json')}), over the runs "
+             "that succeeded; failures are counted, never averaged in.", "",
              "## Per group", ""]
     cols = ["controller", *CELL, *sweeps]
     lines.append("| " + " | ".join([c.removeprefix("sweep.") for c in cols] + ["runs", "failed", "median", "p90",
@@ -247,11 +275,11 @@ def write_campaign_report(out_dir: str | Path, seed: int = 2026, plots: bool = T
                          f"{r['status']} | {err} |")
         if len(failures) > 50:
             lines.append(f"| … {len(failures) - 50} more | | | | | | |")
-    files = _plots(rows, report, controllers) if plots else []
+    files = _plots(rows, report, controllers, metric) if plots else []
     if files:
         lines += ["", "## Plots", ""] + [f"![{f}]({f})" for f in files]
     text = "\n".join(lines) + "\n"
     (report / "summary.md").write_text(text)
-    (report / "summary.json").write_text(json.dumps({"groups": groups, "comparisons": comparisons,
+    (report / "summary.json").write_text(json.dumps({"metric": metric, "groups": groups, "comparisons": comparisons,
                                                      "runs": len(rows), "failed": n_failed}, indent=1) + "\n")
     return text

@@ -8,7 +8,9 @@ metric). Never raises for a run that fails: the failure is the row.
   ``zoo_nominal``; the swept truth flies). A cooperative deadline stops a run past ``timeout_s``.
 - ``mavlink``: ``sitl run`` and ``companion fly`` as two processes in lockstep on a free loopback port,
   the resolved configs written as TOML files into a temporary folder; the run is ``ok`` only if the
-  companion exits 0 (landed and disarmed).
+  companion exits 0 (landed and disarmed) and the SITL's truth agrees. Its row carries the companion's
+  metrics (on its telemetry) and ``truth_rmse_position_m``, the same flight scored on the SITL's true
+  trajectory (what the offline simulator's ``rmse_position_m`` is).
 """
 from __future__ import annotations
 
@@ -22,12 +24,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from companion.campaign.spec import Run, config_table
 from companion.config import CompanionConfig
 from companion.guidance.trajectory import TrajectoryConfig
 from mavlink_bridge.common.configfile import write_table
+from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.common.schema import build
 from sitl.physics.airframe import VehicleConfig
 from sitl.scenario import ScenarioConfig
@@ -197,6 +200,7 @@ def mavlink_commands(run: Run, tmp: Path, port: int) -> tuple[list[str], list[st
                 "--speed", "lockstep", "--lockstep-period", str(1.0 / companion["link"]["loop_rate_hz"]),
                 "--log-level", "WARNING", "--duration", str(run.timeout_s + 60.0),
                 "--scenario", str(tmp / "scenario.toml"), "--truth-summary", str(tmp / "truth.json"),
+                "--truth-log", str(tmp / "truth.npz"),
                 *vehicle_args, *scenario_clock_args(identify)]
     fly_cmd = [sys.executable, "-m", "companion.cli", "fly", "--connect", f"udpin:127.0.0.1:{port}",
                "--config", str(tmp / "companion.toml"), "--mission", run.mission, "--report", str(tmp / "r"),
@@ -237,4 +241,21 @@ def run_mavlink(run: Run) -> dict[str, Any]:
             raise RuntimeError("the SITL wrote no ground truth (--truth-summary)")
         truth = json.loads(truth_path.read_text())
         metrics.update({f"truth_{k}": truth[k] for k in TRUTH_METRICS})
+        metrics.update(_scored_on_truth(tmp / "r" / "log.npz", tmp / "truth.npz"))
         return metrics
+
+
+def _scored_on_truth(log_path: Path, truth_path: Path) -> dict[str, Any]:
+    """The flight's tracking on the SITL's true trajectory (:func:`~companion.offline.metrics.truth_tracking`:
+    ``truth_rmse_position_m`` and the rest), or ``truth_tracking_error`` saying why there is none."""
+    import numpy as np
+
+    from companion.offline.metrics import truth_tracking
+
+    if not log_path.is_file() or not truth_path.is_file():
+        return {"truth_tracking_error": f"no {log_path.name if not log_path.is_file() else truth_path.name}"}
+    with np.load(log_path) as log, np.load(truth_path) as truth:
+        try:
+            return truth_tracking(cast(FlightLog, dict(log)), truth["t_s"], truth["position_ned_m"])
+        except ValueError as exc:
+            return {"truth_tracking_error": str(exc)}

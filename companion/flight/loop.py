@@ -630,8 +630,8 @@ class FlightLoop:
                     # attitude it has already), or it reads the doublet as a disturbance and the hover after
                     # the pulse is off. Thrust maps are linear in the thrust
                     self.controller.position.thrust_applied(sp.thrust_n * thrust_normalized / asked)
-            self.recorder.step(t_flight, state, ref, sp, thrust_normalized, [ch.status for ch in self._channels],
-                               self._nominals, mission_phase, self.link.target)
+            self.recorder.step(t_flight, pos_ms / 1000.0, state, ref, sp, thrust_normalized,
+                               [ch.status for ch in self._channels], self._nominals, mission_phase, self.link.target)
             error_m = math.hypot(*error_ned_m)
         else:  # level at the heading it has: at the hover thrust estimate ("hold_level"), or idle
             q_sp, rates_ff, type_mask = quat_from_euler(0.0, 0.0, yaw_now), (0.0, 0.0, 0.0), TYPE_MASK_IGNORE_RATES

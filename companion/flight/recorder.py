@@ -80,13 +80,14 @@ class FlightRecorder:
 
     # -- control steps ----------------------------------------------------------------------------
 
-    def step(self, t_flight_s: float, state: VehicleState, ref: Reference, sp: ThrustAttitudeSetpoint,
-             thrust_normalized: float, channels: Sequence[ChannelStatus], nominals: Sequence[Gains],
-             mission_phase: str, sysid: int) -> None:
-        """One flown control step: a log row, and the tracking, gains and observer records."""
+    def step(self, t_flight_s: float, position_time_s: float, state: VehicleState, ref: Reference,
+             sp: ThrustAttitudeSetpoint, thrust_normalized: float, channels: Sequence[ChannelStatus],
+             nominals: Sequence[Gains], mission_phase: str, sysid: int) -> None:
+        """One flown control step (``position_time_s``: the vehicle's clock of the position it used, s): a log
+        row, and the tracking, gains and observer records."""
         euler = euler_from_quat(state.q_nb)
         self.rows.append(FlightLogRow(
-            t_flight_s, state.position_ned_m, state.velocity_ned_m_s, ref.position_ned_m, euler,
+            t_flight_s, position_time_s, state.position_ned_m, state.velocity_ned_m_s, ref.position_ned_m, euler,
             (sp.roll_rad, sp.pitch_rad, ref.yaw_rad), sp.thrust_n, thrust_normalized,
             tuple(ch.disturbance_estimate for ch in channels),
             tuple((ch.kp / n[0], ch.kd / n[1], ch.ki / n[2]) for ch, n in zip(channels, nominals)),
@@ -124,7 +125,7 @@ class FlightRecorder:
             return None
         cols = dict(zip(ROW_FIELDS, zip(*self.rows)))
         arr = {name: np.asarray(col, dtype=bool if name == "in_mission" else float) for name, col in cols.items()}
-        return FlightLog(t_s=arr["t_s"], position_ned_m=arr["position_ned_m"],
+        return FlightLog(t_s=arr["t_s"], vehicle_time_s=arr["vehicle_time_s"], position_ned_m=arr["position_ned_m"],
                          velocity_ned_m_s=arr["velocity_ned_m_s"], reference_ned_m=arr["reference_ned_m"],
                          euler_rad=arr["euler_rad"], reference_euler_rad=arr["reference_euler_rad"],
                          thrust_n=arr["thrust_cmd_n"], thrust_cmd_n=arr["thrust_cmd_n"],

@@ -4,11 +4,56 @@ shared by the offline simulator and the MAVLink flights' reports.
 """
 from __future__ import annotations
 
+from typing import Any, cast
+
 import numpy as np
 
 from mavlink_bridge.common.records import CHANNELS, FlightLog, Metrics
 
-__all__ = ["compute_metrics", "settle_time"]
+__all__ = ["compute_metrics", "settle_time", "mission_part", "truth_tracking", "MIN_MISSION_ROWS"]
+
+MIN_MISSION_ROWS = 10
+"""A flight whose mission has no more rows than this (it ended early) is scored on every row."""
+
+
+def mission_part(log: FlightLog) -> FlightLog:
+    """The rows of a flight's log that its metrics score: the mission proper (``in_mission``), or the
+    whole flight when the mission has ``MIN_MISSION_ROWS`` rows or fewer."""
+    keep = np.asarray(log["in_mission"], dtype=bool) if "in_mission" in log else None
+    if keep is None or keep.sum() <= MIN_MISSION_ROWS:
+        return log
+    return cast(FlightLog, {k: np.asarray(v)[keep] for k, v in log.items()})
+
+
+def truth_tracking(log: FlightLog, truth_t_s: np.ndarray, truth_position_ned_m: np.ndarray) -> dict[str, Any]:
+    """A MAVLink flight scored on the simulator's truth instead of its telemetry (the offline simulator's
+    ``rmse_position_m`` is on the truth already): over :func:`mission_part`, the true position at each row's
+    ``vehicle_time_s`` (linear interpolation of ``truth_position_ned_m`` (n, 3), NED, m, sampled at
+    ``truth_t_s`` (n,), the simulator's clock, s; ``sitl run --truth-log``) less the row's reference.
+
+    Returns ``truth_rmse_position_m``, ``truth_max_error_position_m``, ``truth_rmse_position_axis_m`` (m), and
+    ``telemetry_error_rms_m``: the RMS of the telemetry's position less the truth at the same instant (its noise
+    and its delay). Raises ValueError when the log has no vehicle time or the truth does not cover the rows.
+    """
+    part = mission_part(log)
+    if "vehicle_time_s" not in part:
+        raise ValueError("the flight log has no vehicle_time_s column (a log of an older companion)")
+    t = np.asarray(part["vehicle_time_s"], dtype=float)
+    tt = np.asarray(truth_t_s, dtype=float)
+    pt = np.asarray(truth_position_ned_m, dtype=float)
+    if len(tt) < 2 or pt.shape != (len(tt), 3) or not np.all(np.diff(tt) > 0.0):
+        raise ValueError(f"the truth is not a trajectory: {len(tt)} times, positions of shape {pt.shape}")
+    if len(t) == 0 or t[0] < tt[0] - 1e-6 or t[-1] > tt[-1] + 1e-6:
+        span = f"{t[0]:.3f}-{t[-1]:.3f} s" if len(t) else "no rows"
+        raise ValueError(f"the truth ({tt[0]:.3f}-{tt[-1]:.3f} s) does not cover the flight's rows ({span})")
+    true_ned_m = np.column_stack([np.interp(t, tt, pt[:, i]) for i in range(3)])
+    e = true_ned_m - part["reference_ned_m"]
+    en = np.linalg.norm(e, axis=1)
+    noise = np.linalg.norm(part["position_ned_m"] - true_ned_m, axis=1)
+    return {"truth_rmse_position_m": float(np.sqrt(np.mean(en ** 2))),
+            "truth_max_error_position_m": float(en.max()),
+            "truth_rmse_position_axis_m": {a: float(np.sqrt(np.mean(e[:, i] ** 2))) for i, a in enumerate("xyz")},
+            "telemetry_error_rms_m": float(np.sqrt(np.mean(noise ** 2)))}
 
 
 def settle_time(t: np.ndarray, err: np.ndarray, t_step: float | None, band_m: float) -> tuple[float | None, bool]:

@@ -19,8 +19,8 @@ from typing import Any, TypeVar
 
 from mavlink_bridge.common.schema import ConfigError, build
 
-__all__ = ["read_table", "write_table", "dump_table", "write_json_atomic", "load", "merge_tables", "builtin_config",
-           "builtin_config_dir"]
+__all__ = ["read_table", "write_table", "dump_table", "write_json_atomic", "write_npz_atomic", "load", "merge_tables",
+           "builtin_config", "builtin_config_dir"]
 
 T = TypeVar("T")
 
@@ -90,6 +90,19 @@ def write_json_atomic(path: str | Path, data: Any, indent: int | None = None) ->
     p = Path(path)
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=indent) + "\n")
+    tmp.replace(p)
+    return p
+
+
+def write_npz_atomic(path: str | Path, arrays: dict[str, Any]) -> Path:
+    """Write ``arrays`` as a compressed NumPy ``.npz`` to ``path`` exactly (no suffix added), through a
+    temporary file and a rename, as :func:`write_json_atomic`. Errors (OSError) are the caller's."""
+    import numpy as np
+
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    with tmp.open("wb") as f:
+        np.savez_compressed(f, **arrays)
     tmp.replace(p)
     return p
 

@@ -36,6 +36,7 @@ class _FlightLogRequired(TypedDict):
 class FlightLog(_FlightLogRequired, total=False):
     """The arrays of one run (module docstring); the optional ones exist where the source has them."""
 
+    vehicle_time_s: Array           # (n,) flight: the vehicle's clock (time_boot_ms / 1000) of the position used
     velocity_ned_m_s: Array         # (n, 3)
     euler_rad: Array                # (n, 3) roll, pitch, yaw
     reference_euler_rad: Array      # (n, 3) the attitude setpoint (roll, pitch) and yaw reference
@@ -59,6 +60,7 @@ class FlightLogRow(NamedTuple):
     """One control step of a MAVLink flight (the fields of :class:`FlightLog` it fills)."""
 
     t_s: float
+    vehicle_time_s: float
     position_ned_m: tuple[float, float, float]
     velocity_ned_m_s: tuple[float, float, float]
     reference_ned_m: tuple[float, float, float]

@@ -166,10 +166,19 @@ def test_mavlink_runs_fly_land_and_disarm_in_one_campaign(tmp_path):
         assert r["metric.truth_on_ground"] and not r["metric.truth_armed"]
         assert r["metric.truth_touchdown_count"] == 1 and 0.2 < r["metric.truth_max_touchdown_speed_m_s"] < 1.0
         assert r["metric.truth_max_altitude_m"] > 1.0 and r["metric.truth_max_distance_m"] < 0.2
+        # the flight scored on the SITL's true trajectory: hover_calm has no sensor noise, so the truth at each
+        # step's time_boot_ms is what the telemetry said (float32 on the wire), and the two RMSEs agree
+        assert r["metric.telemetry_error_rms_m"] < 1e-5
+        assert r["metric.truth_rmse_position_m"] == pytest.approx(r["metric.rmse_position_m"], abs=1e-5)
     from companion.campaign.report import write_campaign_report
 
     text = write_campaign_report(tmp_path / "out", plots=False)
     assert "| pid | mavlink |" in text and "| bsnn | mavlink |" in text
+    truth = write_campaign_report(tmp_path / "out", plots=False, metric="truth_rmse_position_m")
+    assert "Scored by `truth_rmse_position_m`" in truth
+    assert "| pid | offline | os4_plus | hover_calm | 1 | 0 |" in truth  # offline: its own RMSE is on the truth
+    with pytest.raises(ValueError, match="no run has the metric 'rmse_m'"):
+        write_campaign_report(tmp_path / "out", plots=False, metric="rmse_m")
 
 
 def test_a_scheduler_nobody_answers_is_a_clear_error_and_writes_nothing(tmp_path):

@@ -43,20 +43,42 @@ def test_distance_and_tilt_are_the_largest_seen():
     assert s["touchdown_count"] == 0 and not s["on_ground"]
 
 
+def test_the_trajectory_is_the_true_position_at_every_period_on_the_simulators_clock():
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), ScenarioConfig(), position_ned_m=(1.0, 2.0, -20.0),
+                           record_trajectory=True)
+    sim.plant.rotors = [0.0] * 4  # falling: the position changes every period
+    sim.advance(0.1)
+    tr = sim.truth.trajectory_arrays()
+    assert tr["t_s"].shape == (50,) and tr["position_ned_m"].shape == (50, 3)  # 0.1 s at 500 Hz
+    assert tr["t_s"][0] == pytest.approx(0.002) and tr["t_s"][-1] == pytest.approx(sim.t)
+    assert list(tr["position_ned_m"][-1]) == list(sim.plant.x[:3])  # the state at the clock's time
+    assert tr["position_ned_m"][-1][2] - tr["position_ned_m"][0][2] > 0.04  # ½ g t² ≈ 0.05 m down
+    plain = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), ScenarioConfig())
+    plain.advance(0.1)
+    assert plain.truth.trajectory_arrays()["t_s"].shape == (0,)  # kept only when asked
+
+
 @pytest.mark.slow  # a SITL process
-def test_sitl_run_writes_the_summary_and_refuses_a_path_under_a_file(tmp_path):
-    out = tmp_path / "truth.json"
+def test_sitl_run_writes_the_summary_and_the_trajectory_and_refuses_a_path_under_a_file(tmp_path):
+    import numpy as np
+
+    out, log = tmp_path / "truth.json", tmp_path / "truth_log"  # no .npz: the name is kept as given
     r = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpin:127.0.0.1:{free_udp_port()}",
                         "--duration", "0.5", "--speed", "4", "--start-ned", "0,0,-1", "--log-level", "WARNING",
-                        "--truth-summary", str(out)], cwd=REPO, capture_output=True, text=True, timeout=60)
+                        "--truth-summary", str(out), "--truth-log", str(log)], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     s = json.loads(out.read_text())
     assert s["touchdown_count"] == 1 and s["max_touchdown_speed_m_s"] > 3.0  # dropped from 1 m, disarmed
+    with np.load(log) as tr:
+        assert tr["position_ned_m"][0][2] == pytest.approx(-1.0, abs=0.01) and tr["position_ned_m"][-1][2] == 0.0
+        assert tr["t_s"][-1] == pytest.approx(s["t_s"]) and np.all(np.diff(tr["t_s"]) > 0.0)
     (tmp_path / "file").write_text("x")
-    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpin:127.0.0.1:{free_udp_port()}",
-                          "--duration", "0.5", "--truth-summary", str(tmp_path / "file" / "t.json")], cwd=REPO,
-                         capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "--truth-summary" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+    for option in ("--truth-summary", "--truth-log"):
+        bad = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "--mavlink",
+                              f"udpin:127.0.0.1:{free_udp_port()}", "--duration", "0.5", option,
+                              str(tmp_path / "file" / "t")], cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert bad.returncode == 2 and option in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
 
 
 def test_a_weight_relative_scenario_scales_forces_and_payload_to_the_vehicle():
