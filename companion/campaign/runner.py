@@ -24,13 +24,12 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 from companion.campaign.spec import Run, config_table
 from companion.config import CompanionConfig
 from companion.guidance.trajectory import TrajectoryConfig
 from mavlink_bridge.common.configfile import write_table
-from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.common.schema import build
 from sitl.physics.airframe import VehicleConfig
 from sitl.scenario import ScenarioConfig
@@ -211,6 +210,7 @@ def mavlink_commands(run: Run, tmp: Path, port: int) -> tuple[list[str], list[st
 def run_mavlink(run: Run) -> dict[str, Any]:
     """A SITL process and a companion process in lockstep on a free loopback port
     (:func:`mavlink_commands`); the companion's metrics.json (with its ``exit_code``)."""
+    from companion.offline.report import score_on_truth
     from mavlink_bridge.mavlink.wire import free_port
 
     t = run.tables
@@ -241,21 +241,6 @@ def run_mavlink(run: Run) -> dict[str, Any]:
             raise RuntimeError("the SITL wrote no ground truth (--truth-summary)")
         truth = json.loads(truth_path.read_text())
         metrics.update({f"truth_{k}": truth[k] for k in TRUTH_METRICS})
-        metrics.update(_scored_on_truth(tmp / "r" / "log.npz", tmp / "truth.npz"))
+        metrics.update(score_on_truth(tmp / "r" / "log.npz", tmp / "truth.npz"))
         return metrics
 
-
-def _scored_on_truth(log_path: Path, truth_path: Path) -> dict[str, Any]:
-    """The flight's tracking on the SITL's true trajectory (:func:`~companion.offline.metrics.truth_tracking`:
-    ``truth_rmse_position_m`` and the rest), or ``truth_tracking_error`` saying why there is none."""
-    import numpy as np
-
-    from companion.offline.metrics import truth_tracking
-
-    if not log_path.is_file() or not truth_path.is_file():
-        return {"truth_tracking_error": f"no {log_path.name if not log_path.is_file() else truth_path.name}"}
-    with np.load(log_path) as log, np.load(truth_path) as truth:
-        try:
-            return truth_tracking(cast(FlightLog, dict(log)), truth["t_s"], truth["position_ned_m"])
-        except ValueError as exc:
-            return {"truth_tracking_error": str(exc)}

@@ -29,14 +29,17 @@ WIND_STEP_RATIO = 0.6
 
 def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: bool = True,
              loop_rate_hz: float = 100.0, identify: bool = False) -> dict:
-    """One flight (``identify``: ``fly --identify``); returns its metrics.json (with ``exit_code``)."""
+    """One flight (``identify``: ``fly --identify``); returns its metrics.json (with ``exit_code``) and the
+    flight scored on the SITL's truth (:func:`~companion.offline.report.score_on_truth`)."""
+    from companion.offline.report import score_on_truth
+
     port = free_port()
     tmp = Path(tempfile.mkdtemp(prefix="bench-flight-"))
     (tmp / "c.toml").write_text(f"[link]\nloop_rate_hz = {loop_rate_hz}\n")  # an overlay on default.toml
     period = 1.0 / loop_rate_hz
     sitl = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", "--log-level",
-            "WARNING", "--duration", "600"] + (["--speed", "lockstep", "--lockstep-period", str(period)]
-                                               if lockstep else ["--speed", "1"])
+            "WARNING", "--duration", "600", "--truth-log", str(tmp / "truth.npz")]
+    sitl += ["--speed", "lockstep", "--lockstep-period", str(period)] if lockstep else ["--speed", "1"]
     if scenario:
         sitl += ["--scenario", str(builtin_config_dir() / "scenarios" / f"{scenario}.toml"),
                  *scenario_clock_args(identify)]
@@ -65,10 +68,11 @@ def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: 
             capture_output=True,
             timeout=600,
         )
-        return json.loads((tmp / "r" / "metrics.json").read_text())
+        metrics: dict = json.loads((tmp / "r" / "metrics.json").read_text())
     finally:
         proc.terminate()
         proc.wait(10)
+    return {**metrics, **score_on_truth(tmp / "r" / "log.npz", tmp / "truth.npz")}  # the SITL wrote it at exit
 
 
 def _offline_rmse() -> dict:
@@ -86,16 +90,25 @@ def _offline_rmse() -> dict:
     return out
 
 
+ROW_HEAD = "| scenario | controller | exit | RMSE [m] | ÷ pid | on the truth [m] | ÷ pid | max err [m] |"
+"""The first columns of a flights table (:func:`_rows`): the RMSE on the companion's telemetry, then on the
+SITL's truth (``sitl run --truth-log``)."""
+
+
 def _rows(flights: dict, last: Callable[[str, str, dict], str]) -> list[str]:
-    """A table's rows: scenario, controller, exit, RMSE, ÷ pid, max error, then ``last(scenario, kind, metrics)``."""
+    """A table's rows: scenario, controller, exit, RMSE and ÷ pid on the telemetry and on the truth, max
+    error, then ``last(scenario, kind, metrics)``."""
+    def value_and_ratio(m: dict, pid: dict, key: str) -> str:
+        r, p = m.get(key), pid.get(key)
+        return f"{'—' if r is None else f'{r:.4f}'} | {f'{r / p:.2f}' if r is not None and p else '—'}"
+
     rows = []
     for s in SCENARIOS:
-        pid = flights[("pid", s)].get("rmse_position_m")
+        pid = flights[("pid", s)]
         for k in ("pid", "ladrc", "bsnn"):
             m = flights[(k, s)]
-            r = m.get("rmse_position_m")
-            ratio = f"{r / pid:.2f}" if r is not None and pid else "—"
-            rows.append(f"| {s} | {k} | {m['exit_code']} | {r if r is None else f'{r:.4f}'} | {ratio} | "
+            rows.append(f"| {s} | {k} | {m['exit_code']} | {value_and_ratio(m, pid, 'rmse_position_m')} | "
+                        f"{value_and_ratio(m, pid, 'truth_rmse_position_m')} | "
                         f"{m.get('max_error_position_m', float('nan')):.3f} | {last(s, k, m)} |")
     return rows
 
@@ -114,9 +127,11 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
         "## Controllers × scenarios: the helix mission flown over MAVLink (lockstep, 100 Hz, the SITL's",
         "PX4-style attitude loop) beside the offline six-channel simulator on the same scenario",
         "",
-        "| scenario | controller | exit | RMSE over MAVLink [m] | ÷ pid | max err [m] | offline RMSE [m] "
-        "| lockstep speed |",
-        "|---|---|---|---|---|---|---|---|",
+        "The RMSE over MAVLink on the companion's telemetry (what it flies on, noise included), and the same",
+        "flight on the SITL's truth (`sitl run --truth-log`, at each step's `time_boot_ms`).",
+        "",
+        f"{ROW_HEAD} offline RMSE [m] | lockstep speed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += _rows(flights, lambda s, k, m: f"{offline[(s, k)]:.4f} | {m.get('sim_speed_x') or 0:.1f}×")
     hover_s = IdentificationRun.in_flight().segment_s
@@ -130,11 +145,12 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
               "every",
               "event meets the mission when it meets the table above's: paired with it, but for turbulence, whose",
               "draws run through the hover.", "",
-              "| scenario | controller | exit | RMSE [m] | ÷ pid | max err [m] | identified |",
-              "|---|---|---|---|---|---|---|"]
+              f"{ROW_HEAD} identified |",
+              "|---|---|---|---|---|---|---|---|---|"]
     lines += _rows(identified, lambda s, k, m: "yes" if m.get("identified") else
                    f"refused: {m.get('identification_error')}")
     lines += ["", "## bsnn against issue 9's targets over MAVLink", "",
+              "On the companion's RMSE, as the issue measured it (the truth's in brackets).", "",
               "| scenario | target [m] | defaults | after `fly --identify` |", "|---|---|---|---|"]
     for s, target in TARGETS_M.items():
         cells = []
@@ -142,7 +158,9 @@ def run_flight_bench(out_dir: str | Path = "out/bench") -> str:
             r, pid = table[("bsnn", s)].get("rmse_position_m"), table[("pid", s)].get("rmse_position_m")
             met = r is not None and r <= target and (s != "step_wind" or bool(pid and r <= WIND_STEP_RATIO * pid))
             ratio = f", {r / pid:.2f}× pid" if s == "step_wind" and r is not None and pid else ""
-            cells.append(f"{r if r is None else f'{r:.4f}'}{ratio} {'✓' if met else '✗'}")
+            truth = table[("bsnn", s)].get("truth_rmse_position_m")
+            on_truth = f" ({truth:.4f})" if truth is not None else ""
+            cells.append(f"{r if r is None else f'{r:.4f}'}{ratio} {'✓' if met else '✗'}{on_truth}")
         extra = f" and ≤ {WIND_STEP_RATIO}× pid" if s == "step_wind" else ""
         lines.append(f"| {s} | {target}{extra} | {cells[0]} | {cells[1]} |")
     lines += ["",

@@ -1,5 +1,6 @@
 """Flight reports: ``metrics.json``, the run's log (``log.npz``) and the PNG plots of
-:mod:`mavlink_bridge.plots`; and the log of a flight rebuilt from its ``.tlog``."""
+:mod:`mavlink_bridge.plots`; the log of a flight rebuilt from its ``.tlog``; and a flight's report scored
+on the SITL's true trajectory (:func:`score_on_truth`)."""
 from __future__ import annotations
 
 import json
@@ -12,7 +13,23 @@ import numpy as np
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.plots import PLOT_FILES, plot_log
 
-__all__ = ["write_report", "plot_log", "PLOT_FILES", "log_from_tlog"]
+__all__ = ["write_report", "plot_log", "PLOT_FILES", "log_from_tlog", "score_on_truth"]
+
+
+def score_on_truth(log_path: str | Path, truth_path: str | Path) -> dict[str, Any]:
+    """A MAVLink flight's ``log.npz`` scored on the SITL's ``sitl run --truth-log`` file
+    (:func:`~companion.offline.metrics.truth_tracking`: ``truth_rmse_position_m`` and the rest), or
+    ``{"truth_tracking_error": why}`` when a file is missing or the two cannot be aligned."""
+    from companion.offline.metrics import truth_tracking
+
+    missing = [Path(p).name for p in (log_path, truth_path) if not Path(p).is_file()]
+    if missing:
+        return {"truth_tracking_error": f"no {', '.join(missing)}"}
+    with np.load(log_path) as log, np.load(truth_path) as truth:
+        try:
+            return truth_tracking(cast(FlightLog, dict(log)), truth["t_s"], truth["position_ned_m"])
+        except (KeyError, ValueError) as exc:
+            return {"truth_tracking_error": str(exc)}
 
 
 def write_report(log: FlightLog, metrics: Mapping[str, Any], out_dir: str | Path, title: str,
