@@ -31,7 +31,7 @@ from companion.offline.sim import simulate
 from mavlink_bridge.common.configfile import builtin_config_dir
 from mavlink_bridge.common.frames import quat_from_euler
 
-__all__ = ["run_bench", "ablation_configs", "update_cost_us"]
+__all__ = ["run_bench", "ablation_configs", "update_cost_us", "identification_fit_ms"]
 
 ABLATION_SCENARIOS = ("helix_disturbed", "mass_mismatch", "turbulence", "step_wind")
 
@@ -106,6 +106,37 @@ def update_cost_us(base: ControllerConfig, vehicle_path: Path, repeat: int = 7) 
     return out
 
 
+def identification_fit_ms(dt_s: float = 0.01, repeat: int = 5) -> float:
+    """ms for the fit ``fly --identify`` makes inside one control step when its hover ends
+    (:meth:`~companion.flight.identification.IdentificationRun.result` of the in-flight hover), median of
+    ``repeat``: the hover's doublets at ``dt_s`` against a vehicle whose roll follows the setpoint through a
+    0.1 s lag after 40 ms and whose vertical acceleration follows the thrust through a 50 ms lag after 20 ms
+    (hover at 0.5), with 0.2 mrad and 5 mm/s of telemetry noise."""
+    from collections import deque
+
+    import numpy as np
+
+    from companion.flight.identification import IdentificationRun
+
+    run = IdentificationRun.in_flight()
+    rng = np.random.default_rng(1)
+    roll_q, thrust_q = deque([0.0] * 4, maxlen=4), deque([0.5] * 2, maxlen=2)  # 40 and 20 ms at 100 Hz
+    roll, thrust_lagged, vz = 0.0, 0.5, 0.0
+    for i in range(int(run.segment_s / dt_s)):
+        roll_sent, thrust_sent = run.step(i * dt_s, 0.0, 0.5, roll + rng.normal(0.0, 2e-4), vz + rng.normal(0.0, 5e-3))
+        roll += (dt_s / 0.1) * (roll_q[0] - roll)
+        thrust_lagged += (dt_s / 0.05) * (thrust_q[0] - thrust_lagged)
+        vz += (9.81 - 19.62 * thrust_lagged) * dt_s  # NED: down positive; 0.5 holds the weight
+        roll_q.append(roll_sent)
+        thrust_q.append(thrust_sent)
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        run.result(dt_s)
+        samples.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(samples)
+
+
 def _run_one(args: tuple) -> dict:
     name, cfg, scenario_path, vehicle_path = args
     vehicle = load_vehicle(vehicle_path)
@@ -130,6 +161,10 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
     vehicle_path = vehicle_path or builtin_config_dir() / "vehicles" / "os4_plus.toml"
     scen = scenarios or sorted((builtin_config_dir() / "scenarios").glob("*.toml"))
     cost = update_cost_us(base, Path(vehicle_path))
+    fit_ms = identification_fit_ms()
+    from companion.flight.identification import IdentificationRun
+
+    hover_s = IdentificationRun.in_flight().segment_s
 
     jobs = [(kind, base.with_kind(kind), p, vehicle_path) for p in scen for kind in CONTROLLER_KINDS]
     jobs += [(name, cfg, p, vehicle_path) for p in scen if p.stem in ABLATION_SCENARIOS
@@ -198,6 +233,11 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
     lines += ["", "bsnn six-channel ÷ bare arithmetic (basis + observer ×6): "
               f"{cost['bsnn']['six_channel_us'] / bare:.2f}; "
               f"target ≤ 30 µs: {'met' if cost['bsnn']['six_channel_us'] <= 30 else 'NOT met'}", "",
+              "## Cost of the in-flight identification fit (`fly --identify` retunes inside one control step)", "",
+              f"- {fit_ms:.1f} ms for the {hover_s:g} s hover's fit at 100 Hz (median of 5), "
+              f"{fit_ms / 10.0:.1f} control periods of 10 ms in which the vehicle flies on its last setpoint (a "
+              "plain scan of the grid, one least-squares solve per point, took 0.7 s there: "
+              "companion/control/identify.py, _grid_search)", "",
               "## Simulator speed (1 kHz physics, 250 Hz control, helix_disturbed, alone on the machine)", "",
               f"- bsnn: {ref_speed:.1f}× real time (median of 5; {speeds['bsnn'][0]:.1f}–{speeds['bsnn'][-1]:.1f}); "
               f"pid: {pid_speed:.1f}× ({speeds['pid'][0]:.1f}–{speeds['pid'][-1]:.1f}); target ≥ 60× for bsnn: "
@@ -206,6 +246,7 @@ def run_bench(out_dir: str | Path, *, config_path: str | Path | None = None,
     text = "\n".join(lines)
     (out / "bench.md").write_text(text)
     (out / "bench.json").write_text(json.dumps({"runs": results, "update_cost_us": cost,
+                                                "identification_fit_ms": fit_ms,
                                                 "sim_speed_x": {"bsnn": ref_speed, "pid": pid_speed},
                                                 "sim_speed_x_runs": speeds},
                                                indent=1, default=str))

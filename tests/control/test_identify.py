@@ -57,6 +57,60 @@ def test_a_known_lag_and_delay_are_recovered_from_synthetic_data():
     assert found.hover_thrust_normalized == pytest.approx(9.81 / 24.5, rel=1e-3)
 
 
+def _scanned(fit_one, dt: float) -> tuple[float, float]:
+    """The plain scan the batched grid search replaced: every (τ, delay) in the grid's order, one
+    least-squares solve each, the first strictly smaller residual kept."""
+    from companion.control.identify import DELAYS_S, TIME_CONSTANTS_S
+
+    best = (math.inf, 0.0, 0.0)
+    for tau in TIME_CONSTANTS_S:
+        for d in DELAYS_S:
+            sse = fit_one(d, tau)
+            if sse < best[0]:
+                best = (sse, d, tau)
+    return best[1], best[2]
+
+
+@pytest.mark.parametrize("dt,noise", [(0.01, 2e-4), (0.004, 2e-4), (0.01, 0.0), (0.02, 3e-3)])
+def test_the_batched_grid_search_chooses_what_the_plain_scan_chose(dt, noise):
+    """Bit for bit: the delay grid's duplicates in whole samples (at 4 ms, 5 and 10 ms both round to 1 sample;
+    the scan reports the first), a noise-free record (a residual of 0), and a noisy one."""
+    from companion.control.identify import _fit, _fit_velocity, _lagged
+
+    ex = Excitation()
+    t = np.arange(0, ex.duration_s, dt)
+    rng = np.random.default_rng(7)
+    roll = np.array([ex.roll_offset(x) for x in t]) * 0.05
+    roll_meas = _lagged(roll, dt, 0.045, 0.12) + rng.normal(0, noise, len(t))
+
+    def roll_sse(d: float, tau: float) -> float:
+        return float(np.sum((_lagged(roll, dt, d, tau) - roll_meas) ** 2))
+
+    d, tau, r2, _ = _fit(roll, roll_meas, dt, affine=False)
+    assert (d, tau) == _scanned(roll_sse, dt) and r2 == 1.0 - roll_sse(d, tau) / (np.var(roll_meas) * len(t))
+    thrust = 0.4 * np.array([ex.thrust_factor(x) for x in t])
+    az = 9.81 - 24.5 * _lagged(thrust, dt, 0.03, 0.04) + rng.normal(0, 50 * noise, len(t))
+
+    def thrust_sse(d: float, tau: float) -> float:
+        a = np.column_stack([np.ones(len(t)), _lagged(thrust, dt, d, tau)])
+        c, *_ = np.linalg.lstsq(a, az, rcond=None)
+        return float(np.sum((a @ c - az) ** 2))
+
+    assert _fit(thrust, az, dt, affine=True)[:2] == _scanned(thrust_sse, dt)
+    vz = np.concatenate([[0.0], np.cumsum(az) * dt])
+    i0, i1 = int(3.0 / dt), int(5.5 / dt)
+    n = i1 - i0
+    s = np.linspace(-1.0, 1.0, n)
+    fixed = [np.cumsum(np.ones(n)) * dt, np.cumsum(s) * dt, np.cumsum(s ** 2) * dt]
+
+    def velocity_sse(d: float, tau: float) -> float:
+        a = np.column_stack([*fixed, np.cumsum(_lagged(thrust, dt, d, tau)[i0:i1]) * dt])
+        c, *_ = np.linalg.lstsq(a, vz[i0 + 1:i1 + 1] - vz[i0], rcond=None)
+        return float(np.sum((a @ c - (vz[i0 + 1:i1 + 1] - vz[i0])) ** 2))
+
+    assert _fit_velocity(thrust, vz, dt, (i0, i1), 2)[:2] == _scanned(velocity_sse, dt)
+
+
 def test_the_in_flight_thrust_fit_sees_its_doublet_through_a_changing_vertical_force_and_a_noisy_velocity():
     """The mission's air: a vertical force of 1.2 m/s² at 0.12 Hz (the bundled SITL's helix_disturbed), a
     controller cancelling most of it in the thrust it sends, and 1 cm/s of noise on the measured velocity (the
