@@ -111,6 +111,9 @@ def test_fly_identify_in_the_disturbed_helix_identifies_in_that_air_and_flies_in
     strayed = np.linalg.norm(log["position_ned_m"][hover] - log["reference_ned_m"][hover], axis=1).max()
     assert strayed < 0.3
     assert m["rmse_position_m"] < 0.040
+    # one lockstep period (10 ms) of the vehicle's clock per control step, through the retune too: the fit
+    # made inside one step took 0.7 s, and the SITL, without a setpoint for 0.2 s, went on in real time
+    assert np.diff(log["vehicle_time_s"]).max() < 0.015
 
 
 def test_fly_identify_flies_the_slowest_zoo_vehicle_over_mavlink(flight, tmp_path):
