@@ -191,6 +191,7 @@ class MavlinkShell:
         return whole_ms(self.sim.t)
 
     def _time_usec(self) -> int:
+        """The simulated time in whole µs (``time_usec``), rounded as :func:`whole_ms` rounds the ms."""
         return round(self.sim.t * 1e6)
 
     def send(self, msg, endpoint: Endpoint | None = None) -> None:

@@ -243,4 +243,3 @@ def run_mavlink(run: Run) -> dict[str, Any]:
         metrics.update({f"truth_{k}": truth[k] for k in TRUTH_METRICS})
         metrics.update(score_on_truth(tmp / "r" / "log.npz", tmp / "truth.npz"))
         return metrics
-
