@@ -8,9 +8,11 @@ another system and non-finite setpoints are counted and dropped (:class:`ShellSt
 Pacing (``speed``): ``1.0`` real time, ``N`` N× real time, or ``lockstep``: simulated time advances one
 ``lockstep_period_s`` per received setpoint (deterministic, as fast as the client answers) and falls
 back to real time when setpoints stop for ``lockstep_fallback_s`` of wall time, so heartbeats and the
-offboard-loss failsafe still run. Before the first setpoint, simulated time stands at its start (every
-lockstep flight begins at the same instant of its scenario) while the links are sent the standing state
-at wall rate, so a client can connect. Every timestamp on the wire is simulated time.
+offboard-loss failsafe still run (counted while armed in OFFBOARD:
+``ShellStats.realtime_fallback_offboard_s``, in ``sitl run --truth-summary``; such a flight is no longer
+deterministic). Before the first setpoint, simulated time stands at its start (every lockstep flight
+begins at the same instant of its scenario) while the links are sent the standing state at wall rate, so
+a client can connect. Every timestamp on the wire is simulated time.
 """
 from __future__ import annotations
 
@@ -32,6 +34,7 @@ from mavlink_bridge.mavlink.modes import (
 from mavlink_bridge.mavlink.signing import Signing
 from mavlink_bridge.mavlink.wire import Codec, mavlink
 from mavlink_bridge.telemetry.keys import SCHEMA, truth_key
+from sitl.autopilot.modes import Mode
 from sitl.simulation import SimulatedVehicle
 
 __all__ = ["MavlinkShell", "ShellStats", "DEFAULT_RATES_HZ", "LOCKSTEP", "whole_ms"]
@@ -103,7 +106,8 @@ class ShellStats:
     setpoints: int = 0
     commands: int = 0
     lockstep_steps: int = 0
-    realtime_fallbacks: int = 0
+    realtime_fallbacks: int = 0  # lockstep: times the setpoints stopped for the fallback, armed in OFFBOARD ...
+    realtime_fallback_offboard_s: float = 0.0  # ... and the simulated time it flew so in real time (s)
     by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -172,6 +176,7 @@ class MavlinkShell:
         self._wall0 = time.monotonic()
         self._sim0 = 0.0
         self._last_setpoint_wall = -math.inf
+        self._fell_back = False  # lockstep: in a real-time fallback since the last setpoint
         self._stats_period = stats_period_s
         self._stats_next = time.monotonic() + stats_period_s
         self._last_dropped = 0
@@ -518,15 +523,24 @@ class MavlinkShell:
                 self._idle_next = now + LOCKSTEP_IDLE_PERIOD_S
                 self._send_idle(now)
             return
+        falling_back = False
         if self.lockstep:
             if now - self._last_setpoint_wall < self.lockstep_fallback_s:
                 self._wall0, self._sim0 = now, self.sim.t  # setpoints drive time; keep the anchor fresh
+                self._fell_back = False
                 return
             target = self._sim0 + (now - self._wall0)  # they stopped: real time from the anchor
+            ap = self.sim.autopilot
+            falling_back = ap.armed and ap.mode is Mode.OFFBOARD  # flown by a client no longer driving it
         else:
             target = self._sim0 + (now - self._wall0) * float(self.speed)
         if target > self.sim.t:
+            t_before = self.sim.t
             self.sim.advance(target - self.sim.t)
+            if falling_back:
+                self.stats.realtime_fallbacks += not self._fell_back
+                self.stats.realtime_fallback_offboard_s += self.sim.t - t_before
+                self._fell_back = True
             self._after_advance()
 
     def _send_idle(self, now: float) -> None:

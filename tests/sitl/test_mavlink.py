@@ -146,8 +146,8 @@ def test_thrust_above_hover_climbs_and_attitude_step_is_tracked(sitl_factory):
     assert euler_from_quat(tuple(t.q))[0] == pytest.approx(0.2, abs=1e-6)
 
 
-def test_stream_loss_fails_safe_lands_and_disarms(sitl_factory):
-    s = sitl_factory("--speed", LOCKSTEP)
+def test_stream_loss_fails_safe_lands_and_disarms(sitl_factory, tmp_path):
+    s = sitl_factory("--speed", LOCKSTEP, "--truth-summary", str(tmp_path / "truth.json"))
     link = s.link()
     drv = _take_off_in_offboard(link, Lockstep(link), altitude_m=1.0)
     drv.step(30)
@@ -166,6 +166,14 @@ def test_stream_loss_fails_safe_lands_and_disarms(sitl_factory):
     assert hb is not None
     lpn = link.wait("LOCAL_POSITION_NED", 2)
     assert abs(lpn.z) < 0.05 and lpn.time_boot_ms - t_stop > 1000
+    s.stop()
+    import json
+
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    # once the setpoints stopped the vehicle flew on in real time, in OFFBOARD until the 1 s loss timeout's
+    # failsafe: one fallback of about that long (its own LAND afterwards is not counted)
+    assert truth["realtime_fallbacks"] == 1
+    assert 0.7 < truth["realtime_fallback_offboard_s"] < 1.3
 
 
 def test_set_message_interval_changes_the_measured_rate(sitl_factory):
