@@ -10,6 +10,7 @@ From the dataset of :mod:`companion.campaign.store`:
 - plots: a box plot of RMSE per scenario (controllers side by side, per vehicle), RMSE against each
   swept parameter per controller (median and the 10-90 % band), and a heat map of the median RMSE per
   controller for a two-parameter sweep;
+- the MAVLink runs that left lockstep (flew armed in OFFBOARD in real time: they do not repeat);
 - ``summary.md`` with the tables, and ``summary.json`` with the same numbers.
 """
 from __future__ import annotations
@@ -35,6 +36,8 @@ simulator's truth; over MAVLink, on the companion's telemetry, its noise include
 TRUTH_METRIC = "truth_rmse_position_m"
 """Every run on the truth: a MAVLink run's flight on the SITL's true trajectory (the runner's
 ``truth_rmse_position_m``), an offline run's ``rmse_position_m`` (which is on the truth already)."""
+FALLBACK_METRIC = "truth_realtime_fallback_offboard_s"
+"""A MAVLink run's time (s) flown armed in OFFBOARD in real time, lockstep lost (``sitl run --truth-summary``)."""
 CELL = ("runner", "vehicle", "scenario")
 """With the swept values, what a controller comparison holds fixed (and the seed pairs the runs)."""
 
@@ -265,6 +268,15 @@ def write_campaign_report(out_dir: str | Path, seed: int = 2026, plots: bool = T
                 lines.append("| " + " | ".join(_val(c.get(k)) for k in cell_cols) + f" | {c['pairs']} | "
                              f"{c['ratio_mean']:.3f} | [{c['ci_low']:.3f}, {c['ci_high']:.3f}] |")
             lines.append("")
+    unlocked = [r for r in rows if (r.get(f"metric.{FALLBACK_METRIC}") or 0.0) > 0.0]
+    if unlocked:
+        lines += ["", "## Runs that left lockstep", "",
+                  f"{len(unlocked)} MAVLink run(s) flew part of the flight armed in OFFBOARD in real time, with no "
+                  "setpoint driving the SITL's lockstep (a control step slower than its 0.2 s fallback): such a run "
+                  "does not repeat its key.", "", "| key | controller | vehicle | scenario | seed | real time [s] |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {r['key']} | {r['controller']} | {r['vehicle']} | {r['scenario']} | {r['seed']} | "
+                  f"{float(r[f'metric.{FALLBACK_METRIC}']):.2f} |" for r in unlocked[:50]]
     failures = [r for r in rows if r.get("status") != "ok"]
     if failures:
         lines += ["", "## Failed runs", "", "| key | controller | vehicle | scenario | seed | status | error |",
@@ -281,5 +293,6 @@ def write_campaign_report(out_dir: str | Path, seed: int = 2026, plots: bool = T
     text = "\n".join(lines) + "\n"
     (report / "summary.md").write_text(text)
     (report / "summary.json").write_text(json.dumps({"metric": metric, "groups": groups, "comparisons": comparisons,
-                                                     "runs": len(rows), "failed": n_failed}, indent=1) + "\n")
+                                                     "runs": len(rows), "failed": n_failed,
+                                                     "left_lockstep": [r["key"] for r in unlocked]}, indent=1) + "\n")
     return text

@@ -90,3 +90,28 @@ def test_the_report_writes_tables_and_plots(dataset):
 def test_a_report_without_results_is_refused(tmp_path):
     with pytest.raises(ValueError, match="no campaign results"):
         write_campaign_report(tmp_path)
+
+
+def test_a_run_that_left_lockstep_is_listed_and_one_that_did_not_is_not(tmp_path):
+    rows = [dict(_row("bsnn", 1, 0.1), runner="mavlink", **{"metric.truth_realtime_fallback_offboard_s": 0.54}),
+            dict(_row("bsnn", 2, 0.1), runner="mavlink", **{"metric.truth_realtime_fallback_offboard_s": 0.0}),
+            _row("pid", 1, 0.2)]
+    store = RunStore(tmp_path)
+    for r in rows:
+        store.add(r)
+    store.close()
+    text = write_campaign_report(tmp_path, plots=False)
+    assert "## Runs that left lockstep" in text and "1 MAVLink run(s)" in text
+    assert "| bsnn-1-1.0 | bsnn | v | s | 1 | 0.54 |" in text and "bsnn-2-1.0" not in text.split("left lockstep")[1]
+    summary = json.loads((tmp_path / "report" / "summary.json").read_text())
+    assert summary["left_lockstep"] == ["bsnn-1-1.0"]
+    assert "left lockstep" not in write_campaign_report(_without_fallbacks(tmp_path, rows), plots=False)
+
+
+def _without_fallbacks(tmp_path, rows):
+    out = tmp_path / "clean"
+    store = RunStore(out)
+    for r in rows:
+        store.add({k: v for k, v in r.items() if k != "metric.truth_realtime_fallback_offboard_s"})
+    store.close()
+    return out
