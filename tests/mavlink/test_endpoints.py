@@ -163,19 +163,19 @@ def test_a_flood_of_new_peers_does_not_push_out_the_real_one():
     try:
         real.sendto(b"hello", ("127.0.0.1", port))
         _drain(server)
+        seen = {real.getsockname()[1]}
         for k in range(5000):  # 5,000 spoofed source ports over 50 s of the server's clock
             if k % 100 == 0:
                 now[0] += 1.0
                 real.sendto(b"still here", ("127.0.0.1", port))
-            c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            c.bind(("127.0.0.1", 0))
+            c = _socket_on_a_new_port(seen)
             c.sendto(b"x", ("127.0.0.1", port))
             c.close()
             if k % 50 == 49:
                 _drain(server)
         _drain(server)
         assert real.getsockname() in server.peers and len(server.peers) <= 16
-        assert server.peers_refused >= 5000 - 16 - 4 * 50
+        assert server.peers_refused >= 5000 - 16 - 4 * 50  # the bucket admits at most 16 + 4/s × 50 s
     finally:
         server.close()
         real.close()
@@ -226,6 +226,21 @@ def test_a_routed_udp_endpoint_sends_to_its_vehicle_alone():
         server.close()
         vehicle.close()
         gcs.close()
+
+
+def _socket_on_a_new_port(seen: set[int]) -> socket.socket:
+    """A UDP socket on a loopback port not in ``seen`` (added to it). The OS hands a closed socket's port out
+    again (about 1 in 12 of 5,000 here), and a datagram from a port still in the peer table is neither a new
+    peer nor refused: the flood test missed its bound by 2 so."""
+    for _ in range(1000):
+        c = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        c.bind(("127.0.0.1", 0))
+        p = c.getsockname()[1]
+        if p not in seen:
+            seen.add(p)
+            return c
+        c.close()
+    raise AssertionError(f"no new loopback port in 1000 binds ({len(seen)} seen)")
 
 
 def _drain(ep: UdpEndpoint, want: int = 0, timeout_s: float = 2.0) -> int:
