@@ -98,10 +98,7 @@ class Identified:
 def _lagged(u: np.ndarray, dt: float, delay_s: float, tau_s: float) -> np.ndarray:
     """``u`` delayed by ``delay_s`` (whole samples) then through a first-order lag ``tau_s`` (ZOH-exact),
     starting at rest at ``u[0]``."""
-    k = int(round(delay_s / dt))
-    shifted = np.concatenate([np.full(k, u[0]), u[: len(u) - k]]) if k > 0 else u
-    a = math.exp(-dt / tau_s)
-    y: np.ndarray = lfilter([1.0 - a], [1.0, -a], shifted, zi=[a * shifted[0]])[0]
+    y: np.ndarray = _lag_columns(_shifted_grid(u, [int(round(delay_s / dt))]), dt, tau_s)[:, 0]
     return y
 
 

@@ -49,11 +49,11 @@ def truth_tracking(log: FlightLog, truth_t_s: np.ndarray, truth_position_ned_m: 
     true_ned_m = np.column_stack([np.interp(t, tt, pt[:, i]) for i in range(3)])
     e = true_ned_m - part["reference_ned_m"]
     en = np.linalg.norm(e, axis=1)
-    noise = np.linalg.norm(part["position_ned_m"] - true_ned_m, axis=1)
+    telemetry_less_truth_m = np.linalg.norm(part["position_ned_m"] - true_ned_m, axis=1)
     return {"truth_rmse_position_m": float(np.sqrt(np.mean(en ** 2))),
             "truth_max_error_position_m": float(en.max()),
             "truth_rmse_position_axis_m": {a: float(np.sqrt(np.mean(e[:, i] ** 2))) for i, a in enumerate("xyz")},
-            "telemetry_error_rms_m": float(np.sqrt(np.mean(noise ** 2)))}
+            "telemetry_error_rms_m": float(np.sqrt(np.mean(telemetry_less_truth_m ** 2)))}
 
 
 def settle_time(t: np.ndarray, err: np.ndarray, t_step: float | None, band_m: float) -> tuple[float | None, bool]:
