@@ -14,12 +14,12 @@ def run(*args, timeout=120):
                           timeout=timeout, cwd=REPO)
 
 
-@pytest.fixture
-def cli(capsys, monkeypatch):
-    """``cli(*args)``: ``companion.cli.main`` in this process (what ``python -m companion.cli`` runs, less the
+def _in_process(capsys, monkeypatch, module: str):
+    """``call(*args)``: ``module.main`` in this process (what ``python -m module`` runs, less the
     interpreter's start-up), its exit status and output as a CompletedProcess; argparse's exits included."""
-    from companion.cli import main
+    import importlib
 
+    main = importlib.import_module(module).main
     monkeypatch.chdir(REPO)
 
     def call(*args: str) -> subprocess.CompletedProcess:
@@ -28,8 +28,14 @@ def cli(capsys, monkeypatch):
         except SystemExit as exc:
             code = exc.code if isinstance(exc.code, int) else 2
         out, err = capsys.readouterr()
-        return subprocess.CompletedProcess(["companion", *args], code, out, err)
+        return subprocess.CompletedProcess([module, *args], code, out, err)
     return call
+
+
+@pytest.fixture
+def cli(capsys, monkeypatch):
+    """``cli(*args)``: ``companion.cli.main`` in this process (:func:`_in_process`)."""
+    return _in_process(capsys, monkeypatch, "companion.cli")
 
 
 @pytest.mark.slow  # an offline flight of 2 simulated seconds with its plots
@@ -109,8 +115,11 @@ def test_nonpositive_duration_is_refused(cli):
     (["mavlink_bridge.cli", "run", "--log-level", "LOUD"], "--log-level"),
     (["mavlink_bridge.cli", "monitor", "--duration", "nan"], "--duration"),
 ])
-def test_bad_command_lines_fail_at_once_naming_the_option(argv, option):
-    r = subprocess.run([sys.executable, "-m", *argv], cwd=REPO, capture_output=True, text=True, timeout=30)
+@pytest.mark.timeout(30)  # one let through would start a SITL or a flight here and hang: fail it instead
+def test_bad_command_lines_fail_at_once_naming_the_option(capsys, monkeypatch, argv, option):
+    # in process: the parse is the same (each module's main(argv)); a process per entry point and its
+    # exit status are test_bad_files_and_paths_fail_at_once_with_exit_2's, in the slow tier
+    r = _in_process(capsys, monkeypatch, argv[0])(*argv[1:])
     assert r.returncode == 2, r.stdout + r.stderr
     assert option in r.stderr and "Traceback" not in r.stderr
 
