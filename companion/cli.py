@@ -99,7 +99,9 @@ def _describe(name: str, found: Any) -> str:
     return (f"identified {name}: attitude τ {found.attitude_time_constant_s:.3f} s after "
             f"{found.attitude_delay_s:.3f} s (R² {found.attitude_r2:.2f}); thrust τ "
             f"{found.thrust_time_constant_s:.3f} s after {found.thrust_delay_s:.3f} s (R² {found.thrust_r2:.2f}); "
-            f"hover thrust {found.hover_thrust_normalized:.3f}")
+            f"hover thrust {found.hover_thrust_normalized:.3f}"
+            + ("" if found.link_round_trip_s is None
+               else f"; link round trip {found.link_round_trip_s:.3f} s (TIMESYNC)"))
 
 
 def cmd_identify(args: argparse.Namespace) -> int:

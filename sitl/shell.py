@@ -469,8 +469,11 @@ class MavlinkShell:
             self.send(self.codec.mav.timesync_encode(int(self.sim.t * 1e9), ts1), endpoint)
 
     def _after_advance(self) -> None:
-        self._answer_timesync()
+        # the instant's telemetry first, then the TIMESYNC replies due at it: a client that reads its clock
+        # off the telemetry (a lockstep companion) then reads the reply at the instant it was answered, not
+        # one period early (the round trip of a delayed link measured 10 ms short at 100 Hz)
         self.send_due()
+        self._answer_timesync()
         if self.telemetry is not None and self.sim.t >= self._truth_next:
             self._truth_next = self.sim.t + self._truth_period
             p = self.sim.plant

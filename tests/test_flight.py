@@ -82,8 +82,10 @@ def test_fly_identify_finds_the_vehicle_after_take_off_and_flies_the_mission_ret
     found = m["identified"]
     assert found["hover_thrust_normalized"] == pytest.approx(v.mass_kg * v.gravity_m_s2 / v.max_thrust_n, rel=0.05)
     assert found["attitude_time_constant_s"] + found["attitude_delay_s"] == pytest.approx(1.0 / 6.5, rel=0.25)
+    assert found["link_round_trip_s"] == pytest.approx(0.0, abs=1e-6)  # TIMESYNC: the bundled link has no delay
     overlay = tomllib.loads((tmp_path / "identified" / "overlay.toml").read_text())
     assert overlay["thrust_map"]["max_thrust_n"] == pytest.approx(v.max_thrust_n, rel=0.05)
+    assert overlay["controller"]["response"]["setpoint_delay_s"] == 0.0
     assert m["duration_s"] == pytest.approx(8.0, abs=0.1)  # the mission's hover alone
     assert m["max_error_position_m"] < 0.005 and m["nan_events"] == 0  # no bump at the handover
     _, plain = flight(scenario="helix_calm").fly("--controller", "bsnn", "--config", str(cfg), "--quiet",
@@ -136,6 +138,7 @@ def test_fly_identify_flies_the_slowest_zoo_vehicle_over_mavlink(flight, tmp_pat
     assert r.returncode == 0 and m["exit_code"] == 0, r.stdout + r.stderr
     assert m["identified"] is not None, m["identification_error"]
     assert m["identified"]["attitude_time_constant_s"] + m["identified"]["attitude_delay_s"] > 0.25  # a slow loop
+    assert m["identified"]["link_round_trip_s"] == pytest.approx(0.080, abs=1e-6)  # its 40 ms each way, TIMESYNC
     assert m["rmse_position_m"] < 0.1 and m["max_error_position_m"] < 0.3
     truth = f.truth()
     assert not truth["armed"] and truth["on_ground"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
@@ -525,8 +528,9 @@ def test_a_full_mission_over_a_serial_link_through_a_pseudo_terminal_pair(tmp_pa
 
 
 def test_the_link_round_trip_is_measured_and_too_much_of_it_is_refused_before_take_off(flight, tmp_path):
-    """TIMESYNC at 2 Hz: over the bundled link the round trip is a step or two; through 2 × 150 ms of
-    transport delay (beyond the 200 ms the position loop's 2.5 rad/s tolerates) the companion refuses."""
+    """TIMESYNC at 2 Hz, read on the vehicle's clock in lockstep: over the bundled link the round trip is 0;
+    through 2 × 150 ms of transport delay (beyond the 200 ms the position loop's 2.5 rad/s tolerates), 0.30 s
+    to the ms, and the companion refuses."""
     text = (REPO / "configs" / "zoo" / "os4.toml").read_text()
     slow = tmp_path / "slow_link.toml"
     slow.write_text(text.split("[transport]")[0] + "[transport]\nsetpoint_delay_s = 0.15\ntelemetry_delay_s = 0.15\n")
@@ -534,10 +538,11 @@ def test_the_link_round_trip_is_measured_and_too_much_of_it_is_refused_before_ta
     r, m = f.fly("--controller", "pid", "--quiet", mission="hover")
     assert r.returncode == 2, r.stdout + r.stderr  # seen before take-off: it does not fly through it
     assert "link round trip" in r.stdout + r.stderr and "refusing to take off" in r.stdout + r.stderr
-    assert 0.28 <= m["link_rtt_p50_s"] <= 0.36, m["link_rtt_p50_s"]
+    assert m["link_rtt_p50_s"] == pytest.approx(0.30, abs=1e-3), m["link_rtt_p50_s"]
     g = flight(scenario=None)
     r, m = g.fly("--controller", "pid", "--quiet", mission="hover", report="fast")
-    assert r.returncode == 0 and m["link_rtt_p50_s"] is not None and m["link_rtt_p50_s"] < 0.03, m
+    assert r.returncode == 0 and m["link_rtt_p50_s"] is not None, m
+    assert m["link_rtt_p50_s"] == pytest.approx(0.0, abs=1e-3) and m["link_rtt_max_s"] < 1e-3, m
 
 
 def test_a_ground_station_heartbeat_forwarded_by_arducopter_does_not_change_the_flight(flight):

@@ -9,7 +9,10 @@ and what the telemetry showed it fits, by least squares over a grid of dead time
   d_T), whose b gives the normalised hover thrust ``g / b``.
 
 The dead time seen is the round trip (setpoint delay + telemetry delay + the loop's own sampling);
-it is split evenly between the two directions, which the telemetry alone cannot tell apart. From the
+it is split evenly between the two directions, which the telemetry alone cannot tell apart. Over
+MAVLink the link's round trip is measured instead, by TIMESYNC (:attr:`Identified.link_round_trip_s`): the
+thrust fit trades its dead time against its time constant (their sum is what it determines), and 1 cm/s
+of velocity noise moved a link of 0 to 10 ms there. From the
 response the bandwidths follow: the attitude reference model's ω_r from the vehicle's own attitude lag
 (:func:`reference_bandwidth_for`), then the position loop's ω_c held below ``margin / T`` where ``T`` is the
 loop's whole lag, with the observer at 12 ω_c (the defaults': 8 ω_c) (:func:`bandwidths_for`), and the
@@ -88,11 +91,27 @@ class Identified:
     hover_thrust_normalized: float
     attitude_r2: float
     thrust_r2: float
+    link_round_trip_s: float | None = None
+    """The link's round trip as TIMESYNC measured it (s; the median of the flight's samples), or ``None``
+    (offline, or no reply): the thrust fit's dead time stands for it then."""
 
     def response(self) -> ResponseConfig:
-        """The :class:`ResponseConfig` to fly with: the round trip split evenly both ways."""
-        d = 0.5 * self.thrust_delay_s
-        return ResponseConfig(self.attitude_time_constant_s, self.attitude_delay_s, self.thrust_time_constant_s, d, d)
+        """The :class:`ResponseConfig` to fly with: the round trip split evenly both ways, measured when
+        :attr:`link_round_trip_s` is known, else the thrust fit's dead time.
+
+        With the round trip measured, the thrust's time constant takes the rest of the fit's whole lag,
+        ``τ_T + d_T − round trip`` (at least 0): along the fit's valley a longer dead time buys a shorter
+        time constant at nearly the same error, and their sum is the part that is well determined. On
+        os4 (no link delay) with 1 cm/s velocity noise the fit read 10 ms of dead time and 19 ms of lag
+        (36 ms and 0 without the noise); split as a 5 ms link each way, it shifted the reference of a
+        1 m/s helix by 5 ms, 3.5 mm of error the measured 0 ms takes away (docs/controller.md)."""
+        rtt = self.link_round_trip_s
+        if rtt is None:
+            d = 0.5 * self.thrust_delay_s
+            return ResponseConfig(self.attitude_time_constant_s, self.attitude_delay_s, self.thrust_time_constant_s,
+                                  d, d)
+        tau_thr = max(0.0, self.thrust_time_constant_s + self.thrust_delay_s - rtt)
+        return ResponseConfig(self.attitude_time_constant_s, self.attitude_delay_s, tau_thr, 0.5 * rtt, 0.5 * rtt)
 
 
 def _lagged(u: np.ndarray, dt: float, delay_s: float, tau_s: float) -> np.ndarray:

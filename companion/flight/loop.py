@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -77,6 +77,9 @@ PARAM_READ_WAIT_S = 1.0
 LATENCY_PHASE_BUDGET_RAD = 0.5  # the phase a link's round trip may cost the position loop at ω_c (≈ 30°)
 LATENCY_SAMPLES = 3
 TIMESYNC_PERIOD_S = 0.5
+MAX_LINK_ROUND_TRIP_S = 1.0
+"""The longest round trip (s) a retune takes from TIMESYNC (``ResponseConfig`` holds 0.5 s each way); the
+latency guard refuses or ends a flight long before it."""
 SPOOL_CLIMB_M = 0.05  # a climb this high says the motors fly, whatever the spool-up time left
 ENVELOPE_SPEED_FACTOR = 1.5
 ENVELOPE_TILT_MARGIN_DEG = 25.0
@@ -350,7 +353,7 @@ class FlightLoop:
             return None
         now = clock.now()
         self._timesync(now)
-        self._latency(now, msgs)
+        self._latency(now)
         self._imu(now)
         outcome = self.commands.check(now, msgs)
         if outcome is not None:
@@ -370,21 +373,20 @@ class FlightLoop:
             self._timesync_sent.pop(next(iter(self._timesync_sent)))
         self._send(self.link.mav.timesync_encode(0, stamp))
 
-    def _latency(self, now: float, msgs: list[Any]) -> None:
+    def _latency(self, now: float) -> None:
         """TIMESYNC replies of the locked vehicle to stamps we sent: the link's round trip. Beyond what the
         position loop tolerates (``LATENCY_PHASE_BUDGET_RAD`` / ω_c, over the round trip the config already
         compensates), the median of the last ``LATENCY_SAMPLES``: before take-off, a refusal to fly (exit 2);
         in flight, the vehicle handed to its own LAND (exit 6). A loop closed through that much delay
         oscillates or worse."""
-        tel = self.telemetry
-        for m in msgs:
-            if (m.get_type() != "TIMESYNC" or m.tc1 == 0 or m.get_srcSystem() != tel.system_id
-                    or m.get_srcComponent() != 1):
-                continue
-            sent = self._timesync_sent.pop(m.ts1, None)
+        lockstep = isinstance(self.clock, LockstepClock)
+        for ts1, vehicle_clock_s in self.telemetry.timesync_replies:
+            sent = self._timesync_sent.pop(ts1, None)
             if sent is None:
                 continue  # not a stamp of ours (or answered twice): no sample
-            self._rtts.append(now - sent)
+            # in lockstep the vehicle's time when the reply arrived, not after the frames behind it in this
+            # tick (those moved the clock one period on, at random, as the datagrams fell into ticks)
+            self._rtts.append((vehicle_clock_s if lockstep else now) - sent)
             del self._rtts[:-1000]
             recent = sorted(self._rtts[-LATENCY_SAMPLES:])
             if len(recent) < LATENCY_SAMPLES:
@@ -662,13 +664,24 @@ class FlightLoop:
         assert self.identification is not None
         self._identified_published = True
         try:
-            self._identified = self.identification.result(self.dt_nominal)
+            found = self.identification.result(self.dt_nominal)
+            rtt = self._link_round_trip_s()
+            self._identified = found if rtt is None else replace(found, link_round_trip_s=rtt)
         except ThrustNotIdentified as exc:
             self._identification_error = str(exc)
             return exc.attitude
         except IdentificationError as exc:
             self._identification_error = str(exc)
         return None
+
+    def _link_round_trip_s(self) -> float | None:
+        """The link's round trip (s) for the retune: the median of the TIMESYNC replies so far (one every
+        ``TIMESYNC_PERIOD_S`` since the vehicle's clock ran), or ``None`` with fewer than ``LATENCY_SAMPLES``
+        (the thrust fit's dead time stands for it then, :meth:`Identified.response`)."""
+        if len(self._rtts) < LATENCY_SAMPLES:
+            return None
+        rtt = float(np.median(self._rtts))
+        return rtt if 0.0 <= rtt <= MAX_LINK_ROUND_TRIP_S else None
 
     def _publish_identification(self) -> None:
         """What the fit found (or why nothing), logged and published."""
@@ -708,7 +721,9 @@ class FlightLoop:
             c = config.controller
             self.progress(f"identified: attitude τ {found.attitude_time_constant_s:.3f} s after "
                           f"{found.attitude_delay_s:.3f} s, thrust τ {found.thrust_time_constant_s:.3f} s after "
-                          f"{found.thrust_delay_s:.3f} s, hover thrust {found.hover_thrust_normalized:.3f}; flying on "
+                          f"{found.thrust_delay_s:.3f} s, hover thrust {found.hover_thrust_normalized:.3f}, link "
+                          + ("round trip not measured" if found.link_round_trip_s is None else
+                             f"round trip {found.link_round_trip_s:.3f} s (TIMESYNC)") + "; flying on "
                           f"ω_c {c.position_xy.omega_c_rad_s:.2f} / {c.position_z.omega_c_rad_s:.2f} rad/s (xy / z)")
 
     def _use(self, config: CompanionConfig, controller: ThrustAttitudeController) -> None:

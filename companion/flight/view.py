@@ -85,6 +85,10 @@ class VehicleTelemetry:
         self.clock_ms: int | None = None  # the vehicle's clock from any of its time-stamped frames (below)
         self.counters = TelemetryCounters()
         self.address: Any = None  # the link address the locked vehicle's messages come from
+        self.timesync_replies: list[tuple[int, float]] = []
+        """The last :meth:`ingest`'s TIMESYNC replies of the vehicle: ``(ts1, clock_s)``, the stamp echoed and
+        the vehicle's clock (s, :attr:`clock_s`) when the reply arrived, in arrival order (the frames before it
+        in the tick moved that clock, those after it not)."""
 
     def ingest(self, msgs: list[Any], now: float) -> bool:
         """Take a tick's messages (``now`` on the loop's clock, s); True when a newer position arrived.
@@ -94,6 +98,7 @@ class VehicleTelemetry:
         and a later heartbeat of its id that claims another autopilot or type is rejected and counted.
         """
         new_position = False
+        self.timesync_replies = []
         for m in msgs:
             src, comp = m.get_srcSystem(), m.get_srcComponent()
             kind = m.get_type()
@@ -136,6 +141,9 @@ class VehicleTelemetry:
                     self.counters.rejected_messages += 1
             elif kind == "EXTENDED_SYS_STATE":
                 self.extended = m
+            elif kind == "TIMESYNC":
+                if m.tc1 != 0:  # a reply (a request has tc1 = 0)
+                    self.timesync_replies.append((m.ts1, self.clock_s))
             elif kind == "PARAM_VALUE":
                 name = str(m.param_id).rstrip("\x00")
                 if math.isfinite(m.param_value) and (name in self.params or len(self.params) < MAX_PARAMS):

@@ -378,3 +378,22 @@ def test_an_attitude_that_fits_and_a_thrust_that_does_not_says_so_with_the_attit
         identify_in_flight(DT, roll, _first_order(roll, 0.04, 0.1), thrust, vz, (i0, i1), run.thrust_drift_order)
     tau, delay, r2 = exc.value.attitude
     assert tau == pytest.approx(0.1, rel=0.1) and delay == pytest.approx(0.04, abs=0.011) and r2 > 0.98
+
+
+def test_a_measured_link_round_trip_replaces_the_thrust_fits_dead_time_and_keeps_its_whole_lag():
+    """The thrust fit's dead time stands for the link's round trip until TIMESYNC measured it; measured, the
+    round trip is split evenly both ways and the thrust's time constant keeps the fit's whole lag
+    (``τ_T + d_T``, the part of the fit that is well determined), never below 0. The attitude is the fit's."""
+    import dataclasses
+
+    fit = Identified(0.097, 0.05, 0.019, 0.010, 0.32, 0.98, 0.99)  # os4 in 1 cm/s of velocity noise
+    plain = fit.response()
+    assert plain.setpoint_delay_s == plain.telemetry_delay_s == pytest.approx(0.005)
+    assert plain.thrust_time_constant_s == pytest.approx(0.019)
+    none = dataclasses.replace(fit, link_round_trip_s=0.0).response()  # os4 has no link delay
+    assert none.setpoint_delay_s == none.telemetry_delay_s == 0.0
+    assert none.thrust_time_constant_s == pytest.approx(0.029)
+    assert (none.attitude_time_constant_s, none.attitude_delay_s) == (0.097, 0.05)
+    long = dataclasses.replace(fit, link_round_trip_s=0.08).response()  # more link than the fit's whole lag
+    assert long.setpoint_delay_s == long.telemetry_delay_s == pytest.approx(0.04)
+    assert long.thrust_time_constant_s == 0.0

@@ -96,9 +96,6 @@ class ScriptedAutopilot:
                 elif m.get_type() == "TIMESYNC" and m.tc1 == 0:
                     self._timesync.append((self.t_ms + self.timesync_delay_ms, m.ts1))
         self.t_ms += dt_ms
-        for _due, ts1 in [x for x in self._timesync if x[0] <= self.t_ms]:
-            self.send(self.mav.timesync_encode(self.t_ms * 1_000_000, ts1))
-        self._timesync = [x for x in self._timesync if x[0] > self.t_ms]
         if self.t_ms >= self._next_hb_ms:
             self.heartbeat()
             landed = LandedState.ON_GROUND if self.position_ned_m[2] > -0.05 else LandedState.IN_AIR
@@ -108,6 +105,10 @@ class ScriptedAutopilot:
             n, e, d = self.position_ned_m
             self.send(self.mav.local_position_ned_encode(self.t_ms, n, e, d, *self.velocity_ned_m_s))
             self.send(self.mav.attitude_quaternion_encode(self.t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        # the TIMESYNC replies due at this instant after its telemetry, as the SITL sends them
+        for _due, ts1 in [x for x in self._timesync if x[0] <= self.t_ms]:
+            self.send(self.mav.timesync_encode(self.t_ms * 1_000_000, ts1))
+        self._timesync = [x for x in self._timesync if x[0] > self.t_ms]
 
     def setpoints(self) -> list[Any]:
         return [m for m in self.received if m.get_type() == "SET_ATTITUDE_TARGET"]
@@ -445,6 +446,26 @@ def test_a_link_that_slows_down_in_flight_hands_the_vehicle_to_land(config):
     assert run(loop, link, ap, clock, 4.0, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
     assert loop.machine.phase is Phase.LAND_CONFIRM
     assert any("link round trip" in s and "handed to the vehicle's LAND" in s for s in said), said
+
+
+def test_in_lockstep_the_round_trip_is_read_on_the_vehicles_clock_when_the_reply_arrived(config):
+    """TIMESYNC answered 30 ms later on the vehicle's clock: the round trip comes out 30 ms to the µs, also
+    when a tick reads two of the vehicle's instants at once. Read on the clock at the tick's end (after the
+    frames behind the reply had moved it on) it came out 40 ms; the retune now splits it as the link's
+    delays (:meth:`FlightLoop._link_round_trip_s`)."""
+    cfg = dataclasses.replace(config, link=dataclasses.replace(config.link, lockstep=True))
+    wall = ManualClock()
+    loop, link, ap = make_loop(cfg, LockstepClock(wall.wall))
+    ap.timesync_delay_ms = 30
+    for _ in range(300):  # 6 s of the vehicle's time, two of its 10 ms instants a tick
+        wall.t += 0.02
+        ap.step(10)
+        ap.step(10)
+        if loop.tick(link.poll(0.0)) is not None:
+            break
+    assert len(loop._rtts) >= 5
+    assert loop._rtts == pytest.approx([0.030] * len(loop._rtts), abs=1e-6)
+    assert loop._link_round_trip_s() == pytest.approx(0.030, abs=1e-6)
 
 
 def test_a_vehicle_left_armed_after_a_confirmed_touchdown_is_force_disarmed(config):
