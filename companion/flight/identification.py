@@ -265,14 +265,15 @@ SLOWEST_RESPONSE = Identified(attitude_time_constant_s=0.34, attitude_delay_s=0.
 
 
 def tuned_on_attitude(companion: CompanionConfig, attitude: tuple[float, float, float],
-                      thrust_map: ThrustMapConfig) -> CompanionConfig:
+                      thrust_map: ThrustMapConfig, link_round_trip_s: float | None = None) -> CompanionConfig:
     """``companion`` tuned on a fit of the attitude alone (τ s, dead time s, R²; the thrust refused:
     :class:`~companion.control.identify.ThrustNotIdentified`): the horizontal loop and the reference model
     from the vehicle's attitude, the vertical loop as for the :data:`SLOWEST_RESPONSE`, and ``thrust_map``
-    (the one flown so far) kept."""
+    (the one flown so far) kept. The link's delays are the measured ``link_round_trip_s`` (s, TIMESYNC)
+    split evenly when given, else the slowest response's (45 ms each way)."""
     tau, delay, r2 = attitude
     partial = dataclasses.replace(SLOWEST_RESPONSE, attitude_time_constant_s=tau, attitude_delay_s=delay,
-                                  attitude_r2=r2, thrust_r2=0.0)
+                                  attitude_r2=r2, thrust_r2=0.0, link_round_trip_s=link_round_trip_s)
     return dataclasses.replace(tuned(companion, partial), thrust_map=thrust_map)
 
 

@@ -697,7 +697,7 @@ class FlightLoop:
         if found is not None:
             config = tuned(self.tune_from, found)
         elif attitude_only is not None:
-            config = tuned_on_attitude(self.tune_from, attitude_only, self.config.thrust_map)
+            config = tuned_on_attitude(self.tune_from, attitude_only, self.config.thrust_map, self._link_round_trip_s())
             tau, delay, _ = attitude_only
             self._identification_error = (f"{self._identification_error}; retuned on the attitude alone (τ {tau:.3f} s "
                                           f"after {delay:.3f} s), the vertical loop as cautious as before and the "

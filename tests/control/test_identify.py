@@ -397,3 +397,19 @@ def test_a_measured_link_round_trip_replaces_the_thrust_fits_dead_time_and_keeps
     long = dataclasses.replace(fit, link_round_trip_s=0.08).response()  # more link than the fit's whole lag
     assert long.setpoint_delay_s == long.telemetry_delay_s == pytest.approx(0.04)
     assert long.thrust_time_constant_s == 0.0
+
+
+def test_a_retune_on_the_attitude_alone_takes_the_measured_link_too():
+    """A thrust fit refused leaves the vertical loop as cautious as the slowest vehicle's; its link is the
+    measured round trip when there is one (os4's 0 ms, not the slowest vehicle's 45 ms each way, which would
+    shift the reference of a 1 m/s helix 45 mm)."""
+    from companion.flight.identification import SLOWEST_RESPONSE, tuned_on_attitude
+
+    base = load_companion(None)
+    blind = tuned_on_attitude(base, (0.097, 0.05, 0.99), base.thrust_map).controller.response
+    assert blind.setpoint_delay_s == blind.telemetry_delay_s == pytest.approx(0.5 * SLOWEST_RESPONSE.thrust_delay_s)
+    seen = tuned_on_attitude(base, (0.097, 0.05, 0.99), base.thrust_map, 0.0).controller.response
+    assert seen.setpoint_delay_s == seen.telemetry_delay_s == 0.0
+    assert seen.thrust_time_constant_s == pytest.approx(SLOWEST_RESPONSE.thrust_time_constant_s
+                                                        + SLOWEST_RESPONSE.thrust_delay_s)
+    assert (seen.attitude_time_constant_s, seen.attitude_delay_s) == (0.097, 0.05)
