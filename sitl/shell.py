@@ -361,7 +361,10 @@ class MavlinkShell:
                     mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()), endpoint
                 )
         elif kind == "TIMESYNC":
-            if msg.tc1 == 0:  # answered after the link's round trip (the transport's delays, in simulated time)
+            # PX4 answers a request (tc1 = 0) on receipt, tc1 its own time in ns, ts1 echoed
+            # (src/modules/mavlink/mavlink_timesync.cpp, MavlinkTimesync::handle_message), so what a client
+            # measures is the link: here the transport's delays, in simulated time
+            if msg.tc1 == 0:
                 tr = self.sim.transport
                 self._timesync.append((self.sim.t + tr.setpoint_delay_s + tr.telemetry_delay_s, msg.ts1, endpoint))
                 del self._timesync[:-MAX_TIMESYNC_PENDING]
