@@ -92,7 +92,7 @@ class Identified:
     attitude_r2: float
     thrust_r2: float
     link_round_trip_s: float | None = None
-    """The link's round trip as TIMESYNC measured it (s; the median of the flight's samples), or ``None``
+    """The link's round trip as TIMESYNC measured it (s; a low percentile of the flight's samples), or ``None``
     (offline, or no reply): the thrust fit's dead time stands for it then."""
 
     def response(self) -> ResponseConfig:

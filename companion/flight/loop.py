@@ -77,6 +77,7 @@ PARAM_READ_WAIT_S = 1.0
 LATENCY_PHASE_BUDGET_RAD = 0.5  # the phase a link's round trip may cost the position loop at ω_c (≈ 30°)
 LATENCY_SAMPLES = 3
 TIMESYNC_PERIOD_S = 0.5
+LINK_RTT_PERCENTILE = 10.0
 MAX_LINK_ROUND_TRIP_S = 1.0
 """The longest round trip (s) a retune takes from TIMESYNC (``ResponseConfig`` holds 0.5 s each way); the
 latency guard refuses or ends a flight long before it."""
@@ -675,12 +676,17 @@ class FlightLoop:
         return None
 
     def _link_round_trip_s(self) -> float | None:
-        """The link's round trip (s) for the retune: the median of the TIMESYNC replies so far (one every
-        ``TIMESYNC_PERIOD_S`` since the vehicle's clock ran), or ``None`` with fewer than ``LATENCY_SAMPLES``
-        (the thrust fit's dead time stands for it then, :meth:`Identified.response`)."""
+        """The link's round trip (s) for the retune: the ``LINK_RTT_PERCENTILE``-th percentile (a sample, not
+        an interpolation) of the TIMESYNC replies so far (one every ``TIMESYNC_PERIOD_S`` since the vehicle's
+        clock ran), or ``None`` with fewer than ``LATENCY_SAMPLES`` (the thrust fit's dead time stands for it
+        then, :meth:`Identified.response`). A low percentile, not the median: scheduling, queues and a
+        lockstep vehicle that stepped on before a request reached it only ever add to a sample, so the path's
+        own delay is the floor of the samples (NTP's clock filter keeps the least-delay sample for the same
+        reason, RFC 5905 §10); one sample in ten may be low by mistake. A fresh clone's suite once read the
+        bundled link (no delay) as a median of 10 ms, one lockstep period."""
         if len(self._rtts) < LATENCY_SAMPLES:
             return None
-        rtt = float(np.median(self._rtts))
+        rtt = float(np.percentile(self._rtts, LINK_RTT_PERCENTILE, method="lower"))
         return rtt if 0.0 <= rtt <= MAX_LINK_ROUND_TRIP_S else None
 
     def _publish_identification(self) -> None:

@@ -468,6 +468,19 @@ def test_in_lockstep_the_round_trip_is_read_on_the_vehicles_clock_when_the_reply
     assert loop._link_round_trip_s() == pytest.approx(0.030, abs=1e-6)
 
 
+def test_the_retunes_round_trip_is_the_floor_of_the_samples_not_their_median(config):
+    """Scheduling and a lockstep vehicle that stepped on before a request reached it only add to a sample: the
+    retune takes a low percentile (a sample), so 8 samples one lockstep period long among 11 still read a
+    link of 0, and a clean record reads its own value; fewer than three samples read nothing."""
+    loop, _, _ = make_loop(config, WallClock(ManualClock().wall))
+    loop._rtts = [0.0, 0.0]
+    assert loop._link_round_trip_s() is None
+    loop._rtts = [0.01] * 5 + [0.0] * 3 + [0.01] * 3
+    assert loop._link_round_trip_s() == 0.0
+    loop._rtts = [0.08] * 20 + [0.09] * 10
+    assert loop._link_round_trip_s() == 0.08
+
+
 def test_a_vehicle_left_armed_after_a_confirmed_touchdown_is_force_disarmed(config):
     cfg = dataclasses.replace(config, offboard=dataclasses.replace(config.offboard, land_confirm_timeout_s=2.0))
     clock = ManualClock()
