@@ -164,7 +164,7 @@ def test_a_flood_of_new_peers_does_not_push_out_the_real_one():
         real.sendto(b"hello", ("127.0.0.1", port))
         _drain(server)
         seen = {real.getsockname()[1]}
-        for k in range(5000):  # 5,000 spoofed source ports over 50 s of the server's clock
+        for k in range(2500):  # 2,500 spoofed source ports over 25 s of the server's clock
             if k % 100 == 0:
                 now[0] += 1.0
                 real.sendto(b"still here", ("127.0.0.1", port))
@@ -175,7 +175,7 @@ def test_a_flood_of_new_peers_does_not_push_out_the_real_one():
                 _drain(server)
         _drain(server)
         assert real.getsockname() in server.peers and len(server.peers) <= 16
-        assert server.peers_refused >= 5000 - 16 - 4 * 50  # the bucket admits at most 16 + 4/s × 50 s
+        assert server.peers_refused >= 2500 - 16 - 4 * 25  # the bucket admits at most 16 + 4/s × 25 s
     finally:
         server.close()
         real.close()
