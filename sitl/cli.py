@@ -2,7 +2,8 @@
 
 ``sitl run`` alone starts a PX4-style vehicle that a standard client finds on the usual ports: like
 PX4's SITL it sends to 127.0.0.1:14540 (offboard APIs such as MAVSDK) and 127.0.0.1:14550 (ground
-stations), and answers whoever talks to it. Ctrl-C (SIGINT) or SIGTERM stops it cleanly.
+stations), and on each link answers the first client that talks to it, as PX4 does (``MavlinkShell``).
+Ctrl-C (SIGINT) or SIGTERM stops it cleanly.
 """
 from __future__ import annotations
 

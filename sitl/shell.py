@@ -1,6 +1,7 @@
 """The SITL vehicle's MAVLink shell: sockets, telemetry streams, commands, pacing. The thin part.
 
-Speaks like a PX4 autopilot (component 1) to any number of UDP endpoints at once; every COMMAND_LONG
+Speaks like a PX4 autopilot (component 1) to any number of UDP endpoints at once (the PX4 personality
+answers one partner on each, :meth:`MavlinkShell._lock_partner`); every COMMAND_LONG
 and COMMAND_INT gets a COMMAND_ACK with an honest result; SET_ATTITUDE_TARGET is buffered in every
 mode; telemetry rates follow SET_MESSAGE_INTERVAL. Malformed frames, bad CRCs, unknown ids, frames for
 another system and non-finite setpoints are counted and dropped (:class:`ShellStats`).
@@ -185,6 +186,7 @@ class MavlinkShell:
         self._meas_t = -1.0
         self._imu_t, self._imu_f = -1.0, (0.0, 0.0, 0.0)
         self._timesync: list = []  # (due, ts1, endpoint): replies waiting out the link's round trip
+        self.partners: dict[int, tuple[str, int]] = {}  # PX4: id(endpoint) → the one peer it answers
         self._idle_next = self._idle_hb_next = 0.0  # lockstep, before the first setpoint (wall clock)
         self._meas = sim.measured()
         self._truth_period = 1.0 / truth_rate_hz
@@ -499,9 +501,24 @@ class MavlinkShell:
                 continue
             codec = self._stream_codecs.get(id(ep), self.codec)
             for data, addr in ep.recv():
+                if self.sim.autopilot.px4 and id(ep) not in self.partners:
+                    self._lock_partner(ep, addr)
                 for msg in codec.decode(data, ep.stream):
                     self._route(msg, ep)
                     self.handle(msg, ep, addr)
+
+    def _lock_partner(self, ep: Endpoint, addr: tuple[str, int]) -> None:
+        """The PX4 personality answers one partner per link: the sender of the first datagram it reads, for
+        good. PX4's MavlinkReceiver does this on UDP (``receive_thread`` in src/modules/mavlink/
+        mavlink_receiver.cpp): its instance starts out sending to localhost at its remote port, takes the
+        source of the first datagram as its partner (at once while that address is localhost, as in SITL;
+        otherwise after 3 s), logs "partner IP", and from then on sends to that address alone, while it
+        still handles what any other source sends it. So a second client on the same port can command
+        the vehicle, and its COMMAND_ACK goes to the partner. A transport with one peer (TCP, a udpout
+        link, memory) ignores the route."""
+        self.partners[id(ep)] = addr
+        ep.route_to(addr)
+        log.info("partner %s:%d", addr[0], addr[1])
 
     def _route(self, msg, source: Endpoint) -> None:
         """The ArduPilot personality routes between its links, as ArduPilot's MAVLink_routing does

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
-from mavlink_bridge.mavlink.client import CommandError
+from mavlink_bridge.mavlink.client import CommandError, VehicleLink
 from mavlink_bridge.mavlink.modes import CopterMode, Px4AutoSub, Px4Main, px4_custom_mode
 from mavlink_bridge.mavlink.wire import mavlink as M
+from tests.sitl.conftest import free_udp_port
 
 pytestmark = pytest.mark.slow  # the SITL as a process, driven over UDP
 
@@ -61,6 +62,20 @@ def test_heartbeat_px4(sitl_factory):
     hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 3)
     assert hb is not None and hb.system_status == M.MAV_STATE_ACTIVE
     assert link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_ACCEPTED
+
+
+def test_px4_answers_its_first_partner_alone_and_hears_a_second_client(sitl_factory):
+    """PX4's MAVLink receiver on UDP: the first sender is the partner; another client on the same port is
+    handled (it can command the vehicle) but every reply, its COMMAND_ACK included, goes to the partner."""
+    s = sitl_factory("--speed", "1")
+    partner = s.link()
+    other = s.link(connect=False, system=200)
+    other.send(other.mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    ack = partner.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.target_system == 200, 10.0)
+    assert ack is not None and ack.command == M.MAV_CMD_COMPONENT_ARM_DISARM and ack.result == M.MAV_RESULT_ACCEPTED
+    hb = partner.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 5.0)
+    assert hb is not None and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED  # the second client's command acted
+    assert other.poll(0.0) == [] and not other.backlog  # the vehicle never answered the second client
 
 
 def test_heartbeat_and_modes_ardupilot(sitl_factory):
@@ -377,9 +392,11 @@ def test_signing_from_a_key_file_rejects_a_replay_from_an_earlier_run(sitl_facto
 
 
 def test_an_allow_list_lets_other_systems_read_but_not_command(sitl_factory):
-    s = sitl_factory("--trusted-sysids", "245")
+    gcs_port = free_udp_port()  # a link of its own: a PX4 link answers its first partner alone
+    s = sitl_factory("--trusted-sysids", "245", "--mavlink", f"udpin:127.0.0.1:{gcs_port}")
     trusted = s.link()  # sysid 245, the VehicleLink default
-    other = s.link(system=200)
+    other = VehicleLink(f"udpout:127.0.0.1:{gcs_port}", system=200)
+    assert other.connect(20.0) is not None
     rate = (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SYS_STATUS, 500_000)
     for cmd in (rate, (M.MAV_CMD_COMPONENT_ARM_DISARM, 1)):
         with pytest.raises(CommandError) as exc:
@@ -392,7 +409,7 @@ def test_an_allow_list_lets_other_systems_read_but_not_command(sitl_factory):
     other.send(other.mav.param_request_read_encode(1, 1, b"MPC_LAND_SPEED", -1))
     pv = other.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MPC_LAND_SPEED", 2)
     assert pv is not None and pv.param_value != 2.5  # the untrusted PARAM_SET was dropped
-    trusted.drain()  # the SITL's replies reach every peer of its port: other's DENIED ACKs too
+    trusted.drain()
     assert trusted.command(*rate).result == 0  # the trusted system may write
     trusted.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_SYS_STATUS)
     assert trusted.wait("SYS_STATUS", 2).errors_comm >= 3  # the untrusted commands and PARAM_SET, counted
