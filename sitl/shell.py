@@ -11,9 +11,10 @@ Pacing (``speed``): ``1.0`` real time, ``N`` N× real time, or ``lockstep``: sim
 back to real time when setpoints stop for ``lockstep_fallback_s`` of wall time, so heartbeats and the
 offboard-loss failsafe still run (counted while armed in OFFBOARD:
 ``ShellStats.realtime_fallback_offboard_s``, in ``sitl run --truth-summary``; such a flight is no longer
-deterministic). Before the first setpoint, simulated time stands at its start (every lockstep flight
-begins at the same instant of its scenario) while the links are sent the standing state at wall rate, so
-a client can connect. Every timestamp on the wire is simulated time.
+deterministic). A setpoint repeating the one that made the last step (the same nonzero ``time_boot_ms``)
+does not step (:meth:`MavlinkShell._repeated`). Before the first setpoint, simulated time stands at its
+start (every lockstep flight begins at the same instant of its scenario) while the links are sent the
+standing state at wall rate, so a client can connect. Every timestamp on the wire is simulated time.
 """
 from __future__ import annotations
 
@@ -107,6 +108,7 @@ class ShellStats:
     setpoints: int = 0
     commands: int = 0
     lockstep_steps: int = 0
+    lockstep_repeats: int = 0  # lockstep: setpoints that repeated the one that made the last step (not stepped)
     realtime_fallbacks: int = 0  # lockstep: times the setpoints stopped for the fallback, armed in OFFBOARD ...
     realtime_fallback_offboard_s: float = 0.0  # ... and the simulated time it flew so in real time (s)
     by_type: dict[str, int] = field(default_factory=dict)
@@ -187,6 +189,8 @@ class MavlinkShell:
         self._imu_t, self._imu_f = -1.0, (0.0, 0.0, 0.0)
         self._timesync: list = []  # (due, ts1, endpoint): replies waiting out the link's round trip
         self.partners: dict[int, tuple[str, int]] = {}  # PX4: id(endpoint) → the one peer it answers
+        self._stepped_on = 0  # lockstep: time_boot_ms of the setpoint that made the last step
+        self._ms_per_step = lockstep_period_s >= 1e-3  # every instant has a time_boot_ms of its own
         self._idle_next = self._idle_hb_next = 0.0  # lockstep, before the first setpoint (wall clock)
         self._meas = sim.measured()
         self._truth_period = 1.0 / truth_rate_hz
@@ -349,6 +353,10 @@ class MavlinkShell:
             self.stats.setpoints += 1
             if self.lockstep:
                 self._last_setpoint_wall = time.monotonic()
+                if msg.time_boot_ms != 0 and msg.time_boot_ms == self._stepped_on and self._ms_per_step:
+                    self._repeated(endpoint)
+                    return
+                self._stepped_on = msg.time_boot_ms
                 self.sim.advance(self.lockstep_period_s)
                 self.stats.lockstep_steps += 1
                 self._after_advance()
@@ -464,6 +472,24 @@ class MavlinkShell:
             self.send(self._param_value(pid, names.index(pid)), endpoint)
 
     # -- the loop ---------------------------------------------------------------------------------
+
+    def _repeated(self, endpoint: Endpoint) -> None:
+        """Lockstep: a setpoint stamped (``time_boot_ms``, nonzero) like the one that made the last step is a
+        repeat of it, not the answer to the present instant: a client that heard nothing for a while resends
+        its last setpoint (the companion after 40 ms of wall time, lest a lost setpoint stall the vehicle).
+        Stepping on it too put a second setpoint in flight for good: from then on each setpoint met the vehicle
+        one period later than the telemetry it answered (every TIMESYNC sample one period long, and the
+        flight itself one period slower), whenever the machine was loaded enough to stall a process 40 ms. A
+        repeat is applied (the same setpoint) but does not step; the present instant's position and attitude
+        go to its sender again, from the measurement already made at this instant, in case the repeat
+        came because they were lost. A client that stamps nothing (0) steps on every setpoint, and so does every
+        client when the period is under 1 ms (two instants can share a time_boot_ms)."""
+        self.stats.lockstep_repeats += 1
+        intervals, _ = self._streams[id(endpoint)]
+        for mid in (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
+            msg = self._build(mid) if intervals.get(mid, -1.0) > 0.0 else None
+            if msg is not None:
+                self.send(msg, endpoint)
 
     def _answer_timesync(self) -> None:
         due = [x for x in self._timesync if x[0] <= self.sim.t + 1e-9]

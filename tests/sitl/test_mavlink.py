@@ -1,4 +1,5 @@
 """The SITL vehicle over real UDP on 127.0.0.1, pymavlink as the client, lockstep where timing matters."""
+import json
 import math
 import os
 from typing import Any
@@ -159,6 +160,34 @@ def test_thrust_above_hover_climbs_and_attitude_step_is_tracked(sitl_factory):
     drv.step(12, q=q, thrust=HOVER / math.cos(0.2))  # ATTITUDE_TARGET streams at 10 Hz
     t = drv.last["ATTITUDE_TARGET"]
     assert euler_from_quat(tuple(t.q))[0] == pytest.approx(0.2, abs=1e-6)
+
+
+def test_a_lockstep_setpoint_sent_twice_steps_once(sitl_factory, tmp_path):
+    """A setpoint stamped like the one that made the last step (the companion's resend after 40 ms without
+    telemetry) is a repeat: the vehicle does not step on it, and answers it with the present instant again.
+    Stepping on it left a second setpoint in flight for the rest of the flight (each TIMESYNC one period long)."""
+    s = sitl_factory("--speed", LOCKSTEP, "--truth-summary", str(tmp_path / "truth.json"))
+    link = s.link()
+    drv = Lockstep(link)
+    drv.step(3)  # unstamped (0): a step per setpoint
+    t = drv.t_ms
+
+    def position_after(ms):
+        m = link.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > ms, 5.0)
+        assert m is not None, "lockstep stalled"
+        return m.time_boot_ms
+
+    sp = link.mav.set_attitude_target_encode(t, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, HOVER)
+    link.send(sp)
+    assert position_after(t) == t + 10
+    link.send(sp)  # the same stamp again: a repeat
+    again = link.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED", 5.0)
+    assert again is not None and again.time_boot_ms == t + 10  # the present instant, not a step
+    link.send(link.mav.set_attitude_target_encode(t + 10, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, HOVER))
+    assert position_after(t + 10) == t + 20  # the next instant's setpoint steps, once
+    s.stop()
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    assert truth["lockstep_repeats"] == 1
 
 
 def test_stream_loss_fails_safe_lands_and_disarms(sitl_factory, tmp_path):
