@@ -179,6 +179,8 @@ class SimulatedVehicle:
         self.mix_out = MixerOutput((0.0,) * 4, 0.0, (0.0, 0.0, 0.0), False)
         self.saturated_steps = 0
         self.steps = 0
+        self.flying_steps = 0  # autopilot periods armed and off the ground ...
+        self.flying_saturated_steps = 0  # ... and those of them with a rotor clipped
         self.transport = transport or TransportConfig()
         self._setpoints: deque[tuple[float, Quaternion, float, Vector3, int]] = deque()
         n_hist = int(self.transport.telemetry_delay_s * autopilot_rate_hz) + 2
@@ -215,15 +217,25 @@ class SimulatedVehicle:
             self.mix_out = out
             self.steps += 1
             self.saturated_steps += out.saturated
+            if ap.armed and not plant.on_ground:  # flying: on the ground the idle rotors sit at their floor
+                self.flying_steps += 1
+                self.flying_saturated_steps += out.saturated
             self.wrench = advance_plant(plant, cmd, dist, self.t - self.scenario_start_s, self._n_sub, self._dt_p,
                                         self._m0)
             self.t += self._dt_ap
             self.truth.update(plant, self._dt_ap, self.t)
 
     def truth_summary(self) -> dict:
-        """:meth:`FlightTruth.summary` at the current state."""
+        """:meth:`FlightTruth.summary` at the current state, with ``rotor_saturation_fraction``: the share of the
+        autopilot periods flown armed and off the ground in which the mixer clipped a rotor (0 before any; the
+        offline simulator's metric of the same name, over the whole flight rather than the mission alone; on
+        the ground an armed vehicle's idle rotors sit at their floor, which the mixer reports as clipped).
+        Only the vehicle knows it: a companion over MAVLink sees no rotor."""
         ap = self.autopilot
-        return self.truth.summary(ap.armed, ap.mode.value, self.plant.on_ground, self.t)
+        summary = self.truth.summary(ap.armed, ap.mode.value, self.plant.on_ground, self.t)
+        n = self.flying_steps
+        summary["rotor_saturation_fraction"] = self.flying_saturated_steps / n if n else 0.0
+        return summary
 
     def submit_setpoint(self, now: float, q_nb: Quaternion, thrust: float, rates_frd_rad_s: Vector3,
                         type_mask: int) -> bool:

@@ -43,6 +43,32 @@ def test_distance_and_tilt_are_the_largest_seen():
     assert s["touchdown_count"] == 0 and not s["on_ground"]
 
 
+def test_the_rotor_saturation_is_the_share_of_armed_periods_with_a_rotor_clipped():
+    """What a campaign reads over MAVLink as ``truth_rotor_saturation_fraction`` (the companion cannot see it):
+    armed and off the ground."""
+    from mavlink_bridge.common.frames import quat_from_euler
+    from mavlink_bridge.mavlink.modes import MavCmd, MavResult
+
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), ScenarioConfig(), position_ned_m=(0.0, 0.0, -30.0))
+    ap = sim.autopilot
+    level = (1.0, 0.0, 0.0, 0.0)
+
+    def fly(q, thrust, seconds):
+        for _ in range(round(seconds / 0.01)):
+            ap.on_setpoint(sim.t, q, thrust, (0.0, 0.0, 0.0), 7)
+            sim.advance(0.01)
+
+    fly(level, ap.hover_thrust, 0.2)  # disarmed: the stream OFFBOARD needs
+    assert sim.truth_summary()["rotor_saturation_fraction"] == 0.0  # no armed period yet
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, 6, 0)).result == MavResult.ACCEPTED
+    ap.armed = True  # started in the air
+    fly(level, ap.hover_thrust, 1.0)
+    assert sim.truth_summary()["rotor_saturation_fraction"] == 0.0  # a level hover clips nothing
+    fly(quat_from_euler(0.5, 0.0, 0.0), 1.0, 1.0)  # full thrust and a 29° roll demand: the torque clips
+    f = sim.truth_summary()["rotor_saturation_fraction"]
+    assert f == sim.flying_saturated_steps / sim.flying_steps and 0.3 < f <= 0.5 + 1e-9
+
+
 def test_the_trajectory_is_the_true_position_at_every_period_on_the_simulators_clock():
     sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), ScenarioConfig(), position_ned_m=(1.0, 2.0, -20.0),
                            record_trajectory=True)
