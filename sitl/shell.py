@@ -540,8 +540,9 @@ class MavlinkShell:
         source of the first datagram as its partner (at once while that address is localhost, as in SITL;
         otherwise after 3 s), logs "partner IP", and from then on sends to that address alone, while it
         still handles what any other source sends it. So a second client on the same port can command
-        the vehicle, and its COMMAND_ACK goes to the partner. A transport with one peer (TCP, a udpout
-        link, memory) ignores the route."""
+        the vehicle, and its COMMAND_ACK goes to the partner. On a ``udpout`` link the partner is the address
+        it sends to as long as the client answers from it (PX4's preset, replaced the same way); TCP and memory
+        links have one peer and ignore the route."""
         self.partners[id(ep)] = addr
         ep.route_to(addr)
         log.info("partner %s:%d", addr[0], addr[1])

@@ -111,8 +111,8 @@ TRUTH_METRICS = ("max_distance_m", "max_altitude_m", "max_tilt_deg", "touchdown_
 """What a MAVLink run's row keeps of the SITL's ground truth (``sitl run --truth-summary``), as ``truth_*``
 (``realtime_fallback_offboard_s``: the time the vehicle flew armed in OFFBOARD with no setpoints driving the
 lockstep; a flight with any is not the deterministic one its key names; ``rotor_saturation_fraction``: the
-share of its armed autopilot periods with a rotor clipped, which the companion's own metric of that name
-cannot see over MAVLink and leaves empty)."""
+share of its autopilot periods flown armed and off the ground with a rotor clipped, which the companion's own
+metric of that name cannot see over MAVLink and leaves empty)."""
 TRUTH_IMPACT_SPEED_M_S = 1.2  # without a companion table: its default [touchdown] impact_speed_m_s
 TRUTH_MAX_DISTANCE_M = 50.0  # ... and its default geofence radius
 
