@@ -490,6 +490,13 @@ class FlightLoop:
         """Lockstep: a tick per step of the vehicle's time (``new_position``: a position came, accepted or
         not, so that the machine sees a run of rejected ones); otherwise at the loop's rate."""
         if self.lockstep:
+            if (self._sent and self.telemetry.clock_ms == 0
+                    and self.clock.wall() - self._last_sent_wall < LOCKSTEP_FALLBACK_S):
+                # the vehicle's clock stands at 0 until its first step, and a setpoint stamped 0 cannot be told
+                # from a new one (sitl/shell.py: MavlinkShell._repeated): a second one, resent or ticked on the
+                # clock while the first step was slow, was stepped on too and kept two setpoints in flight for
+                # the whole flight (every TIMESYNC one period long, in fresh clones). One, then one a fallback later
+                return False
             quiet = self.clock.quiet_s()
             if not new_position and self.machine.phase is not Phase.CONNECTING and quiet < LOCKSTEP_FALLBACK_S:
                 wall = self.clock.wall()

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from companion.config import CompanionConfig, load_companion, load_mission
-from companion.flight.loop import FlightLoop, FlightResult, LockstepClock, WallClock
+from companion.flight.loop import LOCKSTEP_FALLBACK_S, FlightLoop, FlightResult, LockstepClock, WallClock
 from companion.flight.offboard import EXIT_COMMAND_FAILED, EXIT_ENVELOPE, EXIT_LEFT_OFFBOARD, Phase
 from companion.flight.recorder import FlightRecorder
 from mavlink_bridge.common.configfile import builtin_config
@@ -234,6 +234,26 @@ def test_lockstep_clock_ticks_on_new_positions_with_the_vehicles_dt_and_resends_
     assert loop._retransmits > before
     resent = ap.setpoints()[-1]
     assert (resent.q, resent.thrust, resent.time_boot_ms) == (last.q, last.thrust, last.time_boot_ms)
+
+
+def test_in_lockstep_one_setpoint_starts_a_vehicle_clock_standing_at_zero(config):
+    """Before its first step the SITL's clock stands at 0 and a setpoint answering it is stamped 0, which the
+    SITL cannot tell from a new one. A second setpoint while the first step is slow (resent, or ticked on the
+    clock) was stepped on too, and left two setpoints in flight for the whole flight: one, then another only
+    a lockstep fallback (0.5 s of wall time) later, in case the first was lost."""
+    cfg = dataclasses.replace(config, link=dataclasses.replace(config.link, lockstep=True))
+    wall = ManualClock()
+    loop, link, ap = make_loop(cfg, LockstepClock(wall.wall))
+    for _ in range(400):  # 4 s of wall time, the vehicle's clock at 0 throughout (step(0): the same instant)
+        wall.t += 0.01
+        ap.step(0)
+        loop.tick(link.poll(0.0))
+    ap.step(0)
+    sent_at = [m for m in ap.received if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert sent_at and all(m.time_boot_ms == 0 for m in sent_at)
+    walls = loop._send_walls[-len(sent_at):]
+    assert all(b - a >= LOCKSTEP_FALLBACK_S - 1e-9 for a, b in zip(walls, walls[1:])), walls
+    assert 2 <= len(sent_at) <= 4 / LOCKSTEP_FALLBACK_S  # not one a tick (400) nor one per resend (every 40 ms)
 
 
 def test_a_nonfinite_or_zero_attitude_is_counted_and_never_reaches_the_wire(config):
