@@ -188,7 +188,7 @@ class MavlinkShell:
         self._meas_t = -1.0
         self._imu_t, self._imu_f = -1.0, (0.0, 0.0, 0.0)
         self._timesync: list = []  # (due, ts1, endpoint): replies waiting out the link's round trip
-        self.partners: dict[int, tuple[str, int]] = {}  # PX4: id(endpoint) → the one peer it answers
+        self._partnered: set[int] = set()  # PX4: id() of the endpoints routed to their one partner
         self._stepped_on = 0  # lockstep: time_boot_ms of the setpoint that made the last step
         self._ms_per_step = lockstep_period_s >= 1e-3  # every instant has a time_boot_ms of its own
         self._idle_next = self._idle_hb_next = 0.0  # lockstep, before the first setpoint (wall clock)
@@ -527,7 +527,7 @@ class MavlinkShell:
                 continue
             codec = self._stream_codecs.get(id(ep), self.codec)
             for data, addr in ep.recv():
-                if self.sim.autopilot.px4 and id(ep) not in self.partners:
+                if self.sim.autopilot.px4 and id(ep) not in self._partnered:
                     self._lock_partner(ep, addr)
                 for msg in codec.decode(data, ep.stream):
                     self._route(msg, ep)
@@ -543,7 +543,7 @@ class MavlinkShell:
         the vehicle, and its COMMAND_ACK goes to the partner. On a ``udpout`` link the partner is the address
         it sends to as long as the client answers from it (PX4's preset, replaced the same way); TCP and memory
         links have one peer and ignore the route."""
-        self.partners[id(ep)] = addr
+        self._partnered.add(id(ep))
         ep.route_to(addr)
         log.info("partner %s:%d", addr[0], addr[1])
 

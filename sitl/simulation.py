@@ -177,8 +177,6 @@ class SimulatedVehicle:
         self._dt_p = self._dt_ap / self._n_sub
         self._m0 = vehicle.mass_kg
         self.mix_out = MixerOutput((0.0,) * 4, 0.0, (0.0, 0.0, 0.0), False)
-        self.saturated_steps = 0
-        self.steps = 0
         self.flying_steps = 0  # autopilot periods armed and off the ground ...
         self.flying_saturated_steps = 0  # ... and those of them with a rotor clipped
         self.transport = transport or TransportConfig()
@@ -215,8 +213,6 @@ class SimulatedVehicle:
             else:
                 out, cmd = MixerOutput((0.0,) * 4, 0.0, (0.0, 0.0, 0.0), False), (0.0, 0.0, 0.0, 0.0)
             self.mix_out = out
-            self.steps += 1
-            self.saturated_steps += out.saturated
             if ap.armed and not plant.on_ground:  # flying: on the ground the idle rotors sit at their floor
                 self.flying_steps += 1
                 self.flying_saturated_steps += out.saturated

@@ -689,8 +689,9 @@ class FlightLoop:
         then, :meth:`Identified.response`). A low percentile, not the median: scheduling, queues and a
         lockstep vehicle that stepped on before a request reached it only ever add to a sample, so the path's
         own delay is the floor of the samples (NTP's clock filter keeps the least-delay sample for the same
-        reason, RFC 5905 §10); one sample in ten may be low by mistake. A fresh clone's suite once read the
-        bundled link (no delay) as a median of 10 ms, one lockstep period."""
+        reason, RFC 5905 §10); one sample in ten may be low by mistake. (A fresh clone's suite once read the
+        bundled link, no delay, as 10 ms in nearly every sample: two setpoints in flight from a slow first
+        lockstep step, which :meth:`_due` now prevents.)"""
         if len(self._rtts) < LATENCY_SAMPLES:
             return None
         rtt = float(np.percentile(self._rtts, LINK_RTT_PERCENTILE, method="lower"))
