@@ -189,7 +189,7 @@ class MavlinkShell:
         self._imu_t, self._imu_f = -1.0, (0.0, 0.0, 0.0)
         self._timesync: list = []  # (due, ts1, endpoint): replies waiting out the link's round trip
         self._partnered: set[int] = set()  # PX4: id() of the endpoints routed to their one partner
-        self._stepped_on = 0  # lockstep: time_boot_ms of the setpoint that made the last step
+        self._stepped_on_ms = 0  # lockstep: time_boot_ms of the setpoint that made the last step
         self._ms_per_step = lockstep_period_s >= 1e-3  # every instant has a time_boot_ms of its own
         self._idle_next = self._idle_hb_next = 0.0  # lockstep, before the first setpoint (wall clock)
         self._meas = sim.measured()
@@ -353,10 +353,10 @@ class MavlinkShell:
             self.stats.setpoints += 1
             if self.lockstep:
                 self._last_setpoint_wall = time.monotonic()
-                if msg.time_boot_ms != 0 and msg.time_boot_ms == self._stepped_on and self._ms_per_step:
+                if msg.time_boot_ms != 0 and msg.time_boot_ms == self._stepped_on_ms and self._ms_per_step:
                     self._repeated(endpoint)
                     return
-                self._stepped_on = msg.time_boot_ms
+                self._stepped_on_ms = msg.time_boot_ms
                 self.sim.advance(self.lockstep_period_s)
                 self.stats.lockstep_steps += 1
                 self._after_advance()
