@@ -15,8 +15,8 @@ thrust fit trades its dead time against its time constant (their sum is what it 
 of velocity noise moved a link of 0 to 10 ms there. From the
 response the bandwidths follow: the attitude reference model's ω_r from the vehicle's own attitude lag
 (:func:`reference_bandwidth_for`), then the position loop's ω_c held below ``margin / T`` where ``T`` is the
-loop's whole lag, with the observer at 12 ω_c (the defaults': 8 ω_c) (:func:`bandwidths_for`), and the
-vertical loop's within the thrust's lag, its observer at 12 ω_c too (:func:`vertical_bandwidths_for`).
+loop's whole lag, with the observer at 16 ω_c (the defaults': 8 ω_c) (:func:`bandwidths_for`), and the
+vertical loop's within the thrust's lag, its observer at 12 ω_c (:func:`vertical_bandwidths_for`).
 A hover whose response is too small to fit is refused (:class:`IdentificationError`), and the caller
 keeps its defaults. In a mission's own air (:func:`identify_in_flight`) the thrust is fitted over its
 doublet's samples alone, on the measured vertical velocity, with a slow drift beside it.
@@ -395,7 +395,7 @@ def vertical_bandwidths_for(found: Identified, omega_c_default: float, omega_o_d
     """``(ω_c, ω_o)`` for the vertical channel: ω_c = ``margin`` / (the thrust's whole lag: the motors'
     time constant and the link's round trip) / ``corner_ratio`` (:func:`corner_crossover_ratio` of the
     vertical gains), at most ``raise_max`` × the default; ω_o at ``observer_ratio`` × the defaults' ratio to
-    ω_c (6 ω_c on the defaults, so 12 ω_c: the horizontal channels' identified ratio, for the same reason,
+    ω_c (6 ω_c on the defaults, so 12 ω_c: faster than the defaults for the horizontal channels' reason,
     the identified thrust response is in the observer's input).
 
     The defaults' ω_c 3 rad/s, ω_o 18 rad/s served every vehicle alike, though the thrust lag across the zoo
@@ -426,14 +426,14 @@ def vertical_bandwidths_for(found: Identified, omega_c_default: float, omega_o_d
 
 def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,
                    reference_rad_s: float, corner_ratio: float = 1.0, margin: float = 0.79,
-                   raise_max: float = 1.4, observer_ratio: float = 1.5) -> tuple[float, float]:
+                   raise_max: float = 1.4, observer_ratio: float = 2.0) -> tuple[float, float]:
     """``(ω_c, ω_o)`` for the horizontal channels: ω_c = ``margin`` / (the loop's whole lag: the attitude
     reference model 2/ω_r, the attitude loop's time constant, the thrust lag, and the dead time, the
     attitude's or the thrust's round trip, whichever is longer: horizontal acceleration comes from the
     tilt, so a loop that answers its setpoint later than the link's round trip adds that wait) divided by
     ``corner_ratio`` (:func:`corner_crossover_ratio`: the gain networks' fastest corner respects the margin
     too), and at most ``raise_max`` × the default (a stiff vehicle gets a faster loop than the defaults',
-    which serve the whole zoo unidentified); ω_o at ``observer_ratio`` × the defaults' ratio to ω_c (12 ω_c:
+    which serve the whole zoo unidentified); ω_o at ``observer_ratio`` × the defaults' ratio to ω_c (16 ω_c:
     the identified response is in the observer's input, so ξ̂ can be faster than on the defaults, which
     must serve a vehicle they do not know).
 
@@ -448,7 +448,12 @@ def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: f
     With the 1.4 cap the stiff micro_30g and racer_250 track 30–43 % better than on the defaults.
     The observer at 12 ω_c rather than 8 ω_c (readme_zoo): bsnn 4–10 % less error in turbulence and 11–17 %
     in steady wind, calm air within 3 %, 1–3 % more with a wrong mass, no new rotor saturation; over
-    MAVLink (ω_o 36 instead of 24) the disturbed helix 0.037 → 0.034 m, turbulence 0.050 → 0.045 m."""
+    MAVLink (ω_o 36 instead of 24) the disturbed helix 0.037 → 0.034 m, turbulence 0.050 → 0.045 m.
+    At 16 ω_c rather than 12 (zoo_mavlink_identified, one seed, on the truth): ladrc and bsnn 5–6 % less
+    error (median of the zoo's cells; worst +4 %, calm cells within 4 %), the largest true tilt 34° → 28°,
+    and bsnn on heavy_550 in turbulence (seed 3) from 2.2 % of its periods with a rotor clipped to none;
+    offline (readme_zoo, 2 seeds) 2 % less, rotor saturation at most 0.25 %. At 20 ω_c racer_250 clipped a
+    rotor 1.65 % of the time in turbulence offline; at 28 ω_c calm cells lost up to 14 %."""
     lag = (2.0 / reference_rad_s + found.attitude_time_constant_s + found.thrust_time_constant_s
            + max(found.attitude_delay_s, found.thrust_delay_s))
     omega_c = min(raise_max * omega_c_default, margin / lag / corner_ratio)

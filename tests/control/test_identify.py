@@ -186,7 +186,7 @@ def test_the_margin_holds_for_the_gain_boxs_upper_corner():
     lag = (2 / 20.0 + found.attitude_time_constant_s + found.thrust_time_constant_s
            + max(found.attitude_delay_s, found.thrust_delay_s))
     wc, wo = bandwidths_for(found, 2.5, 20.0, 20.0, corner_ratio=1.26)
-    assert wc * 1.26 * lag == pytest.approx(0.79, rel=1e-6) and wo / wc == pytest.approx(12.0)
+    assert wc * 1.26 * lag == pytest.approx(0.79, rel=1e-6) and wo / wc == pytest.approx(16.0)
 
 
 def test_crossover_of_the_pid_on_the_double_integrator():
@@ -220,7 +220,7 @@ def test_a_stiff_vehicle_gets_a_faster_loop_than_the_defaults_but_at_most_1_4_ti
         lag = (2 / 20.0 + found.attitude_time_constant_s + found.thrust_time_constant_s
            + max(found.attitude_delay_s, found.thrust_delay_s))
         wc, wo = bandwidths_for(found, 2.5, 20.0, 20.0, corner_ratio=1.26)
-        assert wc > 2.5 and wo / wc == pytest.approx(12.0)
+        assert wc > 2.5 and wo / wc == pytest.approx(16.0)
         if expect_capped:
             assert wc == pytest.approx(1.4 * 2.5)
         else:
