@@ -110,8 +110,9 @@ def test_generated_bad_configs_get_a_config_error_naming_a_key(name, cls, data):
         # accepted: then every number in it is finite (the schema refuses NaN and inf everywhere)
         from companion.campaign.spec import config_table
 
-        for path in _paths(config_table(obj)):
-            node = config_table(obj)
+        built = config_table(obj)
+        for path in _paths(built):
+            node = built
             for p in path:
                 node = node[p]
             assert not (isinstance(node, float) and not math.isfinite(node)), (name, path, node)
