@@ -35,8 +35,11 @@ from companion.control.config import ResponseConfig
 
 __all__ = ["Excitation", "Identified", "IdentificationError", "ThrustNotIdentified", "identify", "identify_in_flight",
            "identify_attitude", "bandwidths_for", "corner_crossover_ratio", "crossover_rad_s",
-           "reference_bandwidth_for", "vertical_bandwidths_for"]
+           "reference_bandwidth_for", "vertical_bandwidths_for", "OBSERVER_RATIO"]
 
+OBSERVER_RATIO = 2.0
+"""The identified horizontal observer's ω_o over the defaults' ratio to ω_c (8): 16 ω_c
+(:func:`bandwidths_for`)."""
 MIN_ROLL_RAD = math.radians(0.5)
 """The smallest roll (rad) each way the doublet must take the setpoint and the vehicle to be fitted."""
 DELAYS_S = tuple(0.005 * k for k in range(41))  # 0 to 200 ms
@@ -426,7 +429,7 @@ def vertical_bandwidths_for(found: Identified, omega_c_default: float, omega_o_d
 
 def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: float,
                    reference_rad_s: float, corner_ratio: float = 1.0, margin: float = 0.79,
-                   raise_max: float = 1.4, observer_ratio: float = 2.0) -> tuple[float, float]:
+                   raise_max: float = 1.4, observer_ratio: float = OBSERVER_RATIO) -> tuple[float, float]:
     """``(ω_c, ω_o)`` for the horizontal channels: ω_c = ``margin`` / (the loop's whole lag: the attitude
     reference model 2/ω_r, the attitude loop's time constant, the thrust lag, and the dead time, the
     attitude's or the thrust's round trip, whichever is longer: horizontal acceleration comes from the

@@ -45,6 +45,7 @@ import numpy as np
 
 from companion.config import CompanionConfig, ThrustMapConfig
 from companion.control.identify import (
+    OBSERVER_RATIO,
     Excitation,
     IdentificationError,
     Identified,
@@ -59,7 +60,7 @@ from companion.control.identify import (
 )
 
 __all__ = ["IdentificationRun", "tuned", "tuned_on_attitude", "cautious", "overlay_toml", "scenario_clock_args",
-           "SETTLE_S", "MAX_EXCURSION_M", "SLOWEST_RESPONSE"]
+           "SETTLE_S", "MAX_EXCURSION_M", "SLOWEST_RESPONSE", "CAUTIOUS_OBSERVER_RATIO"]
 
 SETTLE_S = 3.0
 """Plain hover before the first doublet, s: the take-off's transient gone."""
@@ -228,11 +229,11 @@ def scenario_clock_args(identify: bool) -> list[str]:
     return ["--scenario-start-s", f"{IdentificationRun.in_flight().segment_s:g}"] if identify else []
 
 
-def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
+def tuned(companion: CompanionConfig, found: Identified, observer_ratio: float = OBSERVER_RATIO) -> CompanionConfig:
     """``companion`` flying with what the identification found: the response, the thrust map from the
     hover thrust, the attitude reference model's bandwidth from the vehicle's own attitude lag
     (:func:`~companion.control.identify.reference_bandwidth_for`), and horizontal and vertical bandwidths
-    within their loops' lags (:func:`~companion.control.identify.bandwidths_for`,
+    within their loops' lags (:func:`~companion.control.identify.bandwidths_for`, its ``observer_ratio``;
     :func:`~companion.control.identify.vertical_bandwidths_for`), at the gain box's fastest corner."""
     c = companion.controller
     b = c.bsnn
@@ -242,7 +243,8 @@ def tuned(companion: CompanionConfig, found: Identified) -> CompanionConfig:
     # stiff ones the 1.4x cap holds (docs/controller.md)
     ratio = corner_crossover_ratio(c.position_xy.gains, b.kp_bounds, b.kd_bounds, b.ki_bounds)
     wr = reference_bandwidth_for(found, c.limits.attitude_reference_rad_s)
-    wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s, wr, corner_ratio=ratio)
+    wc, wo = bandwidths_for(found, c.position_xy.omega_c_rad_s, c.position_xy.omega_o_rad_s, wr, corner_ratio=ratio,
+                            observer_ratio=observer_ratio)
     xy = dataclasses.replace(c.position_xy, omega_c_rad_s=wc, omega_o_rad_s=wo)
     ratio_z = corner_crossover_ratio(c.position_z.gains, b.kp_bounds, b.kd_bounds, b.ki_bounds)
     wcz, woz = vertical_bandwidths_for(found, c.position_z.omega_c_rad_s, c.position_z.omega_o_rad_s,
@@ -262,6 +264,12 @@ SLOWEST_RESPONSE = Identified(attitude_time_constant_s=0.34, attitude_delay_s=0.
 """The slowest response the companion takes off into unidentified (``fly --identify``): the zoo's heavy_550 (a
 0.3 s PX4-style attitude loop, 80 ms motors, 40 ms of link each way) as its identification hover measures it
 (``companion identify --zoo heavy_550``). Its hover thrust is not used."""
+CAUTIOUS_OBSERVER_RATIO = 1.5
+"""The horizontal observer of the :func:`cautious` config at 12 ω_c, not the identified 16 ω_c
+(:data:`~companion.control.identify.OBSERVER_RATIO`): the faster observer is earned by a response that was
+measured, and this one is a guess. At 16 ω_c the identification hover of bsnn on heavy_550 in the zoo's
+turbulent circle (seed 2, over MAVLink) no longer fitted the attitude (R² 0.70, the hover held on this
+config), where at 12 ω_c it identifies the vehicle."""
 
 
 def tuned_on_attitude(companion: CompanionConfig, attitude: tuple[float, float, float],
@@ -284,7 +292,8 @@ def cautious(companion: CompanionConfig) -> CompanionConfig:
     rotor saturation 53–73 %, 2–3 m; over MAVLink, impacts); this flies it (bsnn 0.043 m) and the stiff ones
     too (racer_250 0.010 m, micro_30g 0.007 m, iris_450 0.017 m; ``companion sim --zoo NAME --scenario
     configs/scenarios/zoo_hover_wind.toml --config`` its overlay)."""
-    return dataclasses.replace(tuned(companion, SLOWEST_RESPONSE), thrust_map=companion.thrust_map)
+    return dataclasses.replace(tuned(companion, SLOWEST_RESPONSE, observer_ratio=CAUTIOUS_OBSERVER_RATIO),
+                               thrust_map=companion.thrust_map)
 
 
 def overlay_toml(companion: CompanionConfig, thrust_map: bool = True) -> str:

@@ -413,3 +413,17 @@ def test_a_retune_on_the_attitude_alone_takes_the_measured_link_too():
     assert seen.thrust_time_constant_s == pytest.approx(SLOWEST_RESPONSE.thrust_time_constant_s
                                                         + SLOWEST_RESPONSE.thrust_delay_s)
     assert (seen.attitude_time_constant_s, seen.attitude_delay_s) == (0.097, 0.05)
+
+
+def test_the_cautious_config_keeps_the_slower_observer_and_an_identified_one_gets_the_faster():
+    """An unknown vehicle takes off with its horizontal observer at 12 ω_c (the response is a guess); once the
+    response is measured (whole, or the attitude alone) the observer runs at 16 ω_c."""
+    from companion.flight.identification import SLOWEST_RESPONSE, cautious, tuned, tuned_on_attitude
+
+    base = load_companion(None)
+    for cfg, ratio in ((cautious(base), 12.0), (tuned(base, SLOWEST_RESPONSE), 16.0),
+                       (tuned_on_attitude(base, (0.097, 0.05, 0.99), base.thrust_map, 0.0), 16.0)):
+        xy = cfg.controller.position_xy
+        assert xy.omega_o_rad_s == pytest.approx(ratio * xy.omega_c_rad_s, rel=1e-12)
+    slow, fast = (c.controller.position_xy for c in (cautious(base), tuned(base, SLOWEST_RESPONSE)))
+    assert slow.omega_c_rad_s == fast.omega_c_rad_s and slow.omega_o_rad_s < fast.omega_o_rad_s
