@@ -452,11 +452,14 @@ def bandwidths_for(found: Identified, omega_c_default: float, omega_o_default: f
     The observer at 12 ω_c rather than 8 ω_c (readme_zoo): bsnn 4–10 % less error in turbulence and 11–17 %
     in steady wind, calm air within 3 %, 1–3 % more with a wrong mass, no new rotor saturation; over
     MAVLink (ω_o 36 instead of 24) the disturbed helix 0.037 → 0.034 m, turbulence 0.050 → 0.045 m.
-    At 16 ω_c rather than 12 (zoo_mavlink_identified, one seed, on the truth): ladrc and bsnn 5–6 % less
-    error (median of the zoo's cells; worst +4 %, calm cells within 4 %), the largest true tilt 34° → 28°,
-    and bsnn on heavy_550 in turbulence (seed 3) from 2.2 % of its periods with a rotor clipped to none;
-    offline (readme_zoo, 2 seeds) 2 % less, rotor saturation at most 0.25 %. At 20 ω_c racer_250 clipped a
-    rotor 1.65 % of the time in turbulence offline; at 28 ω_c calm cells lost up to 14 %."""
+    At 16 ω_c rather than 12 (zoo_mavlink_identified on the truth; the cautious take-off config keeps 12):
+    bsnn 0.88–1.00 of its one-seed error in every cell (median 0.94, calm cells within rounding), heavy_550 in
+    turbulence 0.669 → 0.629× pid over three seeds, and its seed-3 flight from 2.2 % of its periods with a
+    rotor clipped (35.9° of tilt) to 0.64 % (33.8°); racer_250's stiff loop in turbulence clips 0.62–0.83 %
+    (0.16 %); over MAVLink on the bundled SITL (readme_mavlink_identified) bsnn's disturbed helix 0.034 →
+    0.032 m, turbulence 0.058 → 0.054 m. Offline (readme_zoo, 2 seeds) 2 % less in the median cell, 4 % more
+    at worst, rotor saturation at most 0.25 %. At 20 ω_c racer_250 clipped a rotor 1.65 % of the time in
+    turbulence offline; at 28 ω_c calm cells lost up to 14 %."""
     lag = (2.0 / reference_rad_s + found.attitude_time_constant_s + found.thrust_time_constant_s
            + max(found.attitude_delay_s, found.thrust_delay_s))
     omega_c = min(raise_max * omega_c_default, margin / lag / corner_ratio)
