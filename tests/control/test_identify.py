@@ -421,9 +421,9 @@ def test_the_cautious_config_keeps_the_slower_observer_and_an_identified_one_get
     from companion.flight.identification import SLOWEST_RESPONSE, cautious, tuned, tuned_on_attitude
 
     base = load_companion(None)
-    for cfg, ratio in ((cautious(base), 12.0), (tuned(base, SLOWEST_RESPONSE), 16.0),
-                       (tuned_on_attitude(base, (0.097, 0.05, 0.99), base.thrust_map, 0.0), 16.0)):
-        xy = cfg.controller.position_xy
+    attitude_fit = tuned_on_attitude(base, (0.097, 0.05, 0.99), base.thrust_map, 0.0)
+    slow, fast, attitude_only = (c.controller.position_xy
+                                 for c in (cautious(base), tuned(base, SLOWEST_RESPONSE), attitude_fit))
+    for xy, ratio in ((slow, 12.0), (fast, 16.0), (attitude_only, 16.0)):
         assert xy.omega_o_rad_s == pytest.approx(ratio * xy.omega_c_rad_s, rel=1e-12)
-    slow, fast = (c.controller.position_xy for c in (cautious(base), tuned(base, SLOWEST_RESPONSE)))
     assert slow.omega_c_rad_s == fast.omega_c_rad_s and slow.omega_o_rad_s < fast.omega_o_rad_s
