@@ -1,4 +1,4 @@
-"""Scenario files: what the world does (disturbances, payload, sensor noise), how long, how fast.
+"""Scenario files: what the world does (disturbances, payload, a weak motor, sensor noise), how long, how fast.
 
 A scenario TOML's ``[reference]`` table belongs to the companion (its trajectory); the SITL ignores it
 and the companion's simulator validates it. Everything else is validated here.
@@ -11,7 +11,7 @@ from pathlib import Path
 
 from mavlink_bridge.common.configfile import read_table
 from mavlink_bridge.common.schema import ConfigError, build, param
-from sitl.physics.disturbance import DisturbanceConfig, PayloadConfig, SensorNoiseConfig
+from sitl.physics.disturbance import DisturbanceConfig, MotorFaultConfig, PayloadConfig, SensorNoiseConfig
 
 __all__ = ["ScenarioConfig", "load_scenario", "COMPANION_TABLES"]
 
@@ -30,6 +30,7 @@ class ScenarioConfig:
     controller_rate_hz: float = param(250.0, unit="Hz", min=10.0, max=2000.0)
     disturbance: tuple[DisturbanceConfig, ...] = param(())
     payload: PayloadConfig = param(default_factory=PayloadConfig)
+    motor_fault: MotorFaultConfig = param(default_factory=MotorFaultConfig)
     sensor_noise: SensorNoiseConfig = param(default_factory=SensorNoiseConfig)
     weight_relative: bool = param(False, doc="force disturbances (value, amplitudes on north, east, down) are "
                                   "in units of the vehicle's weight m g, and the payload in units of its mass: "

@@ -165,7 +165,8 @@ class SimulatedVehicle:
         if not 0.0 <= scenario_start_s <= 3600.0:
             raise ValueError(f"scenario_start_s must be within [0, 3600] s, got {scenario_start_s}")
         self.scenario_start_s = scenario_start_s
-        self.disturbances = Disturbances(scenario.disturbance, scenario.payload, rng, t_first_s=-scenario_start_s)
+        self.disturbances = Disturbances(scenario.disturbance, scenario.payload, rng, t_first_s=-scenario_start_s,
+                                         motor_fault=scenario.motor_fault)
         self.noise = SensorNoise(scenario.sensor_noise, rng)
         airborne = position_ned_m[2] < 0.0
         self.plant = Plant(vehicle, position_ned_m, rotor_speed_rad_s=None if airborne else 0.0, ground=True)

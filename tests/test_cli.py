@@ -137,6 +137,7 @@ def _cmd(tmp_path: Path, case: str) -> list[str]:
     (tmp_path / "neg.toml").write_text('name = "neg"\n[[segment]]\nduration_s = -3.0\n'
                                        'trajectory = { kind = "hover" }\n')
     (tmp_path / "negdur.toml").write_text('name = "x"\nduration_s = -5.0\n')
+    (tmp_path / "rotor5.toml").write_text('name = "x"\n[motor_fault]\nrotor = 5\nthrust_factor = 0.8\n')
     dead = "udpin:127.0.0.1:9"
     return {
         "sim report under a file": ["companion.cli", "sim", "--report", str(f / "x"), "--duration", "1", "--quiet"],
@@ -150,6 +151,7 @@ def _cmd(tmp_path: Path, case: str) -> list[str]:
         "200 x 3600 s mission": ["companion.cli", "fly", "--mission", str(tmp_path / "long.toml"), "--connect", dead],
         "negative segment": ["companion.cli", "fly", "--mission", str(tmp_path / "neg.toml"), "--connect", dead],
         "negative scenario duration": ["companion.cli", "sim", "--scenario", str(tmp_path / "negdur.toml")],
+        "a fifth rotor fails": ["sitl.cli", "run", "--scenario", str(tmp_path / "rotor5.toml"), "--duration", "1"],
     }[case]
 
 
@@ -165,6 +167,7 @@ def _cmd(tmp_path: Path, case: str) -> list[str]:
     ("200 x 3600 s mission", "segment", "at most 3600 s"),
     ("negative segment", "segment[0].duration_s", "must be > 0"),
     ("negative scenario duration", "duration_s", "must be > 0"),
+    ("a fifth rotor fails", "motor_fault.rotor", "must be <= 4"),
 ])
 def test_bad_files_and_paths_fail_at_once_with_exit_2(tmp_path, case, where, reason):
     r = subprocess.run([sys.executable, "-m", *_cmd(tmp_path, case)], cwd=REPO, capture_output=True, text=True,

@@ -108,7 +108,7 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
 
     rng = np.random.default_rng(scenario.seed)
     # the wrench's time-only parts ahead, on the sub-steps' midpoints (advance_plant's own expressions)
-    dist = Disturbances(scenario.disturbance, scenario.payload, rng).on_grid(np.array(
+    dist = Disturbances(scenario.disturbance, scenario.payload, rng, motor_fault=scenario.motor_fault).on_grid(np.array(
         [(k * dt_c + j * dt_p) + 0.5 * dt_p for k in range(n) for j in range(n_sub)]))
     noise = SensorNoise(scenario.sensor_noise, rng)
     traj = Trajectory(trajectory)

@@ -10,8 +10,9 @@ north/east/down in N, or torque about roll/pitch/yaw in N·m):
 - ``turbulence``: first-order Gauss–Markov noise (Dryden-like), std ``value``, correlation time
   ``tau_s``, drawn from the scenario's seeded generator.
 
-A ``[payload]`` adds ``mass_kg`` at ``t0_s`` (inertia unchanged); ``[sensor_noise]`` adds white
-Gaussian noise to what the controller sees (never to the truth). All randomness comes from one
+A ``[payload]`` adds ``mass_kg`` at ``t0_s`` (inertia unchanged); a ``[motor_fault]`` makes one rotor a weak
+one from ``t0_s`` (:class:`MotorFaultConfig`); ``[sensor_noise]`` adds white Gaussian noise to what the
+controller sees (never to the truth). All randomness comes from one
 ``numpy.random.Generator`` seeded by the scenario, so runs are repeatable.
 
 Times are the scenario's clock. A run may start it late (``sitl run --scenario-start-s``: a flight whose
@@ -114,6 +115,33 @@ class PayloadConfig:
 
     mass_kg: float = param(0.0, unit="kg", min=-50.0, max=50.0)
     t0_s: float = param(0.0, unit="s", min=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class MotorFaultConfig:
+    """One rotor that loses part of its thrust at ``t0_s`` (``t0_s = 0``: always), unknown to the autopilot.
+
+    From then on rotor ``rotor`` (1–4, the mixer's order of paper eq. 1: 1 and 3 on the pitch axis, 2 and 4
+    on the roll axis; 0: no fault) turns at ``√thrust_factor`` of the speed commanded, so its thrust and its
+    reaction torque (both ∝ ω²) are ``thrust_factor`` of what the mixer asked for, and at full command it
+    reaches only that fraction of its maximum thrust: a weak motor, ESC or battery lead. The autopilot's
+    mixer, rate loop and saturation report do not know; its rate integrator takes up the torque the rotor
+    no longer gives, and the vehicle loses ``(1 − thrust_factor)/4`` of its thrust at hover.
+
+    ArduPilot's SITL models the same (libraries/SITL/SITL.cpp, ``SIM_ENGINE_MUL``: "Thrust from Motors in
+    SIM_ENGINE_FAIL will be multiplied by this factor", range 0–1, ``SIM_ENGINE_FAIL`` the motor mask); PX4
+    injects a whole motor's loss (``failure motor off -i N``, docs.px4.io "System Failure Injection", with
+    ``SYS_FAILURE_EN``), which a quadrotor's attitude loop does not survive, so the partial loss is the case
+    a position controller can be judged on."""
+
+    rotor: int = param(0, min=0, max=4, doc="the weak rotor, 1-4 in the mixer's order; 0: no fault")
+    thrust_factor: float = param(1.0, min=0.0, max=1.0, doc="its thrust (and reaction torque) over the commanded")
+    t0_s: float = param(0.0, max=86400, unit="s", min=0.0, doc="start time")
+
+    @property
+    def active(self) -> bool:
+        """Whether it changes anything at all (a rotor named and a factor below 1)."""
+        return self.rotor > 0 and self.thrust_factor < 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -281,12 +309,18 @@ class Disturbances:
     t_first_s : float
         The scenario time the run starts at (s): 0, or minus how late the scenario's clock starts (module
         docstring).
+    motor_fault : MotorFaultConfig
+        A weak rotor (none by default), applied to the rotor commands (:meth:`rotor_commands`).
     """
 
     def __init__(self, entries: tuple[DisturbanceConfig, ...], payload: PayloadConfig,
-                 rng: np.random.Generator, t_first_s: float = 0.0) -> None:
+                 rng: np.random.Generator, t_first_s: float = 0.0,
+                 motor_fault: MotorFaultConfig | None = None) -> None:
         self.entries = entries
         self.payload = payload
+        fault = motor_fault or MotorFaultConfig()
+        self.motor_fault = fault
+        self._fault = (fault.rotor - 1, math.sqrt(fault.thrust_factor), fault.t0_s) if fault.active else None
         self.parts: list[Disturbance] = [DISTURBANCE_KINDS[d.kind](d, rng) for d in entries]
         for p in self.parts:
             p.start(t_first_s)
@@ -297,7 +331,22 @@ class Disturbances:
         times = [p.step_time_s for p in self.parts if p.step_time_s is not None]
         if self.payload.mass_kg != 0.0:
             times.append(self.payload.t0_s)
+        if self._fault is not None:
+            times.append(self.motor_fault.t0_s)
         return min(times) if times else None
+
+    def rotor_commands(self, rotor_cmd_rad_s: tuple[float, float, float, float],
+                       t: float) -> tuple[float, float, float, float]:
+        """The speeds (rad/s) the rotors are driven to at ``t`` (s) for the mixer's commands: the commands
+        themselves, the same tuple, but for a weak rotor from its ``t0_s`` (``√thrust_factor`` of its
+        command; :class:`MotorFaultConfig`)."""
+        fault = self._fault
+        if fault is None or (t < fault[2] and fault[2] != 0.0):
+            return rotor_cmd_rad_s
+        i, k, _ = fault
+        c = list(rotor_cmd_rad_s)
+        c[i] *= k
+        return c[0], c[1], c[2], c[3]
 
     def extra_mass_kg(self, t: float) -> float:
         """Payload mass on board at ``t`` (kg; from ``t0_s``, or always for 0)."""
@@ -348,6 +397,10 @@ class GridDisturbances:
     @property
     def step_time_s(self) -> float | None:
         return self.base.step_time_s
+
+    def rotor_commands(self, rotor_cmd_rad_s: tuple[float, float, float, float],
+                       t: float) -> tuple[float, float, float, float]:
+        return self.base.rotor_commands(rotor_cmd_rad_s, t)
 
     def masses(self, base_mass_kg: float, t_s: float, n: int, dt: float) -> list[float]:
         return self.base.masses(base_mass_kg, t_s, n, dt)

@@ -3,7 +3,8 @@
 Between two controller (or autopilot) steps the rotor commands are held and the plant advances
 ``n_sub`` fixed RK4 sub-steps of ``dt_p`` (its physics rate): at each, the payload of the scenario
 sets the mass, and the disturbance wrench is sampled at the sub-step's midpoint (the RK4 stage the
-wrench is held over); the plant adds its own drag. What the controllers see is the truth plus the
+wrench is held over); the plant adds its own drag. A weak rotor of the scenario turns slower than
+commanded from the first step that starts at or after its time. What the controllers see is the truth plus the
 scenario's sensor noise, one draw per measured instant (:func:`measure`).
 """
 from __future__ import annotations
@@ -23,10 +24,11 @@ def advance_plant(plant: Plant, rotor_cmd_rad_s: tuple[float, float, float, floa
     """Advance ``plant`` from ``t_s`` by ``n_sub`` sub-steps of ``dt_p`` s with the rotor commands held.
 
     Returns the external wrench applied (the vehicle's drag included), averaged over the sub-steps:
-    NED force (N), FRD torque (N·m).
+    NED force (N), FRD torque (N·m). The rotors are driven to ``dist.rotor_commands`` of the commands (a
+    weak rotor's fault), the mixer's own commands when there is none.
     """
-    return plant.advance(dt_p, rotor_cmd_rad_s, dist.masses(base_mass_kg, t_s, n_sub, dt_p),
-                         dist.block(t_s, n_sub, dt_p))
+    return plant.advance(dt_p, dist.rotor_commands(rotor_cmd_rad_s, t_s),
+                         dist.masses(base_mass_kg, t_s, n_sub, dt_p), dist.block(t_s, n_sub, dt_p))
 
 
 def measure(noise: SensorNoise, position_ned_m: Vector3, velocity_ned_m_s: Vector3, q_nb: Quaternion,

@@ -232,3 +232,25 @@ def test_the_cautious_config_an_unknown_vehicle_takes_off_on_flies_the_slowest_a
     if name == "heavy_550":  # the regression: the defaults on the slowest vehicle
         m = simulate_split(zoo, plain, scenario, HOVER).metrics
         assert (m["rotor_saturation_fraction"] or 0.0) > 0.2
+
+
+@pytest.mark.parametrize("name", ["px4_330", "heavy_550"])  # PX4's default loop, and the sluggish one
+def test_a_weak_motor_is_where_the_gain_networks_earn_their_place(name):
+    """configs/scenarios/zoo_motor_fault.toml: hovering after identification, rotor 1 loses 20 % of its thrust
+    (ArduPilot's SIM_ENGINE_MUL 0.8). The autopilot's rate integrator takes the torque up while the vehicle
+    tilts away; the networks raise the gains with the error and bring it back sooner than ladrc at the same
+    bandwidths (measured 0.83× on px4_330, 0.77× on heavy_550, seed 1). Every controller keeps it flying."""
+    from companion.offline.configs import load_scenario_with_reference
+    from companion.offline.split import identify_vehicle, tuned
+
+    zoo = load_zoo(name)
+    plain = companion_for(zoo, load_companion(None))
+    flown = tuned(plain, identify_vehicle(zoo, plain))
+    scenario, reference = load_scenario_with_reference(REPO / "configs/scenarios/zoo_motor_fault.toml")
+    assert scenario.motor_fault.rotor == 1 and scenario.motor_fault.thrust_factor == 0.8
+    m = {k: simulate_split(zoo, dataclasses.replace(flown, controller=flown.controller.with_kind(k)), scenario,
+                           reference).metrics for k in ("ladrc", "bsnn")}
+    assert m["bsnn"]["rmse_position_m"] < 0.9 * m["ladrc"]["rmse_position_m"], m
+    for k in m:
+        assert m[k]["tilt_max_deg"] < 20.0 and (m[k]["rotor_saturation_fraction"] or 0.0) < 0.01, (k, m[k])
+        assert m[k]["nan_events"] == 0

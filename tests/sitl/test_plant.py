@@ -7,9 +7,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sitl.physics.airframe import VehicleConfig
-from sitl.physics.disturbance import DisturbanceConfig, Disturbances, PayloadConfig, SensorNoise, SensorNoiseConfig
+from sitl.physics.disturbance import (
+    DisturbanceConfig,
+    Disturbances,
+    MotorFaultConfig,
+    PayloadConfig,
+    SensorNoise,
+    SensorNoiseConfig,
+)
 from sitl.physics.mixer import Mixer
 from sitl.physics.plant import Plant
+from sitl.physics.stepping import advance_plant
 
 MODELS = ("paper", "rigid_body")
 
@@ -242,3 +250,32 @@ def test_payload_and_noise():
     assert np.std(draws[:, 0]) == pytest.approx(0.1, rel=0.1)
     assert np.std(draws[:, 9]) == pytest.approx(0.01, rel=0.1)
     assert np.all(draws[:, 3:9] == 0.0)
+
+
+def test_a_weak_rotor_turns_at_the_root_of_its_factor_from_its_time_and_nothing_changes_before():
+    """A ``[motor_fault]`` (ArduPilot's SIM_ENGINE_MUL): rotor 1 gives 0.64 of the thrust commanded from
+    t0 = 0.5 s, the three others exactly what they gave; before t0 the flight is the unfaulted one, bit for bit."""
+    v = VehicleConfig(model="rigid_body")
+    fault = MotorFaultConfig(rotor=1, thrust_factor=0.64, t0_s=0.5)
+    faulty = Disturbances((), PayloadConfig(), np.random.default_rng(1), motor_fault=fault)
+    plain = _dist()
+    a, b = Plant(v, (0.0, 0.0, -50.0)), Plant(v, (0.0, 0.0, -50.0))
+    w = v.hover_rotor_speed_rad_s
+    cmd = (w, w, w, w)
+    assert faulty.rotor_commands(cmd, 0.49) is cmd and faulty.step_time_s == 0.5
+    t, dt = 0.0, 0.004
+    while t < 0.5 - 1e-9:
+        advance_plant(a, cmd, faulty, t, 4, 0.001, v.mass_kg)
+        advance_plant(b, cmd, plain, t, 4, 0.001, v.mass_kg)
+        t += dt
+    assert a.x == b.x and a.rotors == b.rotors
+    while t < 1.5:  # ten motor time constants and more
+        advance_plant(a, cmd, faulty, t, 4, 0.001, v.mass_kg)
+        t += dt
+    assert a.rotors[0] == pytest.approx(0.8 * w, rel=1e-9)
+    assert a.rotors[1:] == pytest.approx([w, w, w], rel=1e-12)
+    kf = v.thrust_coefficient_n_s2
+    assert a.thrust_n == pytest.approx(kf * w * w * (3 + 0.64), rel=1e-6)  # a quarter of 36 % of hover lost
+    assert a.x[5] > 0.5  # falling: the rotors gave 9 % less than the weight
+    assert MotorFaultConfig(rotor=0, thrust_factor=0.5).active is False
+    assert MotorFaultConfig(rotor=2, thrust_factor=1.0).active is False
