@@ -6,6 +6,12 @@ Scenarios are scaled to each vehicle (forces in units of its weight) and seeded 
 noise); ``bsnn``/``ladrc`` is compared *paired by seed*, with a bootstrap 95 % confidence interval of
 the mean ratio (resampling seeds), and the median ratio over all disturbed cases of the zoo with its own
 bootstrap interval (resampling vehicle × scenario cells). Wall-clock numbers are not reported here.
+
+The weak motor (``motor_fault``: rotor 1 at 0.8 of its thrust, configs/scenarios/zoo_motor_fault.toml) is
+reported beside the others, not in the issue's targets: it is a fault of the vehicle's own attitude loop
+(its rate integrator takes the torque up while the vehicle tilts away), which the ``attitude`` observer input
+leaves out of ξ̂ by design, so the observer cannot halve pid's error there; it is where the gain networks
+are judged (their own median).
 """
 from __future__ import annotations
 
@@ -24,7 +30,7 @@ from companion.config import CompanionConfig, load_companion
 from companion.control.identify import IdentificationError
 from companion.guidance.trajectory import TrajectoryConfig
 from companion.offline.split import companion_for, identify_vehicle, simulate_split, tuned
-from sitl.physics.disturbance import DisturbanceConfig, PayloadConfig, SensorNoiseConfig
+from sitl.physics.disturbance import DisturbanceConfig, MotorFaultConfig, PayloadConfig, SensorNoiseConfig
 from sitl.scenario import ScenarioConfig
 from sitl.zoo import load_zoo, zoo_names
 
@@ -34,8 +40,9 @@ G = 9.81
 CIRCLE = TrajectoryConfig(kind="circle", radius_m=1.0, period_s=6.0, ramp_s=2.0, altitude_m=2.0)
 HOVER = TrajectoryConfig(kind="hover", altitude_m=2.0)
 NOISE = SensorNoiseConfig(position_m=0.003, velocity_m_s=0.01, attitude_rad=0.002, rate_rad_s=0.005)
-ZOO_SCENARIOS = ("circle_calm", "hover_wind", "circle_turbulence", "payload_step", "mass_error")
+ZOO_SCENARIOS = ("circle_calm", "hover_wind", "circle_turbulence", "payload_step", "mass_error", "motor_fault")
 CALM = ("circle_calm",)
+FAULTS = ("motor_fault",)  # the vehicle's own fault: beside the targets (module docstring)
 KINDS = ("pid", "ladrc", "bsnn")
 
 
@@ -57,6 +64,10 @@ def zoo_scenario(name: str, mass_kg: float, seed: int) -> tuple[ScenarioConfig, 
         return ScenarioConfig(name=name, duration_s=20.0, seed=seed, disturbance=d, sensor_noise=NOISE), CIRCLE, 1.0
     if name == "payload_step":  # picks up 25 % of its mass at 5 s while hovering
         return (ScenarioConfig(name=name, duration_s=20.0, seed=seed, payload=PayloadConfig(0.25 * mass_kg, 5.0),
+                               sensor_noise=NOISE), HOVER, 1.0)
+    if name == "motor_fault":  # rotor 1 gives 0.8 of its thrust from 5 s while hovering
+        fault = MotorFaultConfig(rotor=1, thrust_factor=0.8, t0_s=5.0)
+        return (ScenarioConfig(name=name, duration_s=20.0, seed=seed, motor_fault=fault,
                                sensor_noise=NOISE), HOVER, 1.0)
     if name == "mass_error":  # the companion believes 20 % less mass than the vehicle has
         return ScenarioConfig(name=name, duration_s=20.0, seed=seed, sensor_noise=NOISE), CIRCLE, 0.8
@@ -127,6 +138,7 @@ def run_zoo_bench(out_dir: str | Path, seeds: int = 5, workers: int = 2,
              "| sat bsnn |",
              "|---|---|---|---|---|---|---|---|"]
     cell_ratio: list[float] = []
+    fault_ratio: list[float] = []
     summary: dict[str, Any] = {"cells": [], "identified": found}
     targets_met = {"disturbed ≤ 0.5 × pid": True, "calm ≤ 1.05 × pid": True, "no limit cycle": True}
     for v in names:
@@ -139,28 +151,35 @@ def run_zoo_bench(out_dir: str | Path, seeds: int = 5, workers: int = 2,
             tilt = max(by[(v, s, "bsnn", seed)]["tilt_max_deg"] for seed in range(1, seeds + 1))
             sat = max(by[(v, s, k, seed)]["rotor_saturation_fraction"] or 0.0 for k in ("ladrc", "bsnn")
                       for seed in range(1, seeds + 1))
-            calm = s in CALM
+            calm, fault = s in CALM, s in FAULTS
             worst = max(lad_pid[0], bs_pid[0])
-            if calm and worst > 1.05 or not calm and worst > 0.5:
+            if not fault and (calm and worst > 1.05 or not calm and worst > 0.5):
                 targets_met["calm ≤ 1.05 × pid" if calm else "disturbed ≤ 0.5 × pid"] = False
             if sat >= 0.01:
                 targets_met["no limit cycle"] = False
-            if not calm:
+            if fault:
+                fault_ratio.append(bs_lad[0])
+            elif not calm:
                 cell_ratio.append(bs_lad[0])
             summary["cells"].append({"vehicle": v, "scenario": s, "rmse_mean_m": mean, "ladrc_over_pid": lad_pid,
                                      "bsnn_over_pid": bs_pid, "bsnn_over_ladrc": bs_lad, "tilt_max_deg": tilt,
                                      "saturation_max": sat})
-            flag = "" if (calm and worst <= 1.05) or (not calm and worst <= 0.5) else " ✗"
+            flag = " †" if fault else ("" if (calm and worst <= 1.05) or (not calm and worst <= 0.5) else " ✗")
             lines.append(f"| {v} | {s} | {mean['pid']:.3f} | {lad_pid[0]:.2f}{flag} | {bs_pid[0]:.2f} | "
                          f"{bs_lad[0]:.2f} [{bs_lad[1]:.2f}, {bs_lad[2]:.2f}] | {tilt:.0f}° | {100 * sat:.1f} % |")
     med = median_ci(cell_ratio, rng)
+    med_fault = median_ci(fault_ratio, rng)
     summary["median_bsnn_over_ladrc_disturbed"] = med
+    summary["median_bsnn_over_ladrc_fault"] = med_fault
     summary["targets"] = targets_met
-    lines += ["", f"Median bsnn ÷ ladrc over the zoo's disturbed cells: **{med[0]:.3f}** [95 % CI {med[1]:.3f}, "
-              f"{med[2]:.3f}] (target ≤ 0.90 with the interval excluding 1: "
-              f"{'met' if med[2] < 1.0 and med[0] <= 0.9 else 'NOT met'}).", "",
+    lines += ["", f"Median bsnn ÷ ladrc over the zoo's disturbed cells (the weak motor apart): **{med[0]:.3f}** "
+              f"[95 % CI {med[1]:.3f}, {med[2]:.3f}] (target ≤ 0.90 with the interval excluding 1: "
+              f"{'met' if med[2] < 1.0 and med[0] <= 0.9 else 'NOT met'}); over the weak motor's cells: "
+              f"**{med_fault[0]:.3f}** [{med_fault[1]:.3f}, {med_fault[2]:.3f}].", "",
               "Targets: " + "; ".join(f"{k}: {'met' if ok else 'NOT met (✗ above)'}" for k, ok in targets_met.items()),
-              "", "✗: a ratio above its target (≤ 0.5 × pid disturbed, ≤ 1.05 × pid calm)."]
+              "", "✗: a ratio above its target (≤ 0.5 × pid disturbed, ≤ 1.05 × pid calm). †: the weak motor, a "
+              "fault of the vehicle's attitude loop that the observer leaves out of ξ̂ by design; beside the targets "
+              "(module docstring)."]
     text = "\n".join(lines) + "\n"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
