@@ -4,8 +4,8 @@ Between two controller (or autopilot) steps the rotor commands are held and the 
 ``n_sub`` fixed RK4 sub-steps of ``dt_p`` (its physics rate): at each, the payload of the scenario
 sets the mass, and the disturbance wrench is sampled at the sub-step's midpoint (the RK4 stage the
 wrench is held over); the plant adds its own drag. A weak rotor of the scenario turns slower than
-commanded from the first step that starts at or after its time. What the controllers see is the truth plus the
-scenario's sensor noise, one draw per measured instant (:func:`measure`).
+commanded from the first step that starts at or after its time. What the controllers see is the truth
+plus the scenario's sensor noise, one draw per measured instant (:func:`measure`).
 """
 from __future__ import annotations
 
