@@ -25,7 +25,7 @@ from sitl.physics.airframe import VehicleConfig
 if TYPE_CHECKING:
     from sitl.autopilot.modes import AutopilotConfig
 
-__all__ = ["Estimate", "InnerLoops"]
+__all__ = ["Estimate", "InnerLoops", "full_torques_n_m", "rate_integral_bounds"]
 
 
 VEL_INT_ACCEL_LIMIT_G = 0.5
@@ -41,6 +41,36 @@ class Estimate:
     q_nb: tuple[float, float, float, float]
     rates_frd_rad_s: tuple[float, float, float]
 
+
+
+def full_torques_n_m(vehicle: VehicleConfig) -> Vector3:
+    """The torque (N·m, FRD) of each axis with its rotors from their least to their greatest thrust, the
+    others held: roll and pitch ``l (F_max − F_min)``, yaw ``2 κ (F_max − F_min)`` (paper eq. 1, the plus
+    frame of :class:`~sitl.physics.mixer.Mixer`). What PX4 calls a normalised torque of 1 on that axis."""
+    kf = vehicle.thrust_coefficient_n_s2
+    span = kf * (vehicle.rotor_speed_max_rad_s ** 2 - vehicle.rotor_speed_min_rad_s ** 2)
+    kappa = vehicle.drag_coefficient_n_m_s2 / kf
+    return vehicle.arm_length_m * span, vehicle.arm_length_m * span, 2.0 * kappa * span
+
+
+def rate_integral_bounds(vehicle: VehicleConfig, config: AutopilotConfig) -> Vector3:
+    """The bound (rad) of each axis's integrated rate error, so that the integrator's torque
+    ``J rate_i ∫e`` stays within ``rate_integrator_limit`` of the axis's full torque (:func:`full_torques_n_m`).
+
+    PX4's rate controller (src/lib/rate_control/rate_control.cpp, ``RateControl::updateIntegral``) integrates
+    its I term's output and constrains it to ``±_lim_int``, MC_RR_INT_LIM / MC_PR_INT_LIM / MC_YR_INT_LIM of its
+    normalised torque (0.3 by default; mc_rate_control_params.yaml: "Can be set to increase the amount of
+    integrator available to counteract disturbances"). The SITL held ∫e itself within ±0.5 rad before, whatever
+    the gain: on heavy_550 (rate I 4 /s²) that let the integrator give 2 rad/s² of pitch, a seventh of what
+    PX4's 0.3 allows, and a rotor that lost 20 % of its thrust left it hovering 13° off its setpoint. Every
+    zoo vehicle's bound is wider than 0.5 rad (racer_250's yaw 0.61 rad the narrowest), so a flight that never
+    met the old bound flies as before, bit for bit. An axis with no I gain gets no bound (nothing integrates)."""
+    full = full_torques_n_m(vehicle)
+    out = []
+    for i in range(3):
+        gain = vehicle.inertia_kg_m2[i] * config.rate_i[i]
+        out.append(config.rate_integrator_limit[i] * full[i] / gain if gain > 0.0 else math.inf)
+    return out[0], out[1], out[2]
 
 
 class InnerLoops:
@@ -59,6 +89,7 @@ class InnerLoops:
         self.config = config
         self._vel_int = [0.0, 0.0, 0.0]
         self._rate_int = [0.0, 0.0, 0.0]
+        self._rate_int_bound = rate_integral_bounds(vehicle, config)
 
     def reset(self) -> None:
         """Zero the integrators (at arming)."""
@@ -135,7 +166,8 @@ class InnerLoops:
             rate_sp = min(max(rate_sp, -lim), lim)
             err = rate_sp - est.rates_frd_rad_s[i]
             if not landed:  # no integration on the ground
-                self._rate_int[i] = min(max(self._rate_int[i] + err * dt, -0.5), 0.5)
+                b = self._rate_int_bound[i]
+                self._rate_int[i] = min(max(self._rate_int[i] + err * dt, -b), b)
             acc = c.rate_p[i] * err + c.rate_i[i] * self._rate_int[i]
             torques.append(veh.inertia_kg_m2[i] * acc)
         return torques[0], torques[1], torques[2]

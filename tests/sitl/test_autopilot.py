@@ -1,6 +1,9 @@
 """The autopilot core without sockets: ArduCopter's GUIDED_NOGPS thrust semantics, PX4 mode logic."""
+import math
+
 import pytest
 
+from mavlink_bridge.common.frames import euler_from_quat
 from mavlink_bridge.mavlink.modes import CopterMode, MavCmd, MavResult
 from sitl.autopilot.modes import Autopilot, AutopilotConfig, Mode
 from sitl.physics.airframe import VehicleConfig
@@ -190,3 +193,37 @@ def test_px4_drops_the_roll_and_pitch_rate_feed_forward_and_arducopter_uses_it()
         rolls[name] = sim.plant.state().euler_rad[0]
     assert abs(rolls["px4"]) < 0.01
     assert rolls["ardupilot"] == pytest.approx(1.0 / ardu.autopilot.config.attitude_p[0], rel=0.2)
+
+
+@pytest.mark.parametrize("limit, level", [(0.3, True), (0.03, False)])
+def test_the_rate_integrator_takes_up_a_weak_motor_within_pxs_integrator_limit(limit, level):
+    """heavy_550 hovers on a level attitude setpoint when rotor 1 loses 20 % of its thrust. PX4's rate
+    integrator may give up to MC_PR_INT_LIM (0.3) of the axis's full torque (RateControl::updateIntegral):
+    that takes the lost torque up and the vehicle comes back level. Held to a tenth of that (about where the
+    SITL's old ±0.5 rad bound on the integrated error held it, 0.04) it stays pitched away from its setpoint,
+    as the old bound left heavy_550 13° off its own in the weak-motor hover."""
+    import dataclasses
+
+    from sitl.autopilot.control import full_torques_n_m, rate_integral_bounds
+    from sitl.physics.disturbance import MotorFaultConfig
+    from sitl.zoo import load_zoo
+
+    zoo = load_zoo("heavy_550")
+    cfg = dataclasses.replace(zoo.autopilot, rate_integrator_limit=(limit, limit, 0.3))
+    bound = rate_integral_bounds(zoo.vehicle, cfg)
+    assert bound[1] * zoo.vehicle.inertia_kg_m2[1] * cfg.rate_i[1] == pytest.approx(
+        limit * full_torques_n_m(zoo.vehicle)[1], rel=1e-12)
+    fault = ScenarioConfig(motor_fault=MotorFaultConfig(rotor=1, thrust_factor=0.8, t0_s=0.0))
+    sim = SimulatedVehicle(zoo.vehicle, cfg, fault, position_ned_m=(0.0, 0.0, -30.0))
+    ap = sim.autopilot
+    for _ in range(20):
+        ap.on_setpoint(sim.t, (1.0, 0.0, 0.0, 0.0), ap.hover_thrust, (0.0, 0.0, 0.0), 7)
+        sim.advance(0.01)
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, 6, 0)).result == MavResult.ACCEPTED
+    ap.armed = True
+    s = _fly(sim, ap.hover_thrust, 6.0)
+    pitch_deg = abs(math.degrees(euler_from_quat(s.q_nb)[1]))
+    if level:
+        assert pitch_deg < 1.0
+    else:
+        assert pitch_deg > 5.0
