@@ -239,7 +239,7 @@ def test_a_weak_motor_is_where_the_gain_networks_earn_their_place(name):
     """configs/scenarios/zoo_motor_fault.toml: hovering after identification, rotor 1 loses 20 % of its thrust
     (ArduPilot's SIM_ENGINE_MUL 0.8). The autopilot's rate integrator takes the torque up while the vehicle
     tilts away; the networks raise the gains with the error and bring it back sooner than ladrc at the same
-    bandwidths (measured 0.83× on px4_330, 0.77× on heavy_550, seed 1). Both keep it flying, upright."""
+    bandwidths (readme_zoo, 5 seeds: 0.79× on both). Both keep it flying, upright."""
     from companion.offline.configs import load_scenario_with_reference
     from companion.offline.split import identify_vehicle, tuned
 

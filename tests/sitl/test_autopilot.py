@@ -119,8 +119,10 @@ def test_armed_on_the_ground_and_never_airborne_disarms_after_the_preflight_dela
     assert not ap.armed and any("no takeoff" in text for _, text in ap.events)
 
 
-def _px4_offboard_in_the_air(scenario: ScenarioConfig | None = None, altitude_m: float = 3.0) -> SimulatedVehicle:
-    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), scenario or ScenarioConfig(),
+def _px4_offboard_in_the_air(scenario: ScenarioConfig | None = None, altitude_m: float = 3.0,
+                             vehicle: VehicleConfig | None = None,
+                             config: AutopilotConfig | None = None) -> SimulatedVehicle:
+    sim = SimulatedVehicle(vehicle or VehicleConfig(), config or AutopilotConfig(), scenario or ScenarioConfig(),
                            position_ned_m=(0.0, 0.0, -altitude_m))
     ap = sim.autopilot
     for _ in range(20):
@@ -214,14 +216,8 @@ def test_the_rate_integrator_takes_up_a_weak_motor_within_pxs_integrator_limit(l
     assert bound[1] * zoo.vehicle.inertia_kg_m2[1] * cfg.rate_i[1] == pytest.approx(
         limit * full_torques_n_m(zoo.vehicle)[1], rel=1e-12)
     fault = ScenarioConfig(motor_fault=MotorFaultConfig(rotor=1, thrust_factor=0.8, t0_s=0.0))
-    sim = SimulatedVehicle(zoo.vehicle, cfg, fault, position_ned_m=(0.0, 0.0, -30.0))
-    ap = sim.autopilot
-    for _ in range(20):
-        ap.on_setpoint(sim.t, (1.0, 0.0, 0.0, 0.0), ap.hover_thrust, (0.0, 0.0, 0.0), 7)
-        sim.advance(0.01)
-    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, 6, 0)).result == MavResult.ACCEPTED
-    ap.armed = True
-    s = _fly(sim, ap.hover_thrust, 6.0)
+    sim = _px4_offboard_in_the_air(fault, 30.0, zoo.vehicle, cfg)
+    s = _fly(sim, sim.autopilot.hover_thrust, 6.0)
     pitch_deg = abs(math.degrees(euler_from_quat(s.q_nb)[1]))
     if level:
         assert pitch_deg < 1.0
