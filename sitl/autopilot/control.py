@@ -61,7 +61,7 @@ def rate_integral_bounds(vehicle: VehicleConfig, config: AutopilotConfig) -> Vec
     its I term's output and constrains it to ``±_lim_int``, MC_RR_INT_LIM / MC_PR_INT_LIM / MC_YR_INT_LIM of its
     normalised torque (0.3 by default; mc_rate_control_params.yaml: "Can be set to increase the amount of
     integrator available to counteract disturbances"). The SITL held ∫e itself within ±0.5 rad before, whatever
-    the gain: on heavy_550 (rate I 4 /s²) that let the integrator give 2 rad/s² of pitch, a seventh of what
+    the gain: on heavy_550 (rate I 4 /s²) that let the integrator give 2 rad/s² of pitch, an eighth of what
     PX4's 0.3 allows, and a rotor that lost 20 % of its thrust left it hovering 13° off its setpoint. Every
     zoo vehicle's bound is wider than 0.5 rad (racer_250's yaw 0.61 rad the narrowest), so a flight that never
     met the old bound flies as before, bit for bit. An axis with no I gain gets no bound (nothing integrates)."""
