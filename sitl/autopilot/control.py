@@ -21,11 +21,12 @@ from mavlink_bridge.common.frames import (
     quat_multiply,
 )
 from sitl.physics.airframe import VehicleConfig
+from sitl.physics.mixer import Mixer
 
 if TYPE_CHECKING:
     from sitl.autopilot.modes import AutopilotConfig
 
-__all__ = ["Estimate", "InnerLoops", "full_torques_n_m", "rate_integral_bounds"]
+__all__ = ["Estimate", "InnerLoops", "rate_integral_bounds"]
 
 
 VEL_INT_ACCEL_LIMIT_G = 0.5
@@ -43,19 +44,10 @@ class Estimate:
 
 
 
-def full_torques_n_m(vehicle: VehicleConfig) -> Vector3:
-    """The torque (N·m, FRD) of each axis with its rotors from their least to their greatest thrust, the
-    others held: roll and pitch ``l (F_max − F_min)``, yaw ``2 κ (F_max − F_min)`` (paper eq. 1, the plus
-    frame of :class:`~sitl.physics.mixer.Mixer`). What PX4 calls a normalised torque of 1 on that axis."""
-    kf = vehicle.thrust_coefficient_n_s2
-    span = kf * (vehicle.rotor_speed_max_rad_s ** 2 - vehicle.rotor_speed_min_rad_s ** 2)
-    kappa = vehicle.drag_coefficient_n_m_s2 / kf
-    return vehicle.arm_length_m * span, vehicle.arm_length_m * span, 2.0 * kappa * span
-
-
 def rate_integral_bounds(vehicle: VehicleConfig, config: AutopilotConfig) -> Vector3:
     """The bound (rad) of each axis's integrated rate error, so that the integrator's torque
-    ``J rate_i ∫e`` stays within ``rate_integrator_limit`` of the axis's full torque (:func:`full_torques_n_m`).
+    ``J rate_i ∫e`` stays within ``rate_integrator_limit`` of the axis's full torque
+    (:meth:`~sitl.physics.mixer.Mixer.full_torques_n_m`).
 
     PX4's rate controller (src/lib/rate_control/rate_control.cpp, ``RateControl::updateIntegral``) integrates
     its I term's output and constrains it to ``±_lim_int``, MC_RR_INT_LIM / MC_PR_INT_LIM / MC_YR_INT_LIM of its
@@ -65,7 +57,7 @@ def rate_integral_bounds(vehicle: VehicleConfig, config: AutopilotConfig) -> Vec
     PX4's 0.3 allows, and a rotor that lost 20 % of its thrust left it hovering 13° off its setpoint. Every
     zoo vehicle's bound is wider than 0.5 rad (racer_250's yaw 0.61 rad the narrowest), so a flight that never
     met the old bound flies as before, bit for bit. An axis with no I gain gets no bound (nothing integrates)."""
-    full = full_torques_n_m(vehicle)
+    full = Mixer(vehicle).full_torques_n_m()
     out = []
     for i in range(3):
         gain = vehicle.inertia_kg_m2[i] * config.rate_i[i]

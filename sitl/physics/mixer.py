@@ -48,6 +48,13 @@ class Mixer:
         f1, f2, f3, f4 = forces_n
         return f1 + f2 + f3 + f4, ((f2 - f4) * self.l, (f3 - f1) * self.l, self.kappa * (f1 - f2 + f3 - f4))
 
+    def full_torques_n_m(self) -> tuple[float, float, float]:
+        """Each axis's torque (N·m, FRD) with its rotors from their least to their greatest force, the others
+        held (eq. 1): roll and pitch ``l (F_max − F_min)``, yaw ``2 κ (F_max − F_min)``. What PX4 calls a
+        normalised torque of 1 on that axis."""
+        span = self.f_max - self.f_min
+        return self.l * span, self.l * span, 2.0 * self.kappa * span
+
     def _forces(self, u: float, b: float, c: float, d: float) -> tuple[float, float, float, float]:
         s13, s24 = 0.5 * (u + d), 0.5 * (u - d)
         return 0.5 * (s13 - c), 0.5 * (s24 + b), 0.5 * (s13 + c), 0.5 * (s24 - b)

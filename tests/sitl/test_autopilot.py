@@ -206,15 +206,16 @@ def test_the_rate_integrator_takes_up_a_weak_motor_within_pxs_integrator_limit(l
     as the old bound left heavy_550 13° off its own in the weak-motor hover."""
     import dataclasses
 
-    from sitl.autopilot.control import full_torques_n_m, rate_integral_bounds
+    from sitl.autopilot.control import rate_integral_bounds
     from sitl.physics.disturbance import MotorFaultConfig
+    from sitl.physics.mixer import Mixer
     from sitl.zoo import load_zoo
 
     zoo = load_zoo("heavy_550")
     cfg = dataclasses.replace(zoo.autopilot, rate_integrator_limit=(limit, limit, 0.3))
     bound = rate_integral_bounds(zoo.vehicle, cfg)
     assert bound[1] * zoo.vehicle.inertia_kg_m2[1] * cfg.rate_i[1] == pytest.approx(
-        limit * full_torques_n_m(zoo.vehicle)[1], rel=1e-12)
+        limit * Mixer(zoo.vehicle).full_torques_n_m()[1], rel=1e-12)
     fault = ScenarioConfig(motor_fault=MotorFaultConfig(rotor=1, thrust_factor=0.8, t0_s=0.0))
     sim = _px4_offboard_in_the_air(fault, 30.0, zoo.vehicle, cfg)
     s = _fly(sim, sim.autopilot.hover_thrust, 6.0)
