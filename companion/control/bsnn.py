@@ -27,6 +27,9 @@ The paper's own learning rule is in its missing section; this is the project's f
 from __future__ import annotations
 
 import math
+from types import ModuleType
+
+import numpy as np
 
 from companion.control.bspline import UniformBSplineBasis
 from companion.control.config import BsnnConfig
@@ -74,8 +77,20 @@ def make_rule(name: str) -> LearningRule:
     raise ValueError(f"unknown learning rule {name!r}")
 
 
+def _kernel() -> ModuleType:
+    """The compiled step (:mod:`companion.control.bsnn_kernel`), imported when the first network is built."""
+    from companion.control import bsnn_kernel
+
+    return bsnn_kernel
+
+
 class GainNetworks:
     """The three B-spline gain networks (k_p, k_d, k_i) of one channel.
+
+    The step (:meth:`gains`, :meth:`learn`) is compiled (:mod:`companion.control.bsnn_kernel`): in plain
+    Python it was 2.6 µs of a channel's update, compiled 0.9 µs, the same arithmetic in the same order,
+    bit for bit (``tests/control/test_bsnn.py`` holds it to a plain-Python transcription). The state lives
+    in numpy arrays the compiled step updates in place.
 
     Parameters
     ----------
@@ -83,50 +98,40 @@ class GainNetworks:
         Basis, learning rate ``η`` (1/s), leakage ``λ`` (1/s), gain box, rule, projection.
     nominal_gains : (float, float, float)
         ``(k_p, k_d, k_i)`` nominal, 1/s², 1/s, 1/s³.
+
+    Attributes
+    ----------
+    weights : ndarray, shape (3, count)
+        ρ of k_p, k_d, k_i per basis function, each brought up to date with leakage only when it is
+        active (:meth:`snapshot` gives them all up to date).
     """
 
-    __slots__ = ("basis", "rule", "nominal", "eta", "lam", "weights", "_stamp", "_clock",
-                 "_lo", "_hi", "_project", "_active", "_decay_dt", "_decay")
+    __slots__ = ("basis", "rule", "nominal", "eta", "lam", "weights", "_stamp", "_state", "_k")
 
     def __init__(self, config: BsnnConfig, nominal_gains: tuple[float, float, float]) -> None:
+        k = self._k = _kernel()
         self.basis = UniformBSplineBasis(config.basis_count, config.order)
         self.rule = make_rule(config.rule)
         self.nominal = tuple(float(g) for g in nominal_gains)
         self.eta = config.learning_rate_per_s
         self.lam = config.leakage_per_s
         n = config.basis_count
-        self.weights = [[1.0] * n for _ in range(3)]  # ρ for k_p, k_d, k_i
-        self._stamp = [0.0] * n  # adaptation time at which each weight was last brought up to date
-        self._clock = 0.0  # adaptation time (advances only while learning is enabled), s
+        self.weights = np.ones((3, n))  # ρ for k_p, k_d, k_i
+        self._stamp = np.zeros(n)  # adaptation time at which each weight was last brought up to date
+        st = np.zeros(k.STATE_SIZE)  # its clock, the adaptation time, advances only while learning: s
+        st[k.LAM], st[k.ETA] = self.lam, self.eta
+        st[k.INV_H], st[k.INTERVALS], st[k.ORDER] = self.basis._inv_h, self.basis.intervals, self.basis.order
+        st[k.PROJECT] = 1.0 if config.projection == "box" else 0.0
+        st[k.DECAY_DT], st[k.DECAY], st[k.ACTIVE] = -1.0, 1.0, -1.0  # no decay cached, no weights active yet
         bounds = (config.kp_bounds, config.kd_bounds, config.ki_bounds)
-        self._lo = tuple(b[0] for b in bounds)
-        self._hi = tuple(b[1] for b in bounds)
-        self._project = config.projection == "box"
-        self._active: tuple[int, tuple[float, ...]] = (0, ())
-        self._decay_dt = -1.0
-        self._decay = 1.0
+        st[k.LO:k.LO + 3] = [b[0] for b in bounds]
+        st[k.HI:k.HI + 3] = [b[1] for b in bounds]
+        st[k.NOM:k.NOM + 3] = self.nominal
+        self._state = st
 
     def gains(self, sigma: float) -> tuple[float, float, float]:
         """Gains ``(k_p, k_d, k_i)`` at input ``σ`` ∈ [−1, 1]; brings the active weights' leakage up to date."""
-        c, vals = self.basis.active(sigma)
-        self._active = (c, vals)
-        w0, w1, w2 = self.weights
-        stamp, now = self._stamp, self._clock
-        kp = kd = ki = 0.0
-        j = c
-        for n_i in vals:
-            if stamp[j] != now:  # lazy, exact leakage: ρ − 1 decays by e^{−λ Δt} since last touched
-                f = math.exp(-self.lam * (now - stamp[j]))
-                w0[j] = 1.0 + (w0[j] - 1.0) * f
-                w1[j] = 1.0 + (w1[j] - 1.0) * f
-                w2[j] = 1.0 + (w2[j] - 1.0) * f
-                stamp[j] = now
-            kp += w0[j] * n_i
-            kd += w1[j] * n_i
-            ki += w2[j] * n_i
-            j += 1
-        nom = self.nominal
-        return kp * nom[0], kd * nom[1], ki * nom[2]
+        return self._k.gains(self.weights, self._stamp, self._state, sigma)  # type: ignore[no-any-return]
 
     def learn(self, r: float, sig_e: float, sig_de: float, sig_i: float, dt: float) -> None:
         """One learning step of length ``dt`` (s) on the weights active at the last :meth:`gains` call.
@@ -134,55 +139,20 @@ class GainNetworks:
         ``r`` is the learning signal, ``sig_*`` the normalised error, error rate and error integral,
         all in [−1, 1].
         """
-        c, vals = self._active
-        if not vals:
-            return
-        if dt != self._decay_dt:
-            self._decay_dt, self._decay = dt, math.exp(-self.lam * dt)
-        f = self._decay
-        self._clock += dt
-        now = self._clock
-        norm = 0.0
-        for n_i in vals:
-            norm += n_i * n_i
-        step = self.eta * r * dt / norm
-        a0, a1, a2 = step * sig_e, step * sig_de, step * sig_i
-        w0, w1, w2 = self.weights
-        stamp = self._stamp
-        project = self._project
-        lo0, lo1, lo2 = self._lo
-        hi0, hi1, hi2 = self._hi
-        j = c
-        for n_i in vals:
-            r0 = 1.0 + (w0[j] - 1.0) * f + a0 * n_i
-            r1 = 1.0 + (w1[j] - 1.0) * f + a1 * n_i
-            r2 = 1.0 + (w2[j] - 1.0) * f + a2 * n_i
-            if project:  # clip to the gain box: the whole projection (module docstring)
-                r0 = lo0 if r0 < lo0 else (hi0 if r0 > hi0 else r0)
-                r1 = lo1 if r1 < lo1 else (hi1 if r1 > hi1 else r1)
-                r2 = lo2 if r2 < lo2 else (hi2 if r2 > hi2 else r2)
-            w0[j] = r0
-            w1[j] = r1
-            w2[j] = r2
-            stamp[j] = now
-            j += 1
+        self._k.learn(self.weights, self._stamp, self._state, r, sig_e, sig_de, sig_i, dt)
 
     def carry_from(self, old: GainNetworks) -> bool:
         """Continue with ``old``'s learnt weights ρ (factors on the nominal gains, so they carry over to
         other nominal gains); False, and nothing changed, when the bases differ."""
-        if len(old._stamp) != len(self._stamp) or old.basis.order != self.basis.order:
+        if old._stamp.shape != self._stamp.shape or old.basis.order != self.basis.order:
             return False
-        self.weights = [list(row) for row in old.weights]
-        self._stamp = list(old._stamp)
-        self._clock = old._clock
+        self.weights = old.weights.copy()
+        self._stamp = old._stamp.copy()
+        self._state[self._k.CLOCK] = old._state[self._k.CLOCK]
         return True
 
     def snapshot(self) -> list[list[float]]:
         """A copy of the weights ρ (3 × count), brought up to date with leakage."""
-        out = []
-        for g in range(3):
-            row = []
-            for j, rho in enumerate(self.weights[g]):
-                row.append(1.0 + (rho - 1.0) * math.exp(-self.lam * (self._clock - self._stamp[j])))
-            out.append(row)
-        return out
+        now = float(self._state[self._k.CLOCK])
+        decay = [math.exp(-self.lam * (now - t)) for t in self._stamp.tolist()]
+        return [[1.0 + (rho - 1.0) * f for rho, f in zip(row, decay)] for row in self.weights.tolist()]

@@ -1,6 +1,7 @@
 """B-spline gain networks: nominal at start, learning, bounds, Hurwitz, exact lazy leakage."""
 import dataclasses
 import math
+import random
 
 import pytest
 from hypothesis import given, settings
@@ -113,3 +114,68 @@ def test_bounds_must_contain_the_nominal_gain():
     with pytest.raises(ConfigError) as exc:
         build(ControllerConfig, {"bsnn": {"kp_bounds": [1.1, 1.3]}})
     assert exc.value.key == "bsnn.kp_bounds"
+
+
+class _ReferenceNetworks:
+    """The networks' step in plain Python, as it was before it was compiled (the module docstring's law:
+    lazy exact leakage on the active weights, the normalised rule, the box projection)."""
+
+    def __init__(self, cfg: BsnnConfig, nominal: tuple[float, float, float]) -> None:
+        from companion.control.bspline import UniformBSplineBasis
+
+        self.basis, self.cfg, self.nominal = UniformBSplineBasis(cfg.basis_count, cfg.order), cfg, nominal
+        self.w = [[1.0] * cfg.basis_count for _ in range(3)]
+        self.stamp, self.clock = [0.0] * cfg.basis_count, 0.0
+        self.active: tuple[int, tuple[float, ...]] = (0, ())
+
+    def gains(self, sigma):
+        c, vals = self.active = self.basis.active(sigma)
+        k = [0.0, 0.0, 0.0]
+        for j, n_j in enumerate(vals, start=c):
+            if self.stamp[j] != self.clock:
+                f = math.exp(-self.cfg.leakage_per_s * (self.clock - self.stamp[j]))
+                for row in self.w:
+                    row[j] = 1.0 + (row[j] - 1.0) * f
+                self.stamp[j] = self.clock
+            for g in range(3):
+                k[g] += self.w[g][j] * n_j
+        return tuple(k[g] * self.nominal[g] for g in range(3))
+
+    def learn(self, r, sig_e, sig_de, sig_i, dt):
+        c, vals = self.active
+        if not vals:
+            return
+        f = math.exp(-self.cfg.leakage_per_s * dt)
+        self.clock += dt
+        norm = 0.0
+        for n_j in vals:
+            norm += n_j * n_j
+        step = self.cfg.learning_rate_per_s * r * dt / norm
+        boxes = (self.cfg.kp_bounds, self.cfg.kd_bounds, self.cfg.ki_bounds)
+        for j, n_j in enumerate(vals, start=c):
+            for g, a in enumerate((step * sig_e, step * sig_de, step * sig_i)):
+                rho = 1.0 + (self.w[g][j] - 1.0) * f + a * n_j
+                if self.cfg.projection == "box":
+                    rho = min(max(rho, boxes[g][0]), boxes[g][1])
+                self.w[g][j] = rho
+            self.stamp[j] = self.clock
+
+
+@pytest.mark.parametrize("order,count,projection", [(3, 7, "box"), (2, 5, "box"), (4, 9, "none"), (4, 4, "box")])
+def test_the_compiled_step_is_the_plain_python_law_bit_for_bit(order, count, projection):
+    cfg = BsnnConfig(order=order, basis_count=count, projection=projection, learning_rate_per_s=20.0,
+                     leakage_per_s=0.7)
+    compiled, reference = GainNetworks(cfg, NOMINAL), _ReferenceNetworks(cfg, NOMINAL)
+    compiled.learn(1.0, 1.0, 1.0, 1.0, 0.01)  # before any gains(): nothing is active, nothing learns
+    reference.learn(1.0, 1.0, 1.0, 1.0, 0.01)
+    rng = random.Random(order * 100 + count)
+    for _ in range(3000):  # errors inside and outside [−1, 1], steps skipped (learning gated), dt changing
+        sigma, r, sig = rng.gauss(0.0, 0.6), rng.uniform(-1, 1), rng.uniform(-1, 1)
+        dt = rng.choice([0.004, 0.004, 0.004, 0.01, rng.uniform(0.001, 0.02)])
+        assert compiled.gains(sigma) == reference.gains(sigma)
+        if rng.random() < 0.8:
+            compiled.learn(r, sig, -sig, 0.5 * sig, dt)
+            reference.learn(r, sig, -sig, 0.5 * sig, dt)
+    assert compiled.weights.tolist() == reference.w
+    assert compiled.snapshot() == [[1.0 + (rho - 1.0) * math.exp(-0.7 * (reference.clock - t))
+                                    for rho, t in zip(row, reference.stamp)] for row in reference.w]

@@ -4,6 +4,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.control.bsnn_kernel import active_into
 from companion.control.bspline import UniformBSplineBasis
 
 BASES = [(c, k) for k in (2, 3, 4) for c in (k, k + 1, 7, 12)]
@@ -30,6 +31,16 @@ def test_local_support_and_fast_path_agree(count, order, sigma):
     np.testing.assert_allclose(full[c:c + order], active, atol=1e-12)
     outside = np.delete(full, range(c, c + order))
     assert np.all(outside == 0.0)
+
+
+@pytest.mark.parametrize("count,order", BASES)
+@given(sigma=st.floats(-1.5, 1.5))
+@settings(max_examples=60, deadline=None)
+def test_the_compiled_closed_forms_are_the_python_ones_bit_for_bit(count, order, sigma):
+    b = UniformBSplineBasis(count, order)
+    vals = np.full(4, np.nan)
+    c = active_into(sigma, b._inv_h, b.intervals, order, vals)
+    assert (c, tuple(vals[:order].tolist())) == b.active(sigma)
 
 
 @pytest.mark.parametrize("count,order", [(7, 3), (9, 4), (5, 3), (12, 4)])
