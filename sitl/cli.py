@@ -101,7 +101,7 @@ def _autopilot_config(args, base: AutopilotConfig | None = None) -> AutopilotCon
     if changes:
         table = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
         table.update(changes)
-        table = {k: list(v) if isinstance(v, tuple) else v for k, v in table.items()}
+        table = {k: list(v) if isinstance(v, tuple) else v for k, v in table.items() if v is not None}  # None: unset
         try:
             cfg = build(AutopilotConfig, table)
         except ConfigError as exc:

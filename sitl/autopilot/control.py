@@ -26,7 +26,20 @@ from sitl.physics.mixer import Mixer
 if TYPE_CHECKING:
     from sitl.autopilot.modes import AutopilotConfig
 
-__all__ = ["Estimate", "InnerLoops", "rate_integral_bounds"]
+__all__ = ["Estimate", "InnerLoops", "rate_integral_bounds", "RATE_INTEGRATOR_LIMIT"]
+
+RATE_INTEGRATOR_LIMIT: dict[str, tuple[float, float, float]] = {
+    # PX4: MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM, 0.3 each (src/modules/mc_rate_control/
+    # mc_rate_control_params.yaml), the bound of the I term's output in its normalised torque
+    # (src/lib/rate_control/rate_control.cpp, RateControl::updateIntegral)
+    "px4": (0.3, 0.3, 0.3),
+    # ArduCopter: ATC_RAT_RLL_IMAX, ATC_RAT_PIT_IMAX, ATC_RAT_YAW_IMAX, 0.5 each (AC_ATC_MULTI_RATE_RP_IMAX and
+    # AC_ATC_MULTI_RATE_YAW_IMAX in libraries/AC_AttitudeControl/AC_AttitudeControl_Multi.h), the bound of
+    # AC_PID's integrator in the rate controller's output, the motors' normalised roll, pitch and yaw (±1)
+    "ardupilot": (0.5, 0.5, 0.5),
+}
+"""Each personality's rate-integrator limit, a share of each axis's full torque (roll, pitch, yaw), when
+:attr:`~sitl.autopilot.modes.AutopilotConfig.rate_integrator_limit` leaves it unset."""
 
 
 VEL_INT_ACCEL_LIMIT_G = 0.5
@@ -47,7 +60,8 @@ class Estimate:
 def rate_integral_bounds(vehicle: VehicleConfig, config: AutopilotConfig) -> Vector3:
     """The bound (rad) of each axis's integrated rate error, so that the integrator's torque
     ``J rate_i ∫e`` stays within ``rate_integrator_limit`` of the axis's full torque
-    (:meth:`~sitl.physics.mixer.Mixer.full_torques_n_m`).
+    (:meth:`~sitl.physics.mixer.Mixer.full_torques_n_m`); unset, the personality's
+    (:data:`RATE_INTEGRATOR_LIMIT`: PX4 0.3, ArduCopter 0.5).
 
     PX4's rate controller (src/lib/rate_control/rate_control.cpp, ``RateControl::updateIntegral``) integrates
     its I term's output and constrains it to ``±_lim_int``, MC_RR_INT_LIM / MC_PR_INT_LIM / MC_YR_INT_LIM of its
@@ -58,10 +72,11 @@ def rate_integral_bounds(vehicle: VehicleConfig, config: AutopilotConfig) -> Vec
     zoo vehicle's bound is wider than 0.5 rad (racer_250's yaw 0.61 rad the narrowest), so a flight that never
     met the old bound flies as before, bit for bit. An axis with no I gain gets no bound (nothing integrates)."""
     full = Mixer(vehicle).full_torques_n_m()
+    limit = config.rate_integrator_limit or RATE_INTEGRATOR_LIMIT[config.personality]
     out = []
     for i in range(3):
         gain = vehicle.inertia_kg_m2[i] * config.rate_i[i]
-        out.append(config.rate_integrator_limit[i] * full[i] / gain if gain > 0.0 else math.inf)
+        out.append(limit[i] * full[i] / gain if gain > 0.0 else math.inf)
     return out[0], out[1], out[2]
 
 

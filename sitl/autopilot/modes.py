@@ -84,10 +84,11 @@ class AutopilotConfig:
     attitude_p: tuple[float, float, float] = param((6.5, 6.5, 2.8), unit="1/s", gt=0.0, doc="MC_*_P")
     rate_p: tuple[float, float, float] = param((25.0, 25.0, 10.0), unit="1/s", gt=0.0)
     rate_i: tuple[float, float, float] = param((15.0, 15.0, 5.0), unit="1/s^2", min=0.0)
-    rate_integrator_limit: tuple[float, float, float] = param(
-        (0.3, 0.3, 0.3), min=0.0, max=1.0,
-        doc="the rate integrator's torque as a share of the axis's full torque: PX4's MC_RR_INT_LIM, MC_PR_INT_LIM, "
-            "MC_YR_INT_LIM (0.3 each)")
+    rate_integrator_limit: tuple[float, float, float] | None = param(
+        None, min=0.0, max=1.0,
+        doc="the rate integrator's torque as a share of the axis's full torque (roll, pitch, yaw); unset: the "
+            "personality's (sitl.autopilot.control.RATE_INTEGRATOR_LIMIT: PX4's MC_*_INT_LIM 0.3, ArduCopter's "
+            "ATC_RAT_*_IMAX 0.5)")
     rate_max_rad_s: tuple[float, float, float] = param((3.8, 3.8, 1.6), unit="rad/s", gt=0.0)
     position_p: float = param(1.0, unit="1/s", gt=0.0, doc="MPC_XY_P / MPC_Z_P")
     velocity_p: float = param(3.0, unit="1/s", gt=0.0)

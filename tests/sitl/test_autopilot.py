@@ -224,3 +224,27 @@ def test_the_rate_integrator_takes_up_a_weak_motor_within_pxs_integrator_limit(l
         assert pitch_deg < 1.0
     else:
         assert pitch_deg > 5.0
+
+
+def test_each_personality_bounds_its_rate_integrator_as_its_autopilot_does():
+    """Unset, the rate integrator's limit is the personality's: PX4's MC_*_INT_LIM (0.3 of the axis's full
+    torque), ArduCopter's ATC_RAT_*_IMAX (0.5 of the motors' normalised output); a limit the file sets
+    overrides either."""
+    import dataclasses
+
+    from sitl.autopilot.control import RATE_INTEGRATOR_LIMIT, rate_integral_bounds
+    from sitl.physics.mixer import Mixer
+    from sitl.zoo import load_zoo
+
+    zoo = load_zoo("iris_450")
+    assert zoo.autopilot.rate_integrator_limit is None
+    full = Mixer(zoo.vehicle).full_torques_n_m()
+    for personality, share in (("px4", 0.3), ("ardupilot", 0.5)):
+        assert RATE_INTEGRATOR_LIMIT[personality] == (share, share, share)
+        cfg = dataclasses.replace(zoo.autopilot, personality=personality)
+        for i, bound in enumerate(rate_integral_bounds(zoo.vehicle, cfg)):
+            assert bound * zoo.vehicle.inertia_kg_m2[i] * cfg.rate_i[i] == pytest.approx(share * full[i], rel=1e-12)
+    own = dataclasses.replace(zoo.autopilot, personality="ardupilot", rate_integrator_limit=(0.1, 0.2, 0.3))
+    torques = [b * j * k for b, j, k in zip(rate_integral_bounds(zoo.vehicle, own), zoo.vehicle.inertia_kg_m2,
+                                            own.rate_i)]
+    assert torques == pytest.approx([0.1 * full[0], 0.2 * full[1], 0.3 * full[2]], rel=1e-12)
