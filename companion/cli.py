@@ -171,7 +171,7 @@ def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
         spec = parse_connection(args.connect)
     except ValueError as exc:
         raise ConfigError("--connect", str(exc)) from None
-    run = IdentificationRun(ex)
+    run = IdentificationRun.standalone(ex)
     hover = SegmentConfig(duration_s=run.segment_s, trajectory=TrajectoryConfig(kind="hover"))
     mission = MissionConfig(name="identification", takeoff_altitude_m=2.0, takeoff_time_s=4.0, segment=(hover,))
     out = output_dir(args.report or "out/identify", "--report")

@@ -144,6 +144,37 @@ def test_fly_identify_flies_the_slowest_zoo_vehicle_over_mavlink(flight, tmp_pat
     assert not truth["armed"] and truth["on_ground"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
 
 
+def test_identify_over_mavlink_finds_a_noisy_zoo_vehicle_from_its_measured_vertical_velocity(flight, tmp_path):
+    """`companion identify --connect` against px4_330 with the zoo's telemetry noise (1 cm/s of velocity):
+    the standalone hover fits the thrust on the measured vertical velocity over its doublet's window, as `fly
+    --identify` does. Fitted on the whole hover's differentiated velocity it refused every zoo vehicle (thrust
+    R² 0.15-0.23, exit 2). The hover thrust within 2 % of the truth's m g / T_max, the thrust's lag and dead
+    time within a quarter of the motors' plus the link's round trip, and the SITL's truth landed and disarmed."""
+    from companion.config import load_companion
+    from companion.offline.split import companion_for
+    from sitl.zoo import load_zoo
+
+    zoo = load_zoo("px4_330")
+    believed = companion_for(zoo, load_companion(None))
+    lim, t_max = believed.controller.limits, believed.thrust_map.max_thrust_n
+    cfg = flight_overlay(tmp_path / "px4_330.toml", f"[controller.model]\nmass_kg = {zoo.vehicle.mass_kg}\n"
+                         f"[controller.limits]\nthrust_min_n = {lim.thrust_min_n}\nthrust_max_n = {lim.thrust_max_n}\n"
+                         f"[thrust_map]\nmax_thrust_n = {t_max}")
+    f = flight("--zoo", "px4_330", scenario="zoo_circle_calm")
+    r = subprocess.run([sys.executable, "-m", "companion.cli", "identify", "--connect", f"udpin:127.0.0.1:{f.port}",
+                        "--lockstep", "--config", str(cfg), "--report", str(tmp_path / "id"), "--quiet"],
+                       cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stdout + r.stderr
+    found = json.loads((tmp_path / "id" / "identified.json").read_text())["identified"]
+    v, link = zoo.vehicle, zoo.transport
+    assert found["hover_thrust_normalized"] == pytest.approx(v.mass_kg * v.gravity_m_s2 / v.max_thrust_n, rel=0.02)
+    assert found["thrust_r2"] > 0.95 and found["attitude_r2"] > 0.9, found
+    thrust_lag_truth = v.motor_time_constant_s + link.setpoint_delay_s + link.telemetry_delay_s
+    assert found["thrust_time_constant_s"] + found["thrust_delay_s"] == pytest.approx(thrust_lag_truth, rel=0.25)
+    truth = f.truth()
+    assert not truth["armed"] and truth["on_ground"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
+
+
 def test_a_model_error_beyond_the_channel_limit_fails_honestly(flight, tmp_path):
     """−30 % mass belief plus the disturbed scenario's payload: ξ_z ≈ 7.4 m/s² > the 6 m/s² limit. The
     vehicle sinks to the ground mid-mission; that is reported as a failure (exit 6), after a landing."""

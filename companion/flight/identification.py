@@ -108,6 +108,15 @@ class IdentificationRun:
         return cls(Excitation(pulse_s=IN_FLIGHT_PULSE_S, thrust_fraction=IN_FLIGHT_THRUST_FRACTION),
                    tail_s=IN_FLIGHT_TAIL_S, roll_closed=True, thrust_drift_order=IN_FLIGHT_DRIFT_ORDER)
 
+    @classmethod
+    def standalone(cls, excitation: Excitation) -> IdentificationRun:
+        """The hover ``companion identify --connect`` flies: the open-loop doublets of ``excitation``, and the
+        thrust fitted as in the flight, on the measured vertical velocity over its doublet's window with the
+        drift beside it. Fitted on the whole hover's differentiated velocity, as it was until this round,
+        every zoo vehicle's 1 cm/s of telemetry noise refused it (os4 and heavy_550 in calm air: thrust R²
+        0.20 and 0.23, the command exiting 2), while ``fly --identify`` identified the same vehicles."""
+        return cls(excitation, thrust_drift_order=IN_FLIGHT_DRIFT_ORDER)
+
     @property
     def segment_s(self) -> float:
         """How long the hover segment must last: the settling, the doublets, and ``tail_s`` after (the
