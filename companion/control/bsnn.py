@@ -118,7 +118,7 @@ class GainNetworks:
         n = config.basis_count
         self.weights = np.ones((3, n))  # ρ for k_p, k_d, k_i
         self._stamp = np.zeros(n)  # adaptation time at which each weight was last brought up to date
-        st = np.zeros(k.STATE_SIZE)  # its clock, the adaptation time, advances only while learning: s
+        st = np.zeros(k.STATE_SIZE)  # slot CLOCK, the adaptation time (s), advances only while learning
         st[k.LAM], st[k.ETA] = self.lam, self.eta
         st[k.INV_H], st[k.INTERVALS], st[k.ORDER] = self.basis._inv_h, self.basis.intervals, self.basis.order
         st[k.PROJECT] = 1.0 if config.projection == "box" else 0.0

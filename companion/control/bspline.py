@@ -14,7 +14,9 @@ recursion for uniform knots (Brown and Harris, *Neurofuzzy Adaptive Modelling an
     N^{d}_{i} = \\frac{(u + d − i) N^{d−1}_{i−1} + (i + 1 − u) N^{d−1}_{i}}{d},
     \\qquad \\frac{dN^{d}_{i}}{dσ} = \\frac{N^{d−1}_{i−1} − N^{d−1}_{i}}{h}
 
-The hot path (:meth:`UniformBSplineBasis.active`) uses closed forms for orders 2–4 on plain floats.
+The hot path (:meth:`UniformBSplineBasis.active`) uses closed forms for orders 2–4 on plain floats; the
+gain networks' compiled step uses the same closed forms (:func:`companion.control.bsnn_kernel.active_into`,
+held to this one bit for bit by ``tests/control/test_bspline.py``).
 """
 from __future__ import annotations
 
