@@ -20,7 +20,8 @@ thrust alone: ``fly --identify`` retunes the horizontal loop on the attitude's f
 
 In the mission's own air (:meth:`IdentificationRun.in_flight`, what ``fly --identify`` flies, taking off on
 :func:`cautious` before it knows the vehicle) three things differ, each measured against the bundled SITL
-under the readme_mavlink scenarios:
+under the readme_mavlink scenarios; the dedicated hover (:meth:`IdentificationRun.standalone`) now shares the
+third:
 
 - the roll doublet is added to what the controller asks at every step (closed loop): the roll fit is the
   roll sent against the roll measured either way, and came out the same in calm air (τ 0.097 s after
