@@ -8,7 +8,6 @@ Ctrl-C (SIGINT) or SIGTERM stops it cleanly.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import logging
 import math
 import signal
@@ -99,11 +98,8 @@ def _autopilot_config(args, base: AutopilotConfig | None = None) -> AutopilotCon
     if args.imu_warmup is not None:
         changes["imu_warmup_s"] = args.imu_warmup
     if changes:
-        table = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
-        table.update(changes)
-        table = {k: list(v) if isinstance(v, tuple) else v for k, v in table.items() if v is not None}  # None: unset
         try:
-            cfg = build(AutopilotConfig, table)
+            cfg = build(AutopilotConfig, changes, base=cfg)  # the flags checked; every other key as cfg has it
         except ConfigError as exc:
             raise ConfigError("--" + exc.key.replace("_s", "").replace("_", "-"), exc.reason) from None
     return cfg

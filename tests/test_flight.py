@@ -118,21 +118,27 @@ def test_fly_identify_in_the_disturbed_helix_identifies_in_that_air_and_flies_in
     assert np.diff(log["vehicle_time_s"]).max() < 0.015
 
 
+def _told_only_mass_and_thrust(tmp_path: Path, zoo_name: str) -> Path:
+    """The companion overlay for a zoo vehicle with only what a user knows of it: its mass and its maximum
+    thrust (:func:`companion.offline.split.companion_for`)."""
+    from companion.config import load_companion
+    from companion.offline.split import companion_for
+    from sitl.zoo import load_zoo
+
+    believed = companion_for(load_zoo(zoo_name), load_companion(None))
+    mass_kg, lim = believed.controller.model.mass_kg, believed.controller.limits
+    return flight_overlay(tmp_path / f"{zoo_name}.toml", f"[controller.model]\nmass_kg = {mass_kg}\n"
+                          f"[controller.limits]\nthrust_min_n = {lim.thrust_min_n}\nthrust_max_n = {lim.thrust_max_n}\n"
+                          f"[thrust_map]\nmax_thrust_n = {believed.thrust_map.max_thrust_n}")
+
+
 def test_fly_identify_flies_the_slowest_zoo_vehicle_over_mavlink(flight, tmp_path):
     """heavy_550 (a 0.3 s PX4-style attitude loop, 80 ms motors, 40 ms of link each way) behind the SITL, the
     companion told only its mass and thrust map: on the defaults it limit-cycles into the ground (impacts at
     1.4 m/s in the zoo campaign over MAVLink); `fly --identify` takes off on the cautious config, identifies
     the vehicle in the steady wind and flies the hover mission on what it found, and the SITL's own truth
     says it landed softly and disarmed."""
-    from companion.config import load_companion
-    from companion.offline.split import companion_for
-    from sitl.zoo import load_zoo
-
-    believed = companion_for(load_zoo("heavy_550"), load_companion(None))
-    lim, t_max = believed.controller.limits, believed.thrust_map.max_thrust_n  # its weight and maximum thrust
-    cfg = flight_overlay(tmp_path / "heavy.toml", f"[controller.model]\nmass_kg = {believed.controller.model.mass_kg}\n"
-                         f"[controller.limits]\nthrust_min_n = {lim.thrust_min_n}\nthrust_max_n = {lim.thrust_max_n}\n"
-                         f"[thrust_map]\nmax_thrust_n = {t_max}")
+    cfg = _told_only_mass_and_thrust(tmp_path, "heavy_550")
     f = flight("--zoo", "heavy_550", scenario="zoo_hover_wind")
     r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--identify", "--quiet", mission="hover")
     assert r.returncode == 0 and m["exit_code"] == 0, r.stdout + r.stderr
@@ -150,16 +156,10 @@ def test_identify_over_mavlink_finds_a_noisy_zoo_vehicle_from_its_measured_verti
     --identify` does. Fitted on the whole hover's differentiated velocity it refused every zoo vehicle (thrust
     R² 0.15-0.23, exit 2). The hover thrust within 2 % of the truth's m g / T_max, the thrust's lag and dead
     time within a quarter of the motors' plus the link's round trip, and the SITL's truth landed and disarmed."""
-    from companion.config import load_companion
-    from companion.offline.split import companion_for
     from sitl.zoo import load_zoo
 
     zoo = load_zoo("px4_330")
-    believed = companion_for(zoo, load_companion(None))
-    lim, t_max = believed.controller.limits, believed.thrust_map.max_thrust_n
-    cfg = flight_overlay(tmp_path / "px4_330.toml", f"[controller.model]\nmass_kg = {zoo.vehicle.mass_kg}\n"
-                         f"[controller.limits]\nthrust_min_n = {lim.thrust_min_n}\nthrust_max_n = {lim.thrust_max_n}\n"
-                         f"[thrust_map]\nmax_thrust_n = {t_max}")
+    cfg = _told_only_mass_and_thrust(tmp_path, "px4_330")
     f = flight("--zoo", "px4_330", scenario="zoo_circle_calm")
     r = subprocess.run([sys.executable, "-m", "companion.cli", "identify", "--connect", f"udpin:127.0.0.1:{f.port}",
                         "--lockstep", "--config", str(cfg), "--report", str(tmp_path / "id"), "--quiet"],
