@@ -95,13 +95,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def _describe(name: str, found: Any) -> str:
+def _describe(name: str, found: Any, round_trip_from: str = "TIMESYNC") -> str:
     return (f"identified {name}: attitude τ {found.attitude_time_constant_s:.3f} s after "
             f"{found.attitude_delay_s:.3f} s (R² {found.attitude_r2:.2f}); thrust τ "
             f"{found.thrust_time_constant_s:.3f} s after {found.thrust_delay_s:.3f} s (R² {found.thrust_r2:.2f}); "
             f"hover thrust {found.hover_thrust_normalized:.3f}"
             + ("" if found.link_round_trip_s is None
-               else f"; link round trip {found.link_round_trip_s:.3f} s (TIMESYNC)"))
+               else f"; link round trip {found.link_round_trip_s:.3f} s ({round_trip_from})"))
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
@@ -126,7 +126,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     except IdentificationError as exc:
         print(f"companion: identification refused: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    print(_describe(zoo.name, found))
+    print(_describe(zoo.name, found, "the zoo vehicle's transport delays"))
     print("# overlay on default.toml for this vehicle (its mass and thrust map come from its spec):")
     print(overlay_toml(tuned(plain, found), thrust_map=False), end="")
     return 0
@@ -155,9 +155,10 @@ def _fly_or_exit(cfg: Any, mission: Any, connection: str, out: Path, quiet: bool
 
 def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
     """Take off, hover, the doublets, land (:mod:`companion.flight.identification`), on the cautious config an
-    unknown vehicle gets; the result printed, in the report folder (identified.json, overlay.toml, the
-    config's own tuned by it) and on Zenoh (``uav/<id>/companion/identified``)."""
-    from companion.flight.identification import IdentificationRun, cautious
+    unknown vehicle gets with the gain networks not learning; the result printed, in the report folder
+    (identified.json, overlay.toml, the config's own tuned by it) and on Zenoh
+    (``uav/<id>/companion/identified``)."""
+    from companion.flight.identification import IdentificationRun, cautious, without_learning
     from companion.guidance.mission import MissionConfig, SegmentConfig
     from companion.guidance.trajectory import TrajectoryConfig
     from mavlink_bridge.mavlink.connection import parse_connection
@@ -175,7 +176,8 @@ def _identify_over_mavlink(args: argparse.Namespace, ex: Any) -> int:
     hover = SegmentConfig(duration_s=run.segment_s, trajectory=TrajectoryConfig(kind="hover"))
     mission = MissionConfig(name="identification", takeoff_altitude_m=2.0, takeoff_time_s=4.0, segment=(hover,))
     out = output_dir(args.report or "out/identify", "--report")
-    res = _fly_or_exit(cautious(cfg), mission, str(spec), out, args.quiet, identification=run)  # an unknown vehicle
+    # an unknown vehicle: the cautious config, the networks not learning (the hover measures the vehicle)
+    res = _fly_or_exit(without_learning(cautious(cfg)), mission, str(spec), out, args.quiet, identification=run)
     if isinstance(res, int):
         return res
     overlay = _write_identification(out, cfg, res)

@@ -6,7 +6,9 @@ During the hover segment of an identification mission, after ``settle_s`` of pla
 an :class:`~companion.control.identify.Excitation` are added to the setpoint: while one is active the
 controller's last output on its channel (the roll, or the thrust) is held and the doublet added to it
 (open loop for the pulse pair, so the response is the vehicle's alone); the other channel stays closed.
-Offline, :func:`companion.offline.split.identify_vehicle` holds both, from a hover in equilibrium.
+Offline, :func:`companion.offline.split.identify_vehicle` flies the same hover (:meth:`IdentificationRun.standalone`)
+against a zoo vehicle. Every dedicated hover is flown with the gain networks not learning
+(:func:`without_learning`); ``fly --identify``'s, part of the flight, flies the configured controller.
 Each control step records the roll and thrust sent and the roll and vertical velocity measured; the fit is
 :func:`companion.control.identify.identify` (least squares of a dead time and a first-order lag).
 
@@ -60,8 +62,8 @@ from companion.control.identify import (
     vertical_bandwidths_for,
 )
 
-__all__ = ["IdentificationRun", "tuned", "tuned_on_attitude", "cautious", "overlay_toml", "scenario_clock_args",
-           "SETTLE_S", "MAX_EXCURSION_M", "SLOWEST_RESPONSE", "CAUTIOUS_OBSERVER_RATIO"]
+__all__ = ["IdentificationRun", "tuned", "tuned_on_attitude", "cautious", "without_learning", "overlay_toml",
+           "scenario_clock_args", "SETTLE_S", "MAX_EXCURSION_M", "SLOWEST_RESPONSE", "CAUTIOUS_OBSERVER_RATIO"]
 
 SETTLE_S = 3.0
 """Plain hover before the first doublet, s: the take-off's transient gone."""
@@ -272,8 +274,11 @@ def tuned(companion: CompanionConfig, found: Identified, observer_ratio: float =
 SLOWEST_RESPONSE = Identified(attitude_time_constant_s=0.34, attitude_delay_s=0.195, thrust_time_constant_s=0.081,
                               thrust_delay_s=0.09, hover_thrust_normalized=0.5, attitude_r2=1.0, thrust_r2=1.0)
 """The slowest response the companion takes off into unidentified (``fly --identify``): the zoo's heavy_550 (a
-0.3 s PX4-style attitude loop, 80 ms motors, 40 ms of link each way) as its identification hover measures it
-(``companion identify --zoo heavy_550``). Its hover thrust is not used."""
+0.3 s PX4-style attitude loop, 80 ms motors, 40 ms of link each way) as the offline hover read it until it
+held one channel at a time (``companion identify --zoo heavy_550`` now reads the attitude as τ 0.182 s after
+0.195 s: τ plus dead time 0.38 s, the loop's 1/P 0.30 s and the link's 0.08 s, where this says 0.54 s). Kept:
+slower than the vehicle is safe to take off on, and it is what every MAVLink number was measured with. Its
+hover thrust is not used."""
 CAUTIOUS_OBSERVER_RATIO = 1.5
 """The horizontal observer of the :func:`cautious` config at 12 ω_c, not the identified 16 ω_c
 (:data:`~companion.control.identify.OBSERVER_RATIO`): the faster observer is earned by a response that was
@@ -293,6 +298,15 @@ def tuned_on_attitude(companion: CompanionConfig, attitude: tuple[float, float, 
     partial = dataclasses.replace(SLOWEST_RESPONSE, attitude_time_constant_s=tau, attitude_delay_s=delay,
                                   attitude_r2=r2, thrust_r2=0.0, link_round_trip_s=link_round_trip_s)
     return dataclasses.replace(tuned(companion, partial), thrust_map=thrust_map)
+
+
+def without_learning(companion: CompanionConfig) -> CompanionConfig:
+    """``companion`` with its gain networks' learning off (η = 0: ``bsnn`` flies its nominal gains, the
+    ``ladrc`` law): what every identification hover is flown on, so that it measures the vehicle and not
+    the adaptation. The retune restores the configured rate (:func:`tuned` of the flight's own config)."""
+    c = companion.controller
+    return dataclasses.replace(companion, controller=dataclasses.replace(
+        c, bsnn=dataclasses.replace(c.bsnn, learning_rate_per_s=0.0)))
 
 
 def cautious(companion: CompanionConfig) -> CompanionConfig:

@@ -25,8 +25,8 @@ import numpy as np
 from companion.config import CompanionConfig
 from companion.control import ThrustAttitudeController, VehicleState, hover_reference
 from companion.control.channel import STATUS_INDEX
-from companion.control.identify import Excitation, IdentificationError, Identified, identify
-from companion.flight.identification import tuned
+from companion.control.identify import Excitation, IdentificationError, Identified
+from companion.flight.identification import IdentificationRun, cautious, tuned, without_learning
 from companion.flight.profiles import profile_for
 from companion.guidance.trajectory import Trajectory, TrajectoryConfig
 from companion.offline.metrics import compute_metrics
@@ -163,9 +163,17 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
 
 def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Excitation | None = None,
                      control_rate_hz: float = 100.0) -> Identified:
-    """The identification hover (:mod:`companion.control.identify`) flown against the zoo vehicle in calm
-    air: the companion's controller holds a 2 m hover; during each doublet its last output is held and the
-    doublet added to it (open loop for 1.2 s, so the response is the vehicle's alone)."""
+    """The identification hover ``companion identify --connect`` flies
+    (:meth:`~companion.flight.identification.IdentificationRun.standalone`), flown against the zoo vehicle
+    in calm air without a link, on what that command flies: the config an unknown vehicle takes off on
+    (:func:`~companion.flight.identification.cautious` of ``companion``), its gain networks' learning off
+    (:func:`~companion.flight.identification.without_learning`). It holds a 2 m hover; after the settling, each
+    doublet holds the controller's last output on its own channel and adds the doublet to it (open loop for
+    the pulse pair, so the response is the vehicle's alone), the other channel closed; the thrust is fitted
+    on the measured vertical velocity over its doublet's window. The link's round trip is the zoo
+    vehicle's transport delays, both ways (s): what TIMESYNC reads behind the SITL (its shell,
+    :class:`sitl.shell.MavlinkShell`, answers after both), so offline and over MAVLink split the fit's lag
+    the same way (:meth:`~companion.control.identify.Identified.response`)."""
     ex = excitation or Excitation()
     if ex.roll_rad < MIN_ROLL_DOUBLET_RAD or ex.thrust_fraction < MIN_THRUST_DOUBLET:
         raise IdentificationError(f"excitation too small: a roll doublet of {math.degrees(ex.roll_rad):.2f}° and a "
@@ -173,7 +181,8 @@ def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Ex
                                   f"{math.degrees(MIN_ROLL_DOUBLET_RAD):.1f}° and {100 * MIN_THRUST_DOUBLET:.0f} %); "
                                   "the hover is held with the default bandwidths")
     dt = 1.0 / control_rate_hz
-    sim = SimulatedVehicle(zoo.vehicle, zoo.autopilot, ScenarioConfig(duration_s=ex.duration_s),
+    run = IdentificationRun.standalone(ex)
+    sim = SimulatedVehicle(zoo.vehicle, zoo.autopilot, ScenarioConfig(duration_s=run.segment_s),
                            position_ned_m=(0.0, 0.0, -2.0), transport=zoo.transport)
     ap = sim.autopilot
     m_nom, g = companion.controller.model.mass_kg, companion.controller.model.gravity_m_s2
@@ -182,25 +191,16 @@ def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Ex
         ap.on_setpoint(-0.02 + 0.01 * k, (1.0, 0.0, 0.0, 0.0), hover, (0.0, 0.0, 0.0), 7)
     ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_ARM))
     ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(Px4Main.OFFBOARD)))
-    ctl = ThrustAttitudeController(companion.controller, dt)
+    ctl = ThrustAttitudeController(without_learning(cautious(companion)).controller, dt)
     ref = hover_reference(0.0, 0.0, 2.0)
-    roll_sp, roll_meas, thrust, vz = [], [], [], []
-    held = (0.0, hover)
-    for k in range(int(ex.duration_s * control_rate_hz)):
+    for k in range(int(round(run.excitation_end_s * control_rate_hz)) + 1):
         t = k * dt
         pos, vel, q, rates = sim.measured()
         sp = ctl.update(t, VehicleState(pos, vel, q, rates), ref, dt)
         thr = companion.thrust_map.normalise(sp.thrust_n, m_nom, g)
-        if ex.roll_offset(t) != 0.0 or ex.thrust_factor(t) != 1.0:  # a doublet: open loop from the held output
-            roll, thr = held[0] + ex.roll_offset(t), held[1] * ex.thrust_factor(t)
-        else:
-            roll = sp.roll_rad
-            held = (roll, thr)
+        error = (pos[0], pos[1], pos[2] + 2.0)
+        roll, thr = run.step(t, sp.roll_rad, thr, euler_from_quat(q)[0], vel[2], error)
         sim.submit_setpoint(sim.t, quat_from_euler(roll, sp.pitch_rad, sp.yaw_rad), thr, (0.0, 0.0, 0.0), 7)
-        roll_sp.append(roll)
-        roll_meas.append(euler_from_quat(q)[0])
-        thrust.append(thr)
-        vz.append(vel[2])
         sim.advance(dt)
-    az = np.diff(np.asarray(vz)) / dt  # the measured vertical acceleration over each period
-    return identify(dt, roll_sp[:-1], roll_meas[1:], thrust[:-1], az)
+    rtt = zoo.transport.setpoint_delay_s + zoo.transport.telemetry_delay_s
+    return dataclasses.replace(run.result(dt), link_round_trip_s=rtt)

@@ -3,6 +3,7 @@ thrust and the attitude and thrust responses come back within stated tolerances;
 is refused with the reason."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -147,15 +148,35 @@ def test_against_a_zoo_vehicle_the_hover_thrust_and_the_responses_come_back(name
     zoo = load_zoo(name)
     found = identify_vehicle(zoo, companion_for(zoo, load_companion(None)))
     true_hover = zoo.vehicle.mass_kg * 9.81 / zoo.vehicle.max_thrust_n
-    assert found.hover_thrust_normalized == pytest.approx(true_hover, rel=0.08)
+    # within 1 % (0.1 % measured; the whole hover's differentiated velocity, both channels held, read 3–7 % high)
+    assert found.hover_thrust_normalized == pytest.approx(true_hover, rel=0.01)
     # the attitude loop (a cascade, fitted as lag + dead time): their sum is the loop's 1/P plus the round trip
     round_trip = zoo.transport.setpoint_delay_s + zoo.transport.telemetry_delay_s
+    assert found.link_round_trip_s == pytest.approx(round_trip)  # what TIMESYNC reads behind the SITL
     total = found.attitude_time_constant_s + found.attitude_delay_s
     assert total == pytest.approx(1.0 / zoo.autopilot.attitude_p[0] + round_trip, rel=0.25)
     # a first-order fit of motors whose ω lags (thrust ∝ ω²): within 40 % of the motor's time constant
     assert found.thrust_time_constant_s == pytest.approx(zoo.vehicle.motor_time_constant_s, rel=0.4)
     assert abs(found.thrust_delay_s - round_trip) <= 0.02  # plus a sample or two of the loop
     assert min(found.attitude_r2, found.thrust_r2) > 0.7
+
+
+def test_the_offline_hover_measures_the_vehicle_whatever_controller_flies_it():
+    """The hover is flown with the gain networks not learning, one channel open at a time, the thrust fitted on
+    its doublet's window: under pid, ladrc and bsnn (even learning at 16 /s) os4 comes out the same, where the
+    whole hover's differentiated velocity refused it under pid (thrust R² 0.48) and read it 6 % heavy under
+    bsnn."""
+    zoo = load_zoo("os4")
+    plain = companion_for(zoo, load_companion(None))
+    c = plain.controller
+    fast = dataclasses.replace(c, bsnn=dataclasses.replace(c.bsnn, learning_rate_per_s=16.0))
+    found = {k: identify_vehicle(zoo, dataclasses.replace(plain, controller=fast.with_kind(k)))
+             for k in ("pid", "ladrc", "bsnn")}
+    assert found["bsnn"] == found["ladrc"]  # η = 0: the networks fly their nominal gains, the ladrc law
+    true_hover = zoo.vehicle.mass_kg * 9.81 / zoo.vehicle.max_thrust_n
+    for k, f in found.items():
+        assert f.hover_thrust_normalized == pytest.approx(true_hover, rel=0.005), k
+        assert min(f.attitude_r2, f.thrust_r2) > 0.95, k
 
 
 def test_a_slow_vehicle_gets_a_slower_loop_and_a_stiff_one_a_faster_one():
