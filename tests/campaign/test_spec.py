@@ -36,6 +36,27 @@ def test_the_bundled_smoke_spec_expands_to_its_product():
     assert {x.tables["companion"]["controller"]["position_xy"]["omega_o_rad_s"] for x in runs} == {10.0, 20.0}
 
 
+@pytest.mark.slow  # about 4 s for the eight: every run's configs built
+@pytest.mark.parametrize("path", sorted((REPO / "configs" / "campaigns").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_bundled_spec_builds_every_run(path):
+    """Each campaign the docs cite resolves and checks every run's configs (spec.runs() builds them by their
+    schemas), so a renamed key or scenario fails here, not an hour into a campaign."""
+    spec = load_spec(path)
+    runs = spec.runs()
+    assert spec.size == len(runs) > 0
+    assert len({r.key for r in runs}) == len(runs)
+
+
+@pytest.mark.slow
+def test_the_learning_rate_sweep_pairs_with_readme_zoos_cells():
+    """zoo_learning_rate.toml flies readme_zoo's bsnn cells at four rates, the default among them: its η 2 runs
+    are readme_zoo's bsnn runs, key for key (the identification hover does not depend on η)."""
+    zoo = {r.key for r in load_spec(REPO / "configs/campaigns/readme_zoo.toml").runs() if r.controller == "bsnn"}
+    eta = load_spec(REPO / "configs/campaigns/zoo_learning_rate.toml").runs()
+    assert {dict(r.sweep)["controller.bsnn.learning_rate_per_s"] for r in eta} == {2.0, 4.0, 8.0, 16.0}
+    assert {r.key for r in eta if dict(r.sweep)["controller.bsnn.learning_rate_per_s"] == 2.0} == zoo
+
+
 def test_keys_are_stable_and_depend_on_every_input(tmp_path):
     a = load_spec(SMOKE).runs()
     b = load_spec(SMOKE).runs()
