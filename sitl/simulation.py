@@ -268,7 +268,7 @@ class SimulatedVehicle:
         """What the telemetry reports: position, velocity, ``q_nb``, FRD rates, with sensor noise, as
         they were ``telemetry_delay_s`` ago."""
         est, _ = self._delayed()
-        return measure(self.noise, est.position_ned_m, est.velocity_ned_m_s, est.q_nb, est.rates_frd_rad_s)
+        return measure(self.noise, est.position_ned_m, est.velocity_ned_m_s, est.q_nb, est.rates_frd_rad_s, self.t)
 
     def measured_specific_force(self) -> Vector3:
         """The accelerometer (FRD, m/s²), as it read ``telemetry_delay_s`` ago (noise-free)."""

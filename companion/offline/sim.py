@@ -136,7 +136,7 @@ def simulate(vehicle: VehicleConfig, controller: ControllerConfig, scenario: Sce
             q, euler, rates_b = plant.attitude()
             x = plant.x
             pos, vel = (x[0], x[1], x[2]), (x[3], x[4], x[5])
-            pos_m, vel_m, q_m, rates_m = measure(noise, pos, vel, q, rates_b)
+            pos_m, vel_m, q_m, rates_m = measure(noise, pos, vel, q, rates_b, t)
             rot = plant.rotors
             state = VehicleState(pos_m, vel_m, q_m, rates_m, True, False, rot[0] - rot[1] + rot[2] - rot[3])
             ref = traj.sample(t)

@@ -11,9 +11,10 @@ north/east/down in N, or torque about roll/pitch/yaw in N·m):
   ``tau_s``, drawn from the scenario's seeded generator.
 
 A ``[payload]`` adds ``mass_kg`` at ``t0_s`` (inertia unchanged); a ``[motor_fault]`` makes one rotor a weak
-one from ``t0_s`` (:class:`MotorFaultConfig`); ``[sensor_noise]`` adds white Gaussian noise to what the
-controller sees (never to the truth). All randomness comes from one
-``numpy.random.Generator`` seeded by the scenario, so runs are repeatable.
+one from ``t0_s`` (:class:`MotorFaultConfig`); ``[sensor_noise]`` adds Gaussian noise to what the
+controller sees (never to the truth): white, or on position and velocity an estimator's
+(:class:`SensorNoise`). All randomness comes from one ``numpy.random.Generator`` seeded by the scenario, so
+runs are repeatable.
 
 Times are the scenario's clock. A run may start it late (``sitl run --scenario-start-s``: a flight whose
 mission starts later, after an identification hover, meets every event at the same instant of its mission
@@ -144,17 +145,36 @@ class MotorFaultConfig:
         return self.rotor > 0 and self.thrust_factor < 1.0
 
 
+NOISE_MODELS = ("white", "estimator")
+
+
 @dataclass(frozen=True, slots=True)
 class SensorNoiseConfig:
-    """Standard deviations of white noise on the controller's measurements."""
+    """Standard deviations of the noise on the controller's measurements, and how the position's and the
+    velocity's are drawn (``model``; :class:`SensorNoise`): ``white``, independent at every measurement, or
+    ``estimator``, the error of a navigation filter's output, which is slow and whose position is the
+    integral of its velocity."""
 
     position_m: float = param(0.0, max=100, unit="m", min=0.0)
     velocity_m_s: float = param(0.0, max=100, unit="m/s", min=0.0)
+    model: str = param("white", choices=NOISE_MODELS,
+                       doc="position and velocity noise: white, or an estimator's (correlated, consistent)")
     attitude_rad: float = param(0.0, max=3.2, unit="rad", min=0.0)
     rate_rad_s: float = param(0.0, max=100, unit="rad/s", min=0.0)
     accel_m_s2: float = param(0.0, unit="m/s^2", min=0.0, max=50.0, doc="accelerometer white noise (std)")
     accel_bias_m_s2: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="m/s^2", min=-5.0, max=5.0,
                                                         doc="accelerometer bias, FRD")
+
+    def check(self) -> None:
+        if self.model == "estimator" and (self.position_m > 0.0) != (self.velocity_m_s > 0.0):
+            raise ConfigError("model", "the estimator model needs both position_m and velocity_m_s (its "
+                              "correlation time is √2 position_m / velocity_m_s), or neither; got "
+                              f"{self.position_m} m and {self.velocity_m_s} m/s")
+
+    @property
+    def estimator_time_constant_s(self) -> float:
+        """τ of the ``estimator`` model (:class:`SensorNoise`), s: √2 σ_p / σ_v (0 without position noise)."""
+        return math.sqrt(2.0) * self.position_m / self.velocity_m_s if self.velocity_m_s > 0.0 else 0.0
 
 
 class _Kind:
@@ -435,25 +455,85 @@ class GridDisturbances:
 
 
 class SensorNoise:
-    """White measurement noise on position, velocity, attitude (roll/pitch/yaw) and body rates."""
+    """Measurement noise on position, velocity, attitude (roll/pitch/yaw) and body rates.
+
+    The attitude's and the rates' are white. The position's and the velocity's are white too under the
+    ``white`` model; under ``estimator`` they are the error of a navigation filter's output, per NED axis
+    the state of
+
+    .. math::
+
+        \\dot e_p = e_v - e_p / τ, \\qquad \\dot e_v = -e_v / τ + w, \\qquad E[w(t) w(s)] = q δ(t - s),
+
+    the position error the integral of the velocity error, both pulled back at τ. That is how PX4's EKF2
+    forms LOCAL_POSITION_NED: its output predictor integrates the IMU's delta velocities into the output
+    velocity, and that velocity, trapezoidally, into the output position, and pulls both toward the
+    filter's delayed states with time constants EKF2_TAU_VEL and EKF2_TAU_POS (0.25 s;
+    src/modules/ekf2/EKF/output_predictor/output_predictor.cpp, ``calculateOutputStates`` and
+    ``correctOutputStates``). Its stationary variances are ``σ_v² = q τ / 2`` and ``σ_p² = σ_v² τ² / 2``, so
+    the configured σ_p and σ_v fix ``τ = √2 σ_p / σ_v`` (0.42 s for the zoo's 3 mm and 1 cm/s) and ``q``.
+    It is sampled exactly between measurements, whatever their spacing (the zero-order-hold transition
+    ``Φ(h) = e^{−h/τ} [[1, h], [0, 1]]`` and its process covariance), and starts from its stationary
+    distribution (``σ_pv = σ_v² τ / 2``: correlation 1/√2). White velocity noise, independent of the
+    position's, integrates into a random walk the real output has not: a controller that differentiates the
+    velocity (an observer of it) sees its noise where a vehicle's estimator would show none
+    (docs/controller.md, "The misses")."""
 
     def __init__(self, config: SensorNoiseConfig, rng: np.random.Generator) -> None:
         self.config = config
         self.rng = rng
         self.enabled = any((config.position_m, config.velocity_m_s, config.attitude_rad, config.rate_rad_s))
-        self._scale = np.repeat([config.position_m, config.velocity_m_s, config.attitude_rad,
+        self.estimator = config.model == "estimator" and config.velocity_m_s > 0.0
+        white_pv = 0.0 if self.estimator else 1.0
+        self._scale = np.repeat([config.position_m * white_pv, config.velocity_m_s * white_pv, config.attitude_rad,
                                  config.rate_rad_s], 3)
         self._buf = np.zeros((0, 12))
         self._i = 0
+        self._t: float | None = None
+        self._e = np.zeros((3, 2))  # the estimator model's (e_p m, e_v m/s) per NED axis
+        if self.estimator:  # the stationary distribution: σ_p, σ_v, correlation 1/√2 (σ_pv = σ_v² τ / 2)
+            z = rng.standard_normal((3, 2))
+            self._e[:, 1] = config.velocity_m_s * z[:, 1]
+            self._e[:, 0] = config.position_m * (math.sqrt(0.5) * z[:, 1] + math.sqrt(0.5) * z[:, 0])
 
-    def draw(self) -> tuple[float, ...]:
-        """12 noise values: position (m), velocity (m/s), roll/pitch/yaw (rad), FRD rates (rad/s)."""
+    def draw(self, t_s: float = 0.0) -> tuple[float, ...]:
+        """12 noise values at time ``t_s`` (s; non-decreasing, used by the ``estimator`` model alone):
+        position (m), velocity (m/s), roll/pitch/yaw (rad), FRD rates (rad/s)."""
         if self._i >= len(self._buf):
             self._buf = self.rng.standard_normal((1024, 12)) * self._scale
             self._i = 0
         row = self._buf[self._i]
         self._i += 1
-        return tuple(row.tolist())
+        if not self.estimator:
+            return tuple(row.tolist())
+        if self._t is not None and t_s > self._t:
+            self._propagate(t_s - self._t)
+        self._t = t_s if self._t is None else max(self._t, t_s)
+        e = self._e
+        return (float(e[0, 0]), float(e[1, 0]), float(e[2, 0]), float(e[0, 1]), float(e[1, 1]), float(e[2, 1]),
+                *row[6:].tolist())
+
+    def _propagate(self, h: float) -> None:
+        """The estimator model's state ``h`` s on (class docstring), exactly: ``e ← Φ(h) e + n`` with ``n``
+        of covariance ``Q_d(h) = q ∫₀ʰ e^{−2s/τ} [[s², s], [s, 1]] ds`` (its Cholesky factor)."""
+        c = self.config
+        tau = c.estimator_time_constant_s
+        q = 2.0 * c.velocity_m_s ** 2 / tau
+        a = 2.0 / tau
+        ex = math.exp(-a * h)
+        i0 = (1.0 - ex) / a
+        i1 = (1.0 - ex * (1.0 + a * h)) / a ** 2
+        i2 = (2.0 - ex * (a * a * h * h + 2.0 * a * h + 2.0)) / a ** 3
+        qpp, qpv, qvv = q * i2, q * i1, q * i0
+        l11 = math.sqrt(max(qpp, 0.0))
+        l21 = qpv / l11 if l11 > 0.0 else 0.0
+        l22 = math.sqrt(max(qvv - l21 * l21, 0.0))
+        decay = math.exp(-h / tau)
+        z = self.rng.standard_normal((3, 2))
+        e = self._e
+        ep = decay * (e[:, 0] + h * e[:, 1]) + l11 * z[:, 0]
+        ev = decay * e[:, 1] + l21 * z[:, 0] + l22 * z[:, 1]
+        e[:, 0], e[:, 1] = ep, ev
 
     def accelerometer(self, specific_force_frd: tuple[float, float, float]) -> tuple[float, float, float]:
         """What the accelerometer reads (FRD, m/s²): the specific force plus the configured bias and

@@ -32,12 +32,13 @@ def advance_plant(plant: Plant, rotor_cmd_rad_s: tuple[float, float, float, floa
 
 
 def measure(noise: SensorNoise, position_ned_m: Vector3, velocity_ned_m_s: Vector3, q_nb: Quaternion,
-            rates_frd_rad_s: Vector3) -> tuple[Vector3, Vector3, Quaternion, Vector3]:
-    """What the sensors report: the truth plus one draw of white noise (position m, velocity m/s, roll,
-    pitch and yaw rad, FRD rates rad/s); the truth itself when the scenario has no noise."""
+            rates_frd_rad_s: Vector3, t_s: float = 0.0) -> tuple[Vector3, Vector3, Quaternion, Vector3]:
+    """What the sensors report at time ``t_s`` (s): the truth plus one draw of the noise (position m,
+    velocity m/s, roll, pitch and yaw rad, FRD rates rad/s; :class:`~sitl.physics.disturbance.SensorNoise`,
+    whose ``estimator`` model needs the time); the truth itself when the scenario has no noise."""
     if not noise.enabled:
         return position_ned_m, velocity_ned_m_s, q_nb, rates_frd_rad_s
-    n = noise.draw()
+    n = noise.draw(t_s)
     p, v, w = position_ned_m, velocity_ned_m_s, rates_frd_rad_s
     r, pi, y = euler_from_quat(q_nb)
     return ((p[0] + n[0], p[1] + n[1], p[2] + n[2]), (v[0] + n[3], v[1] + n[4], v[2] + n[5]),

@@ -252,6 +252,50 @@ def test_payload_and_noise():
     assert np.all(draws[:, 3:9] == 0.0)
 
 
+def test_the_estimator_noise_has_its_stds_its_time_constant_and_a_position_that_integrates_its_velocity():
+    """``model = "estimator"`` (an EKF's output error, PX4's output predictor): over 400 s at 50 Hz the
+    position's and velocity's stds are as configured, the velocity's autocorrelation after τ = √2 σ_p / σ_v is
+    the model's e^{-1}, the position's increments are the velocity's integral (the random walk white velocity
+    noise would add is not there: ∫ e_v dt − Δe_p stays within the pull-back), draws at uneven spacings have
+    the same statistics, and the attitude's and rates' white noise is unchanged in kind."""
+    cfg = SensorNoiseConfig(position_m=0.003, velocity_m_s=0.01, attitude_rad=0.002, model="estimator")
+    tau = cfg.estimator_time_constant_s
+    assert tau == pytest.approx(math.sqrt(2.0) * 0.3)
+    noise = SensorNoise(cfg, np.random.default_rng(4))
+    dt, n = 0.02, 20_000
+    d = np.array([noise.draw(k * dt) for k in range(n)])
+    assert np.std(d[:, 0:3]) == pytest.approx(0.003, rel=0.1)
+    assert np.std(d[:, 3:6]) == pytest.approx(0.01, rel=0.1)
+    assert np.std(d[:, 6:9]) == pytest.approx(0.002, rel=0.05) and np.all(d[:, 9:] == 0.0)
+    lag = int(round(tau / dt))  # e_v(t + τ) = e^{-1} e_v(t) + noise
+    r = np.mean([np.corrcoef(d[:-lag, 3 + i], d[lag:, 3 + i])[0, 1] for i in range(3)])
+    assert r == pytest.approx(math.exp(-1.0), abs=0.07)
+    ep, ev = d[:, 0], d[:, 3]
+    predicted = ep[:-1] * math.exp(-dt / tau) + dt * ev[:-1] * math.exp(-dt / tau)  # Φ(dt) without the new draw
+    residual = ep[1:] - predicted
+    # the position's step is the velocity's: what is left is the process noise within a step, √(2 dt / 3τ)
+    # of it (0.18 at 50 Hz)
+    assert np.std(residual) < 0.25 * np.std(np.diff(ep))
+    white = SensorNoise(SensorNoiseConfig(position_m=0.003, velocity_m_s=0.01), np.random.default_rng(4))
+    w = np.array([white.draw(k * dt) for k in range(n)])
+    assert np.std(np.diff(w[:, 0])) > 10 * np.std(np.diff(ep))  # white noise jumps; the estimator's does not
+    uneven = SensorNoise(cfg, np.random.default_rng(5))
+    times = np.cumsum(np.random.default_rng(6).uniform(0.001, 0.05, n))
+    u = np.array([uneven.draw(t) for t in times])
+    assert np.std(u[:, 0:3]) == pytest.approx(0.003, rel=0.1) and np.std(u[:, 3:6]) == pytest.approx(0.01, rel=0.1)
+    assert uneven.draw(float(times[-1])) [:6] == tuple(u[-1, :6])  # the same instant twice: the same error
+
+
+@pytest.mark.parametrize("table", [{"model": "estimator", "position_m": 0.003},
+                                   {"model": "estimator", "velocity_m_s": 0.01},
+                                   {"model": "kalman"}])
+def test_an_estimator_noise_without_both_stds_or_an_unknown_model_is_refused_naming_the_key(table):
+    from mavlink_bridge.common.schema import ConfigError, build
+
+    with pytest.raises(ConfigError, match="model"):
+        build(SensorNoiseConfig, table, "sensor_noise")
+
+
 def test_a_weak_rotor_turns_at_the_root_of_its_factor_from_its_time_and_nothing_changes_before():
     """A ``[motor_fault]`` (ArduPilot's SIM_ENGINE_MUL): rotor 1 gives 0.64 of the thrust commanded from
     t0 = 0.5 s, the three others exactly what they gave; before t0 the flight is the unfaulted one, bit for bit."""
