@@ -39,6 +39,8 @@ import hashlib
 import itertools
 import json
 import math
+import typing
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -75,9 +77,36 @@ def config_table(obj: Any) -> dict[str, Any]:
     return strip(json.loads(json.dumps(dataclasses.asdict(obj))))
 
 
-def set_path(table: dict[str, Any], path: list[str], value: Any, shown: str) -> None:
+def schema_field(cls: type, path: Sequence[str]) -> bool:
+    """Whether ``path`` names a field of the config dataclass ``cls`` (through nested config tables): what a
+    resolved table leaves out when the field is unset (``None``, :func:`config_table`), so a sweep may
+    still set it."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    if not path or path[0] not in names:
+        return False
+    if len(path) == 1:
+        return True
+    inner = hints[path[0]]
+    return dataclasses.is_dataclass(inner) and isinstance(inner, type) and schema_field(inner, path[1:])
+
+
+def _schema_names(cls: type | None, path: Sequence[str]) -> set[str]:
+    """The field names of the config table at ``path`` inside ``cls`` (empty when it is not one)."""
+    for part in path:
+        if cls is None or not dataclasses.is_dataclass(cls):
+            return set()
+        inner = typing.get_type_hints(cls).get(part)
+        cls = inner if isinstance(inner, type) else None
+    return {f.name for f in dataclasses.fields(cls)} if cls is not None and dataclasses.is_dataclass(cls) else set()
+
+
+def set_path(table: dict[str, Any], path: list[str], value: Any, shown: str,
+             schema: type | None = None) -> None:
     """Set ``table[path[0]][path[1]]…`` to ``value`` in place; a path the table lacks is an unknown key
-    (the table is a resolved config, so it has every key its schema knows). Array elements by index."""
+    (the table is a resolved config, so it has every key its schema knows), unless ``schema`` (the table's
+    config class) has it as an unset field (:func:`schema_field`: a resolved table leaves ``None`` out).
+    Array elements by index."""
     node: Any = table
     for i, part in enumerate(path):
         last = i == len(path) - 1
@@ -89,8 +118,12 @@ def set_path(table: dict[str, Any], path: list[str], value: Any, shown: str) -> 
                 node[int(part)] = value
             node = node[int(part)]
         elif isinstance(node, dict):
+            if part not in node and last and schema is not None and schema_field(schema, path):
+                node[part] = value  # an unset optional key: the schema's build checks the value
+                return
             if part not in node:
-                raise ConfigError(shown, f"unknown key {where!r} (known there: {', '.join(sorted(node))})")
+                known = ", ".join(sorted(set(node) | _schema_names(schema, path[:i])))
+                raise ConfigError(shown, f"unknown key {where!r} (known there: {known})")
             if last:
                 if isinstance(node[part], (dict, list)) and not isinstance(value, type(node[part])):
                     raise ConfigError(shown, f"{where} is a table or an array: sweep one of its keys")
@@ -264,27 +297,29 @@ def _apply(tables: dict[str, Any], key: str, value: Any, i: int, err: _Errors) -
     shown = f"sweep[{i}].key"
     path = key.split(".")
     root = path[0]
+    schema: type
     if root in ("scenario", "reference"):
         if path[1:] == ["seed"]:
             raise err(shown, "the seed is swept by `seeds`, not by a sweep")
         target, rest = tables[root], path[1:]
+        schema = ScenarioConfig if root == "scenario" else TrajectoryConfig
     elif root in ZOO_ROOTS and "zoo" in tables:
-        target, rest = tables["zoo"], path
+        target, rest, schema = tables["zoo"], path, ZooVehicle
     elif root == "vehicle":
-        target, rest = tables["vehicle"], path[1:]
+        target, rest, schema = tables["vehicle"], path[1:], VehicleConfig
     elif root in ZOO_ROOTS:
         raise err(shown, f"{key!r}: {root}.* exists only for zoo vehicles (zoo:<name>)")
     elif root in COMPANION_ROOTS:
         if path[:2] == ["controller", "kind"]:
             raise err(shown, "the controller is swept by `controllers`, not by a sweep")
-        target, rest = tables["companion"], path
+        target, rest, schema = tables["companion"], path, CompanionConfig
     else:
         roots = ", ".join(("scenario", "reference", *ZOO_ROOTS, *COMPANION_ROOTS))
         raise err(shown, f"unknown key path {key!r}: it must start with one of {roots}")
     if not rest:
         raise err(shown, f"{key!r} names a whole config: sweep one of its keys")
     try:
-        set_path(target, rest, value, shown)
+        set_path(target, rest, value, shown, schema)
     except ConfigError as exc:
         raise err(shown, f"{key!r}: {exc.reason}") from None
 

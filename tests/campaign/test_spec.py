@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from companion.campaign.spec import load_spec, run_key
-from mavlink_bridge.common.schema import ConfigError
+from mavlink_bridge.common.schema import ConfigError, build
 
 REPO = Path(__file__).resolve().parents[2]
 SMOKE = REPO / "configs" / "campaigns" / "smoke.toml"
@@ -55,6 +55,26 @@ def test_the_learning_rate_sweep_pairs_with_readme_zoos_cells():
     eta = load_spec(REPO / "configs/campaigns/zoo_learning_rate.toml").runs()
     assert {dict(r.sweep)["controller.bsnn.learning_rate_per_s"] for r in eta} == {2.0, 4.0, 8.0, 16.0}
     assert {r.key for r in eta if dict(r.sweep)["controller.bsnn.learning_rate_per_s"] == 2.0} == zoo
+
+
+def test_a_sweep_may_set_an_optional_key_the_vehicle_leaves_unset(tmp_path):
+    """A zoo vehicle's ``autopilot.rate_integrator_limit`` is unset (the personality's limit), so its resolved
+    table leaves it out; a sweep may still set it, its values checked by the schema, and a misspelt key is
+    still refused, the unset key named among the known ones."""
+    from sitl.zoo import ZooVehicle
+
+    head = 'controllers = ["ladrc"]\nvehicles = ["zoo:px4_330"]\nscenarios = ["zoo_motor_fault"]\nseeds = [1]\n'
+    ok = _spec(tmp_path, head + '[[sweep]]\nkey = "autopilot.rate_integrator_limit"\n'
+                              'values = [[0.2, 0.2, 0.2], [0.4, 0.4, 0.4]]\n')
+    runs = load_spec(ok).runs()
+    limits = [build(ZooVehicle, r.tables["zoo"]).autopilot.rate_integrator_limit for r in runs]
+    assert limits == [(0.2, 0.2, 0.2), (0.4, 0.4, 0.4)] and len({r.key for r in runs}) == 2
+    short = _spec(tmp_path, head + '[[sweep]]\nkey = "autopilot.rate_integrator_limit"\nvalues = [[0.2, 0.2]]\n')
+    with pytest.raises(ConfigError, match="must have 3 elements"):
+        load_spec(short).runs()
+    typo = _spec(tmp_path, head + '[[sweep]]\nkey = "autopilot.rate_integrator_limt"\nvalues = [[0.2, 0.2, 0.2]]\n')
+    with pytest.raises(ConfigError, match="unknown key.*rate_integrator_limit"):
+        load_spec(typo).runs()
 
 
 def test_keys_are_stable_and_depend_on_every_input(tmp_path):
