@@ -275,11 +275,13 @@ def cmd_fly(args: argparse.Namespace) -> int:
     out = output_dir(args.report or f"out/flight-{mission_cfg.name}-{cfg.controller.kind}", "--report")
     run, flown = None, cfg
     if args.identify:  # take off cautious, the identification hover, then the mission on what it found
-        from companion.flight.identification import IdentificationRun, cautious
+        from companion.flight.identification import IdentificationRun, cautious, without_learning
         from companion.guidance.mission import SegmentConfig
         from companion.guidance.trajectory import TrajectoryConfig
 
-        run, flown = IdentificationRun.in_flight(), cautious(cfg)
+        # the take-off and the hover on the cautious config, the networks not learning (the hover measures
+        # the vehicle); the retune, or a refusal, gives the mission the configured learning rate back
+        run, flown = IdentificationRun.in_flight(), without_learning(cautious(cfg))
         hover = SegmentConfig(duration_s=run.segment_s, trajectory=TrajectoryConfig(kind="hover"))
         mission_cfg = dataclasses.replace(mission_cfg, segment=(hover, *mission_cfg.segment))
     res = _fly_or_exit(flown, mission_cfg, str(spec), out, args.quiet, identification=run, retune=True,

@@ -7,8 +7,9 @@ an :class:`~companion.control.identify.Excitation` are added to the setpoint: wh
 controller's last output on its channel (the roll, or the thrust) is held and the doublet added to it
 (open loop for the pulse pair, so the response is the vehicle's alone); the other channel stays closed.
 Offline, :func:`companion.offline.split.identify_vehicle` flies the same hover (:meth:`IdentificationRun.standalone`)
-against a zoo vehicle. Every dedicated hover is flown with the gain networks not learning
-(:func:`without_learning`); ``fly --identify``'s, part of the flight, flies the configured controller.
+against a zoo vehicle. Every hover is flown with the gain networks not learning (:func:`without_learning`),
+``fly --identify``'s too, whose mission gets the configured rate back (the retune, or on a refusal the
+take-off config with it: :meth:`~companion.flight.loop.FlightLoop._restore_learning`).
 Each control step records the roll and thrust sent and the roll and vertical velocity measured; the fit is
 :func:`companion.control.identify.identify` (least squares of a dead time and a first-order lag).
 

@@ -226,10 +226,12 @@ class FlightLoop:
         running one's estimates (:meth:`~companion.control.ThrustAttitudeController.carry_from`: bumpless, the
         new thrust map's change of model moved into ξ̂). A fit of the attitude alone (the thrust refused:
         :class:`~companion.control.identify.ThrustNotIdentified`) retunes on it, the vertical loop and the
-        thrust map kept; a fit refused keeps ``config``; both with a warning.
+        thrust map kept; a fit refused keeps ``config`` with ``tune_from``'s gain networks (the hover flies
+        them not learning); both with a warning.
     tune_from : CompanionConfig or None
-        The config a retune tunes (default ``config``; ``fly --identify`` flies a cautious ``config`` until
-        then, :func:`~companion.flight.identification.cautious`).
+        The config a retune tunes (default ``config``; ``fly --identify`` flies a cautious ``config``, the
+        networks not learning, until then: :func:`~companion.flight.identification.cautious`,
+        :func:`~companion.flight.identification.without_learning`).
     """
 
     def __init__(self, config: CompanionConfig, mission_config: MissionConfig, link: Any, clock: Clock,
@@ -721,6 +723,7 @@ class FlightLoop:
             if self.progress:
                 self.progress(f"warning: identification refused ({self._identification_error}): flying on "
                               "without it")
+            self._restore_learning()
             return
         m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
         thrust_scale = config.thrust_map.full_scale_n(m_kg, g) / self.config.thrust_map.full_scale_n(m_kg, g)
@@ -739,6 +742,19 @@ class FlightLoop:
                           + ("round trip not measured" if found.link_round_trip_s is None else
                              f"round trip {found.link_round_trip_s:.3f} s (TIMESYNC)") + "; flying on "
                           f"ω_c {c.position_xy.omega_c_rad_s:.2f} / {c.position_z.omega_c_rad_s:.2f} rad/s (xy / z)")
+
+    def _restore_learning(self) -> None:
+        """A refused identification flies on the take-off config, but with ``tune_from``'s gain networks: the
+        hover flew them not learning (:func:`~companion.flight.identification.without_learning`), the
+        mission learns at the configured rate. The controller is rebuilt on the same bandwidths and carries
+        everything over (thrust scale 1: the same thrust map)."""
+        bsnn = self.tune_from.controller.bsnn
+        if self.config.controller.bsnn == bsnn:
+            return
+        config = replace(self.config, controller=replace(self.config.controller, bsnn=bsnn))
+        controller = ThrustAttitudeController(config.controller, self.dt_nominal)
+        controller.carry_from(self.controller, 1.0)
+        self._use(config, controller)
 
     def _use(self, config: CompanionConfig, controller: ThrustAttitudeController) -> None:
         """Fly on ``config`` with ``controller`` from the next step."""

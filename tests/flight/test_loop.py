@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, cast
 
 import pytest
 
@@ -499,6 +499,31 @@ def test_the_retunes_round_trip_is_the_floor_of_the_samples_not_their_median(con
     assert loop._link_round_trip_s() == 0.0
     loop._rtts = [0.08] * 20 + [0.09] * 10
     assert loop._link_round_trip_s() == 0.08
+
+
+def test_a_refused_identification_gives_the_mission_the_configured_learning_rate_back(config):
+    """``fly --identify`` hovers on the cautious config with the networks not learning; a refused fit (here
+    nothing recorded: the excitation cut short) flies on that config's bandwidths, the networks learning at
+    the configured rate again, the running estimates carried over."""
+    from companion.control.channel import AdaptivePidChannel
+    from companion.flight.identification import IdentificationRun, cautious, without_learning
+
+    flown = without_learning(cautious(config))
+    ours, _ = memory_pair()
+    link = VehicleLink(ours, config.link.system_id, config.link.component_id)
+    loop = FlightLoop(flown, load_mission(builtin_config("missions/hover.toml")), link,
+                      WallClock(ManualClock().wall), FlightRecorder(None, (1, 1)),
+                      identification=IdentificationRun.in_flight(), retune=True, tune_from=config)
+    nets = cast(AdaptivePidChannel, loop.controller.position.x).networks
+    assert nets is not None and nets.eta == 0.0
+    nets.weights[0, 2] = 1.1  # a running state the rebuilt controller must carry
+    loop._retune()
+    assert loop._identified is None and "cut short" in (loop._identification_error or "")
+    eta = config.controller.bsnn.learning_rate_per_s
+    assert eta > 0.0 and loop.config.controller.bsnn.learning_rate_per_s == eta
+    after = cast(AdaptivePidChannel, loop.controller.position.x).networks
+    assert after is not None and after is not nets and after.eta == eta and after.weights[0, 2] == 1.1
+    assert loop.config.controller.position_xy == flown.controller.position_xy  # the cautious bandwidths kept
 
 
 def test_a_vehicle_left_armed_after_a_confirmed_touchdown_is_force_disarmed(config):
