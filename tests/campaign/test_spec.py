@@ -36,7 +36,7 @@ def test_the_bundled_smoke_spec_expands_to_its_product():
     assert {x.tables["companion"]["controller"]["position_xy"]["omega_o_rad_s"] for x in runs} == {10.0, 20.0}
 
 
-@pytest.mark.slow  # about 4 s for the eight: every run's configs built
+@pytest.mark.slow  # a few seconds in all: every run's configs built
 @pytest.mark.parametrize("path", sorted((REPO / "configs" / "campaigns").glob("*.toml")), ids=lambda p: p.stem)
 def test_every_bundled_spec_builds_every_run(path):
     """Each campaign the docs cite resolves and checks every run's configs (spec.runs() builds them by their
