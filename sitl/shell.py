@@ -376,7 +376,7 @@ class MavlinkShell:
             # measures is the link: here the transport's delays, in simulated time
             if msg.tc1 == 0:
                 tr = self.sim.transport
-                self._timesync.append((self.sim.t + tr.setpoint_delay_s + tr.telemetry_delay_s, msg.ts1, endpoint))
+                self._timesync.append((self.sim.t + tr.round_trip_s, msg.ts1, endpoint))
                 del self._timesync[:-MAX_TIMESYNC_PENDING]
                 self._answer_timesync()
         elif kind in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):

@@ -40,6 +40,11 @@ class TransportConfig:
     setpoint_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="companion → autopilot")
     telemetry_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="autopilot → companion")
 
+    @property
+    def round_trip_s(self) -> float:
+        """Both ways, s: what a TIMESYNC exchange over this link takes (the shell answers after both)."""
+        return self.setpoint_delay_s + self.telemetry_delay_s
+
 
 MAX_TOUCHDOWNS_KEPT = 64
 MIN_AIRBORNE_S = 0.1

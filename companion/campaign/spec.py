@@ -77,22 +77,10 @@ def config_table(obj: Any) -> dict[str, Any]:
     return strip(json.loads(json.dumps(dataclasses.asdict(obj))))
 
 
-def schema_field(cls: type, path: Sequence[str]) -> bool:
-    """Whether ``path`` names a field of the config dataclass ``cls`` (through nested config tables): what a
-    resolved table leaves out when the field is unset (``None``, :func:`config_table`), so a sweep may
-    still set it."""
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    if not path or path[0] not in names:
-        return False
-    if len(path) == 1:
-        return True
-    inner = hints[path[0]]
-    return dataclasses.is_dataclass(inner) and isinstance(inner, type) and schema_field(inner, path[1:])
-
-
-def _schema_names(cls: type | None, path: Sequence[str]) -> set[str]:
-    """The field names of the config table at ``path`` inside ``cls`` (empty when it is not one)."""
+def schema_names(cls: type | None, path: Sequence[str]) -> set[str]:
+    """The field names of the config table at ``path`` inside the config dataclass ``cls`` (through nested
+    config tables; empty when ``path`` names none). They include the unset ones (``None``), which a resolved
+    table leaves out (:func:`config_table`), so a sweep may still set them."""
     for part in path:
         if cls is None or not dataclasses.is_dataclass(cls):
             return set()
@@ -105,7 +93,7 @@ def set_path(table: dict[str, Any], path: list[str], value: Any, shown: str,
              schema: type | None = None) -> None:
     """Set ``table[path[0]][path[1]]…`` to ``value`` in place; a path the table lacks is an unknown key
     (the table is a resolved config, so it has every key its schema knows), unless ``schema`` (the table's
-    config class) has it as an unset field (:func:`schema_field`: a resolved table leaves ``None`` out).
+    config class) has it as an unset field (:func:`schema_names`: a resolved table leaves ``None`` out).
     Array elements by index."""
     node: Any = table
     for i, part in enumerate(path):
@@ -118,11 +106,11 @@ def set_path(table: dict[str, Any], path: list[str], value: Any, shown: str,
                 node[int(part)] = value
             node = node[int(part)]
         elif isinstance(node, dict):
-            if part not in node and last and schema is not None and schema_field(schema, path):
+            if part not in node and last and part in schema_names(schema, path[:i]):
                 node[part] = value  # an unset optional key: the schema's build checks the value
                 return
             if part not in node:
-                known = ", ".join(sorted(set(node) | _schema_names(schema, path[:i])))
+                known = ", ".join(sorted(set(node) | schema_names(schema, path[:i])))
                 raise ConfigError(shown, f"unknown key {where!r} (known there: {known})")
             if last:
                 if isinstance(node[part], (dict, list)) and not isinstance(value, type(node[part])):

@@ -726,10 +726,7 @@ class FlightLoop:
             self._restore_learning()
             return
         m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
-        thrust_scale = config.thrust_map.full_scale_n(m_kg, g) / self.config.thrust_map.full_scale_n(m_kg, g)
-        controller = ThrustAttitudeController(config.controller, self.dt_nominal)
-        controller.carry_from(self.controller, thrust_scale)
-        self._use(config, controller)
+        self._switch(config, config.thrust_map.full_scale_n(m_kg, g) / self.config.thrust_map.full_scale_n(m_kg, g))
         if found is None:
             if self.progress:
                 self.progress(f"warning: {self._identification_error}")
@@ -749,11 +746,15 @@ class FlightLoop:
         mission learns at the configured rate. The controller is rebuilt on the same bandwidths and carries
         everything over (thrust scale 1: the same thrust map)."""
         bsnn = self.tune_from.controller.bsnn
-        if self.config.controller.bsnn == bsnn:
-            return
-        config = replace(self.config, controller=replace(self.config.controller, bsnn=bsnn))
+        if self.config.controller.bsnn != bsnn:
+            self._switch(replace(self.config, controller=replace(self.config.controller, bsnn=bsnn)), 1.0)
+
+    def _switch(self, config: CompanionConfig, thrust_scale: float) -> None:
+        """Fly on ``config`` from the next step, its controller carrying the running one's state over
+        (:meth:`~companion.control.ThrustAttitudeController.carry_from`; ``thrust_scale``: the new thrust
+        map's newtons per one of the old map's at the same normalised thrust)."""
         controller = ThrustAttitudeController(config.controller, self.dt_nominal)
-        controller.carry_from(self.controller, 1.0)
+        controller.carry_from(self.controller, thrust_scale)
         self._use(config, controller)
 
     def _use(self, config: CompanionConfig, controller: ThrustAttitudeController) -> None:

@@ -122,7 +122,7 @@ def run_zoo_bench(out_dir: str | Path, seeds: int = 5, workers: int = 2,
         if "error" in f:
             lines.append(f"| {v} | refused: {f['error']} | | | | | defaults | defaults |")
             continue
-        rt = z.transport.setpoint_delay_s + z.transport.telemetry_delay_s
+        rt = z.transport.round_trip_s
         lines.append(f"| {v} | {f['attitude_time_constant_s']:.3f} ({1 / z.autopilot.attitude_p[0]:.3f}) | "
                      f"{f['attitude_delay_s']:.3f} | {f['thrust_time_constant_s']:.3f} "
                      f"({z.vehicle.motor_time_constant_s:.3f}) | {f['thrust_delay_s']:.3f} ({rt:.3f}) | "

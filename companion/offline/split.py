@@ -182,8 +182,9 @@ def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Ex
                                   "the hover is held with the default bandwidths")
     dt = 1.0 / control_rate_hz
     run = IdentificationRun.standalone(ex)
+    altitude_m = 2.0
     sim = SimulatedVehicle(zoo.vehicle, zoo.autopilot, ScenarioConfig(duration_s=run.segment_s),
-                           position_ned_m=(0.0, 0.0, -2.0), transport=zoo.transport)
+                           position_ned_m=(0.0, 0.0, -altitude_m), transport=zoo.transport)
     ap = sim.autopilot
     m_nom, g = companion.controller.model.mass_kg, companion.controller.model.gravity_m_s2
     hover = companion.thrust_map.normalise(m_nom * g, m_nom, g)
@@ -192,15 +193,14 @@ def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Ex
     ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_ARM))
     ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(Px4Main.OFFBOARD)))
     ctl = ThrustAttitudeController(without_learning(cautious(companion)).controller, dt)
-    ref = hover_reference(0.0, 0.0, 2.0)
+    ref = hover_reference(0.0, 0.0, altitude_m)
     for k in range(int(round(run.excitation_end_s * control_rate_hz)) + 1):
         t = k * dt
         pos, vel, q, rates = sim.measured()
         sp = ctl.update(t, VehicleState(pos, vel, q, rates), ref, dt)
         thr = companion.thrust_map.normalise(sp.thrust_n, m_nom, g)
-        error = (pos[0], pos[1], pos[2] + 2.0)
-        roll, thr = run.step(t, sp.roll_rad, thr, euler_from_quat(q)[0], vel[2], error)
+        error_ned_m = (pos[0], pos[1], pos[2] + altitude_m)  # from the hover's point
+        roll, thr = run.step(t, sp.roll_rad, thr, euler_from_quat(q)[0], vel[2], error_ned_m)
         sim.submit_setpoint(sim.t, quat_from_euler(roll, sp.pitch_rad, sp.yaw_rad), thr, (0.0, 0.0, 0.0), 7)
         sim.advance(dt)
-    rtt = zoo.transport.setpoint_delay_s + zoo.transport.telemetry_delay_s
-    return dataclasses.replace(run.result(dt), link_round_trip_s=rtt)
+    return dataclasses.replace(run.result(dt), link_round_trip_s=zoo.transport.round_trip_s)

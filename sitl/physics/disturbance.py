@@ -490,6 +490,8 @@ class SensorNoise:
         self._buf = np.zeros((0, 12))
         self._i = 0
         self._t: float | None = None
+        self._tau_s = config.estimator_time_constant_s
+        self._q = 2.0 * config.velocity_m_s ** 2 / self._tau_s if self.estimator else 0.0  # (m/s)²/s, σ_v² = q τ/2
         self._e = np.zeros((3, 2))  # the estimator model's (e_p m, e_v m/s) per NED axis
         if self.estimator:  # the stationary distribution: σ_p, σ_v, correlation 1/√2 (σ_pv = σ_v² τ / 2)
             z = rng.standard_normal((3, 2))
@@ -516,9 +518,7 @@ class SensorNoise:
     def _propagate(self, h: float) -> None:
         """The estimator model's state ``h`` s on (class docstring), exactly: ``e ← Φ(h) e + n`` with ``n``
         of covariance ``Q_d(h) = q ∫₀ʰ e^{−2s/τ} [[s², s], [s, 1]] ds`` (its Cholesky factor)."""
-        c = self.config
-        tau = c.estimator_time_constant_s
-        q = 2.0 * c.velocity_m_s ** 2 / tau
+        tau, q = self._tau_s, self._q
         a = 2.0 / tau
         ex = math.exp(-a * h)
         i0 = (1.0 - ex) / a
