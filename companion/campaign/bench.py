@@ -41,8 +41,13 @@ def _metrics(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_campaign_bench(out_dir: str | Path = "out/bench") -> str:
-    """Measure (module docstring); write ``campaign.md`` and ``campaign.json`` into ``out_dir``."""
-    tmp = Path(tempfile.mkdtemp(prefix="campaign-bench-"))
+    """Measure (module docstring); write ``campaign.md`` and ``campaign.json`` into ``out_dir``. The campaigns'
+    folders live in a temporary directory, removed at the end."""
+    with tempfile.TemporaryDirectory(prefix="campaign-bench-") as tmp_name:
+        return _measure(Path(tmp_name), Path(out_dir))
+
+
+def _measure(tmp: Path, out: Path) -> str:
     (tmp / "bench.toml").write_text(SPEC)
     spec = load_spec(tmp / "bench.toml")
     runs = spec.runs()
@@ -100,7 +105,6 @@ def run_campaign_bench(out_dir: str | Path = "out/bench") -> str:
               f"worker-hours ({flight_40s_worker_s:.2f} worker-s a run), i.e. "
               f"{flight_40s_worker_s * 10_000 / 3600 / 2:.1f} h on this 2-core machine.", ""]
     text = "\n".join(lines)
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "campaign.md").write_text(text)
     (out / "campaign.json").write_text(json.dumps({

@@ -34,45 +34,46 @@ def fly_once(kind: str, scenario: str | None, mission: str = "helix", lockstep: 
     from companion.offline.report import score_on_truth
 
     port = free_port()
-    tmp = Path(tempfile.mkdtemp(prefix="bench-flight-"))
-    (tmp / "c.toml").write_text(f"[link]\nloop_rate_hz = {loop_rate_hz}\n")  # an overlay on default.toml
-    period = 1.0 / loop_rate_hz
-    sitl = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", "--log-level",
-            "WARNING", "--duration", "600", "--truth-log", str(tmp / "truth.npz")]
-    sitl += ["--speed", "lockstep", "--lockstep-period", str(period)] if lockstep else ["--speed", "1"]
-    if scenario:
-        sitl += ["--scenario", str(builtin_config_dir() / "scenarios" / f"{scenario}.toml"),
-                 *scenario_clock_args(identify)]
-    proc = subprocess.Popen(sitl, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "companion.cli",
-                "fly",
-                "--connect",
-                f"udpin:127.0.0.1:{port}",
-                "--controller",
-                kind,
-                "--config",
-                str(tmp / "c.toml"),
-                "--mission",
-                str(builtin_config_dir() / "missions" / f"{mission}.toml"),
-                "--report",
-                str(tmp / "r"),
-                "--quiet",
-            ]
-            + (["--lockstep"] if lockstep else []) + (["--identify"] if identify else []),
-            cwd=REPO,
-            capture_output=True,
-            timeout=600,
-        )
-        metrics: dict = json.loads((tmp / "r" / "metrics.json").read_text())
-    finally:
-        proc.terminate()
-        proc.wait(10)
-    return {**metrics, **score_on_truth(tmp / "r" / "log.npz", tmp / "truth.npz")}  # the SITL wrote it at exit
+    with tempfile.TemporaryDirectory(prefix="bench-flight-") as tmp_name:  # removed with what the flight wrote
+        tmp = Path(tmp_name)
+        (tmp / "c.toml").write_text(f"[link]\nloop_rate_hz = {loop_rate_hz}\n")  # an overlay on default.toml
+        period = 1.0 / loop_rate_hz
+        sitl = [sys.executable, "-m", "sitl.cli", "run", "--mavlink", f"udpout:127.0.0.1:{port}", "--log-level",
+                "WARNING", "--duration", "600", "--truth-log", str(tmp / "truth.npz")]
+        sitl += ["--speed", "lockstep", "--lockstep-period", str(period)] if lockstep else ["--speed", "1"]
+        if scenario:
+            sitl += ["--scenario", str(builtin_config_dir() / "scenarios" / f"{scenario}.toml"),
+                     *scenario_clock_args(identify)]
+        proc = subprocess.Popen(sitl, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "companion.cli",
+                    "fly",
+                    "--connect",
+                    f"udpin:127.0.0.1:{port}",
+                    "--controller",
+                    kind,
+                    "--config",
+                    str(tmp / "c.toml"),
+                    "--mission",
+                    str(builtin_config_dir() / "missions" / f"{mission}.toml"),
+                    "--report",
+                    str(tmp / "r"),
+                    "--quiet",
+                ]
+                + (["--lockstep"] if lockstep else []) + (["--identify"] if identify else []),
+                cwd=REPO,
+                capture_output=True,
+                timeout=600,
+            )
+            metrics: dict = json.loads((tmp / "r" / "metrics.json").read_text())
+        finally:
+            proc.terminate()
+            proc.wait(10)
+        return {**metrics, **score_on_truth(tmp / "r" / "log.npz", tmp / "truth.npz")}  # the SITL wrote it at exit
 
 
 def _offline_rmse() -> dict:
