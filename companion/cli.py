@@ -220,6 +220,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
     print(run_zoo_bench(args.out, seeds=args.seeds))
     print(f"written: {args.out}/zoo.md, {args.out}/zoo.json")
+    from companion.offline.independent import run_independent_bench
+
+    print(run_independent_bench(args.out))
+    print(f"written: {args.out}/independent.md, {args.out}/independent.json")
     from companion.campaign.bench import run_campaign_bench
 
     print(run_campaign_bench(args.out))

@@ -210,7 +210,18 @@ class ControllerConfig:
         return math.radians(self.limits.tilt_max_deg)
 
     def check(self) -> None:
-        """Refuse a gain box with any corner whose cubic is not Hurwitz (CONTROL.md §6)."""
+        """Refuse a gain box with any corner whose cubic is not Hurwitz (CONTROL.md §6), and thrust limits
+        that leave the vehicle's weight outside them (it could not hover: with the default 0.5 N floor and
+        only the mass and ``thrust_max_n`` changed, a 30 g vehicle climbed away at the floor's 1.7 g)."""
+        weight_n = self.model.mass_kg * self.model.gravity_m_s2
+        if not self.limits.thrust_min_n < weight_n:
+            raise ConfigError("limits.thrust_min_n", f"{self.limits.thrust_min_n:g} N is not below the vehicle's "
+                              f"weight, {weight_n:.3g} N (model.mass_kg {self.model.mass_kg:g}): it could not "
+                              "hover or descend; set it for this vehicle (e.g. 5 % of its thrust)")
+        if not self.limits.thrust_max_n > weight_n:
+            raise ConfigError("limits.thrust_max_n", f"{self.limits.thrust_max_n:g} N is not above the vehicle's "
+                              f"weight, {weight_n:.3g} N (model.mass_kg {self.model.mass_kg:g}): it could not "
+                              "hover")
         if self.kind not in controller_kinds():
             raise ConfigError("kind", f"must be one of {', '.join(controller_kinds())}; got {self.kind!r}")
         if not controller_kind(self.kind).observer and self.feedback == "observer":

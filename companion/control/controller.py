@@ -32,6 +32,7 @@ from mavlink_bridge.common.frames import (
     Vector3,
     euler_from_quat,
     euler_rates_to_body_rates,
+    fold_roll_pitch_rates,
     quat_from_euler,
     wrap_pi,
 )
@@ -204,6 +205,17 @@ class ThrustAttitudeController:
         """The shaped roll and pitch references' rates (rad/s) and accelerations (rad/s²) of the last step."""
         a = self._ref_accel
         return self._roll_ref.v, self._pitch_ref.v, a[0], a[1]
+
+    def attitude_without_rates(self, sp: ThrustAttitudeSetpoint) -> Quaternion:
+        """``sp``'s attitude for a vehicle whose attitude loop takes an attitude and no roll or pitch rate
+        feed-forward (PX4's offboard attitude setpoint drops them): ``sp.q_nb`` turned on by
+        ``sp.body_rate_ff_frd_rad_s`` over :attr:`~companion.control.config.ResponseConfig.rate_fold_lead_s`
+        (:func:`~mavlink_bridge.common.frames.fold_roll_pitch_rates`), what ``companion fly`` sends PX4. A
+        loop that takes the rates (ArduCopter) flies ``sp.q_nb`` with them instead. Sent without either, the
+        feed-forward is lost: in a simulator apart from the product's (:mod:`companion.offline.independent`) a
+        5 rad/s attitude loop limit-cycled on the defaults (0.19–0.41 m, 36–41° of tilt on a calm 1 m
+        circle that needs 7°), and flew at 0.019 m with this."""
+        return fold_roll_pitch_rates(sp.q_nb, sp.body_rate_ff_frd_rad_s, self.config.response.rate_fold_lead_s)
 
     def reset(self, state: VehicleState) -> None:
         """Restart every channel from the measured state (observers at the measurement, ξ̂ = 0)."""

@@ -44,10 +44,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 
 from companion.config import CompanionConfig, ThrustMapConfig
+from companion.control import ThrustAttitudeController, VehicleState, hover_reference
 from companion.control.identify import (
     OBSERVER_RATIO,
     Excitation,
@@ -62,9 +64,11 @@ from companion.control.identify import (
     reference_bandwidth_for,
     vertical_bandwidths_for,
 )
+from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 
-__all__ = ["IdentificationRun", "tuned", "tuned_on_attitude", "cautious", "without_learning", "overlay_toml",
-           "scenario_clock_args", "SETTLE_S", "MAX_EXCURSION_M", "SLOWEST_RESPONSE", "CAUTIOUS_OBSERVER_RATIO"]
+__all__ = ["IdentificationRun", "fly_identification_hover", "tuned", "tuned_on_attitude", "cautious",
+           "without_learning", "overlay_toml", "scenario_clock_args", "SETTLE_S", "MAX_EXCURSION_M",
+           "SLOWEST_RESPONSE", "CAUTIOUS_OBSERVER_RATIO", "MIN_ROLL_DOUBLET_RAD", "MIN_THRUST_DOUBLET"]
 
 SETTLE_S = 3.0
 """Plain hover before the first doublet, s: the take-off's transient gone."""
@@ -232,6 +236,59 @@ class IdentificationRun:
         except IdentificationError as exc:
             return IdentificationError(f"{self.strayed}; the roll doublet before it: {exc}")
         return ThrustNotIdentified(f"{self.strayed}: the thrust is not identified", attitude)
+
+
+MIN_ROLL_DOUBLET_RAD = math.radians(1.0)
+MIN_THRUST_DOUBLET = 0.02
+"""The smallest doublets :func:`fly_identification_hover` flies (rad, and a fraction of the hover thrust):
+below them the response drowns in the hover's own motion."""
+
+Measured = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float, float],
+                 tuple[float, float, float]]
+"""What a vehicle's estimator gives: NED position (m), NED velocity (m/s), ``q_nb``, FRD body rates (rad/s)."""
+
+
+def fly_identification_hover(companion: CompanionConfig, measure: Callable[[], Measured],
+                             send: Callable[[tuple[float, float, float, float], float], None],
+                             advance: Callable[[float], None], excitation: Excitation | None = None,
+                             control_rate_hz: float = 100.0, altitude_m: float = 2.0,
+                             link_round_trip_s: float | None = None) -> Identified:
+    """The identification hover of ``companion identify --connect`` (:meth:`IdentificationRun.standalone`),
+    for any vehicle that can be stepped: the zoo's (:func:`companion.offline.split.identify_vehicle`), or a
+    simulator of your own (docs/controller.md, "Identify a vehicle of your own"). The vehicle must be
+    hovering, armed, at NED (0, 0, −``altitude_m``); each control period ``measure()`` gives what its estimator
+    says, ``send(q_nb, thrust_normalized)`` takes the attitude and normalised thrust (``companion``'s thrust
+    map, 0–1) to fly, and ``advance(dt_s)`` runs it one period on.
+
+    It flies what an unknown vehicle takes off on (:func:`cautious` of ``companion``) with the gain networks
+    not learning (:func:`without_learning`), holding the hover; after the settling each doublet holds the
+    controller's last output on its own channel and adds the doublet to it (open loop for the pulse pair,
+    so the response is the vehicle's alone), the other channel closed; the thrust is fitted on the measured
+    vertical velocity over its doublet's window. ``link_round_trip_s``: the link's round trip when known
+    (s; it splits the fit's dead time, :meth:`~companion.control.identify.Identified.response`). Raises
+    :class:`~companion.control.identify.IdentificationError` when the doublets are too small or the
+    response does not fit."""
+    ex = excitation or Excitation()
+    if ex.roll_rad < MIN_ROLL_DOUBLET_RAD or ex.thrust_fraction < MIN_THRUST_DOUBLET:
+        raise IdentificationError(f"excitation too small: a roll doublet of {math.degrees(ex.roll_rad):.2f}° and a "
+                                  f"thrust doublet of {100 * ex.thrust_fraction:.1f} % (at least "
+                                  f"{math.degrees(MIN_ROLL_DOUBLET_RAD):.1f}° and {100 * MIN_THRUST_DOUBLET:.0f} %); "
+                                  "the hover is held with the default bandwidths")
+    dt = 1.0 / control_rate_hz
+    run = IdentificationRun.standalone(ex)
+    m_nom, g = companion.controller.model.mass_kg, companion.controller.model.gravity_m_s2
+    ctl = ThrustAttitudeController(without_learning(cautious(companion)).controller, dt)
+    ref = hover_reference(0.0, 0.0, altitude_m)
+    for k in range(int(round(run.excitation_end_s * control_rate_hz)) + 1):
+        t = k * dt
+        pos, vel, q, rates = measure()
+        sp = ctl.update(t, VehicleState(pos, vel, q, rates), ref, dt)
+        thr = companion.thrust_map.normalise(sp.thrust_n, m_nom, g)
+        error_ned_m = (pos[0], pos[1], pos[2] + altitude_m)  # from the hover's point
+        roll, thr = run.step(t, sp.roll_rad, thr, euler_from_quat(q)[0], vel[2], error_ned_m)
+        send(quat_from_euler(roll, sp.pitch_rad, sp.yaw_rad), thr)
+        advance(dt)
+    return dataclasses.replace(run.result(dt), link_round_trip_s=link_round_trip_s)
 
 
 def scenario_clock_args(identify: bool) -> list[str]:

@@ -15,7 +15,6 @@ minus the one the measured attitude and commanded thrust realise), so the observ
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable
 from typing import cast
@@ -23,10 +22,10 @@ from typing import cast
 import numpy as np
 
 from companion.config import CompanionConfig
-from companion.control import ThrustAttitudeController, VehicleState, hover_reference
+from companion.control import ThrustAttitudeController, VehicleState
 from companion.control.channel import STATUS_INDEX
-from companion.control.identify import Excitation, IdentificationError, Identified
-from companion.flight.identification import IdentificationRun, cautious, tuned, without_learning
+from companion.control.identify import Excitation, Identified
+from companion.flight.identification import IdentificationRun, fly_identification_hover, tuned
 from companion.flight.profiles import profile_for
 from companion.guidance.trajectory import Trajectory, TrajectoryConfig
 from companion.offline.metrics import compute_metrics
@@ -41,8 +40,6 @@ from sitl.zoo import ZooVehicle, load_zoo
 # load_zoo: the CLI's door to the zoo (only companion.offline imports sitl)
 __all__ = ["simulate_split", "companion_for", "identify_vehicle", "tuned", "load_zoo"]
 
-MIN_ROLL_DOUBLET_RAD = math.radians(1.0)  # below this the response drowns in the hover's own motion
-MIN_THRUST_DOUBLET = 0.02
 FORCE_ARM = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm in the air (the run starts airborne)
 
 
@@ -163,27 +160,14 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
 
 def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Excitation | None = None,
                      control_rate_hz: float = 100.0) -> Identified:
-    """The identification hover ``companion identify --connect`` flies
-    (:meth:`~companion.flight.identification.IdentificationRun.standalone`), flown against the zoo vehicle
-    in calm air without a link, on what that command flies: the config an unknown vehicle takes off on
-    (:func:`~companion.flight.identification.cautious` of ``companion``), its gain networks' learning off
-    (:func:`~companion.flight.identification.without_learning`). It holds a 2 m hover; after the settling, each
-    doublet holds the controller's last output on its own channel and adds the doublet to it (open loop for
-    the pulse pair, so the response is the vehicle's alone), the other channel closed; the thrust is fitted
-    on the measured vertical velocity over its doublet's window. The link's round trip is the zoo
-    vehicle's transport delays, both ways (s): what TIMESYNC reads behind the SITL (its shell,
+    """The identification hover ``companion identify --connect`` flies (:func:`fly_identification_hover`),
+    flown against the zoo vehicle in calm air without a link. The link's round trip is the zoo vehicle's
+    transport delays, both ways (s): what TIMESYNC reads behind the SITL (its shell,
     :class:`sitl.shell.MavlinkShell`, answers after both), so offline and over MAVLink split the fit's lag
     the same way (:meth:`~companion.control.identify.Identified.response`)."""
-    ex = excitation or Excitation()
-    if ex.roll_rad < MIN_ROLL_DOUBLET_RAD or ex.thrust_fraction < MIN_THRUST_DOUBLET:
-        raise IdentificationError(f"excitation too small: a roll doublet of {math.degrees(ex.roll_rad):.2f}° and a "
-                                  f"thrust doublet of {100 * ex.thrust_fraction:.1f} % (at least "
-                                  f"{math.degrees(MIN_ROLL_DOUBLET_RAD):.1f}° and {100 * MIN_THRUST_DOUBLET:.0f} %); "
-                                  "the hover is held with the default bandwidths")
-    dt = 1.0 / control_rate_hz
-    run = IdentificationRun.standalone(ex)
     altitude_m = 2.0
-    sim = SimulatedVehicle(zoo.vehicle, zoo.autopilot, ScenarioConfig(duration_s=run.segment_s),
+    run_s = IdentificationRun.standalone(excitation or Excitation()).segment_s
+    sim = SimulatedVehicle(zoo.vehicle, zoo.autopilot, ScenarioConfig(duration_s=run_s),
                            position_ned_m=(0.0, 0.0, -altitude_m), transport=zoo.transport)
     ap = sim.autopilot
     m_nom, g = companion.controller.model.mass_kg, companion.controller.model.gravity_m_s2
@@ -192,15 +176,9 @@ def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Ex
         ap.on_setpoint(-0.02 + 0.01 * k, (1.0, 0.0, 0.0, 0.0), hover, (0.0, 0.0, 0.0), 7)
     ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_ARM))
     ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(Px4Main.OFFBOARD)))
-    ctl = ThrustAttitudeController(without_learning(cautious(companion)).controller, dt)
-    ref = hover_reference(0.0, 0.0, altitude_m)
-    for k in range(int(round(run.excitation_end_s * control_rate_hz)) + 1):
-        t = k * dt
-        pos, vel, q, rates = sim.measured()
-        sp = ctl.update(t, VehicleState(pos, vel, q, rates), ref, dt)
-        thr = companion.thrust_map.normalise(sp.thrust_n, m_nom, g)
-        error_ned_m = (pos[0], pos[1], pos[2] + altitude_m)  # from the hover's point
-        roll, thr = run.step(t, sp.roll_rad, thr, euler_from_quat(q)[0], vel[2], error_ned_m)
-        sim.submit_setpoint(sim.t, quat_from_euler(roll, sp.pitch_rad, sp.yaw_rad), thr, (0.0, 0.0, 0.0), 7)
-        sim.advance(dt)
-    return dataclasses.replace(run.result(dt), link_round_trip_s=zoo.transport.round_trip_s)
+
+    def send(q_nb: tuple[float, float, float, float], thrust_normalized: float) -> None:
+        sim.submit_setpoint(sim.t, q_nb, thrust_normalized, (0.0, 0.0, 0.0), 7)
+
+    return fly_identification_hover(companion, sim.measured, send, sim.advance, excitation, control_rate_hz,
+                                    altitude_m, link_round_trip_s=zoo.transport.round_trip_s)

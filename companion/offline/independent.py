@@ -1,0 +1,343 @@
+"""A quadrotor written apart from ``sitl/physics``, to fly the controller through its public API alone.
+
+Issue 9 began with the controller dropped into someone else's simulator and oscillating there, where the
+product's own SITL had shown nothing. Every later number came from ``sitl/physics`` (the offline
+simulator, the zoo, the SITL over MAVLink). This module is the other simulator again, built from textbook
+parts and sharing no code with ``sitl``: what a user of ``ThrustAttitudeController(ControllerConfig(kind),
+dt)`` would write to try it, with the defaults and only the mass and the thrust limit changed.
+
+The vehicle (NED world, FRD body, ``q_nb`` Hamilton scalar-first, SI units):
+
+- translation: ``m v̇ = m g e_z − T R(q) e_z + F_body + F_rotor``, with body drag
+  ``F_body = −(c_1 + c_2 |v_a|) v_a`` on the air-relative velocity ``v_a = v − w`` and rotor drag
+  ``F_rotor = −(T / (m g)) m R D Rᵀ v_a``, ``D = diag(d, d, 0)`` (the induced drag and blade flapping
+  linear in the in-plane airspeed and in the thrust: Faessler, Franchi and Scaramuzza, "Differential
+  flatness of quadrotor dynamics subject to rotor drag", RA-L 2018, whose d_x, d_y of 0.3–0.5 /s this
+  takes the low end of);
+- its own attitude loop, as an autopilot flies one: a rate command proportional to the attitude error,
+  ``ω_cmd = k_att · 2 sgn(q_e0) q_e,vec`` (``q_e = q⁻¹ ⊗ q_sp``), which the body rates follow through the
+  motors' first-order lag ``τ_m``; the collective thrust follows its command through the same lag, within
+  ``[0, T_max]``. The attitude setpoint's rate feed-forward is not used (PX4 drops roll and pitch rates
+  beside an attitude);
+- wind: a steady vector plus, per NED axis, a first-order Gauss–Markov turbulence of std ``σ`` and
+  correlation time ``τ_w`` (the low-order form of the Dryden model), sampled exactly at the physics step;
+- integration: classical Runge–Kutta (RK4) at ``physics_hz`` with the inputs held over each control period
+  (the product's simulator integrates differently, and its attitude loop is a cascaded PID on rigid-body
+  dynamics); the quaternion renormalised after each step.
+
+The controller sees the true state, at its own rate, without noise: what is measured here is how it
+answers dynamics it was not tuned on, not a noise floor.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from companion.config import CompanionConfig, load_companion
+from companion.control import ControllerConfig, Reference, ThrustAttitudeController, VehicleState
+from companion.control.identify import Identified
+from companion.flight.identification import fly_identification_hover, tuned
+
+__all__ = ["IndependentQuad", "IndependentPlant", "Case", "CASES", "fly_independent", "controller_config_for",
+           "companion_config_for", "identify_independent", "run_independent_bench", "VEHICLES", "attitude_lag_s"]
+
+G_M_S2 = 9.81
+
+
+@dataclass(frozen=True, slots=True)
+class IndependentQuad:
+    """The vehicle (module docstring): a 1.2 kg quadrotor of thrust-to-weight 2.5 with a stiff attitude loop
+    (23 rad/s, issue 9's) and 5 ms motors; the drag is a 450-class frame's (0.57 N at 3 m/s of body drag, the
+    rotor drag's d = 0.3 /s)."""
+
+    mass_kg: float = 1.2
+    thrust_to_weight: float = 2.5
+    attitude_gain_rad_s: float = 23.0
+    motor_time_constant_s: float = 0.005
+    drag_linear_n_s_m: float = 0.1
+    drag_quadratic_n_s2_m2: float = 0.03
+    rotor_drag_per_s: float = 0.3
+    takes_rate_feedforward: bool = False
+
+    @property
+    def thrust_max_n(self) -> float:
+        return self.thrust_to_weight * self.mass_kg * G_M_S2
+
+
+@dataclass(frozen=True, slots=True)
+class Case:
+    """One flight: the reference (a circle of ``radius_m`` and ``period_s``, or a hover at radius 0) at 2 m,
+    and the air (NED wind, m/s; turbulence std, m/s, and correlation time, s)."""
+
+    name: str
+    radius_m: float
+    period_s: float
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence_m_s: float = 0.0
+    turbulence_time_s: float = 1.0
+    duration_s: float = 20.0
+
+
+CASES = (Case("circle_calm", 1.0, 6.0), Case("hover_wind", 0.0, 6.0, wind_ned_m_s=(3.0, 0.0, 0.0)),
+         Case("circle_turbulence", 1.0, 6.0, wind_ned_m_s=(2.0, 0.0, 0.0), turbulence_m_s=1.0))
+"""Issue 9's three cases: a 1 m circle of 6 s in calm air, a hover in a steady 3 m/s wind, the circle in
+1 m/s of turbulence on a 2 m/s wind; 20 s each."""
+
+
+def controller_config_for(vehicle: IndependentQuad, kind: str) -> ControllerConfig:
+    """The defaults with only the mass and the thrust limits changed (the README's "own simulator" use; the
+    limits as the zoo's, :func:`~companion.offline.split.companion_for`: 5 % and 95 % of ``T_max``)."""
+    cfg = ControllerConfig(kind=kind)
+    t_max = vehicle.thrust_max_n
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, mass_kg=vehicle.mass_kg),
+                               limits=dataclasses.replace(cfg.limits, thrust_min_n=0.05 * t_max,
+                                                          thrust_max_n=0.95 * t_max))
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a0, a1, a2, a3 = a
+    b0, b1, b2, b3 = b
+    return np.array([a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+                     a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0])
+
+
+def _rot(q: np.ndarray) -> np.ndarray:
+    """R(q_nb): body FRD → NED."""
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _reference(case: Case, t: float) -> Reference:
+    """The circle about the origin at 2 m (NED z −2), from (r, 0) turning from north toward east, or the
+    hover at the origin; position, velocity and acceleration exact."""
+    if case.radius_m == 0.0:
+        return Reference((0.0, 0.0, -2.0))
+    w = 2.0 * math.pi / case.period_s
+    r = case.radius_m
+    c, s = math.cos(w * t), math.sin(w * t)
+    return Reference((r * c, r * s, -2.0), (-r * w * s, r * w * c, 0.0), (-r * w * w * c, -r * w * w * s, 0.0))
+
+
+def _turbulence(case: Case, n: int, dt: float, seed: int) -> np.ndarray:
+    """(n, 3) NED gusts (m/s): per axis ``x_{k+1} = a x_k + σ √(1 − a²) w_k``, ``a = e^{−dt/τ_w}``, started
+    stationary."""
+    if case.turbulence_m_s == 0.0:
+        return np.zeros((n, 3))
+    rng = np.random.default_rng(seed)
+    a = math.exp(-dt / case.turbulence_time_s)
+    w = rng.standard_normal((n, 3)) * case.turbulence_m_s
+    out = np.empty((n, 3))
+    out[0] = w[0]
+    b = math.sqrt(1.0 - a * a)
+    for k in range(1, n):
+        out[k] = a * out[k - 1] + b * w[k]
+    return out
+
+
+class IndependentPlant:
+    """The vehicle of the module docstring, stepped as a user's simulator would be: :meth:`measured` (the true
+    state), :meth:`send` (an attitude and a thrust to fly), :meth:`advance` (RK4 at ``physics_hz``, the inputs
+    held). It starts hovering level at ``position_ned_m``, its thrust at the weight."""
+
+    def __init__(self, vehicle: IndependentQuad, case: Case, seed: int = 1, physics_hz: float = 1000.0,
+                 position_ned_m: tuple[float, float, float] = (0.0, 0.0, -2.0),
+                 velocity_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        self.vehicle = vehicle
+        self.h_s = 1.0 / physics_hz
+        self.wind_ned_m_s = np.asarray(case.wind_ned_m_s, float)
+        self._gusts = _turbulence(case, int(round(case.duration_s * physics_hz)) + 2, self.h_s, seed)
+        self._k = 0  # physics steps taken
+        self._d_rotor = np.diag([vehicle.rotor_drag_per_s, vehicle.rotor_drag_per_s, 0.0])
+        # x = [p(3), v(3), q(4), ω(3), T]
+        self.x = np.concatenate([position_ned_m, velocity_ned_m_s, [1.0, 0.0, 0.0, 0.0], np.zeros(3),
+                                 [vehicle.mass_kg * G_M_S2]])
+        self._q_sp = np.array([1.0, 0.0, 0.0, 0.0])
+        self._rates_ff = np.zeros(3)
+        self._thrust_cmd_n = vehicle.mass_kg * G_M_S2
+
+    @property
+    def t_s(self) -> float:
+        return self._k * self.h_s
+
+    def measured(self) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                                tuple[float, float, float, float], tuple[float, float, float]]:
+        """NED position (m), NED velocity (m/s), ``q_nb``, FRD body rates (rad/s): the truth."""
+        x = self.x
+        return (float(x[0]), float(x[1]), float(x[2])), (float(x[3]), float(x[4]), float(x[5])), \
+            (float(x[6]), float(x[7]), float(x[8]), float(x[9])), (float(x[10]), float(x[11]), float(x[12]))
+
+    def send(self, q_nb: tuple[float, float, float, float], thrust_n: float,
+             rates_frd_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """The attitude setpoint (``q_nb``), collective thrust (N, clipped to ``[0, T_max]``) and body-rate
+        feed-forward (FRD, rad/s; used when the vehicle :attr:`~IndependentQuad.takes_rate_feedforward`)."""
+        self._q_sp = np.asarray(q_nb, float)
+        self._rates_ff = np.asarray(rates_frd_rad_s, float) if self.vehicle.takes_rate_feedforward else np.zeros(3)
+        self._thrust_cmd_n = min(max(thrust_n, 0.0), self.vehicle.thrust_max_n)
+
+    def tilt_deg(self) -> float:
+        return math.degrees(math.acos(min(1.0, max(-1.0, _rot(self.x[6:10])[2, 2]))))
+
+    def _deriv(self, x: np.ndarray, gust: np.ndarray) -> np.ndarray:
+        veh = self.vehicle
+        m = veh.mass_kg
+        v, q, om, thrust = x[3:6], x[6:10], x[10:13], x[13]
+        r = _rot(q)
+        va = v - self.wind_ned_m_s - gust
+        f_body = -(veh.drag_linear_n_s_m + veh.drag_quadratic_n_s2_m2 * float(np.linalg.norm(va))) * va
+        f_rotor = -(thrust / (m * G_M_S2)) * m * (r @ self._d_rotor @ r.T @ va)
+        acc = np.array([0.0, 0.0, G_M_S2]) + (-thrust * r[:, 2] + f_body + f_rotor) / m
+        qe = _qmul(np.array([q[0], -q[1], -q[2], -q[3]]), self._q_sp)
+        om_cmd = veh.attitude_gain_rad_s * 2.0 * math.copysign(1.0, qe[0]) * qe[1:] + self._rates_ff
+        qdot = 0.5 * _qmul(q, np.array([0.0, *om]))
+        tau = veh.motor_time_constant_s
+        return np.concatenate([v, acc, qdot, (om_cmd - om) / tau, [(self._thrust_cmd_n - thrust) / tau]])
+
+    def advance(self, dt_s: float) -> None:
+        """Run ``dt_s`` on (whole physics steps) with the last inputs held."""
+        h, x = self.h_s, self.x
+        for _ in range(int(round(dt_s / h))):
+            k = min(self._k, len(self._gusts) - 2)
+            g0, g1 = self._gusts[k], self._gusts[k + 1]
+            gm = 0.5 * (g0 + g1)
+            k1 = self._deriv(x, g0)
+            k2 = self._deriv(x + 0.5 * h * k1, gm)
+            k3 = self._deriv(x + 0.5 * h * k2, gm)
+            k4 = self._deriv(x + h * k3, g1)
+            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+            x[6:10] /= np.linalg.norm(x[6:10])
+            x[13] = min(max(x[13], 0.0), self.vehicle.thrust_max_n)
+            self._k += 1
+        if not np.isfinite(x).all():
+            raise FloatingPointError("the independent vehicle's state left the reals")
+        self.x = x
+
+
+def fly_independent(kind: str, case: Case, vehicle: IndependentQuad = IndependentQuad(), control_hz: float = 100.0,
+                    physics_hz: float = 1000.0, seed: int = 1, config: ControllerConfig | None = None,
+                    fold: bool = True) -> dict[str, float]:
+    """Fly ``case`` with the controller ``kind`` on the defaults with only the mass and the thrust limits
+    changed (:func:`controller_config_for`), or on ``config``; the vehicle starts hovering on the reference's
+    first point. Returns the position RMSE (m) over the whole flight, the largest tilt (deg) over it and
+    over its last half, the fraction of control periods whose thrust command reached a limit, and the std of
+    the thrust over the last half as a fraction of ``T_max`` (a limit cycle shows in those two)."""
+    dt_c = 1.0 / control_hz
+    steps = int(round(case.duration_s * control_hz))
+    ref0 = _reference(case, 0.0)
+    plant = IndependentPlant(vehicle, case, seed, physics_hz, ref0.position_ned_m, ref0.velocity_ned_m_s)
+    ctl = ThrustAttitudeController(config or controller_config_for(vehicle, kind), dt_c)
+    err2, tilt_max, tilt_late, at_limit, thrust_late = 0.0, 0.0, 0.0, 0, []
+    t_max = vehicle.thrust_max_n
+    for k in range(steps):
+        t = k * dt_c
+        pos, vel, q, rates = plant.measured()
+        sp = ctl.update(t, VehicleState(pos, vel, q, rates), _reference(case, t), dt_c)
+        folded = fold and not vehicle.takes_rate_feedforward
+        plant.send(ctl.attitude_without_rates(sp) if folded else sp.q_nb, sp.thrust_n, sp.body_rate_ff_frd_rad_s)
+        at_limit += sp.thrust_n <= ctl.config.limits.thrust_min_n or sp.thrust_n >= ctl.config.limits.thrust_max_n
+        plant.advance(dt_c)
+        err2 += float(np.sum((plant.x[0:3] - np.asarray(_reference(case, t + dt_c).position_ned_m)) ** 2))
+        tilt = plant.tilt_deg()
+        tilt_max = max(tilt_max, tilt)
+        if k >= steps // 2:
+            tilt_late = max(tilt_late, tilt)
+            thrust_late.append(min(max(sp.thrust_n, 0.0), t_max) / t_max)
+    return {"rmse_position_m": math.sqrt(err2 / steps), "max_tilt_deg": tilt_max, "max_tilt_late_deg": tilt_late,
+            "thrust_limit_fraction": at_limit / steps, "thrust_std_late": float(np.std(thrust_late))}
+
+
+def companion_config_for(vehicle: IndependentQuad, kind: str) -> CompanionConfig:
+    """default.toml's companion with :func:`controller_config_for`'s controller and a linear thrust map at
+    ``T_max`` (what :func:`~companion.flight.identification.tuned` retunes)."""
+    base = load_companion(None)
+    return dataclasses.replace(base, controller=controller_config_for(vehicle, kind),
+                               thrust_map=dataclasses.replace(base.thrust_map, kind="linear",
+                                                              max_thrust_n=vehicle.thrust_max_n))
+
+
+def identify_independent(vehicle: IndependentQuad, kind: str = "bsnn",
+                         seed: int = 1) -> tuple[Identified, ControllerConfig]:
+    """The identification hover (:func:`~companion.flight.identification.fly_identification_hover`) flown on
+    the independent vehicle in calm air at 2 m, and the ``kind`` controller :func:`tuned` on what it found."""
+    companion = companion_config_for(vehicle, kind)
+    hover = IndependentPlant(vehicle, Case("hover_calm", 0.0, 6.0, duration_s=30.0), seed)
+    t_max = vehicle.thrust_max_n
+    found = fly_identification_hover(companion, hover.measured, lambda q, thr: hover.send(q, thr * t_max),
+                                     hover.advance, link_round_trip_s=0.0)
+    return found, tuned(companion, found).controller
+
+
+VEHICLES = {"stiff": IndependentQuad(),
+            "sluggish": IndependentQuad(attitude_gain_rad_s=5.0, motor_time_constant_s=0.05)}
+"""The bench's two: issue 9's stiff loop (23 rad/s, 5 ms motors) and a sluggish one (5 rad/s, 50 ms motors,
+a critically damped attitude response of 0.2 s: a PX4 loop at low gain), both dropping the rate
+feed-forward as PX4 does."""
+KINDS = ("pid", "ladrc", "bsnn")
+
+
+def attitude_lag_s(vehicle: IndependentQuad) -> float:
+    """The independent vehicle's attitude response's mean delay (s): its loop ``τ_m s² + s + k_att`` has poles
+    ``p_i`` and a mean delay ``Σ 1/p_i = 1/k_att`` (the sum of the roots' reciprocals, −b/c), what a lag and a
+    dead time fitted to it add up to (:class:`~companion.control.identify.Identified`)."""
+    return 1.0 / vehicle.attitude_gain_rad_s
+
+
+def _bench_one(job: tuple[str, str, str, str, ControllerConfig | None]) -> tuple[tuple[str, str, str, str],
+                                                                                  dict[str, float]]:
+    vehicle, label, case, kind, cfg = job
+    by_name = {c.name: c for c in CASES}
+    return (vehicle, label, case, kind), fly_independent(kind, by_name[case], VEHICLES[vehicle], config=cfg,
+                                                         fold=label != "defaults, rates dropped")
+
+
+def run_independent_bench(out_dir: str | Path = "out/bench", workers: int = 2) -> str:
+    """Issue 9's table again, in this module's simulator: each vehicle of :data:`VEHICLES` on the defaults
+    (mass and thrust limits changed) with the rate feed-forward dropped and with it folded into the attitude
+    (:meth:`~companion.control.controller.ThrustAttitudeController.attitude_without_rates`), and after its
+    identification hover; writes ``independent.md`` and ``independent.json`` into ``out_dir``."""
+    found = {v: identify_independent(q) for v, q in VEHICLES.items()}
+    labels = ("defaults, rates dropped", "defaults", "identified")
+    jobs = [(v, label, c.name, k, found[v][1].with_kind(k) if label == "identified" else None)
+            for v in VEHICLES for label in labels for c in CASES for k in KINDS]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        res = dict(pool.map(_bench_one, jobs))
+    lines = ["# The controller in a simulator apart from the product's", "",
+             "companion.offline.independent: RK4 rigid-body translation with body and rotor drag, the vehicle's "
+             "own P attitude loop on first-order motors, Gauss-Markov turbulence; the controller through "
+             "`ThrustAttitudeController` alone, at 100 Hz, on the true state. 1.2 kg, thrust-to-weight 2.5; "
+             "issue 9's three cases, 20 s each, RMSE of position.", "",
+             "| vehicle | identified τ + dead time [s] (the loop's mean delay) | hover thrust (truth) | "
+             "ω_c xy, z [rad/s] |",
+             "|---|---|---|---|"]
+    for v, (f, cfg) in found.items():
+        lines.append(f"| {v} | {f.attitude_time_constant_s + f.attitude_delay_s:.3f} "
+                     f"({attitude_lag_s(VEHICLES[v]):.3f}) | {f.hover_thrust_normalized:.4f} "
+                     f"({1.0 / VEHICLES[v].thrust_to_weight:.4f}) | {cfg.position_xy.omega_c_rad_s:.2f}, "
+                     f"{cfg.position_z.omega_c_rad_s:.2f} |")
+    lines += ["", "| vehicle | config | case | pid [m] | ladrc [m] (÷ pid) | bsnn [m] (÷ pid) | "
+              "bsnn: tilt, last 10 s [°] | bsnn: thrust std, last 10 s [T_max] |", "|---|---|---|---|---|---|---|---|"]
+    for v in VEHICLES:
+        for label in labels:
+            for c in CASES:
+                p, la, b = (res[(v, label, c.name, k)] for k in KINDS)
+                pr = p["rmse_position_m"]
+                lines.append(f"| {v} | {label} | {c.name} | {pr:.4f} | {la['rmse_position_m']:.4f} "
+                             f"({la['rmse_position_m'] / pr:.2f}) | {b['rmse_position_m']:.4f} "
+                             f"({b['rmse_position_m'] / pr:.2f}) | {b['max_tilt_late_deg']:.1f} | "
+                             f"{b['thrust_std_late']:.4f} |")
+    text = "\n".join(lines) + "\n"
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "independent.md").write_text(text)
+    (out / "independent.json").write_text(json.dumps({
+        "identified": {v: dataclasses.asdict(f) for v, (f, _) in found.items()},
+        "flights": [{"vehicle": v, "config": label, "case": c, "kind": k, **m}
+                    for (v, label, c, k), m in res.items()]}, indent=1) + "\n")
+    return text
