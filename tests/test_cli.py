@@ -65,6 +65,10 @@ CASES = [
     ("not hurwitz", "companion", "[controller.bsnn]\nkp_bounds = [0.3, 1.2]\nkd_bounds = [0.3, 1.2]\n"
      "ki_bounds = [0.5, 4.0]\n", "controller.position_xy", "Hurwitz"),
     ("bad choice", "companion", "[controller]\nkind = \"mpc\"\n", "controller.kind", "must be one of"),
+    ("thrust floor above the weight", "companion", "[controller.model]\nmass_kg = 0.03\n",
+     "controller.limits.thrust_min_n", "not below the vehicle's weight"),
+    ("thrust limit below the weight", "companion", "[controller.model]\nmass_kg = 2.0\n",
+     "controller.limits.thrust_max_n", "not above the vehicle's weight"),
     ("vehicle range", "vehicle", "mass_kg = 0.0\n", "mass_kg", "must be > 0"),
     ("scenario entry", "scenario", "[[disturbance]]\nkind = \"gust\"\naxis = \"up\"\n", "disturbance[0].axis",
      "must be one of"),

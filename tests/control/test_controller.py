@@ -18,6 +18,7 @@ from companion.control import (
     hover_reference,
 )
 from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
+from mavlink_bridge.common.schema import ConfigError
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 
@@ -168,6 +169,17 @@ def test_controller_for_mass_builds_from_defaults():
     ctl = controller_for_mass(1.2, "ladrc", 0.01)
     sp = ctl.update(0.0, VehicleState((0, 0, -1), (0, 0, 0), LEVEL), hover_reference(0, 0, 1.0), 0.01)
     assert sp.thrust_n == pytest.approx(1.2 * 9.81)
+
+
+def test_controller_for_mass_takes_the_thrust_limits_from_the_vehicles_thrust_or_refuses_a_weight_outside():
+    micro = controller_for_mass(0.03, "bsnn", 0.01, max_thrust_n=0.6)
+    assert micro.config.limits.thrust_min_n == pytest.approx(0.03) and micro.config.limits.thrust_max_n == 0.57
+    sp = micro.update(0.0, VehicleState((0, 0, -1), (0, 0, 0), LEVEL), hover_reference(0, 0, 1.0), 0.01)
+    assert sp.thrust_n == pytest.approx(0.03 * 9.81)  # hovers, where the default 0.5 N floor would climb away
+    for mass, key in ((0.03, "limits.thrust_min_n"), (2.0, "limits.thrust_max_n")):
+        with pytest.raises(ConfigError) as err:
+            controller_for_mass(mass)
+        assert err.value.key == key
 
 
 def _fly_point_mass(ctl, state, thrust_gain, steps, t0=0.0, dt=0.01, push_n_m_s2=0.8):

@@ -1,0 +1,75 @@
+"""The controller in a simulator apart from the product's (companion/offline/independent.py): issue 9's
+complaint was the controller oscillating in someone else's simulator while the product's own showed nothing.
+Each flight is 20 s of RK4 at 1 kHz (3-4 s of wall time): the slow tier."""
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.offline.independent import (
+    CASES,
+    VEHICLES,
+    attitude_lag_s,
+    fly_independent,
+    identify_independent,
+)
+
+pytestmark = pytest.mark.slow
+G = 9.81
+CIRCLE, WIND, TURBULENCE = CASES
+
+
+def _tilt_needed_deg() -> float:
+    """The calm circle's tilt: its centripetal acceleration r ω² over g (drag adds under a degree)."""
+    omega = 2 * math.pi / CIRCLE.period_s
+    return math.degrees(math.atan(CIRCLE.radius_m * omega ** 2 / G))
+
+
+@pytest.mark.parametrize("name", ["stiff", "sluggish"])
+def test_the_identification_hover_recovers_an_independent_vehicles_lag_and_hover_thrust(name):
+    vehicle = VEHICLES[name]
+    found, cfg = identify_independent(vehicle)
+    lag = found.attitude_time_constant_s + found.attitude_delay_s
+    assert abs(lag - attitude_lag_s(vehicle)) < 0.1 * attitude_lag_s(vehicle), (lag, attitude_lag_s(vehicle))
+    assert abs(found.hover_thrust_normalized - 1.0 / vehicle.thrust_to_weight) < 0.01 / vehicle.thrust_to_weight
+    assert found.attitude_r2 > 0.95 and found.thrust_r2 > 0.95
+    # the slower loop gets the slower position loop
+    assert cfg.position_xy.omega_c_rad_s < 2.5 if name == "sluggish" else cfg.position_xy.omega_c_rad_s > 2.5
+
+
+@pytest.mark.parametrize("kind", ["ladrc", "bsnn"])
+def test_the_defaults_fly_issue_9s_stiff_vehicle_and_the_observer_beats_pid(kind):
+    """The issue's vehicle (23 rad/s attitude loop, 5 ms motors) on the defaults with the mass and thrust
+    limits changed: where it measured ladrc and bsnn 3-7x worse than pid and limit-cycling at 42° of tilt,
+    each must be at most half pid's error in every case, and hold the circle's tilt after the start."""
+    vehicle = VEHICLES["stiff"]
+    for case in CASES:
+        pid = fly_independent("pid", case, vehicle)
+        m = fly_independent(kind, case, vehicle)
+        assert m["rmse_position_m"] < 0.5 * pid["rmse_position_m"], (case.name, m, pid)
+        if case is CIRCLE:
+            assert m["max_tilt_late_deg"] < 1.5 * _tilt_needed_deg() and m["thrust_std_late"] < 0.005, m
+        assert m["thrust_limit_fraction"] == 0.0
+
+
+def test_a_sluggish_loop_limit_cycles_when_the_rate_feedforward_is_dropped_and_flies_with_it_folded():
+    """PX4 drops the roll and pitch rates beside an attitude; sent as they are, the feed-forward is lost and
+    the defaults limit-cycle behind a 5 rad/s loop; folded into the attitude (attitude_without_rates) they fly."""
+    vehicle = VEHICLES["sluggish"]
+    dropped = fly_independent("bsnn", CIRCLE, vehicle, fold=False)
+    assert dropped["max_tilt_late_deg"] > 25.0 and dropped["rmse_position_m"] > 0.1, dropped
+    folded = fly_independent("bsnn", CIRCLE, vehicle)
+    assert folded["max_tilt_late_deg"] < 1.5 * _tilt_needed_deg() and folded["rmse_position_m"] < 0.03, folded
+
+
+def test_the_identified_config_flies_the_sluggish_vehicle_better_than_its_defaults():
+    vehicle = VEHICLES["sluggish"]
+    _, cfg = identify_independent(vehicle)
+    for case in (CIRCLE, WIND):
+        default = fly_independent("bsnn", case, vehicle)
+        identified = fly_independent("bsnn", case, vehicle, config=cfg)
+        pid = fly_independent("pid", case, vehicle, config=cfg.with_kind("pid"))
+        assert identified["rmse_position_m"] < 0.8 * default["rmse_position_m"], (case.name, identified, default)
+        assert identified["rmse_position_m"] < 0.5 * pid["rmse_position_m"], (case.name, identified, pid)
+        assert identified["max_tilt_late_deg"] < 1.5 * max(_tilt_needed_deg(), 8.0)  # the wind's lean is 8°
