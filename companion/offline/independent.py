@@ -4,7 +4,7 @@ Issue 9 began with the controller dropped into someone else's simulator and osci
 product's own SITL had shown nothing. Every later number came from ``sitl/physics`` (the offline
 simulator, the zoo, the SITL over MAVLink). This module is the other simulator again, built from textbook
 parts and sharing no code with ``sitl``: what a user of ``ThrustAttitudeController(ControllerConfig(kind),
-dt)`` would write to try it, with the defaults and only the mass and the thrust limit changed.
+dt)`` would write to try it, with the defaults and only the mass and the thrust limits changed.
 
 The vehicle (NED world, FRD body, ``q_nb`` Hamilton scalar-first, SI units):
 
@@ -12,18 +12,21 @@ The vehicle (NED world, FRD body, ``q_nb`` Hamilton scalar-first, SI units):
   ``F_body = −(c_1 + c_2 |v_a|) v_a`` on the air-relative velocity ``v_a = v − w`` and rotor drag
   ``F_rotor = −(T / (m g)) m R D Rᵀ v_a``, ``D = diag(d, d, 0)`` (the induced drag and blade flapping
   linear in the in-plane airspeed and in the thrust: Faessler, Franchi and Scaramuzza, "Differential
-  flatness of quadrotor dynamics subject to rotor drag", RA-L 2018, whose d_x, d_y of 0.3–0.5 /s this
-  takes the low end of);
+  flatness of quadrotor dynamics subject to rotor drag", RA-L 2018, which identified coefficients of a few
+  tenths per second on their vehicle; this takes 0.3 /s);
 - its own attitude loop, as an autopilot flies one: a rate command proportional to the attitude error,
   ``ω_cmd = k_att · 2 sgn(q_e0) q_e,vec`` (``q_e = q⁻¹ ⊗ q_sp``), which the body rates follow through the
   motors' first-order lag ``τ_m``; the collective thrust follows its command through the same lag, within
-  ``[0, T_max]``. The attitude setpoint's rate feed-forward is not used (PX4 drops roll and pitch rates
-  beside an attitude);
+  ``[0, T_max]``. The setpoint's body-rate feed-forward is added to ``ω_cmd`` only by a vehicle that
+  :attr:`~IndependentQuad.takes_rate_feedforward` (ArduCopter does); by default it is dropped, as PX4 drops
+  the roll and pitch rates beside an attitude;
 - wind: a steady vector plus, per NED axis, a first-order Gauss–Markov turbulence of std ``σ`` and
   correlation time ``τ_w`` (the low-order form of the Dryden model), sampled exactly at the physics step;
-- integration: classical Runge–Kutta (RK4) at ``physics_hz`` with the inputs held over each control period
-  (the product's simulator integrates differently, and its attitude loop is a cascaded PID on rigid-body
-  dynamics); the quaternion renormalised after each step.
+- integration: classical Runge–Kutta (RK4) at ``physics_hz`` with the inputs held over each control period,
+  the quaternion renormalised after each step. (The product's simulator is RK4 at 1 kHz too, but of the
+  rigid body's rotation with rotors, a mixer and a cascaded PID attitude loop; here the attitude is
+  kinematic, the body rates following their command through the motors' lag, and the drag, the turbulence
+  and the wind are this module's own.)
 
 The controller sees the true state, at its own rate, without noise: what is measured here is how it
 answers dynamics it was not tuned on, not a noise floor.
@@ -53,8 +56,9 @@ G_M_S2 = 9.81
 @dataclass(frozen=True, slots=True)
 class IndependentQuad:
     """The vehicle (module docstring): a 1.2 kg quadrotor of thrust-to-weight 2.5 with a stiff attitude loop
-    (23 rad/s, issue 9's) and 5 ms motors; the drag is a 450-class frame's (0.57 N at 3 m/s of body drag, the
-    rotor drag's d = 0.3 /s)."""
+    (23 rad/s, issue 9's) and 5 ms motors; body drag 0.57 N at 3 m/s (its quadratic part, 0.27 N, a
+    drag area of about 0.05 m² at C_d 1: the order of a 450-class frame with its arms and battery), rotor drag
+    d = 0.3 /s."""
 
     mass_kg: float = 1.2
     thrust_to_weight: float = 2.5
