@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,6 +69,14 @@ class IndependentQuad:
     drag_quadratic_n_s2_m2: float = 0.03
     rotor_drag_per_s: float = 0.3
     takes_rate_feedforward: bool = False
+    setpoint_delay_s: float = 0.0
+    telemetry_delay_s: float = 0.0
+    position_noise_m: float = 0.0
+    velocity_noise_m_s: float = 0.0
+    attitude_noise_rad: float = 0.0
+    rate_noise_rad_s: float = 0.0
+    """The link (s each way; whole physics steps for setpoints, whole control periods for telemetry) and the
+    estimator's white noise (stds per axis; the attitude's a small rotation about each body axis)."""
 
     @property
     def thrust_max_n(self) -> float:
@@ -166,6 +175,10 @@ class IndependentPlant:
         self._q_sp = np.array([1.0, 0.0, 0.0, 0.0])
         self._rates_ff = np.zeros(3)
         self._thrust_cmd_n = vehicle.mass_kg * G_M_S2
+        self._sent: deque[tuple[float, np.ndarray, np.ndarray, float]] = deque()  # setpoints on their way
+        self._seen: deque[tuple[float, np.ndarray, np.ndarray]] = deque(  # states on their way back, with
+            [(0.0, self.x.copy(), np.array([0.0, 0.0, -G_M_S2]))])          # the specific force (FRD, m/s²)
+        self._noise = np.random.default_rng([seed, 2])
 
     @property
     def t_s(self) -> float:
@@ -173,18 +186,37 @@ class IndependentPlant:
 
     def measured(self) -> tuple[tuple[float, float, float], tuple[float, float, float],
                                 tuple[float, float, float, float], tuple[float, float, float]]:
-        """NED position (m), NED velocity (m/s), ``q_nb``, FRD body rates (rad/s): the truth."""
-        x = self.x
+        """NED position (m), NED velocity (m/s), ``q_nb``, FRD body rates (rad/s): the state of
+        ``telemetry_delay_s`` ago with the vehicle's noise (the truth, without a link or noise)."""
+        veh = self.vehicle
+        while len(self._seen) > 1 and self._seen[1][0] <= self.t_s - veh.telemetry_delay_s + 1e-9:
+            self._seen.popleft()
+        x = self._seen[0][1].copy()
+        if veh.position_noise_m or veh.velocity_noise_m_s or veh.attitude_noise_rad or veh.rate_noise_rad_s:
+            n = self._noise.standard_normal(12)
+            x[0:3] += veh.position_noise_m * n[0:3]
+            x[3:6] += veh.velocity_noise_m_s * n[3:6]
+            half = 0.5 * veh.attitude_noise_rad * n[6:9]
+            x[6:10] = _qmul(x[6:10], np.array([1.0, *half]))
+            x[6:10] /= np.linalg.norm(x[6:10])
+            x[10:13] += veh.rate_noise_rad_s * n[9:12]
         return (float(x[0]), float(x[1]), float(x[2])), (float(x[3]), float(x[4]), float(x[5])), \
             (float(x[6]), float(x[7]), float(x[8]), float(x[9])), (float(x[10]), float(x[11]), float(x[12]))
+
+    def specific_force(self) -> tuple[float, float, float]:
+        """The accelerometer (FRD, m/s²; ``(0, 0, −g)`` at hover), of the same instant as :meth:`measured`'s
+        state, noise-free."""
+        f = self._seen[0][2]
+        return float(f[0]), float(f[1]), float(f[2])
 
     def send(self, q_nb: tuple[float, float, float, float], thrust_n: float,
              rates_frd_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
         """The attitude setpoint (``q_nb``), collective thrust (N, clipped to ``[0, T_max]``) and body-rate
-        feed-forward (FRD, rad/s; used when the vehicle :attr:`~IndependentQuad.takes_rate_feedforward`)."""
-        self._q_sp = np.asarray(q_nb, float)
-        self._rates_ff = np.asarray(rates_frd_rad_s, float) if self.vehicle.takes_rate_feedforward else np.zeros(3)
-        self._thrust_cmd_n = min(max(thrust_n, 0.0), self.vehicle.thrust_max_n)
+        feed-forward (FRD, rad/s; used when the vehicle :attr:`~IndependentQuad.takes_rate_feedforward`),
+        flown ``setpoint_delay_s`` from now."""
+        rates = np.asarray(rates_frd_rad_s, float) if self.vehicle.takes_rate_feedforward else np.zeros(3)
+        self._sent.append((self.t_s + self.vehicle.setpoint_delay_s, np.asarray(q_nb, float), rates,
+                           min(max(thrust_n, 0.0), self.vehicle.thrust_max_n)))
 
     def tilt_deg(self) -> float:
         return math.degrees(math.acos(min(1.0, max(-1.0, _rot(self.x[6:10])[2, 2]))))
@@ -208,6 +240,8 @@ class IndependentPlant:
         """Run ``dt_s`` on (whole physics steps) with the last inputs held."""
         h, x = self.h_s, self.x
         for _ in range(int(round(dt_s / h))):
+            while self._sent and self._sent[0][0] <= self.t_s + 1e-9:
+                _, self._q_sp, self._rates_ff, self._thrust_cmd_n = self._sent.popleft()
             k = min(self._k, len(self._gusts) - 2)
             g0, g1 = self._gusts[k], self._gusts[k + 1]
             gm = 0.5 * (g0 + g1)
@@ -222,6 +256,9 @@ class IndependentPlant:
         if not np.isfinite(x).all():
             raise FloatingPointError("the independent vehicle's state left the reals")
         self.x = x
+        k = min(self._k, len(self._gusts) - 1)
+        acc = self._deriv(x, self._gusts[k])[3:6]
+        self._seen.append((self.t_s, x.copy(), _rot(x[6:10]).T @ (acc - np.array([0.0, 0.0, G_M_S2]))))
 
 
 def fly_independent(kind: str, case: Case, vehicle: IndependentQuad = IndependentQuad(), control_hz: float = 100.0,
@@ -242,7 +279,8 @@ def fly_independent(kind: str, case: Case, vehicle: IndependentQuad = Independen
     for k in range(steps):
         t = k * dt_c
         pos, vel, q, rates = plant.measured()
-        sp = ctl.update(t, VehicleState(pos, vel, q, rates), _reference(case, t), dt_c)
+        state = VehicleState(pos, vel, q, rates, specific_force_frd_m_s2=plant.specific_force())
+        sp = ctl.update(t, state, _reference(case, t), dt_c)
         folded = fold and not vehicle.takes_rate_feedforward
         plant.send(ctl.attitude_without_rates(sp) if folded else sp.q_nb, sp.thrust_n, sp.body_rate_ff_frd_rad_s)
         at_limit += sp.thrust_n <= ctl.config.limits.thrust_min_n or sp.thrust_n >= ctl.config.limits.thrust_max_n
@@ -274,23 +312,29 @@ def identify_independent(vehicle: IndependentQuad, kind: str = "bsnn",
     hover = IndependentPlant(vehicle, Case("hover_calm", 0.0, 6.0, duration_s=30.0), seed)
     t_max = vehicle.thrust_max_n
     found = fly_identification_hover(companion, hover.measured, lambda q, thr: hover.send(q, thr * t_max),
-                                     hover.advance, link_round_trip_s=0.0)
+                                     hover.advance,
+                                     link_round_trip_s=vehicle.setpoint_delay_s + vehicle.telemetry_delay_s)
     return found, tuned(companion, found).controller
 
 
 VEHICLES = {"stiff": IndependentQuad(),
-            "sluggish": IndependentQuad(attitude_gain_rad_s=5.0, motor_time_constant_s=0.05)}
-"""The bench's two: issue 9's stiff loop (23 rad/s, 5 ms motors) and a sluggish one (5 rad/s, 50 ms motors,
-a critically damped attitude response of 0.2 s: a PX4 loop at low gain), both dropping the rate
-feed-forward as PX4 does."""
+            "sluggish": IndependentQuad(attitude_gain_rad_s=5.0, motor_time_constant_s=0.05),
+            "sluggish, linked": IndependentQuad(attitude_gain_rad_s=5.0, motor_time_constant_s=0.05,
+                                                setpoint_delay_s=0.02, telemetry_delay_s=0.02,
+                                                position_noise_m=0.003, velocity_noise_m_s=0.01,
+                                                attitude_noise_rad=0.002, rate_noise_rad_s=0.005)}
+"""The bench's three: issue 9's stiff loop (23 rad/s, 5 ms motors); a sluggish one (5 rad/s, 50 ms motors, a
+critically damped attitude response of 0.2 s: a PX4 loop at low gain); and the sluggish one behind 20 ms of
+link each way with the zoo scenarios' white estimator noise (3 mm, 1 cm/s, 0.002 rad, 0.005 rad/s). All drop
+the rate feed-forward, as PX4 does."""
 KINDS = ("pid", "ladrc", "bsnn")
 
 
 def attitude_lag_s(vehicle: IndependentQuad) -> float:
-    """The independent vehicle's attitude response's mean delay (s): its loop ``τ_m s² + s + k_att`` has poles
-    ``p_i`` and a mean delay ``Σ 1/p_i = 1/k_att`` (the sum of the roots' reciprocals, −b/c), what a lag and a
-    dead time fitted to it add up to (:class:`~companion.control.identify.Identified`)."""
-    return 1.0 / vehicle.attitude_gain_rad_s
+    """The mean delay (s) from an attitude setpoint sent to the attitude measured: the link both ways and the
+    vehicle's loop ``τ_m s² + s + k_att``, whose mean delay is ``1/k_att`` (−d/ds of its log at s = 0); what a
+    lag and a dead time fitted to the response add up to (:class:`~companion.control.identify.Identified`)."""
+    return 1.0 / vehicle.attitude_gain_rad_s + vehicle.setpoint_delay_s + vehicle.telemetry_delay_s
 
 
 def _bench_one(job: tuple[str, str, str, str, ControllerConfig | None]) -> tuple[tuple[str, str, str, str],

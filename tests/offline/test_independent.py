@@ -26,7 +26,7 @@ def _tilt_needed_deg() -> float:
     return math.degrees(math.atan(CIRCLE.radius_m * omega ** 2 / G))
 
 
-@pytest.mark.parametrize("name", ["stiff", "sluggish"])
+@pytest.mark.parametrize("name", ["stiff", "sluggish", "sluggish, linked"])
 def test_the_identification_hover_recovers_an_independent_vehicles_lag_and_hover_thrust(name):
     vehicle = VEHICLES[name]
     found, cfg = identify_independent(vehicle)
@@ -35,7 +35,7 @@ def test_the_identification_hover_recovers_an_independent_vehicles_lag_and_hover
     assert abs(found.hover_thrust_normalized - 1.0 / vehicle.thrust_to_weight) < 0.01 / vehicle.thrust_to_weight
     assert found.attitude_r2 > 0.95 and found.thrust_r2 > 0.95
     # the slower loop gets the slower position loop
-    assert cfg.position_xy.omega_c_rad_s < 2.5 if name == "sluggish" else cfg.position_xy.omega_c_rad_s > 2.5
+    assert cfg.position_xy.omega_c_rad_s < 2.5 if "sluggish" in name else cfg.position_xy.omega_c_rad_s > 2.5
 
 
 @pytest.mark.parametrize("kind", ["ladrc", "bsnn"])
@@ -73,3 +73,18 @@ def test_the_identified_config_flies_the_sluggish_vehicle_better_than_its_defaul
         assert identified["rmse_position_m"] < 0.8 * default["rmse_position_m"], (case.name, identified, default)
         assert identified["rmse_position_m"] < 0.5 * pid["rmse_position_m"], (case.name, identified, pid)
         assert identified["max_tilt_late_deg"] < 1.5 * max(_tilt_needed_deg(), 8.0)  # the wind's lean is 8°
+
+
+def test_behind_a_link_the_defaults_vertical_loop_limit_cycles_and_the_identified_one_does_not():
+    """20 ms each way and 50 ms motors put 90 ms between a thrust command and its measured effect: the
+    defaults' vertical observer (18 rad/s) closes its loop through that lag and limit-cycles, as issue 9's
+    horizontal one did; the identification hover, flown on the cautious config, measures it and the retuned
+    controller flies."""
+    vehicle = VEHICLES["sluggish, linked"]
+    default = fly_independent("bsnn", CIRCLE, vehicle)
+    assert default["thrust_std_late"] > 0.1 and default["max_tilt_late_deg"] > 30.0, default
+    _, cfg = identify_independent(vehicle)
+    identified = fly_independent("bsnn", CIRCLE, vehicle, config=cfg)
+    pid = fly_independent("pid", CIRCLE, vehicle, config=cfg.with_kind("pid"))
+    assert identified["thrust_std_late"] < 0.02 and identified["max_tilt_late_deg"] < 1.5 * _tilt_needed_deg()
+    assert identified["rmse_position_m"] < 0.5 * pid["rmse_position_m"], (identified, pid)
