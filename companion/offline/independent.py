@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.config import CompanionConfig, load_companion
-from companion.control import ControllerConfig, Reference, ThrustAttitudeController, VehicleState
+from companion.control import ControllerConfig, PaperController, Reference, ThrustAttitudeController, VehicleState
 from companion.control.identify import Identified
 from companion.flight.identification import fly_identification_hover, tuned
 
@@ -69,6 +69,10 @@ class IndependentQuad:
     drag_quadratic_n_s2_m2: float = 0.03
     rotor_drag_per_s: float = 0.3
     takes_rate_feedforward: bool = False
+    inertia_kg_m2: tuple[float, float, float] = (0.012, 0.012, 0.022)
+    """About the FRD axes (kg m²), used when the vehicle is flown on torques (:meth:`IndependentPlant.send_torques`):
+    below PX4's Gazebo Iris (1.5 kg on a 0.22 m arm: 0.029, 0.029, 0.055, configs/zoo/iris_450.toml) for a
+    lighter frame on a shorter arm."""
     setpoint_delay_s: float = 0.0
     telemetry_delay_s: float = 0.0
     position_noise_m: float = 0.0
@@ -169,13 +173,15 @@ class IndependentPlant:
         self._gusts = _turbulence(case, int(round(case.duration_s * physics_hz)) + 2, self.h_s, seed)
         self._k = 0  # physics steps taken
         self._d_rotor = np.diag([vehicle.rotor_drag_per_s, vehicle.rotor_drag_per_s, 0.0])
-        # x = [p(3), v(3), q(4), ω(3), T]
+        # x = [p(3), v(3), q(4), ω(3), T, τ(3)]: τ the torque produced, when flown on torques
         self.x = np.concatenate([position_ned_m, velocity_ned_m_s, [1.0, 0.0, 0.0, 0.0], np.zeros(3),
-                                 [vehicle.mass_kg * G_M_S2]])
+                                 [vehicle.mass_kg * G_M_S2], np.zeros(3)])
+        self._inertia = np.asarray(vehicle.inertia_kg_m2, float)
+        self._torque_cmd: np.ndarray | None = None  # None: the vehicle's own attitude loop flies
         self._q_sp = np.array([1.0, 0.0, 0.0, 0.0])
         self._rates_ff = np.zeros(3)
         self._thrust_cmd_n = vehicle.mass_kg * G_M_S2
-        self._sent: deque[tuple[float, np.ndarray, np.ndarray, float]] = deque()  # setpoints on their way
+        self._sent: deque[tuple[float, np.ndarray, np.ndarray, float, np.ndarray | None]] = deque()  # on their way
         self._seen: deque[tuple[float, np.ndarray, np.ndarray]] = deque(  # states on their way back, with
             [(0.0, self.x.copy(), np.array([0.0, 0.0, -G_M_S2]))])          # the specific force (FRD, m/s²)
         self._noise = np.random.default_rng([seed, 2])
@@ -216,7 +222,15 @@ class IndependentPlant:
         flown ``setpoint_delay_s`` from now."""
         rates = np.asarray(rates_frd_rad_s, float) if self.vehicle.takes_rate_feedforward else np.zeros(3)
         self._sent.append((self.t_s + self.vehicle.setpoint_delay_s, np.asarray(q_nb, float), rates,
-                           min(max(thrust_n, 0.0), self.vehicle.thrust_max_n)))
+                           min(max(thrust_n, 0.0), self.vehicle.thrust_max_n), None))
+
+    def send_torques(self, thrust_n: float, torque_frd_n_m: tuple[float, float, float]) -> None:
+        """Fly on a collective thrust (N) and FRD body torques (N·m), as the paper's six-channel scheme
+        commands (:class:`~companion.control.controller.PaperController`): the vehicle's own attitude loop is
+        bypassed, the torques produced follow their command through the motors' lag and turn the rigid body,
+        ``J ω̇ = τ − ω × J ω``; ``setpoint_delay_s`` from now."""
+        self._sent.append((self.t_s + self.vehicle.setpoint_delay_s, self._q_sp, self._rates_ff,
+                           min(max(thrust_n, 0.0), self.vehicle.thrust_max_n), np.asarray(torque_frd_n_m, float)))
 
     def tilt_deg(self) -> float:
         return math.degrees(math.acos(min(1.0, max(-1.0, _rot(self.x[6:10])[2, 2]))))
@@ -230,18 +244,26 @@ class IndependentPlant:
         f_body = -(veh.drag_linear_n_s_m + veh.drag_quadratic_n_s2_m2 * float(np.linalg.norm(va))) * va
         f_rotor = -(thrust / (m * G_M_S2)) * m * (r @ self._d_rotor @ r.T @ va)
         acc = np.array([0.0, 0.0, G_M_S2]) + (-thrust * r[:, 2] + f_body + f_rotor) / m
-        qe = _qmul(np.array([q[0], -q[1], -q[2], -q[3]]), self._q_sp)
-        om_cmd = veh.attitude_gain_rad_s * 2.0 * math.copysign(1.0, qe[0]) * qe[1:] + self._rates_ff
         qdot = 0.5 * _qmul(q, np.array([0.0, *om]))
         tau = veh.motor_time_constant_s
-        return np.concatenate([v, acc, qdot, (om_cmd - om) / tau, [(self._thrust_cmd_n - thrust) / tau]])
+        if self._torque_cmd is not None:  # the rigid body on the torques produced
+            torque = x[14:17]
+            omdot = (torque - np.cross(om, self._inertia * om)) / self._inertia
+            return np.concatenate([v, acc, qdot, omdot, [(self._thrust_cmd_n - thrust) / tau],
+                                   (self._torque_cmd - torque) / tau])
+        qe = _qmul(np.array([q[0], -q[1], -q[2], -q[3]]), self._q_sp)
+        om_cmd = veh.attitude_gain_rad_s * 2.0 * math.copysign(1.0, qe[0]) * qe[1:] + self._rates_ff
+        return np.concatenate([v, acc, qdot, (om_cmd - om) / tau, [(self._thrust_cmd_n - thrust) / tau],
+                               np.zeros(3)])
 
     def advance(self, dt_s: float) -> None:
         """Run ``dt_s`` on (whole physics steps) with the last inputs held."""
         h, x = self.h_s, self.x
         for _ in range(int(round(dt_s / h))):
             while self._sent and self._sent[0][0] <= self.t_s + 1e-9:
-                _, self._q_sp, self._rates_ff, self._thrust_cmd_n = self._sent.popleft()
+                _, self._q_sp, self._rates_ff, self._thrust_cmd_n, torque = self._sent.popleft()
+                if torque is not None:
+                    self._torque_cmd = torque
             k = min(self._k, len(self._gusts) - 2)
             g0, g1 = self._gusts[k], self._gusts[k + 1]
             gm = 0.5 * (g0 + g1)
@@ -263,26 +285,37 @@ class IndependentPlant:
 
 def fly_independent(kind: str, case: Case, vehicle: IndependentQuad = IndependentQuad(), control_hz: float = 100.0,
                     physics_hz: float = 1000.0, seed: int = 1, config: ControllerConfig | None = None,
-                    fold: bool = True) -> dict[str, float]:
+                    fold: bool = True, six_channel: bool = False) -> dict[str, float]:
     """Fly ``case`` with the controller ``kind`` on the defaults with only the mass and the thrust limits
     changed (:func:`controller_config_for`), or on ``config``; the vehicle starts hovering on the reference's
-    first point. Returns the position RMSE (m) over the whole flight, the largest tilt (deg) over it and
-    over its last half, the fraction of control periods whose thrust command reached a limit, and the std of
-    the thrust over the last half as a fraction of ``T_max`` (a limit cycle shows in those two)."""
+    first point. ``six_channel``: the paper's scheme (:class:`~companion.control.controller.PaperController`,
+    its model's inertia the vehicle's) flies the vehicle on torques (:meth:`IndependentPlant.send_torques`)
+    instead of sending its attitude loop an attitude. Returns the position RMSE (m) over the whole flight, the
+    largest tilt (deg) over it and over its last half, the fraction of control periods whose thrust command
+    reached a limit, the std of the thrust over the last half as a fraction of ``T_max``, and the RMS of the
+    roll and pitch rates over the last half (rad/s; a limit cycle shows in those three)."""
     dt_c = 1.0 / control_hz
     steps = int(round(case.duration_s * control_hz))
     ref0 = _reference(case, 0.0)
     plant = IndependentPlant(vehicle, case, seed, physics_hz, ref0.position_ned_m, ref0.velocity_ned_m_s)
-    ctl = ThrustAttitudeController(config or controller_config_for(vehicle, kind), dt_c)
-    err2, tilt_max, tilt_late, at_limit, thrust_late = 0.0, 0.0, 0.0, 0, []
+    cfg = config or controller_config_for(vehicle, kind)
+    six = PaperController(dataclasses.replace(cfg, model=dataclasses.replace(
+        cfg.model, inertia_kg_m2=vehicle.inertia_kg_m2)), dt_c) if six_channel else None
+    ctl = six.outer if six is not None else ThrustAttitudeController(cfg, dt_c)
+    err2, tilt_max, tilt_late, at_limit, thrust_late, rates_late = 0.0, 0.0, 0.0, 0, [], []
     t_max = vehicle.thrust_max_n
     for k in range(steps):
         t = k * dt_c
         pos, vel, q, rates = plant.measured()
         state = VehicleState(pos, vel, q, rates, specific_force_frd_m_s2=plant.specific_force())
-        sp = ctl.update(t, state, _reference(case, t), dt_c)
-        folded = fold and not vehicle.takes_rate_feedforward
-        plant.send(ctl.attitude_without_rates(sp) if folded else sp.q_nb, sp.thrust_n, sp.body_rate_ff_frd_rad_s)
+        if six is not None:
+            cmd = six.update(t, state, _reference(case, t), dt_c)
+            sp = cmd.setpoint
+            plant.send_torques(cmd.thrust_n, cmd.torque_frd_n_m)
+        else:
+            sp = ctl.update(t, state, _reference(case, t), dt_c)
+            folded = fold and not vehicle.takes_rate_feedforward
+            plant.send(ctl.attitude_without_rates(sp) if folded else sp.q_nb, sp.thrust_n, sp.body_rate_ff_frd_rad_s)
         at_limit += sp.thrust_n <= ctl.config.limits.thrust_min_n or sp.thrust_n >= ctl.config.limits.thrust_max_n
         plant.advance(dt_c)
         err2 += float(np.sum((plant.x[0:3] - np.asarray(_reference(case, t + dt_c).position_ned_m)) ** 2))
@@ -291,8 +324,10 @@ def fly_independent(kind: str, case: Case, vehicle: IndependentQuad = Independen
         if k >= steps // 2:
             tilt_late = max(tilt_late, tilt)
             thrust_late.append(min(max(sp.thrust_n, 0.0), t_max) / t_max)
+            rates_late.append(plant.x[10:12].copy())
     return {"rmse_position_m": math.sqrt(err2 / steps), "max_tilt_deg": tilt_max, "max_tilt_late_deg": tilt_late,
-            "thrust_limit_fraction": at_limit / steps, "thrust_std_late": float(np.std(thrust_late))}
+            "thrust_limit_fraction": at_limit / steps, "thrust_std_late": float(np.std(thrust_late)),
+            "rate_rms_late_rad_s": float(np.sqrt(np.mean(np.square(rates_late))))}
 
 
 def companion_config_for(vehicle: IndependentQuad, kind: str) -> CompanionConfig:
@@ -337,10 +372,21 @@ def attitude_lag_s(vehicle: IndependentQuad) -> float:
     return 1.0 / vehicle.attitude_gain_rad_s + vehicle.setpoint_delay_s + vehicle.telemetry_delay_s
 
 
+SIX_CHANNEL_MOTORS_S = (0.005, 0.02, 0.05)
+"""The motor time constants the six-channel scheme is flown behind (the stiff vehicle on torques; s)."""
+SIX_CHANNEL_HZ = 250.0
+"""The six-channel scheme's control rate (the offline simulator's)."""
+
+
 def _bench_one(job: tuple[str, str, str, str, ControllerConfig | None]) -> tuple[tuple[str, str, str, str],
                                                                                   dict[str, float]]:
     vehicle, label, case, kind, cfg = job
     by_name = {c.name: c for c in CASES}
+    if label.startswith("six-channel"):
+        motor_s = float(label.split()[-1])
+        v = dataclasses.replace(VEHICLES[vehicle], motor_time_constant_s=motor_s)
+        return (vehicle, label, case, kind), fly_independent(kind, by_name[case], v, control_hz=SIX_CHANNEL_HZ,
+                                                             six_channel=True)
     return (vehicle, label, case, kind), fly_independent(kind, by_name[case], VEHICLES[vehicle], config=cfg,
                                                          fold=label != "defaults, rates dropped")
 
@@ -349,11 +395,15 @@ def run_independent_bench(out_dir: str | Path = "out/bench", workers: int = 2) -
     """Issue 9's table again, in this module's simulator: each vehicle of :data:`VEHICLES` on the defaults
     (mass and thrust limits changed) with the rate feed-forward dropped and with it folded into the attitude
     (:meth:`~companion.control.controller.ThrustAttitudeController.attitude_without_rates`), and after its
-    identification hover; writes ``independent.md`` and ``independent.json`` into ``out_dir``."""
+    identification hover; then the paper's six-channel scheme flying the stiff vehicle on torques behind
+    motors of :data:`SIX_CHANNEL_MOTORS_S`. Writes ``independent.md`` and ``independent.json`` into
+    ``out_dir``."""
     found = {v: identify_independent(q) for v, q in VEHICLES.items()}
     labels = ("defaults, rates dropped", "defaults", "identified")
     jobs = [(v, label, c.name, k, found[v][1].with_kind(k) if label == "identified" else None)
             for v in VEHICLES for label in labels for c in CASES for k in KINDS]
+    six_labels = [f"six-channel {m:g}" for m in SIX_CHANNEL_MOTORS_S]
+    jobs += [("stiff", label, c.name, k, None) for label in six_labels for c in CASES for k in KINDS]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         res = dict(pool.map(_bench_one, jobs))
     lines = ["# The controller in a simulator apart from the product's", "",
@@ -380,6 +430,21 @@ def run_independent_bench(out_dir: str | Path = "out/bench", workers: int = 2) -
                              f"({la['rmse_position_m'] / pr:.2f}) | {b['rmse_position_m']:.4f} "
                              f"({b['rmse_position_m'] / pr:.2f}) | {b['max_tilt_late_deg']:.1f} | "
                              f"{b['thrust_std_late']:.4f} |")
+    lines += ["", "## The paper's six-channel scheme on torques", "",
+              f"`PaperController` at {SIX_CHANNEL_HZ:g} Hz flies the stiff vehicle on a thrust and body torques "
+              "(the rigid body's rotation, J = diag(0.012, 0.012, 0.022) kg m² in the controller's model too, the "
+              "torques through the motors' lag), the defaults with the mass, thrust limits and inertia changed. "
+              "The roll and pitch rates' RMS over the last 10 s: the 1 m circle itself turns at 0.09 rad/s.", "",
+              "| motors [ms] | case | pid [m] | ladrc [m] (÷ pid) | bsnn [m] (÷ pid) | rate RMS, last 10 s, "
+              "pid / ladrc / bsnn [rad/s] |", "|---|---|---|---|---|---|"]
+    for label in six_labels:
+        for c in CASES:
+            p, la, b = (res[("stiff", label, c.name, k)] for k in KINDS)
+            pr = p["rmse_position_m"]
+            lines.append(f"| {1000 * float(label.split()[-1]):g} | {c.name} | {pr:.4f} | {la['rmse_position_m']:.4f} "
+                         f"({la['rmse_position_m'] / pr:.2f}) | {b['rmse_position_m']:.4f} "
+                         f"({b['rmse_position_m'] / pr:.2f}) | {p['rate_rms_late_rad_s']:.3f} / "
+                         f"{la['rate_rms_late_rad_s']:.3f} / {b['rate_rms_late_rad_s']:.3f} |")
     text = "\n".join(lines) + "\n"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

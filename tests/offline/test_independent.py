@@ -3,12 +3,14 @@ complaint was the controller oscillating in someone else's simulator while the p
 Each flight is 20 s of RK4 at 1 kHz (3-4 s of wall time): the slow tier."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 
 from companion.offline.independent import (
     CASES,
+    SIX_CHANNEL_HZ,
     VEHICLES,
     attitude_lag_s,
     fly_independent,
@@ -88,3 +90,19 @@ def test_behind_a_link_the_defaults_vertical_loop_limit_cycles_and_the_identifie
     pid = fly_independent("pid", CIRCLE, vehicle, config=cfg.with_kind("pid"))
     assert identified["thrust_std_late"] < 0.02 and identified["max_tilt_late_deg"] < 1.5 * _tilt_needed_deg()
     assert identified["rmse_position_m"] < 0.5 * pid["rmse_position_m"], (identified, pid)
+
+
+def test_the_six_channel_scheme_flies_the_independent_vehicle_on_torques():
+    """PaperController on the rigid body's rotation (20 ms motors on the torques), its model's inertia the
+    vehicle's: ladrc and bsnn under half pid's error on the calm circle and in the wind, and on the circle no
+    more roll and pitch activity than pid's (the circle itself turns the tilt at 0.09 rad/s). Turbulence is the
+    bench's (out/bench/independent.md): 8 s of wall time a flight here."""
+    vehicle = dataclasses.replace(VEHICLES["stiff"], motor_time_constant_s=0.02)
+    for case in (CIRCLE, WIND):
+        pid = fly_independent("pid", case, vehicle, control_hz=SIX_CHANNEL_HZ, six_channel=True)
+        for kind in ("ladrc", "bsnn"):
+            m = fly_independent(kind, case, vehicle, control_hz=SIX_CHANNEL_HZ, six_channel=True)
+            assert m["rmse_position_m"] < 0.5 * pid["rmse_position_m"], (case.name, kind, m, pid)
+            if case is CIRCLE:
+                assert m["rate_rms_late_rad_s"] < 1.2 * pid["rate_rms_late_rad_s"], (kind, m, pid)
+                assert m["max_tilt_late_deg"] < 1.5 * _tilt_needed_deg()
