@@ -409,8 +409,9 @@ def run_independent_bench(out_dir: str | Path = "out/bench", workers: int = 2) -
     lines = ["# The controller in a simulator apart from the product's", "",
              "companion.offline.independent: RK4 rigid-body translation with body and rotor drag, the vehicle's "
              "own P attitude loop on first-order motors, Gauss-Markov turbulence; the controller through "
-             "`ThrustAttitudeController` alone, at 100 Hz, on the true state. 1.2 kg, thrust-to-weight 2.5; "
-             "issue 9's three cases, 20 s each, RMSE of position.", "",
+             "`ThrustAttitudeController` alone, at 100 Hz, on the true state (the third vehicle's behind its link and "
+             "noise). 1.2 kg, thrust-to-weight 2.5; issue 9's three cases, 20 s each, RMSE of position on the truth.",
+             "",
              "| vehicle | identified τ + dead time [s] (the loop's mean delay) | hover thrust (truth) | "
              "ω_c xy, z [rad/s] |",
              "|---|---|---|---|"]

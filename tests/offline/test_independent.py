@@ -40,19 +40,19 @@ def test_the_identification_hover_recovers_an_independent_vehicles_lag_and_hover
     assert cfg.position_xy.omega_c_rad_s < 2.5 if "sluggish" in name else cfg.position_xy.omega_c_rad_s > 2.5
 
 
-@pytest.mark.parametrize("kind", ["ladrc", "bsnn"])
-def test_the_defaults_fly_issue_9s_stiff_vehicle_and_the_observer_beats_pid(kind):
+def test_the_defaults_fly_issue_9s_stiff_vehicle_and_the_observer_beats_pid():
     """The issue's vehicle (23 rad/s attitude loop, 5 ms motors) on the defaults with the mass and thrust
     limits changed: where it measured ladrc and bsnn 3-7x worse than pid and limit-cycling at 42° of tilt,
     each must be at most half pid's error in every case, and hold the circle's tilt after the start."""
     vehicle = VEHICLES["stiff"]
     for case in CASES:
         pid = fly_independent("pid", case, vehicle)
-        m = fly_independent(kind, case, vehicle)
-        assert m["rmse_position_m"] < 0.5 * pid["rmse_position_m"], (case.name, m, pid)
-        if case is CIRCLE:
-            assert m["max_tilt_late_deg"] < 1.5 * _tilt_needed_deg() and m["thrust_std_late"] < 0.005, m
-        assert m["thrust_limit_fraction"] == 0.0
+        for kind in ("ladrc", "bsnn"):
+            m = fly_independent(kind, case, vehicle)
+            assert m["rmse_position_m"] < 0.5 * pid["rmse_position_m"], (case.name, kind, m, pid)
+            if case is CIRCLE:
+                assert m["max_tilt_late_deg"] < 1.5 * _tilt_needed_deg() and m["thrust_std_late"] < 0.005, m
+            assert m["thrust_limit_fraction"] == 0.0
 
 
 def test_a_sluggish_loop_limit_cycles_when_the_rate_feedforward_is_dropped_and_flies_with_it_folded():
