@@ -20,6 +20,11 @@ The vehicle (NED world, FRD body, ``q_nb`` Hamilton scalar-first, SI units):
   ``[0, T_max]``. The setpoint's body-rate feed-forward is added to ``ω_cmd`` only by a vehicle that
   :attr:`~IndependentQuad.takes_rate_feedforward` (ArduCopter does); by default it is dropped, as PX4 drops
   the roll and pitch rates beside an attitude;
+- or, flown on torques (the paper's six-channel scheme, :meth:`IndependentPlant.send_torques`), the rigid
+  body's rotation ``J ω̇ = τ − ω × J ω`` on the torques produced, which follow their command through the
+  motors' lag (no mixer: no rotor saturation);
+- the link and the estimator, when set: setpoints and telemetry each delayed, white noise on position,
+  velocity, attitude and rates, and the accelerometer's specific force (noise-free);
 - wind: a steady vector plus, per NED axis, a first-order Gauss–Markov turbulence of std ``σ`` and
   correlation time ``τ_w`` (the low-order form of the Dryden model), sampled exactly at the physics step;
 - integration: classical Runge–Kutta (RK4) at ``physics_hz`` with the inputs held over each control period,
@@ -28,8 +33,8 @@ The vehicle (NED world, FRD body, ``q_nb`` Hamilton scalar-first, SI units):
   kinematic, the body rates following their command through the motors' lag, and the drag, the turbulence
   and the wind are this module's own.)
 
-The controller sees the true state, at its own rate, without noise: what is measured here is how it
-answers dynamics it was not tuned on, not a noise floor.
+By default the controller sees the true state at its own rate, without noise or delay: what is measured is
+how it answers dynamics it was not tuned on, not a noise floor.
 """
 from __future__ import annotations
 
