@@ -40,10 +40,9 @@ def controller_for_mass(mass_kg: float, kind: str = "bsnn", dt: float = 0.01,
                         max_thrust_n: float | None = None) -> ThrustAttitudeController:
     """A thrust-and-attitude controller from the defaults with only the vehicle mass (kg) changed, and with
     ``max_thrust_n`` (N, the vehicle's full thrust) the thrust limits too: 5 % and 95 % of it, as the zoo
-    flies (:func:`companion.offline.split.companion_for`). Without it the defaults' 0.5–18 N stay, and a mass
+    flies (:meth:`LimitsConfig.for_vehicle_thrust`). Without it the defaults' 0.5–18 N stay, and a mass
     whose weight is outside them is refused (:meth:`ControllerConfig.check`)."""
     cfg = ControllerConfig(kind=kind)
-    limits = cfg.limits if max_thrust_n is None else dataclasses.replace(
-        cfg.limits, thrust_min_n=0.05 * max_thrust_n, thrust_max_n=0.95 * max_thrust_n)
+    limits = cfg.limits if max_thrust_n is None else cfg.limits.for_vehicle_thrust(max_thrust_n)
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, mass_kg=mass_kg), limits=limits)
     return ThrustAttitudeController(cfg, dt)

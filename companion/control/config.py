@@ -144,6 +144,11 @@ class LimitsConfig:
                                             doc="bandwidth of the critically damped model that shapes "
                                                 "roll/pitch references into angle, rate, acceleration")
 
+    def for_vehicle_thrust(self, max_thrust_n: float) -> LimitsConfig:
+        """These limits with the thrust's set from a vehicle's full thrust (N): 5 % and 95 % of it, the floor
+        above idle, the ceiling leaving the attitude loop room (what every zoo vehicle flies)."""
+        return dataclasses.replace(self, thrust_min_n=0.05 * max_thrust_n, thrust_max_n=0.95 * max_thrust_n)
+
     def check(self) -> None:
         if self.thrust_max_n <= self.thrust_min_n:
             raise ConfigError("thrust_max_n", f"must exceed thrust_min_n ({self.thrust_min_n} N)")

@@ -54,7 +54,8 @@ from companion.control.identify import Identified
 from companion.flight.identification import fly_identification_hover, tuned
 
 __all__ = ["IndependentQuad", "IndependentPlant", "Case", "CASES", "fly_independent", "controller_config_for",
-           "companion_config_for", "identify_independent", "run_independent_bench", "VEHICLES", "attitude_lag_s"]
+           "companion_config_for", "identify_independent", "run_independent_bench", "VEHICLES",
+           "attitude_mean_delay_s"]
 
 G_M_S2 = 9.81
 
@@ -114,15 +115,16 @@ CASES = (Case("circle_calm", 1.0, 6.0), Case("hover_wind", 0.0, 6.0, wind_ned_m_
 
 def controller_config_for(vehicle: IndependentQuad, kind: str) -> ControllerConfig:
     """The defaults with only the mass and the thrust limits changed (the README's "own simulator" use; the
-    limits as the zoo's, :func:`~companion.offline.split.companion_for`: 5 % and 95 % of ``T_max``)."""
+    limits as the zoo's, :meth:`~companion.control.config.LimitsConfig.for_vehicle_thrust`)."""
     cfg = ControllerConfig(kind=kind)
-    t_max = vehicle.thrust_max_n
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, mass_kg=vehicle.mass_kg),
-                               limits=dataclasses.replace(cfg.limits, thrust_min_n=0.05 * t_max,
-                                                          thrust_max_n=0.95 * t_max))
+                               limits=cfg.limits.for_vehicle_thrust(vehicle.thrust_max_n))
 
 
+# Written here rather than taken from mavlink_bridge.common.frames, which the controller itself uses: an error
+# shared by the controller's frame math and the plant's would cancel and go unseen.
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Hamilton product ``a ⊗ b`` (scalar first)."""
     a0, a1, a2, a3 = a
     b0, b1, b2, b3 = b
     return np.array([a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
@@ -243,23 +245,23 @@ class IndependentPlant:
     def _deriv(self, x: np.ndarray, gust: np.ndarray) -> np.ndarray:
         veh = self.vehicle
         m = veh.mass_kg
-        v, q, om, thrust = x[3:6], x[6:10], x[10:13], x[13]
+        v, q, om, thrust_n = x[3:6], x[6:10], x[10:13], x[13]  # NED m/s, q_nb, FRD rad/s, N
         r = _rot(q)
         va = v - self.wind_ned_m_s - gust
         f_body = -(veh.drag_linear_n_s_m + veh.drag_quadratic_n_s2_m2 * float(np.linalg.norm(va))) * va
-        f_rotor = -(thrust / (m * G_M_S2)) * m * (r @ self._d_rotor @ r.T @ va)
-        acc = np.array([0.0, 0.0, G_M_S2]) + (-thrust * r[:, 2] + f_body + f_rotor) / m
+        f_rotor = -(thrust_n / (m * G_M_S2)) * m * (r @ self._d_rotor @ r.T @ va)
+        acc_ned = np.array([0.0, 0.0, G_M_S2]) + (-thrust_n * r[:, 2] + f_body + f_rotor) / m
         qdot = 0.5 * _qmul(q, np.array([0.0, *om]))
-        tau = veh.motor_time_constant_s
-        if self._torque_cmd is not None:  # the rigid body on the torques produced
-            torque = x[14:17]
-            omdot = (torque - np.cross(om, self._inertia * om)) / self._inertia
-            return np.concatenate([v, acc, qdot, omdot, [(self._thrust_cmd_n - thrust) / tau],
-                                   (self._torque_cmd - torque) / tau])
+        tau_motor_s = veh.motor_time_constant_s
+        thrust_dot = (self._thrust_cmd_n - thrust_n) / tau_motor_s
+        if self._torque_cmd is not None:  # the rigid body on the torques produced (FRD, N m)
+            torque_n_m = x[14:17]
+            omdot = (torque_n_m - np.cross(om, self._inertia * om)) / self._inertia
+            torque_dot = (self._torque_cmd - torque_n_m) / tau_motor_s
+            return np.concatenate([v, acc_ned, qdot, omdot, [thrust_dot], torque_dot])
         qe = _qmul(np.array([q[0], -q[1], -q[2], -q[3]]), self._q_sp)
         om_cmd = veh.attitude_gain_rad_s * 2.0 * math.copysign(1.0, qe[0]) * qe[1:] + self._rates_ff
-        return np.concatenate([v, acc, qdot, (om_cmd - om) / tau, [(self._thrust_cmd_n - thrust) / tau],
-                               np.zeros(3)])
+        return np.concatenate([v, acc_ned, qdot, (om_cmd - om) / tau_motor_s, [thrust_dot], np.zeros(3)])
 
     def advance(self, dt_s: float) -> None:
         """Run ``dt_s`` on (whole physics steps) with the last inputs held."""
@@ -284,8 +286,8 @@ class IndependentPlant:
             raise FloatingPointError("the independent vehicle's state left the reals")
         self.x = x
         k = min(self._k, len(self._gusts) - 1)
-        acc = self._deriv(x, self._gusts[k])[3:6]
-        self._seen.append((self.t_s, x.copy(), _rot(x[6:10]).T @ (acc - np.array([0.0, 0.0, G_M_S2]))))
+        acc_ned = self._deriv(x, self._gusts[k])[3:6]
+        self._seen.append((self.t_s, x.copy(), _rot(x[6:10]).T @ (acc_ned - np.array([0.0, 0.0, G_M_S2]))))
 
 
 def fly_independent(kind: str, case: Case, vehicle: IndependentQuad = IndependentQuad(), control_hz: float = 100.0,
@@ -308,27 +310,30 @@ def fly_independent(kind: str, case: Case, vehicle: IndependentQuad = Independen
         cfg.model, inertia_kg_m2=vehicle.inertia_kg_m2)), dt_c) if six_channel else None
     ctl = six.outer if six is not None else ThrustAttitudeController(cfg, dt_c)
     err2, tilt_max, tilt_late, at_limit, thrust_late, rates_late = 0.0, 0.0, 0.0, 0, [], []
-    t_max = vehicle.thrust_max_n
+    t_max_n = vehicle.thrust_max_n
+    lim = ctl.config.limits
+    folded = fold and not vehicle.takes_rate_feedforward
     for k in range(steps):
         t = k * dt_c
         pos, vel, q, rates = plant.measured()
         state = VehicleState(pos, vel, q, rates, specific_force_frd_m_s2=plant.specific_force())
+        ref = _reference(case, t)
         if six is not None:
-            cmd = six.update(t, state, _reference(case, t), dt_c)
+            cmd = six.update(t, state, ref, dt_c)
             sp = cmd.setpoint
             plant.send_torques(cmd.thrust_n, cmd.torque_frd_n_m)
         else:
-            sp = ctl.update(t, state, _reference(case, t), dt_c)
-            folded = fold and not vehicle.takes_rate_feedforward
+            sp = ctl.update(t, state, ref, dt_c)
             plant.send(ctl.attitude_without_rates(sp) if folded else sp.q_nb, sp.thrust_n, sp.body_rate_ff_frd_rad_s)
-        at_limit += sp.thrust_n <= ctl.config.limits.thrust_min_n or sp.thrust_n >= ctl.config.limits.thrust_max_n
+        at_limit += sp.thrust_n <= lim.thrust_min_n or sp.thrust_n >= lim.thrust_max_n
         plant.advance(dt_c)
+        # scored against the reference at the step's end
         err2 += float(np.sum((plant.x[0:3] - np.asarray(_reference(case, t + dt_c).position_ned_m)) ** 2))
         tilt = plant.tilt_deg()
         tilt_max = max(tilt_max, tilt)
         if k >= steps // 2:
             tilt_late = max(tilt_late, tilt)
-            thrust_late.append(min(max(sp.thrust_n, 0.0), t_max) / t_max)
+            thrust_late.append(min(max(sp.thrust_n, 0.0), t_max_n) / t_max_n)
             rates_late.append(plant.x[10:12].copy())
     return {"rmse_position_m": math.sqrt(err2 / steps), "max_tilt_deg": tilt_max, "max_tilt_late_deg": tilt_late,
             "thrust_limit_fraction": at_limit / steps, "thrust_std_late": float(np.std(thrust_late)),
@@ -350,8 +355,8 @@ def identify_independent(vehicle: IndependentQuad, kind: str = "bsnn",
     the independent vehicle in calm air at 2 m, and the ``kind`` controller :func:`tuned` on what it found."""
     companion = companion_config_for(vehicle, kind)
     hover = IndependentPlant(vehicle, Case("hover_calm", 0.0, 6.0, duration_s=30.0), seed)
-    t_max = vehicle.thrust_max_n
-    found = fly_identification_hover(companion, hover.measured, lambda q, thr: hover.send(q, thr * t_max),
+    t_max_n = vehicle.thrust_max_n  # the linear thrust map's full scale
+    found = fly_identification_hover(companion, hover.measured, lambda q, thr: hover.send(q, thr * t_max_n),
                                      hover.advance,
                                      link_round_trip_s=vehicle.setpoint_delay_s + vehicle.telemetry_delay_s)
     return found, tuned(companion, found).controller
@@ -370,7 +375,7 @@ the rate feed-forward, as PX4 does."""
 KINDS = ("pid", "ladrc", "bsnn")
 
 
-def attitude_lag_s(vehicle: IndependentQuad) -> float:
+def attitude_mean_delay_s(vehicle: IndependentQuad) -> float:
     """The mean delay (s) from an attitude setpoint sent to the attitude measured: the link both ways and the
     vehicle's loop ``τ_m s² + s + k_att``, whose mean delay is ``1/k_att`` (−d/ds of its log at s = 0); what a
     lag and a dead time fitted to the response add up to (:class:`~companion.control.identify.Identified`)."""
@@ -383,12 +388,15 @@ SIX_CHANNEL_HZ = 250.0
 """The six-channel scheme's control rate (the offline simulator's)."""
 
 
-def _bench_one(job: tuple[str, str, str, str, ControllerConfig | None]) -> tuple[tuple[str, str, str, str],
-                                                                                  dict[str, float]]:
-    vehicle, label, case, kind, cfg = job
+BenchJob = tuple[str, str, str, str, ControllerConfig | None, float | None]
+"""(vehicle, config label, case, kind, the controller's config or None for the defaults, the six-channel
+flight's motor time constant in s or None for a thrust-attitude flight)."""
+
+
+def _bench_one(job: BenchJob) -> tuple[tuple[str, str, str, str], dict[str, float]]:
+    vehicle, label, case, kind, cfg, motor_s = job
     by_name = {c.name: c for c in CASES}
-    if label.startswith("six-channel"):
-        motor_s = float(label.split()[-1])
+    if motor_s is not None:
         v = dataclasses.replace(VEHICLES[vehicle], motor_time_constant_s=motor_s)
         return (vehicle, label, case, kind), fly_independent(kind, by_name[case], v, control_hz=SIX_CHANNEL_HZ,
                                                              six_channel=True)
@@ -405,10 +413,10 @@ def run_independent_bench(out_dir: str | Path = "out/bench", workers: int = 2) -
     ``out_dir``."""
     found = {v: identify_independent(q) for v, q in VEHICLES.items()}
     labels = ("defaults, rates dropped", "defaults", "identified")
-    jobs = [(v, label, c.name, k, found[v][1].with_kind(k) if label == "identified" else None)
-            for v in VEHICLES for label in labels for c in CASES for k in KINDS]
-    six_labels = [f"six-channel {m:g}" for m in SIX_CHANNEL_MOTORS_S]
-    jobs += [("stiff", label, c.name, k, None) for label in six_labels for c in CASES for k in KINDS]
+    jobs: list[BenchJob] = [(v, label, c.name, k, found[v][1].with_kind(k) if label == "identified" else None, None)
+                            for v in VEHICLES for label in labels for c in CASES for k in KINDS]
+    six_labels = {f"six-channel {m:g}": m for m in SIX_CHANNEL_MOTORS_S}
+    jobs += [("stiff", label, c.name, k, None, m) for label, m in six_labels.items() for c in CASES for k in KINDS]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         res = dict(pool.map(_bench_one, jobs))
     lines = ["# The controller in a simulator apart from the product's", "",
@@ -422,7 +430,7 @@ def run_independent_bench(out_dir: str | Path = "out/bench", workers: int = 2) -
              "|---|---|---|---|"]
     for v, (f, cfg) in found.items():
         lines.append(f"| {v} | {f.attitude_time_constant_s + f.attitude_delay_s:.3f} "
-                     f"({attitude_lag_s(VEHICLES[v]):.3f}) | {f.hover_thrust_normalized:.4f} "
+                     f"({attitude_mean_delay_s(VEHICLES[v]):.3f}) | {f.hover_thrust_normalized:.4f} "
                      f"({1.0 / VEHICLES[v].thrust_to_weight:.4f}) | {cfg.position_xy.omega_c_rad_s:.2f}, "
                      f"{cfg.position_z.omega_c_rad_s:.2f} |")
     lines += ["", "| vehicle | config | case | pid [m] | ladrc [m] (÷ pid) | bsnn [m] (÷ pid) | "
@@ -443,11 +451,11 @@ def run_independent_bench(out_dir: str | Path = "out/bench", workers: int = 2) -
               "The roll and pitch rates' RMS over the last 10 s: the 1 m circle itself turns at 0.09 rad/s.", "",
               "| motors [ms] | case | pid [m] | ladrc [m] (÷ pid) | bsnn [m] (÷ pid) | rate RMS, last 10 s, "
               "pid / ladrc / bsnn [rad/s] |", "|---|---|---|---|---|---|"]
-    for label in six_labels:
+    for label, motor_s in six_labels.items():
         for c in CASES:
             p, la, b = (res[("stiff", label, c.name, k)] for k in KINDS)
             pr = p["rmse_position_m"]
-            lines.append(f"| {1000 * float(label.split()[-1]):g} | {c.name} | {pr:.4f} | {la['rmse_position_m']:.4f} "
+            lines.append(f"| {1000 * motor_s:g} | {c.name} | {pr:.4f} | {la['rmse_position_m']:.4f} "
                          f"({la['rmse_position_m'] / pr:.2f}) | {b['rmse_position_m']:.4f} "
                          f"({b['rmse_position_m'] / pr:.2f}) | {p['rate_rms_late_rad_s']:.3f} / "
                          f"{la['rate_rms_late_rad_s']:.3f} / {b['rate_rms_late_rad_s']:.3f} |")

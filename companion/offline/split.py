@@ -50,7 +50,7 @@ def companion_for(zoo: ZooVehicle, base: CompanionConfig) -> CompanionConfig:
     ctl = base.controller
     t_max = v.max_thrust_n
     model = dataclasses.replace(ctl.model, mass_kg=v.mass_kg)
-    limits = dataclasses.replace(ctl.limits, thrust_min_n=0.05 * t_max, thrust_max_n=0.95 * t_max)
+    limits = ctl.limits.for_vehicle_thrust(t_max)
     return dataclasses.replace(base, controller=dataclasses.replace(ctl, model=model, limits=limits),
                                thrust_map=dataclasses.replace(base.thrust_map, kind="linear", max_thrust_n=t_max))
 

@@ -12,7 +12,7 @@ from companion.offline.independent import (
     CASES,
     SIX_CHANNEL_HZ,
     VEHICLES,
-    attitude_lag_s,
+    attitude_mean_delay_s,
     fly_independent,
     identify_independent,
 )
@@ -33,7 +33,8 @@ def test_the_identification_hover_recovers_an_independent_vehicles_lag_and_hover
     vehicle = VEHICLES[name]
     found, cfg = identify_independent(vehicle)
     lag = found.attitude_time_constant_s + found.attitude_delay_s
-    assert abs(lag - attitude_lag_s(vehicle)) < 0.1 * attitude_lag_s(vehicle), (lag, attitude_lag_s(vehicle))
+    truth = attitude_mean_delay_s(vehicle)
+    assert abs(lag - truth) < 0.1 * truth, (lag, truth)
     assert abs(found.hover_thrust_normalized - 1.0 / vehicle.thrust_to_weight) < 0.01 / vehicle.thrust_to_weight
     assert found.attitude_r2 > 0.95 and found.thrust_r2 > 0.95
     # the slower loop gets the slower position loop
