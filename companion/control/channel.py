@@ -9,6 +9,19 @@ measured one by default, or the observer's ``ẑ1, ẑ2`` (``feedback = "observe
 the channel's :class:`~companion.control.leso.Leso`; the gains are nominal, or scheduled by
 :class:`~companion.control.bsnn.GainNetworks`.
 
+The networks schedule and learn on the error as measured, or (``bsnn.learning_filter = "loop_band"``, the
+six-channel scheme's default) on the error and its rate low-passed at the channel's ``ω_c`` (first order):
+
+.. math::
+
+    \dot e_f = ω_c (e − e_f), \qquad \dot{\dot e}_f = ω_c (\dot e − \dot e_f)
+
+so what lies above the loop's band (the oscillation a slow actuator's lag leaves, and noise) does not drive
+the gains: the learning signal ``r`` raises ``k_p`` and ``k_d`` for any persistent error, an oscillation's
+too, and more gain feeds an oscillation that lag causes (the unmodelled dynamics of Rohrs et al., "Robustness
+of continuous-time adaptive control algorithms in the presence of unmodeled dynamics", IEEE TAC 30(9), 1985;
+Ioannou and Sun, *Robust Adaptive Control*, 1996, ch. 8, on filtering the adaptation's signals).
+
 Anti-windup: the integral is clamped to ``±integral_limit``; it does not integrate in a step whose
 output saturates at the channel's ``accel_limit`` with the error pushing further into the limit
 (conditional integration), nor after a step limited downstream (thrust, tilt, rotors, reported through
@@ -85,7 +98,8 @@ class AdaptivePidChannel:
 
     __slots__ = ("cfg", "nominal", "networks", "observer", "compensate", "feedback_observer", "wrap",
                  "integral", "v_applied", "saturated", "_velocity_output", "_limit", "_ilimit", "_escale", "_omega_c",
-                 "_last", "_input", "_xi_measured", "_xi_filtered")
+                 "_last", "_input", "_xi_measured", "_xi_filtered", "_band_rad_s", "_e_f", "_de_f",
+                 "_band_dt", "_band_a")
 
     def __init__(self, config: ChannelConfig, bsnn: BsnnConfig | None, *, use_observer: bool,
                  compensate: bool, feedback_observer: bool, extension: int, dt: float,
@@ -111,6 +125,14 @@ class AdaptivePidChannel:
         self._input: float | None = None  # what the observer predicts with at the next step (None: v_applied)
         self._xi_measured: float | None = None
         self._xi_filtered = 0.0
+        # the networks' error filter (loop_band; "auto" reaches a channel only behind a vehicle's attitude loop:
+        # PaperController decides it for its own): corner ω_c, state e_f, ė_f (None: from the next error)
+        band = bsnn is not None and bsnn.learning_filter == "loop_band"
+        self._band_rad_s = config.omega_c_rad_s if band else 0.0
+        self._e_f: float | None = None
+        self._de_f = 0.0
+        self._band_dt = -1.0  # the period the cached gain 1 − e^{−ω_c dt} is for
+        self._band_a = 0.0
 
     def reset(self, measured: float, measured_rate: float) -> None:
         """Restart from the measurement: observer at ``(γ, γ̇, 0)``, zero integral and input."""
@@ -121,6 +143,7 @@ class AdaptivePidChannel:
         self.saturated = False
         self._input = self._xi_measured = None
         self._xi_filtered = 0.0
+        self._e_f = None
 
     def carry_from(self, old: Channel, disturbance_shift: float, v_applied: float) -> None:
         """Take over the flight ``old`` was flying, retuned to this channel's config (bumpless transfer).
@@ -145,6 +168,7 @@ class AdaptivePidChannel:
             obs.reset(float(old._last[6]), float(old._last[7]))  # γ̂, γ̂̇ of its last step
         if self.networks is not None and old.networks is not None:
             self.networks.carry_from(old.networks)
+            self._e_f, self._de_f = old._e_f, old._de_f
         self.v_applied = v_applied
         self.saturated = old.saturated
         self._xi_filtered = old._xi_filtered + disturbance_shift
@@ -212,7 +236,22 @@ class AdaptivePidChannel:
         nets = self.networks
         if nets is not None:
             sc = self._escale
-            sigma = e / sc
+            if self._band_rad_s > 0.0:  # loop_band: the networks see e and ė low-passed at ω_c
+                e_f = self._e_f
+                if e_f is None:
+                    e_f, de_f = e, de
+                else:
+                    if dt != self._band_dt:
+                        self._band_dt, self._band_a = dt, 1.0 - math.exp(-self._band_rad_s * dt)
+                    a = self._band_a
+                    step = e - e_f
+                    e_f += a * (wrap_pi(step) if self.wrap else step)
+                    de_f = self._de_f + a * (de - self._de_f)
+                self._e_f, self._de_f = e_f, de_f
+                e_l, de_l = e_f, de_f
+            else:
+                e_l, de_l = e, de
+            sigma = e_l / sc
             sigma = 1.0 if sigma > 1.0 else (-1.0 if sigma < -1.0 else sigma)
             kp, kd, ki = nets.gains(sigma)
         else:
@@ -233,9 +272,9 @@ class AdaptivePidChannel:
         adapting = nets is not None and adapt and not sat and not self.saturated
         if nets is not None and adapting:
             wc = self._omega_c
-            sig_de = de / (wc * sc)
+            sig_de = de_l / (wc * sc)
             sig_i = wc * self.integral / sc
-            r = nets.rule.signal(e, de, sc, wc)
+            r = nets.rule.signal(e_l, de_l, sc, wc)
             nets.learn(r, sigma, 1.0 if sig_de > 1.0 else (-1.0 if sig_de < -1.0 else sig_de),
                        1.0 if sig_i > 1.0 else (-1.0 if sig_i < -1.0 else sig_i), dt)
         self.saturated = sat

@@ -22,6 +22,11 @@ OBSERVER_INPUTS = ("auto", "commanded", "attitude", "accelerometer")
 ``attitude`` behind a vehicle's own attitude loop (:class:`~companion.control.ThrustAttitudeController`) and
 ``commanded`` in the six-channel scheme, whose attitude loop is the controller's own
 (:class:`~companion.control.PaperController`): the measured best of each (docs/controller.md)."""
+LEARNING_FILTERS = ("auto", "loop_band", "none")
+"""What error the gain networks schedule and learn on (:class:`~companion.control.channel.AdaptivePidChannel`):
+``loop_band`` low-passes it at the channel's ``ω_c`` first, ``none`` takes it as measured, ``auto`` is
+``loop_band`` in the six-channel scheme and ``none`` behind a vehicle's attitude loop (the measured best of
+each: :meth:`ControllerConfig.resolved_learning_filter`)."""
 CONTROLLER_KINDS = ("pid", "ladrc", "bsnn")
 """The three controllers of every comparison (CONTROL.md §7); :func:`controller_kinds` lists all registered."""
 
@@ -64,6 +69,10 @@ class BsnnConfig:
     rule: str = param("filtered_error", choices=("filtered_error", "error_gradient"),
                       doc="learning signal: s = e + ė/ω_c (default), or the plain e-gradient (ablation)")
     projection: str = param("box", choices=("box", "none"), doc="clip weights to the gain box (none: ablation)")
+    learning_filter: str = param(
+        "auto", choices=LEARNING_FILTERS,
+        doc="what error the networks schedule and learn on: loop_band, low-passed at the channel's omega_c; "
+            "none, as measured; auto: loop_band when the controller runs its own attitude loop (six-channel)")
 
     def check(self) -> None:
         if self.basis_count < self.order:
@@ -242,6 +251,24 @@ class ControllerConfig:
                 raise ConfigError(
                     name, f"gain box corner k_d*k_p <= k_i (not Hurwitz): {worst:.3g}; "
                     "narrow bsnn bounds or change pole_ratio")
+
+    def resolved_learning_filter(self, own_attitude_loop: bool) -> str:
+        """``bsnn.learning_filter`` with ``auto`` decided: ``loop_band`` when the controller runs the attitude
+        loop itself (the six-channel scheme), ``none`` behind a vehicle's attitude loop (docs/controller.md,
+        "What the networks learn from"). Behind its own loop on 50 ms motors, the networks learning from the
+        raw error raised ``k_d`` to the box's top in the attitude loop's own oscillation and held a 4 Hz
+        limit cycle that ``ladrc`` damped out; behind a vehicle's loop, the filter cost them their gain
+        across the zoo (``bsnn ÷ ladrc`` 0.86 → 0.95 on heavy_550's payload step)."""
+        if self.bsnn.learning_filter != "auto":
+            return self.bsnn.learning_filter
+        return "loop_band" if own_attitude_loop else "none"
+
+    def for_own_attitude_loop(self) -> ControllerConfig:
+        """This configuration with every ``auto`` decided for a controller that runs the attitude loop itself
+        (:class:`~companion.control.controller.PaperController`)."""
+        return dataclasses.replace(self, observer_input=self.resolved_observer_input(True),
+                                   bsnn=dataclasses.replace(self.bsnn,
+                                                            learning_filter=self.resolved_learning_filter(True)))
 
     def resolved_observer_input(self, own_attitude_loop: bool) -> str:
         """``observer_input`` with ``auto`` decided: ``commanded`` when the controller runs the attitude

@@ -17,7 +17,6 @@ while disarmed, and while landed.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -348,12 +347,13 @@ class PaperController:
     """
 
     def __init__(self, config: ControllerConfig, dt: float) -> None:
-        # its attitude loop is its own and fast: the position observers predict with the commanded input
-        # by default (observer_input = "auto"), which compensates that loop's lag (docs/controller.md)
-        own = dataclasses.replace(config, observer_input=config.resolved_observer_input(True))
+        # its attitude loop is its own and fast: by default (the "auto"s) the position observers predict with
+        # the commanded input, which compensates that loop's lag, and the networks learn on the error in the
+        # loops' band, not on the attitude loop's own oscillation behind slow motors (docs/controller.md)
+        own = config.for_own_attitude_loop()
         self.outer = ThrustAttitudeController(own, dt)
         self.config = config
-        self.attitude = AttitudeStage(config, dt)
+        self.attitude = AttitudeStage(own, dt)
         lim = config.limits
         self._dt_min, self._dt_max = lim.dt_min_s, lim.dt_max_s
         self._yaw_unwrapped = 0.0

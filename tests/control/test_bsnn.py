@@ -179,3 +179,45 @@ def test_the_compiled_step_is_the_plain_python_law_bit_for_bit(order, count, pro
     assert compiled.weights.tolist() == reference.w
     assert compiled.snapshot() == [[1.0 + (rho - 1.0) * math.exp(-0.7 * (reference.clock - t))
                                     for rho, t in zip(row, reference.stamp)] for row in reference.w]
+
+
+def _driven_channel(learning_filter, error_of_t, seconds=10.0, dt=0.004):
+    """An attitude-like channel (ω_c 8 rad/s) fed an error ``error_of_t(t) -> (e, ė)`` with the reference at 0
+    and no observer: what its networks make of that error alone, learning throughout."""
+    cfg = ChannelConfig(omega_c_rad_s=8.0, error_scale=0.15, accel_limit=1e3, integral_limit=1e3)
+    ch = AdaptivePidChannel(cfg, BsnnConfig(learning_filter=learning_filter), use_observer=False,
+                            compensate=False, feedback_observer=False, extension=1, dt=dt)
+    for k in range(int(seconds / dt)):
+        e, de = error_of_t(k * dt)
+        ch.update(e, de, 0.0, 0.0, 0.0, dt, True)
+    return ch.status.kp / cfg.gains[0], ch.status.kd / cfg.gains[1]
+
+
+def test_the_loop_band_filter_keeps_an_oscillation_above_the_band_from_raising_the_gains():
+    # the six-channel attitude loop's oscillation behind 50 ms motors, 4 Hz (26 rad/s, 3.2 ω_c), at its onset
+    # (±1°; grown to ±5° it held with k_d at the box's top, tests/offline/test_independent.py)
+    amp, w = math.radians(1.0), 26.0
+    def osc(t):
+        return amp * math.sin(w * t), amp * w * math.cos(w * t)
+    kp_raw, kd_raw = _driven_channel("none", osc)
+    kp_band, kd_band = _driven_channel("loop_band", osc)
+    assert kd_raw > 1.15  # learning from the raw error: k_d toward the box's top (1.25)
+    assert kd_band < 1.03 and kp_band < 1.01
+    # ... while an error inside the band (a steady offset) raises k_p as the raw rule does
+    def offset(t):
+        return 0.05, 0.0
+    kp_raw_offset, _ = _driven_channel("none", offset, seconds=1.0)
+    kp_band_offset, _ = _driven_channel("loop_band", offset, seconds=1.0)
+    assert kp_raw_offset > 1.1
+    assert kp_band_offset == pytest.approx(kp_raw_offset, rel=0.03)
+
+
+def test_auto_filters_the_learning_in_the_six_channel_scheme_alone():
+    cfg = ControllerConfig()
+    assert cfg.bsnn.learning_filter == "auto"
+    assert cfg.resolved_learning_filter(True) == "loop_band"
+    assert cfg.resolved_learning_filter(False) == "none"
+    own = cfg.for_own_attitude_loop()
+    assert own.bsnn.learning_filter == "loop_band" and own.observer_input == "commanded"
+    fixed = dataclasses.replace(cfg, bsnn=dataclasses.replace(cfg.bsnn, learning_filter="none"))
+    assert fixed.for_own_attitude_loop().bsnn.learning_filter == "none"

@@ -13,6 +13,7 @@ from companion.offline.independent import (
     SIX_CHANNEL_HZ,
     VEHICLES,
     attitude_mean_delay_s,
+    controller_config_for,
     fly_independent,
     identify_independent,
 )
@@ -107,3 +108,25 @@ def test_the_six_channel_scheme_flies_the_independent_vehicle_on_torques():
             if case is CIRCLE:
                 assert m["rate_rms_late_rad_s"] < 1.2 * pid["rate_rms_late_rad_s"], (kind, m, pid)
                 assert m["max_tilt_late_deg"] < 1.5 * _tilt_needed_deg()
+
+
+def test_the_six_channel_networks_learn_in_the_loops_band_behind_slow_motors():
+    """Behind 50 ms motors the six-channel attitude loop starts with a 4 Hz oscillation that ladrc damps out.
+    Learning from the raw error, bsnn's networks raised k_d to the box's top in it and held it: 1.5 rad/s of
+    roll and pitch rate and 18° of tilt on a circle that needs 6.9°. Learning on the error low-passed at each
+    channel's ω_c (the six-channel default, ``bsnn.learning_filter = "auto"``) they fly it as ladrc does, the
+    oscillation damped out over the flight's first half. The calm circle, 5 s of wall time a flight."""
+    vehicle = dataclasses.replace(VEHICLES["stiff"], motor_time_constant_s=0.05)
+    case = CIRCLE
+    pid, ladrc, bsnn = (fly_independent(kind, case, vehicle, control_hz=SIX_CHANNEL_HZ, six_channel=True)
+                        for kind in ("pid", "ladrc", "bsnn"))
+    base = controller_config_for(vehicle, "bsnn")
+    unfiltered = dataclasses.replace(base, bsnn=dataclasses.replace(base.bsnn, learning_filter="none"))
+    raw = fly_independent("bsnn", case, vehicle, control_hz=SIX_CHANNEL_HZ, six_channel=True, config=unfiltered)
+    assert bsnn["rmse_position_m"] < 1.1 * ladrc["rmse_position_m"], (bsnn, ladrc)
+    assert bsnn["rmse_position_m"] < 0.2 * pid["rmse_position_m"], (bsnn, pid)
+    assert bsnn["max_tilt_late_deg"] < 1.5 * _tilt_needed_deg(), bsnn
+    assert bsnn["rate_rms_late_rad_s"] < 2.0 * pid["rate_rms_late_rad_s"], (bsnn, pid)
+    # the raw rule's limit cycle, which the bounds above catch
+    assert raw["rate_rms_late_rad_s"] > 5.0 * pid["rate_rms_late_rad_s"], (raw, pid)
+    assert raw["max_tilt_late_deg"] > 2.0 * _tilt_needed_deg(), raw
