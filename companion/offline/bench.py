@@ -37,7 +37,8 @@ ABLATION_SCENARIOS = ("helix_disturbed", "mass_mismatch", "turbulence", "step_wi
 
 
 def ablation_configs(base: ControllerConfig) -> dict[str, ControllerConfig]:
-    """The BsNN variants of the ablation: no leakage, no projection, learning rate ×10, e-gradient rule."""
+    """The BsNN variants of the ablation: no leakage, no projection, learning rate ×10, e-gradient rule, and
+    learning from the raw error (``learning_filter = "none"``; the six-channel default low-passes it)."""
     b = dataclasses.replace(base, kind="bsnn")
     nb = b.bsnn
     return {
@@ -47,6 +48,7 @@ def ablation_configs(base: ControllerConfig) -> dict[str, ControllerConfig]:
             b, bsnn=dataclasses.replace(nb, learning_rate_per_s=10 * nb.learning_rate_per_s)
         ),
         "bsnn_e_gradient": dataclasses.replace(b, bsnn=dataclasses.replace(nb, rule="error_gradient")),
+        "bsnn_raw_error": dataclasses.replace(b, bsnn=dataclasses.replace(nb, learning_filter="none")),
     }
 
 

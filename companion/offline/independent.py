@@ -386,6 +386,8 @@ SIX_CHANNEL_MOTORS_S = (0.005, 0.02, 0.05)
 """The motor time constants the six-channel scheme is flown behind (the stiff vehicle on torques; s)."""
 SIX_CHANNEL_HZ = 250.0
 """The six-channel scheme's control rate (the offline simulator's)."""
+RAW_ERROR_KIND = "bsnn_raw_error"
+"""The six-channel bench's ``bsnn`` with ``learning_filter = "none"``: its networks learning from the raw error."""
 
 
 BenchJob = tuple[str, str, str, str, ControllerConfig | None, float | None]
@@ -398,8 +400,12 @@ def _bench_one(job: BenchJob) -> tuple[tuple[str, str, str, str], dict[str, floa
     by_name = {c.name: c for c in CASES}
     if motor_s is not None:
         v = dataclasses.replace(VEHICLES[vehicle], motor_time_constant_s=motor_s)
-        return (vehicle, label, case, kind), fly_independent(kind, by_name[case], v, control_hz=SIX_CHANNEL_HZ,
-                                                             six_channel=True)
+        if kind == RAW_ERROR_KIND:  # bsnn with its networks learning from the raw error
+            base = controller_config_for(v, "bsnn")
+            cfg = dataclasses.replace(base, bsnn=dataclasses.replace(base.bsnn, learning_filter="none"))
+        return (vehicle, label, case, kind), fly_independent(
+            "bsnn" if kind == RAW_ERROR_KIND else kind, by_name[case], v, control_hz=SIX_CHANNEL_HZ, config=cfg,
+            six_channel=True)
     return (vehicle, label, case, kind), fly_independent(kind, by_name[case], VEHICLES[vehicle], config=cfg,
                                                          fold=label != "defaults, rates dropped")
 
@@ -416,7 +422,8 @@ def run_independent_bench(out_dir: str | Path = "out/bench", workers: int = 2) -
     jobs: list[BenchJob] = [(v, label, c.name, k, found[v][1].with_kind(k) if label == "identified" else None, None)
                             for v in VEHICLES for label in labels for c in CASES for k in KINDS]
     six_labels = {f"six-channel {m:g}": m for m in SIX_CHANNEL_MOTORS_S}
-    jobs += [("stiff", label, c.name, k, None, m) for label, m in six_labels.items() for c in CASES for k in KINDS]
+    jobs += [("stiff", label, c.name, k, None, m) for label, m in six_labels.items() for c in CASES
+             for k in (*KINDS, RAW_ERROR_KIND)]
     with ProcessPoolExecutor(max_workers=workers) as pool:
         res = dict(pool.map(_bench_one, jobs))
     lines = ["# The controller in a simulator apart from the product's", "",
@@ -448,17 +455,18 @@ def run_independent_bench(out_dir: str | Path = "out/bench", workers: int = 2) -
               f"`PaperController` at {SIX_CHANNEL_HZ:g} Hz flies the stiff vehicle on a thrust and body torques "
               "(the rigid body's rotation, J = diag(0.012, 0.012, 0.022) kg m² in the controller's model too, the "
               "torques through the motors' lag), the defaults with the mass, thrust limits and inertia changed. "
-              "The roll and pitch rates' RMS over the last 10 s: the 1 m circle itself turns at 0.09 rad/s.", "",
-              "| motors [ms] | case | pid [m] | ladrc [m] (÷ pid) | bsnn [m] (÷ pid) | rate RMS, last 10 s, "
-              "pid / ladrc / bsnn [rad/s] |", "|---|---|---|---|---|---|"]
+              "The roll and pitch rates' RMS over the last 10 s: the 1 m circle itself turns at 0.09 rad/s. "
+              "`bsnn` learns on the error low-passed at each channel's ω_c (`learning_filter = \"auto\"` in this "
+              "scheme); *raw* is `bsnn` learning from the error as measured (`\"none\"`).", "",
+              "| motors [ms] | case | pid [m] | ladrc [m] (÷ pid) | bsnn [m] (÷ pid) | raw [m] (÷ pid) | rate RMS, "
+              "last 10 s, pid / ladrc / bsnn / raw [rad/s] |", "|---|---|---|---|---|---|---|"]
     for label, motor_s in six_labels.items():
         for c in CASES:
-            p, la, b = (res[("stiff", label, c.name, k)] for k in KINDS)
+            p, *rest = (res[("stiff", label, c.name, k)] for k in (*KINDS, RAW_ERROR_KIND))
             pr = p["rmse_position_m"]
-            lines.append(f"| {1000 * motor_s:g} | {c.name} | {pr:.4f} | {la['rmse_position_m']:.4f} "
-                         f"({la['rmse_position_m'] / pr:.2f}) | {b['rmse_position_m']:.4f} "
-                         f"({b['rmse_position_m'] / pr:.2f}) | {p['rate_rms_late_rad_s']:.3f} / "
-                         f"{la['rate_rms_late_rad_s']:.3f} / {b['rate_rms_late_rad_s']:.3f} |")
+            cells = " | ".join(f"{m['rmse_position_m']:.4f} ({m['rmse_position_m'] / pr:.2f})" for m in rest)
+            rates = " / ".join(f"{m['rate_rms_late_rad_s']:.3f}" for m in (p, *rest))
+            lines.append(f"| {1000 * motor_s:g} | {c.name} | {pr:.4f} | {cells} | {rates} |")
     text = "\n".join(lines) + "\n"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
