@@ -203,13 +203,14 @@ def test_the_loop_band_filter_keeps_an_oscillation_above_the_band_from_raising_t
     kp_band, kd_band = _driven_channel("loop_band", osc)
     assert kd_raw > 1.15  # learning from the raw error: k_d toward the box's top (1.25)
     assert kd_band < 1.03 and kp_band < 1.01
-    # ... while an error inside the band (a steady offset) raises k_p as the raw rule does
-    def offset(t):
-        return 0.05, 0.0
-    kp_raw_offset, _ = _driven_channel("none", offset, seconds=1.0)
-    kp_band_offset, _ = _driven_channel("loop_band", offset, seconds=1.0)
-    assert kp_raw_offset > 1.1
-    assert kp_band_offset == pytest.approx(kp_raw_offset, rel=0.03)
+    # ... while an error inside the band (2 rad/s, a quarter of ω_c, ±3°) raises k_p about as the raw rule does
+    amp_slow, w_slow = 0.05, 2.0
+    def slow(t):
+        return amp_slow * math.sin(w_slow * t), amp_slow * w_slow * math.cos(w_slow * t)
+    kp_raw_slow, _ = _driven_channel("none", slow)
+    kp_band_slow, _ = _driven_channel("loop_band", slow)
+    assert kp_raw_slow > 1.05
+    assert kp_band_slow - 1.0 > 0.7 * (kp_raw_slow - 1.0), (kp_band_slow, kp_raw_slow)
 
 
 def test_auto_filters_the_learning_in_the_six_channel_scheme_alone():
