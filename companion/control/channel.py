@@ -16,8 +16,9 @@ six-channel scheme's default) on the error and its rate low-passed at the channe
 
     \dot e_f = ω_c (e − e_f), \qquad \dot{\dot e}_f = ω_c (\dot e − \dot e_f)
 
-so what lies above the loop's band (the oscillation a slow actuator's lag leaves, and noise) does not drive
-the gains: the learning signal ``r`` raises ``k_p`` and ``k_d`` for any persistent error, an oscillation's
+(stepped exactly for an input held over the period, ``e_f ← e_f + (1 − e^{−ω_c Δt})(e − e_f)``), so what
+lies above the loop's band (the oscillation a slow actuator's lag leaves, and noise) does not drive the
+gains: the learning signal ``r`` raises ``k_p`` and ``k_d`` for any persistent error, an oscillation's
 too, and more gain feeds an oscillation that lag causes (the unmodelled dynamics of Rohrs et al., "Robustness
 of continuous-time adaptive control algorithms in the presence of unmodeled dynamics", IEEE TAC 30(9), 1985;
 Ioannou and Sun, *Robust Adaptive Control*, 1996, ch. 8, on filtering the adaptation's signals).

@@ -258,7 +258,7 @@ class ControllerConfig:
         "What the networks learn from"). Behind its own loop on 50 ms motors, the networks learning from the
         raw error raised ``k_d`` to the box's top in the attitude loop's own oscillation and held a 4 Hz
         limit cycle that ``ladrc`` damped out; behind a vehicle's loop, the filter cost them their gain
-        across the zoo (``bsnn ÷ ladrc`` 0.86 → 0.95 on heavy_550's payload step)."""
+        across the zoo (``bsnn ÷ ladrc`` 0.86 → 0.96 on heavy_550's payload step)."""
         if self.bsnn.learning_filter != "auto":
             return self.bsnn.learning_filter
         return "loop_band" if own_attitude_loop else "none"
