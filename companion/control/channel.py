@@ -14,7 +14,7 @@ six-channel scheme's default) on the error and its rate low-passed at the channe
 
 .. math::
 
-    \dot e_f = ω_c (e − e_f), \qquad \dot{\dot e}_f = ω_c (\dot e − \dot e_f)
+    \\dot e_f = ω_c (e − e_f), \\qquad \\dot{\\dot e}_f = ω_c (\\dot e − \\dot e_f)
 
 (stepped exactly for an input held over the period, ``e_f ← e_f + (1 − e^{−ω_c Δt})(e − e_f)``), so what
 lies above the loop's band (the oscillation a slow actuator's lag leaves, and noise) does not drive the
