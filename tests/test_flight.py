@@ -150,6 +150,33 @@ def test_fly_identify_flies_the_slowest_zoo_vehicle_over_mavlink(flight, tmp_pat
     assert not truth["armed"] and truth["on_ground"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
 
 
+def test_plain_fly_compensates_the_link_round_trip_it_measures_before_take_off(flight, tmp_path):
+    """iris_450 (PX4's Gazebo Iris behind 20 ms of link each way), the companion told only its mass and
+    thrust map and no identification: TIMESYNC reads the 40 ms round trip before take-off, the controller
+    takes it as 20 ms each way, and the calm helix flies on the SITL's truth at about half the error it flies
+    with the delays left out (0.009 against 0.019 m in the campaign of docs/controller.md). The same flight
+    with ``compensate_latency = false`` is the contrast the bound must separate."""
+    from companion.offline.report import score_on_truth
+
+    base = _told_only_mass_and_thrust(tmp_path, "iris_450")
+    off = flight_overlay(tmp_path / "iris_450_off.toml",
+                         base.read_text() + "\n[controller.response]\ncompensate_latency = false\n")
+    flown = {}
+    for name, cfg in (("measured", base), ("left out", off)):
+        truth_log = tmp_path / f"truth-{name.replace(' ', '_')}.npz"
+        f = flight("--zoo", "iris_450", "--truth-log", str(truth_log), scenario="zoo_circle_calm")
+        report = f"rep-{name.replace(' ', '_')}"
+        r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet", report=report)
+        assert r.returncode == 0 and m["exit_code"] == 0, r.stdout + r.stderr
+        truth = f.truth()
+        assert not truth["armed"] and truth["on_ground"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
+        flown[name] = (m, score_on_truth(tmp_path / report / "log.npz", truth_log)["truth_rmse_position_m"])
+    (m_on, rmse_on), (m_off, rmse_off) = flown["measured"], flown["left out"]
+    assert m_on["link_compensated_s"] == pytest.approx(0.040, abs=1e-6), m_on["link_compensated_s"]
+    assert m_off["link_compensated_s"] is None
+    assert rmse_on < 0.013 < rmse_off, (rmse_on, rmse_off)
+
+
 def test_identify_over_mavlink_finds_a_noisy_zoo_vehicle_from_its_measured_vertical_velocity(flight, tmp_path):
     """`companion identify --connect` against px4_330 with the zoo's telemetry noise (1 cm/s of velocity):
     the standalone hover fits the thrust on the measured vertical velocity over its doublet's window, as `fly

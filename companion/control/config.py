@@ -95,6 +95,8 @@ class ModelConfig:
 
 
 
+MAX_ONE_WAY_DELAY_S = 0.5
+"""The longest link delay each way a :class:`ResponseConfig` holds (s)."""
 PX4_ATTITUDE_P_DEFAULT = 6.5
 """PX4's default MC_ROLL_P and MC_PITCH_P (1/s; mc_att_control_params.c, ``PARAM_DEFINE_FLOAT(MC_ROLL_P, 6.5f)``,
 4.0 in some releases and forks): its attitude loop turns the angle error into a rate setpoint. Of the two,
@@ -120,13 +122,28 @@ class ResponseConfig:
                                         "included; 0: take the setpoint and telemetry delays)")
     thrust_time_constant_s: float = param(0.0, unit="s", min=0.0, max=1.0,
                                           doc="commanded to produced thrust (the motors)")
-    setpoint_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="companion to autopilot")
-    telemetry_delay_s: float = param(0.0, unit="s", min=0.0, max=0.5, doc="autopilot to companion")
+    setpoint_delay_s: float = param(0.0, unit="s", min=0.0, max=MAX_ONE_WAY_DELAY_S, doc="companion to autopilot")
+    telemetry_delay_s: float = param(0.0, unit="s", min=0.0, max=MAX_ONE_WAY_DELAY_S, doc="autopilot to companion")
     compensate_latency: bool = param(True, doc="shift the reference by the delays and lead the feed-forward")
 
     @property
     def round_trip_s(self) -> float:
         return self.setpoint_delay_s + self.telemetry_delay_s
+
+    @property
+    def link_unknown(self) -> bool:
+        """Whether the link's delays are left to be measured: both 0 with ``compensate_latency`` on."""
+        return self.compensate_latency and self.setpoint_delay_s == 0.0 and self.telemetry_delay_s == 0.0
+
+    def with_measured_link(self, round_trip_s: float | None) -> ResponseConfig:
+        """The response to fly with once the link's round trip (s, TIMESYNC) is measured: the round trip split
+        evenly both ways when this response leaves both delays at 0 (unknown) and ``compensate_latency`` is
+        on, as :meth:`~companion.control.identify.Identified.response` splits it; otherwise (delays
+        configured, compensation off, nothing measured, or a non-finite or negative sample) unchanged."""
+        if round_trip_s is None or not math.isfinite(round_trip_s) or round_trip_s <= 0.0 or not self.link_unknown:
+            return self
+        half = 0.5 * min(round_trip_s, 2.0 * MAX_ONE_WAY_DELAY_S)
+        return dataclasses.replace(self, setpoint_delay_s=half, telemetry_delay_s=half)
 
     @property
     def rate_fold_lead_s(self) -> float:

@@ -177,6 +177,7 @@ class FlightStats:
     imu_samples: int = 0  # accelerometer readings taken (the accelerometer observer input)
     link_rtt_p50_s: float | None = None  # TIMESYNC round trips, on the loop's clock
     link_rtt_max_s: float | None = None
+    link_compensated_s: float | None = None  # the round trip the controller took from TIMESYNC before take-off
     imu_fallback: bool = False  # the accelerometer was asked for and never came: the attitude input flew
     wall_time_s: float = 0.0
     flight_time_s: float = 0.0
@@ -268,6 +269,8 @@ class FlightLoop:
         self._deferred: str | None = None  # a command waiting for the parameters it reads first
         self._timesync_sent: dict[int, float] = {}  # ts1 (ns) → sent at, loop clock; bounded
         self._rtts: list[float] = []
+        self._link_compensated_s: float | None = None
+        self._link_decided = identification is not None  # an identification's retune takes the link itself
         self._next_timesync = -math.inf
         self._next_early_request = -math.inf
         self._param_read_deadline: float | None = None
@@ -357,6 +360,7 @@ class FlightLoop:
         now = clock.now()
         self._timesync(now)
         self._latency(now)
+        self._compensate_link()
         self._imu(now)
         outcome = self.commands.check(now, msgs)
         if outcome is not None:
@@ -409,6 +413,39 @@ class FlightLoop:
             else:  # before take-off: do not fly through it
                 self.machine.refuse(slow + " (give [controller.response] the delays to compensate them, or a "
                                     "slower position loop): refusing to take off")
+
+    def _compensate_link(self) -> None:
+        """Before take-off, a response that leaves the link's delays unknown (both 0, the default) takes the
+        round trip TIMESYNC measured, split evenly (``ResponseConfig.with_measured_link``): the ``attitude``
+        observer input then predicts with the thrust that acts now, and the reference is shifted by the
+        delays. Unknown, they landed in ξ̂: behind 20 ms each way and 50 ms motors the defaults' vertical loop
+        limit-cycled (46° of tilt, companion/offline/independent.py) and flew with them known
+        (docs/controller.md, "The link's delays, measured"). Decided once: before the controller's first step
+        (the take-off) if the round trip is measured by then, else not at all; a flight that identifies its
+        vehicle takes the round trip in its retune instead. The controller has not stepped yet: built anew."""
+        if self._link_decided:
+            return
+        if self.controller.started:
+            self._link_decided = True
+            if self.progress and self.config.controller.response.link_unknown:
+                self.progress("warning: the link's round trip was not measured before take-off: its delays are "
+                              "not compensated")
+            return
+        rtt = self._link_round_trip_s()
+        if rtt is None:
+            return
+        self._link_decided = True
+        if rtt > LATENCY_PHASE_BUDGET_RAD / self.config.controller.position_xy.omega_c_rad_s:
+            return  # beyond what the position loop tolerates: refused (_latency), not compensated
+        response = self.config.controller.response
+        measured = response.with_measured_link(rtt)
+        if measured is response:
+            return
+        config = replace(self.config, controller=replace(self.config.controller, response=measured))
+        self._use(config, ThrustAttitudeController(config.controller, self.dt_nominal))
+        self._link_compensated_s = rtt
+        if self.progress:
+            self.progress(f"link round trip {1000 * rtt:.0f} ms (TIMESYNC): compensating {500 * rtt:.0f} ms each way")
 
     def _imu(self, now: float) -> None:
         """The ``accelerometer`` observer input needs the vehicle's IMU (HIGHRES_IMU from PX4, SCALED_IMU from
@@ -846,7 +883,7 @@ class FlightLoop:
             nan_events=self.controller.invalid_input_events + self.controller.nonfinite_output_events,
             imu_samples=self.telemetry.imu_samples, imu_fallback=self._imu_fallback,
             link_rtt_p50_s=float(np.median(self._rtts)) if self._rtts else None,
-            link_rtt_max_s=max(self._rtts) if self._rtts else None,
+            link_rtt_max_s=max(self._rtts) if self._rtts else None, link_compensated_s=self._link_compensated_s,
             wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
         if self.identification is not None and not self._identified_published:
             self._fit_identification()

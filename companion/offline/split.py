@@ -63,7 +63,9 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     ``progress`` (optional) is called with the completed fraction in [0, 1] about a hundred times.
 
     The vehicle starts hovering at the trajectory's start, armed in OFFBOARD (PX4 personality) or
-    GUIDED_NOGPS with GUID_OPTIONS bit 3 (ArduCopter). Returns the log and the metrics.
+    GUIDED_NOGPS with GUID_OPTIONS bit 3 (ArduCopter). A response that leaves the link's delays unknown takes
+    the zoo link's round trip, split evenly, as ``companion fly`` takes the one TIMESYNC measures before
+    take-off (``ResponseConfig.with_measured_link``). Returns the log and the metrics.
     """
     wall0 = time.perf_counter()
     dt = 1.0 / control_rate_hz
@@ -92,6 +94,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
         ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(CopterMode.GUIDED_NOGPS)))
     if not ap.armed or ap.mode.value != "OFFBOARD":
         raise RuntimeError(f"the simulated autopilot did not take offboard control ({ap.mode.value})")
+    ctl_cfg = dataclasses.replace(ctl_cfg, response=ctl_cfg.response.with_measured_link(zoo.transport.round_trip_s))
     ctl = ThrustAttitudeController(ctl_cfg, dt)
     fold_lead = ctl_cfg.response.rate_fold_lead_s
     profile = profile_for(autopilot.personality)  # what the flight loop's profile sends (PX4 drops the rates)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from companion.config import load_companion
-from companion.control.config import ChannelConfig
+from companion.control.config import MAX_ONE_WAY_DELAY_S, ChannelConfig, ResponseConfig
 from companion.control.identify import (
     Excitation,
     IdentificationError,
@@ -448,3 +448,24 @@ def test_the_cautious_config_keeps_the_slower_observer_and_an_identified_one_get
     for xy, ratio in ((slow, 12.0), (fast, 16.0), (attitude_only, 16.0)):
         assert xy.omega_o_rad_s == pytest.approx(ratio * xy.omega_c_rad_s, rel=1e-12)
     assert slow.omega_c_rad_s == fast.omega_c_rad_s and slow.omega_o_rad_s < fast.omega_o_rad_s
+
+
+def test_a_response_that_leaves_the_link_unknown_takes_the_measured_round_trip_split_evenly():
+    """What `companion fly` does before take-off with the TIMESYNC round trip, and the offline split
+    simulator with its zoo link's: only delays left at 0 with the compensation on are taken, the round trip
+    halved each way; configured delays, compensation off, or nothing usable measured leave the response as
+    it is."""
+    unknown = ResponseConfig()
+    assert unknown.link_unknown
+    taken = unknown.with_measured_link(0.04)
+    assert taken.setpoint_delay_s == taken.telemetry_delay_s == pytest.approx(0.02)
+    assert taken.round_trip_s == pytest.approx(0.04) and not taken.link_unknown
+    assert dataclasses.replace(taken, setpoint_delay_s=0.0, telemetry_delay_s=0.0) == unknown  # nothing else moved
+    configured = ResponseConfig(setpoint_delay_s=0.01)
+    assert configured.with_measured_link(0.04) is configured
+    off = ResponseConfig(compensate_latency=False)
+    assert off.with_measured_link(0.04) is off
+    for bad in (None, 0.0, -0.01, math.nan, math.inf):
+        assert unknown.with_measured_link(bad) is unknown
+    huge = unknown.with_measured_link(5.0)  # held within what the config's schema allows each way
+    assert huge.setpoint_delay_s == huge.telemetry_delay_s == MAX_ONE_WAY_DELAY_S
