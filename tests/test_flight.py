@@ -177,6 +177,24 @@ def test_plain_fly_compensates_the_link_round_trip_it_measures_before_take_off(f
     assert rmse_on < 0.013 < rmse_off, (rmse_on, rmse_off)
 
 
+def test_the_defaults_on_the_slowest_zoo_vehicle_never_report_a_success_the_truth_denies(flight, tmp_path):
+    """heavy_550 on the defaults, plain `fly` (no identification; its 80 ms round trip compensated): the
+    defaults' bandwidths are too fast for its 0.3 s loop (docs/controller.md, "The link's delays, measured":
+    0.8-7.8 m offline) and it comes down hard. Whatever it does, the exit says what the SITL's truth says: a
+    touchdown faster than the companion's impact speed (1.2 m/s, default.toml) is never exit 0, and the
+    vehicle is left disarmed on the ground. Today's flight: an impact at 1.4 m/s, exit 6."""
+    cfg = _told_only_mass_and_thrust(tmp_path, "heavy_550")
+    f = flight("--zoo", "heavy_550", scenario="zoo_circle_calm")
+    r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet", mission="hover")
+    truth = f.truth()
+    assert "Traceback" not in r.stderr, r.stderr
+    assert m["link_compensated_s"] == pytest.approx(0.080, abs=1e-6)
+    assert not truth["armed"] and truth["on_ground"], truth
+    if truth["max_touchdown_speed_m_s"] > 1.2:
+        assert r.returncode == 6 and m["exit_code"] == 6 and "impact" in r.stdout + r.stderr, (r.stdout, truth)
+    assert r.returncode != 0 or m["impacts"] == 0, m  # a success has no impact of its own telemetry either
+
+
 def test_identify_over_mavlink_finds_a_noisy_zoo_vehicle_from_its_measured_vertical_velocity(flight, tmp_path):
     """`companion identify --connect` against px4_330 with the zoo's telemetry noise (1 cm/s of velocity):
     the standalone hover fits the thrust on the measured vertical velocity over its doublet's window, as `fly
