@@ -151,7 +151,7 @@ def test_fly_identify_flies_the_slowest_zoo_vehicle_over_mavlink(flight, tmp_pat
 
 
 def test_plain_fly_compensates_the_link_round_trip_it_measures_before_take_off(flight, tmp_path):
-    """iris_450 (PX4's Gazebo Iris behind 20 ms of link each way), the companion told only its mass and
+    """iris_450 (the zoo's model of PX4's Gazebo Iris, 20 ms of link each way), the companion told only its mass and
     thrust map and no identification: TIMESYNC reads the 40 ms round trip before take-off, the controller
     takes it as 20 ms each way, and the calm helix flies on the SITL's truth at about half the error it flies
     with the delays left out (0.009 against 0.019 m in the campaign of docs/controller.md). The same flight
