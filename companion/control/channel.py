@@ -100,7 +100,7 @@ class AdaptivePidChannel:
     __slots__ = ("cfg", "nominal", "networks", "observer", "compensate", "feedback_observer", "wrap",
                  "integral", "v_applied", "saturated", "_velocity_output", "_limit", "_ilimit", "_escale", "_omega_c",
                  "_last", "_input", "_xi_measured", "_xi_filtered", "_band_rad_s", "_e_f", "_de_f",
-                 "_band_dt", "_band_a")
+                 "_band_dt_s", "_band_a")
 
     def __init__(self, config: ChannelConfig, bsnn: BsnnConfig | None, *, use_observer: bool,
                  compensate: bool, feedback_observer: bool, extension: int, dt: float,
@@ -132,7 +132,7 @@ class AdaptivePidChannel:
         self._band_rad_s = config.omega_c_rad_s if band else 0.0
         self._e_f: float | None = None
         self._de_f = 0.0
-        self._band_dt = -1.0  # the period the cached gain 1 − e^{−ω_c dt} is for
+        self._band_dt_s = -1.0  # the period the cached gain 1 − e^{−ω_c dt} is for
         self._band_a = 0.0
 
     def reset(self, measured: float, measured_rate: float) -> None:
@@ -242,8 +242,8 @@ class AdaptivePidChannel:
                 if e_f is None:
                     e_f, de_f = e, de
                 else:
-                    if dt != self._band_dt:
-                        self._band_dt, self._band_a = dt, 1.0 - math.exp(-self._band_rad_s * dt)
+                    if dt != self._band_dt_s:
+                        self._band_dt_s, self._band_a = dt, 1.0 - math.exp(-self._band_rad_s * dt)
                     a = self._band_a
                     step = e - e_f
                     e_f += a * (wrap_pi(step) if self.wrap else step)

@@ -401,7 +401,7 @@ class FlightLoop:
             rtt = recent[len(recent) // 2]
             r = self.config.controller.response
             known = r.setpoint_delay_s + r.telemetry_delay_s if r.compensate_latency else 0.0
-            budget = known + LATENCY_PHASE_BUDGET_RAD / self.config.controller.position_xy.omega_c_rad_s
+            budget = known + self._uncompensated_round_trip_budget_s()
             if rtt <= budget:
                 continue
             slow = f"link round trip {1000 * rtt:.0f} ms, beyond the {1000 * budget:.0f} ms the position loop tolerates"
@@ -413,6 +413,11 @@ class FlightLoop:
             else:  # before take-off: do not fly through it
                 self.machine.refuse(slow + " (give [controller.response] the delays to compensate them, or a "
                                     "slower position loop): refusing to take off")
+
+    def _uncompensated_round_trip_budget_s(self) -> float:
+        """The round trip (s) the position loop tolerates beyond what its config compensates:
+        ``LATENCY_PHASE_BUDGET_RAD`` of phase at its horizontal ω_c (200 ms at the default 2.5 rad/s)."""
+        return LATENCY_PHASE_BUDGET_RAD / self.config.controller.position_xy.omega_c_rad_s
 
     def _compensate_link(self) -> None:
         """Before take-off, a response that leaves the link's delays unknown (both 0, the default) takes the
@@ -435,7 +440,7 @@ class FlightLoop:
         if rtt is None:
             return
         self._link_decided = True
-        if rtt > LATENCY_PHASE_BUDGET_RAD / self.config.controller.position_xy.omega_c_rad_s:
+        if rtt > self._uncompensated_round_trip_budget_s():
             return  # beyond what the position loop tolerates: refused (_latency), not compensated
         response = self.config.controller.response
         measured = response.with_measured_link(rtt)
