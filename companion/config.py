@@ -1,9 +1,10 @@
 """The companion's configuration file: ``[controller]`` (see :mod:`companion.control.config`), ``[thrust_map]``,
-``[link]``, ``[offboard]``, ``[geofence]``, ``[zenoh]``; and its mission files.
+``[link]``, ``[offboard]``, ``[geofence]``, ``[touchdown]``, ``[limit_cycle]``, ``[zenoh]``; and its mission files.
 
 A companion file is an overlay on the bundled ``companion/default.toml``: it lists only what differs. The
-same defaults fly every vehicle of the zoo (``configs/zoo/``) with only the mass and the thrust map
-changed. This module imports nothing of ``sitl``: the flight path never reads a vehicle's truth
+same defaults fly the zoo's vehicles (``configs/zoo/``) with only the mass and the thrust map changed, but
+for the slowest (heavy_550), which needs ``fly --identify`` (on the defaults its position loop limit-cycles
+until ``[limit_cycle]`` falls back to the cautious bandwidths). This module imports nothing of ``sitl``: the flight path never reads a vehicle's truth
 (:mod:`companion.offline.configs` does, for the simulator).
 """
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 
 from companion.control.config import ControllerConfig
 from companion.flight.offboard import OffboardConfig
-from companion.flight.safety import TouchdownConfig
+from companion.flight.safety import LimitCycleConfig, TouchdownConfig
 from companion.guidance.mission import GeofenceConfig, MissionConfig
 from mavlink_bridge.common.configfile import builtin_config, load
 from mavlink_bridge.common.schema import param
@@ -73,6 +74,7 @@ class CompanionConfig:
     offboard: OffboardConfig = param(default_factory=OffboardConfig)
     geofence: GeofenceConfig = param(default_factory=GeofenceConfig)
     touchdown: TouchdownConfig = param(default_factory=TouchdownConfig)
+    limit_cycle: LimitCycleConfig = param(default_factory=LimitCycleConfig)
     zenoh: ZenohConfig = param(default_factory=lambda: ZenohConfig(enabled=False))
 
 

@@ -67,6 +67,7 @@ from companion.control.identify import (
 from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 
 __all__ = ["IdentificationRun", "fly_identification_hover", "tuned", "tuned_on_attitude", "cautious",
+           "limit_cycle_fallback",
            "without_learning", "overlay_toml", "scenario_clock_args", "SETTLE_S", "MAX_EXCURSION_M",
            "SLOWEST_RESPONSE", "CAUTIOUS_OBSERVER_RATIO", "MIN_ROLL_DOUBLET_RAD", "MIN_THRUST_DOUBLET"]
 
@@ -367,15 +368,32 @@ def without_learning(companion: CompanionConfig) -> CompanionConfig:
         c, bsnn=dataclasses.replace(c.bsnn, learning_rate_per_s=0.0)))
 
 
-def cautious(companion: CompanionConfig) -> CompanionConfig:
+def cautious(companion: CompanionConfig, link_round_trip_s: float | None = None) -> CompanionConfig:
     """``companion`` with the bandwidths and response model :func:`tuned` gives the :data:`SLOWEST_RESPONSE`,
     its own thrust map kept: what ``fly --identify`` takes off and flies its identification hover on, before
-    it knows the vehicle. The defaults themselves limit-cycle behind heavy_550's loop (offline, steady wind:
-    rotor saturation 53–73 %, 2–3 m; over MAVLink, impacts); this flies it (bsnn 0.043 m) and the stiff ones
+    it knows the vehicle, and what a flight falls back to on a limit cycle
+    (:class:`~companion.flight.safety.LimitCycleDetector`), there with the link's round trip (s) measured so
+    far (``link_round_trip_s``, split evenly; ``None``: the slowest response's). The defaults themselves
+    limit-cycle behind heavy_550's loop (offline, steady wind: rotor saturation 53–73 %, 2–3 m; over MAVLink,
+    impacts); this flies it (bsnn 0.043 m) and the stiff ones
     too (racer_250 0.010 m, micro_30g 0.007 m, iris_450 0.017 m; ``companion sim --zoo NAME --scenario
     configs/scenarios/zoo_hover_wind.toml --config`` its overlay)."""
-    return dataclasses.replace(tuned(companion, SLOWEST_RESPONSE, observer_ratio=CAUTIOUS_OBSERVER_RATIO),
+    slowest = dataclasses.replace(SLOWEST_RESPONSE, link_round_trip_s=link_round_trip_s)
+    return dataclasses.replace(tuned(companion, slowest, observer_ratio=CAUTIOUS_OBSERVER_RATIO),
                                thrust_map=companion.thrust_map)
+
+
+def limit_cycle_fallback(companion: CompanionConfig,
+                         link_round_trip_s: float | None = None) -> CompanionConfig | None:
+    """What a flight on ``companion`` falls back to when its position loop limit-cycles
+    (:class:`~companion.flight.safety.LimitCycleDetector`): :func:`cautious` of it, its thrust map and gain
+    networks kept, with the link's measured ``link_round_trip_s`` (s), or ``None`` when ``companion``'s
+    horizontal loop is no faster than that already (a cautious flight, or one tuned slower still: there is
+    nothing slower to fall back to, and the vehicle's own LAND takes over)."""
+    fallback = cautious(companion, link_round_trip_s)
+    if fallback.controller.position_xy.omega_c_rad_s >= companion.controller.position_xy.omega_c_rad_s * (1.0 - 1e-9):
+        return None
+    return fallback
 
 
 def overlay_toml(companion: CompanionConfig, thrust_map: bool = True) -> str:

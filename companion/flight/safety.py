@@ -6,15 +6,31 @@ the vehicle has been airborne (above ``airborne_altitude_m``). Its speed is the 
 velocity in the ``window_s`` before it; above ``impact_speed_m_s`` it is an **impact**. Either during the
 take-off or the mission is unplanned. The flight loop never reports an impact or an unplanned touchdown
 as a success (exit 6, :data:`~companion.flight.offboard.EXIT_MISSION_FAILED`).
+
+A **limit cycle** of the position loop (:class:`LimitCycleDetector`) is the loop asking for its tilt limit
+one way and the other on the same axis, for a share of a window: the attitude loop behind it is slower than
+the bandwidths assume, and the command and the vehicle have come out of phase. ArduPilot watches its loops
+for the same thing, an actuator demand slewing past a limit one way and then the other, and lowers their
+gains when it does ("Limit Cycle Detection", ardupilot.org/copter/docs/common-servo-limit-cycle-detection.html;
+``libraries/Filter/SlewLimiter.cpp``: N exceedances of each sign within a window, so that one spike from a
+mode change does not count). Here the sign of the command at its limit stands for the slew: a loop whose
+bandwidth is too fast behind a slow vehicle swings between the limits (the zoo's heavy_550 on the defaults,
+offline: at its 35° limit both ways for 10-20 % of a 3 s window, within 3-14 s of the start), while no
+flight of the zoo on the defaults or identified came within 6° of it (28.7° the largest tilt asked). The
+slew itself separates them less well (docs/controller.md, "A loop too fast for its vehicle").
+The flight loop falls back to the cautious bandwidths (:func:`~companion.flight.identification.cautious`)
+when it trips, and hands a second trip to the vehicle's LAND.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
 from mavlink_bridge.common.schema import param
 
-__all__ = ["TouchdownConfig", "TouchdownMonitor", "Touchdown"]
+__all__ = ["TouchdownConfig", "TouchdownMonitor", "Touchdown", "LimitCycleConfig", "LimitCycleDetector",
+           "AT_LIMIT_FRACTION"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,3 +85,76 @@ class TouchdownMonitor:
     @property
     def impacts(self) -> list[Touchdown]:
         return [e for e in self.events if e.impact]
+
+
+AT_LIMIT_FRACTION = 0.95
+"""A roll or pitch asked within 5 % of the tilt limit (1.75° of 35°) counts as at the limit: the attitude
+reference model (``attitude_reference_rad_s``) shapes the position loop's clipped command, so the setpoint
+approaches the limit without reaching it to the bit."""
+
+
+@dataclass(frozen=True, slots=True)
+class LimitCycleConfig:
+    """When the position loop counts as limit-cycling (module docstring; :class:`LimitCycleDetector`)."""
+
+    enabled: bool = param(True, doc="fall back to the cautious bandwidths on a limit cycle, land on a second")
+    window_s: float = param(3.0, unit="s", gt=0.0, max=30.0, doc="how far back the limit's share is taken")
+    at_limit_fraction: float = param(0.10, gt=0.0, max=1.0,
+                                     doc="share of the window with roll or pitch asked at the tilt limit, "
+                                         "the same axis at both signs within it")
+
+
+class LimitCycleDetector:
+    """Feed it every setpoint of the position loop (vehicle or flight time s; the roll and pitch asked, rad,
+    the ``(φ*, θ*)`` of eq. 7's inversion in the heading frame); :meth:`update` is True once a full window
+    holds the limit at ``at_limit_fraction`` of its samples with one axis at both signs. :meth:`reset` starts
+    a new window (after a change of bandwidths). Pure: samples in, a verdict out."""
+
+    def __init__(self, config: LimitCycleConfig, tilt_max_rad: float) -> None:
+        self.config = config
+        self.limit_rad = AT_LIMIT_FRACTION * tilt_max_rad
+        self._samples: deque[tuple[float, int, int]] = deque()  # (t s, roll's sign at the limit, pitch's)
+        self._counts = [0, 0, 0, 0]  # samples in the window at the limit: roll +, roll -, pitch +, pitch -
+        self._at_limit = 0  # samples in the window with either axis at the limit
+        self._since_s: float | None = None  # the first sample since the last reset
+
+    def _sign(self, angle_rad: float) -> int:
+        return 1 if angle_rad >= self.limit_rad else (-1 if angle_rad <= -self.limit_rad else 0)
+
+    def _count(self, roll: int, pitch: int, step: int) -> None:
+        c = self._counts
+        if roll:
+            c[0 if roll > 0 else 1] += step
+        if pitch:
+            c[2 if pitch > 0 else 3] += step
+        if roll or pitch:
+            self._at_limit += step
+
+    def reset(self) -> None:
+        self._samples.clear()
+        self._counts = [0, 0, 0, 0]
+        self._at_limit = 0
+        self._since_s = None
+
+    def update(self, t_s: float, roll_ref_rad: float, pitch_ref_rad: float) -> bool:
+        """One setpoint; True while the window shows a limit cycle. A non-finite angle counts as none."""
+        if not self.config.enabled or not math.isfinite(t_s):
+            return False
+        samples = self._samples
+        if samples and t_s < samples[-1][0]:  # time went back: a new window
+            self.reset()
+        roll = self._sign(roll_ref_rad) if math.isfinite(roll_ref_rad) else 0
+        pitch = self._sign(pitch_ref_rad) if math.isfinite(pitch_ref_rad) else 0
+        samples.append((t_s, roll, pitch))
+        self._count(roll, pitch, 1)
+        if self._since_s is None:
+            self._since_s = t_s
+        window = self.config.window_s
+        while samples[0][0] < t_s - window:
+            _, r, p = samples.popleft()
+            self._count(r, p, -1)
+        if t_s - self._since_s < window:  # not a full window yet
+            return False
+        c = self._counts
+        both_ways = (c[0] > 0 and c[1] > 0) or (c[2] > 0 and c[3] > 0)
+        return both_ways and self._at_limit >= self.config.at_limit_fraction * len(samples)

@@ -1,0 +1,98 @@
+"""The limit-cycle guard on its own (:class:`companion.flight.safety.LimitCycleDetector`, pure) and the
+fallback it leads to (:func:`companion.flight.identification.limit_cycle_fallback`)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+
+from companion.config import load_companion
+from companion.flight.identification import cautious, limit_cycle_fallback
+from companion.flight.safety import AT_LIMIT_FRACTION, LimitCycleConfig, LimitCycleDetector
+from mavlink_bridge.common.configfile import ConfigError, load
+
+TILT_MAX_RAD = math.radians(35.0)
+DT_S = 0.01
+
+
+def _first_trip(detector: LimitCycleDetector, roll_pitch: list[tuple[float, float]]) -> float | None:
+    for k, (roll, pitch) in enumerate(roll_pitch):
+        if detector.update(k * DT_S, roll, pitch):
+            return k * DT_S
+    return None
+
+
+def _swing(amplitude_rad: float, period_s: float, seconds: float, axis: int = 1) -> list[tuple[float, float]]:
+    """One axis swinging at ``amplitude_rad``, clipped at the tilt limit as the position loop clips it."""
+    out = []
+    for k in range(int(seconds / DT_S)):
+        a = max(-TILT_MAX_RAD, min(TILT_MAX_RAD, amplitude_rad * math.sin(2 * math.pi * k * DT_S / period_s)))
+        out.append((a, 0.0) if axis == 0 else (0.0, a))
+    return out
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_a_loop_swinging_between_its_tilt_limits_trips_once_a_window_is_full(axis):
+    """Driven past the limit both ways (twice the limit's amplitude: at the limit a third of the time), on
+    either axis: tripped at the first full window, 3 s, not before."""
+    detector = LimitCycleDetector(LimitCycleConfig(), TILT_MAX_RAD)
+    t = _first_trip(detector, _swing(2.0 * TILT_MAX_RAD, 1.5, 10.0, axis))
+    assert t == pytest.approx(3.0, abs=1.5 * DT_S)
+
+
+def test_a_one_sided_limit_a_small_swing_and_a_single_spike_are_not_a_limit_cycle():
+    """A wind the loop leans into at its limit (one sign only), a swing that stays inside the limit, and one
+    excursion each way (a mode change's spike) under the window's share: none trips."""
+    config = LimitCycleConfig()
+    one_sided = [(0.0, TILT_MAX_RAD)] * 1000
+    assert _first_trip(LimitCycleDetector(config, TILT_MAX_RAD), one_sided) is None
+    inside = _swing(0.9 * AT_LIMIT_FRACTION * TILT_MAX_RAD, 1.0, 10.0)
+    assert _first_trip(LimitCycleDetector(config, TILT_MAX_RAD), inside) is None
+    spike = [(0.0, 0.0)] * 500 + [(0.0, TILT_MAX_RAD)] * 10 + [(0.0, -TILT_MAX_RAD)] * 10 + [(0.0, 0.0)] * 500
+    assert _first_trip(LimitCycleDetector(config, TILT_MAX_RAD), spike) is None
+    # the same excursions, longer: 0.2 s each way is 13 % of a 3 s window
+    longer = [(0.0, 0.0)] * 500 + [(0.0, TILT_MAX_RAD)] * 20 + [(0.0, -TILT_MAX_RAD)] * 20 + [(0.0, 0.0)] * 500
+    assert _first_trip(LimitCycleDetector(config, TILT_MAX_RAD), longer) is not None
+
+
+def test_nonfinite_angles_count_as_none_time_going_back_restarts_and_disabled_never_trips():
+    swing = _swing(2.0 * TILT_MAX_RAD, 1.5, 10.0)
+    nan = [(math.nan, math.nan)] * 1000
+    assert _first_trip(LimitCycleDetector(LimitCycleConfig(), TILT_MAX_RAD), nan) is None
+    assert _first_trip(LimitCycleDetector(LimitCycleConfig(enabled=False), TILT_MAX_RAD), swing) is None
+    detector = LimitCycleDetector(LimitCycleConfig(), TILT_MAX_RAD)
+    for k in range(250):  # 2.5 s of the swing, then the clock restarts: a new window, 3 s from there
+        assert not detector.update(k * DT_S, *swing[k])
+    assert _first_trip(detector, swing) == pytest.approx(3.0, abs=1.5 * DT_S)
+    detector.reset()
+    assert not detector.update(0.0, *swing[0])
+
+
+def test_the_fallback_is_the_cautious_loop_and_there_is_none_below_it():
+    """The defaults fall back to :func:`cautious` (slower), with the measured round trip split each way; a
+    cautious flight has nothing slower and gets ``None`` (the vehicle's LAND)."""
+    defaults = load_companion(None)
+    fallback = limit_cycle_fallback(defaults, 0.08)
+    assert fallback is not None
+    assert fallback.controller.position_xy.omega_c_rad_s < 0.5 * defaults.controller.position_xy.omega_c_rad_s
+    assert fallback.controller.response.setpoint_delay_s == pytest.approx(0.04)
+    assert fallback.thrust_map == defaults.thrust_map and fallback.controller.bsnn == defaults.controller.bsnn
+    assert limit_cycle_fallback(cautious(defaults)) is None
+    assert limit_cycle_fallback(fallback) is None
+
+
+@pytest.mark.parametrize("key, value, reason", [("window_s", "-1.0", "window_s"), ("at_limit_fraction", "1.5",
+                                                                                  "at_limit_fraction"),
+                                                ("enabled", "\"yes\"", "enabled")])
+def test_a_bad_limit_cycle_section_names_the_file_and_the_key(tmp_path, key, value, reason):
+    path = tmp_path / "bad.toml"
+    path.write_text(f"{key} = {value}\n")
+    with pytest.raises(ConfigError) as err:
+        load(LimitCycleConfig, path)
+    assert str(path) in str(err.value) and reason in str(err.value)
+
+
+def test_the_guard_is_on_in_the_defaults():
+    assert dataclasses.asdict(load_companion(None).limit_cycle) == {"enabled": True, "window_s": 3.0,
+                                                                   "at_limit_fraction": 0.10}
