@@ -134,8 +134,8 @@ def _told_only_mass_and_thrust(tmp_path: Path, zoo_name: str) -> Path:
 
 def test_fly_identify_flies_the_slowest_zoo_vehicle_over_mavlink(flight, tmp_path):
     """heavy_550 (a 0.3 s PX4-style attitude loop, 80 ms motors, 40 ms of link each way) behind the SITL, the
-    companion told only its mass and thrust map: on the defaults it limit-cycles into the ground (impacts at
-    1.4 m/s in the zoo campaign over MAVLink); `fly --identify` takes off on the cautious config, identifies
+    companion told only its mass and thrust map: on the defaults it limit-cycles (an impact at 1.4 m/s with the
+    guard off; the next test); `fly --identify` takes off on the cautious config, identifies
     the vehicle in the steady wind and flies the hover mission on what it found, and the SITL's own truth
     says it landed softly and disarmed."""
     cfg = _told_only_mass_and_thrust(tmp_path, "heavy_550")
@@ -177,22 +177,36 @@ def test_plain_fly_compensates_the_link_round_trip_it_measures_before_take_off(f
     assert rmse_on < 0.013 < rmse_off, (rmse_on, rmse_off)
 
 
-def test_the_defaults_on_the_slowest_zoo_vehicle_never_report_a_success_the_truth_denies(flight, tmp_path):
+def test_the_defaults_on_the_slowest_zoo_vehicle_fall_back_to_the_cautious_loop_and_land_softly(flight, tmp_path):
     """heavy_550 on the defaults, plain `fly` (no identification; its 80 ms round trip compensated): the
-    defaults' bandwidths are too fast for its 0.3 s loop (docs/controller.md, "The link's delays, measured":
-    0.8-7.8 m offline) and it comes down hard. Whatever it does, the exit says what the SITL's truth says: a
-    touchdown faster than the companion's impact speed (1.2 m/s, default.toml) is never exit 0, and the
-    vehicle is left disarmed on the ground. Today's flight: an impact at 1.4 m/s, exit 6."""
-    cfg = _told_only_mass_and_thrust(tmp_path, "heavy_550")
-    f = flight("--zoo", "heavy_550", scenario="zoo_circle_calm")
-    r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet", mission="hover")
-    truth = f.truth()
-    assert "Traceback" not in r.stderr, r.stderr
-    assert m["link_compensated_s"] == pytest.approx(0.080, abs=1e-6)
-    assert not truth["armed"] and truth["on_ground"], truth
-    if truth["max_touchdown_speed_m_s"] > 1.2:
-        assert r.returncode == 6 and m["exit_code"] == 6 and "impact" in r.stdout + r.stderr, (r.stdout, truth)
-    assert r.returncode != 0 or m["impacts"] == 0, m  # a success has no impact of its own telemetry either
+    defaults' bandwidths are too fast for its 0.3 s loop and the position loop swings between its tilt limits
+    within seconds of the take-off. The guard (``[limit_cycle]``, :mod:`companion.flight.safety`) sees it, the
+    flight falls back to the cautious bandwidths and lands softly, exit 0 on the SITL's truth. The same flight
+    with the guard off is the contrast: it came down at 1.4 m/s (exit 6) before the guard; whatever it does,
+    a touchdown the SITL's truth reads above the 1.2 m/s impact speed is never exit 0, and the vehicle is
+    left disarmed on the ground."""
+    guarded = _told_only_mass_and_thrust(tmp_path, "heavy_550")
+    unguarded = flight_overlay(tmp_path / "heavy_550_unguarded.toml",
+                               guarded.read_text() + "\n[limit_cycle]\nenabled = false\n")
+    flown = {}
+    for name, cfg in (("guarded", guarded), ("unguarded", unguarded)):
+        f = flight("--zoo", "heavy_550", scenario="zoo_circle_calm")
+        r, m = f.fly("--controller", "bsnn", "--config", str(cfg), "--quiet", mission="hover", report=name)
+        truth = f.truth()
+        assert "Traceback" not in r.stderr, r.stderr
+        assert m["link_compensated_s"] == pytest.approx(0.080, abs=1e-6)
+        assert not truth["armed"] and truth["on_ground"], truth
+        if truth["max_touchdown_speed_m_s"] > 1.2:
+            assert r.returncode == 6 and m["exit_code"] == 6 and "impact" in r.stdout + r.stderr, (r.stdout, truth)
+        assert r.returncode != 0 or m["impacts"] == 0, m  # a success has no impact of its own telemetry either
+        flown[name] = (r, m, truth)
+    (r, m, truth), (_, m_off, _) = flown["guarded"], flown["unguarded"]
+    assert r.returncode == 0 and m["exit_code"] == 0, r.stdout + r.stderr
+    assert m["limit_cycle_fallback"] and 0.0 < m["limit_cycle_s"] < 10.0, m
+    assert truth["max_touchdown_speed_m_s"] < 1.0, truth
+    assert m_off["limit_cycle_s"] is None and not m_off["limit_cycle_fallback"]
+    # the swing is cut short: 0.79 against 1.43 m today (the unguarded flight, 48° of tilt, came down at 1.25 m/s)
+    assert m["rmse_position_m"] < 0.75 * m_off["rmse_position_m"], (m["rmse_position_m"], m_off["rmse_position_m"])
 
 
 def test_identify_over_mavlink_finds_a_noisy_zoo_vehicle_from_its_measured_vertical_velocity(flight, tmp_path):

@@ -16,7 +16,9 @@ Each tick takes the messages that arrived since the last one and
 
 Besides: it sends its own HEARTBEAT at 1 Hz from the start, routes to the locked vehicle's address, watches
 the telemetry for an impact or an unplanned touchdown (:mod:`companion.flight.safety`: never a success),
-and before it ends, disarms a vehicle left armed on the ground.
+watches its own position loop for a limit cycle (the same module: the first falls back to the cautious
+bandwidths, :func:`~companion.flight.identification.limit_cycle_fallback`, the next hands the vehicle to its
+LAND, exit 7), and before it ends, disarms a vehicle left armed on the ground.
 
 The loop never blocks and never reads a clock of its own: :class:`WallClock` (real time) and
 :class:`LockstepClock` (the vehicle's time, running on with the wall clock once the vehicle stops
@@ -37,7 +39,7 @@ import numpy as np
 from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
 from companion.control.identify import IdentificationError, Identified, ThrustNotIdentified
-from companion.flight.identification import IdentificationRun, tuned, tuned_on_attitude
+from companion.flight.identification import IdentificationRun, limit_cycle_fallback, tuned, tuned_on_attitude
 from companion.flight.offboard import (
     EXIT_COMMAND_FAILED,
     EXIT_CONFIG,
@@ -52,7 +54,7 @@ from companion.flight.offboard import (
 )
 from companion.flight.profiles import TYPE_MASK_IGNORE_RATES, Profile, Px4Profile
 from companion.flight.recorder import FlightRecorder
-from companion.flight.safety import TouchdownMonitor
+from companion.flight.safety import LimitCycleDetector, TouchdownMonitor
 from companion.flight.view import VehicleTelemetry
 from companion.guidance.mission import Mission, MissionConfig
 from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler, tilt_rad
@@ -178,6 +180,8 @@ class FlightStats:
     link_rtt_p50_s: float | None = None  # TIMESYNC round trips, on the loop's clock
     link_rtt_max_s: float | None = None
     link_compensated_s: float | None = None  # the round trip the controller took from TIMESYNC before take-off
+    limit_cycle_s: float | None = None  # flight time (s) the position loop was first seen limit-cycling
+    limit_cycle_fallback: bool = False  # and fell back to the cautious bandwidths (else: the vehicle's LAND)
     imu_fallback: bool = False  # the accelerometer was asked for and never came: the attitude input flew
     wall_time_s: float = 0.0
     flight_time_s: float = 0.0
@@ -289,6 +293,9 @@ class FlightLoop:
         self._dts: list[float] = []
         self._send_walls: list[float] = []
         self.touchdowns = TouchdownMonitor(config.touchdown)
+        self.limit_cycle = LimitCycleDetector(config.limit_cycle, config.controller.tilt_max_rad)
+        self._limit_cycle_s: float | None = None
+        self._limit_cycle_fallback = False
         self._failure: str | None = None  # an impact or unplanned touchdown seen in the telemetry
         self._next_heartbeat_wall = -math.inf
         self._routed: Any = None
@@ -660,6 +667,9 @@ class FlightLoop:
             ref = self._descent(t_flight) if self._descent is not None else self.mission.sample(t_flight)
             self.recorder.reference(pos_ms, ref)
             sp = self.controller.update(t_flight, state, ref, dt)
+            if (self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
+                    and self.limit_cycle.update(t_flight, sp.roll_rad, sp.pitch_rad)):
+                self._on_limit_cycle(now, t_flight)
             p_m, r_m = state.position_ned_m, ref.position_ned_m
             error_ned_m = (p_m[0] - r_m[0], p_m[1] - r_m[1], p_m[2] - r_m[2])  # m, NED: the vehicle less its reference
             m_kg, g = self.config.controller.model.mass_kg, self.config.controller.model.gravity_m_s2
@@ -782,6 +792,32 @@ class FlightLoop:
                              f"round trip {found.link_round_trip_s:.3f} s (TIMESYNC)") + "; flying on "
                           f"ω_c {c.position_xy.omega_c_rad_s:.2f} / {c.position_z.omega_c_rad_s:.2f} rad/s (xy / z)")
 
+    def _on_limit_cycle(self, now: float, t_flight: float) -> None:
+        """The position loop swings between its tilt limits (:class:`~companion.flight.safety.LimitCycleDetector`):
+        the first time on bandwidths faster than the cautious ones, fly on those from the next step (the
+        thrust map and the gain networks kept, the link's round trip measured so far; everything carried
+        over); otherwise hand the vehicle to its LAND (exit 7). A pending identification still retunes when
+        its hover is over: on what it measured."""
+        self.limit_cycle.reset()
+        first = self._limit_cycle_s is None
+        if first:
+            self._limit_cycle_s = t_flight
+        fallback = limit_cycle_fallback(self.config, self._link_round_trip_s()) if first else None
+        if fallback is None:
+            reason = (f"the position loop limit-cycles between its tilt limits (t = {t_flight:.1f} s) on "
+                      f"ω_c {self.config.controller.position_xy.omega_c_rad_s:.2f} rad/s, the slowest it "
+                      "flies; handed to the vehicle's LAND")
+            if self.progress and self.machine.phase is not Phase.LAND_CONFIRM:
+                self.progress(reason)
+            self.machine.abort(now, reason, EXIT_ENVELOPE)
+            return
+        self._limit_cycle_fallback = True
+        if self.progress:
+            self.progress(f"warning: the position loop limit-cycles between its tilt limits (t = {t_flight:.1f} s) "
+                          f"on ω_c {self.config.controller.position_xy.omega_c_rad_s:.2f} rad/s: flying on the "
+                          f"cautious {fallback.controller.position_xy.omega_c_rad_s:.2f} rad/s")
+        self._switch(fallback, 1.0)
+
     def _restore_learning(self) -> None:
         """A refused identification flies on the take-off config, but with ``tune_from``'s gain networks: the
         hover flew them not learning (:func:`~companion.flight.identification.without_learning`), the
@@ -889,6 +925,7 @@ class FlightLoop:
             imu_samples=self.telemetry.imu_samples, imu_fallback=self._imu_fallback,
             link_rtt_p50_s=float(np.median(self._rtts)) if self._rtts else None,
             link_rtt_max_s=max(self._rtts) if self._rtts else None, link_compensated_s=self._link_compensated_s,
+            limit_cycle_s=self._limit_cycle_s, limit_cycle_fallback=self._limit_cycle_fallback,
             wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
         if self.identification is not None and not self._identified_published:
             self._fit_identification()

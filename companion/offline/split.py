@@ -25,8 +25,14 @@ from companion.config import CompanionConfig
 from companion.control import ThrustAttitudeController, VehicleState
 from companion.control.channel import STATUS_INDEX
 from companion.control.identify import Excitation, Identified
-from companion.flight.identification import IdentificationRun, fly_identification_hover, tuned
+from companion.flight.identification import (
+    IdentificationRun,
+    fly_identification_hover,
+    limit_cycle_fallback,
+    tuned,
+)
 from companion.flight.profiles import profile_for
+from companion.flight.safety import LimitCycleDetector
 from companion.guidance.trajectory import Trajectory, TrajectoryConfig
 from companion.offline.metrics import compute_metrics
 from companion.offline.sim import SimResult
@@ -97,6 +103,9 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     ctl_cfg = dataclasses.replace(ctl_cfg, response=ctl_cfg.response.with_measured_link(zoo.transport.round_trip_s))
     ctl = ThrustAttitudeController(ctl_cfg, dt)
     fold_lead = ctl_cfg.response.rate_fold_lead_s
+    guard = LimitCycleDetector(companion.limit_cycle, ctl_cfg.tilt_max_rad)
+    limit_cycles: list[float] = []  # s, each trip of the guard
+    fell_back_at: int | None = None  # the step from which the cautious controller flies
     profile = profile_for(autopilot.personality)  # what the flight loop's profile sends (PX4 drops the rates)
     chans = (ctl.position.x, ctl.position.y, ctl.position.z)
     nominal = np.asarray([ch.nominal for ch in chans])
@@ -114,6 +123,18 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
         state = VehicleState(pos, vel, q, rates, True, False, specific_force_frd_m_s2=force)
         ref = traj.sample(t)
         sp = ctl.update(t, state, ref, dt)
+        if guard.update(t, sp.roll_rad, sp.pitch_rad):  # as the flight loop: the cautious bandwidths, once
+            guard.reset()
+            fallback = limit_cycle_fallback(dataclasses.replace(companion, controller=ctl_cfg),
+                                            zoo.transport.round_trip_s) if not limit_cycles else None
+            limit_cycles.append(t)
+            if fallback is not None:
+                ctl_cfg = fallback.controller
+                slower = ThrustAttitudeController(ctl_cfg, dt)
+                slower.carry_from(ctl, 1.0)  # the same thrust map
+                ctl, fold_lead = slower, ctl_cfg.response.rate_fold_lead_s
+                chans = (ctl.position.x, ctl.position.y, ctl.position.z)
+                fell_back_at = k
         thrust_norm = companion.thrust_map.normalise(sp.thrust_n, m_nom, g)
         q_sp = profile.attitude_to_send(sp.q_nb, sp.body_rate_ff_frd_rad_s, fold_lead)
         sim.submit_setpoint(sim.t, q_sp, thrust_norm, sp.body_rate_ff_frd_rad_s, 0)
@@ -147,6 +168,9 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     log["xi_hat"] = status[:, :, STATUS_INDEX["disturbance_estimate"]]
     gains = [STATUS_INDEX["kp"], STATUS_INDEX["kd"], STATUS_INDEX["ki"]]
     log["gains_rel"] = status[:, :, gains] / nominal[None, :, :]
+    if fell_back_at is not None:  # relative to the nominal gains each controller flew
+        after = np.asarray([ch.nominal for ch in chans])
+        log["gains_rel"][fell_back_at:] = status[fell_back_at:, :, gains] / after[None, :, :]
     log["xi_lumped"] = accel - realised  # what the plant did beyond what attitude and thrust explain
     wall = time.perf_counter() - wall0
     metrics = compute_metrics(log, t_step=sim.disturbances.step_time_s)
@@ -156,6 +180,9 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
                     "nan_events": ctl.invalid_input_events + ctl.nonfinite_output_events,
                     "dt_out_of_range_events": ctl.dt_out_of_range_events, "wall_time_s": wall,
                     "sim_speed_x": duration / wall if wall > 0 else None})
+    metrics.update({"limit_cycle_s": limit_cycles[0] if limit_cycles else None,
+                    "limit_cycle_fallback": fell_back_at is not None,
+                    "limit_cycles": len(limit_cycles)})
     metrics.update({"vehicle": zoo.name, "observer_input": ctl_cfg.observer_input,
                     "tilt_max_deg": float(tilt.max()), "tilt_p99_deg": float(np.percentile(tilt, 99))})
     return SimResult(log, metrics)

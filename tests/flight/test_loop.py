@@ -547,3 +547,38 @@ def test_no_disarm_is_ever_forced_off_the_ground(config):
     assert loop._settled_on_ground() is False  # no mission yet
     run(loop, link, ap, clock, 2.0)
     assert loop.mission is not None and not loop._settled_on_ground()
+
+
+def test_a_limit_cycle_falls_back_to_the_cautious_loop_and_a_second_hands_the_vehicle_to_land(config):
+    """The vehicle swinging 1.5 m east and west at 0.4 Hz from the take-off (what a loop too fast for its
+    vehicle does): the position loop asks for its tilt limit both ways, the guard trips once its 3 s window
+    holds a tenth of it there (it has watched since the take-off), the flight goes on on the cautious
+    bandwidths (said in the progress), and when the swing goes on there too, the second trip hands the
+    vehicle to its LAND: exit 7, never a success."""
+    lines: list[str] = []
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall), progress=lines.append)
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    omega_c = loop.config.controller.position_xy.omega_c_rad_s
+    for k in range(200):  # up to 2 m at 1 m/s, as a take-off climbs
+        ap.position_ned_m, ap.velocity_ned_m_s = (0.0, 0.0, -0.01 * k), (0.0, 0.0, -1.0)
+        assert run(loop, link, ap, clock, 0.01) is None
+    down_m, w = -2.0, 2.0 * math.pi * 0.4
+    fell_back_after_s = None
+    for k in range(3000):
+        t = 0.01 * k
+        a, da = (1.5 * t, 1.5) if t < 1.0 else (1.5, 0.0)  # m, m/s: the swing grows over a second
+        east, v_east = a * math.sin(w * t), da * math.sin(w * t) + a * w * math.cos(w * t)
+        ap.position_ned_m, ap.velocity_ned_m_s = (0.0, east, down_m), (0.0, v_east, 0.0)
+        assert run(loop, link, ap, clock, 0.01) is None
+        if fell_back_after_s is None and loop._limit_cycle_fallback:
+            fell_back_after_s = t
+        if loop.machine.phase is Phase.LAND_CONFIRM:
+            break
+    assert fell_back_after_s is not None and 0.5 < fell_back_after_s < 6.0, (fell_back_after_s, lines[-8:])
+    assert loop.config.controller.position_xy.omega_c_rad_s < 0.5 * omega_c
+    assert any("limit-cycles" in line and "cautious" in line for line in lines), lines
+    assert loop.machine.phase is Phase.LAND_CONFIRM
+    result = _land_and_disarm(loop, link, ap, clock)
+    assert result.exit_code == EXIT_ENVELOPE and "limit-cycles" in result.message, result.message
+    assert result.stats.limit_cycle_fallback and result.stats.limit_cycle_s is not None

@@ -229,9 +229,41 @@ def test_the_cautious_config_an_unknown_vehicle_takes_off_on_flies_the_slowest_a
     assert res.metrics["rmse_position_m"] < 0.1 and (res.metrics["rotor_saturation_fraction"] or 0.0) < 0.01
     thrust = res.log["thrust_cmd_n"][400:] / (zoo.vehicle.mass_kg * G)
     assert thrust.std() < 0.03
-    if name == "heavy_550":  # the regression: the defaults on the slowest vehicle
-        m = simulate_split(zoo, plain, scenario, HOVER).metrics
+    if name == "heavy_550":  # the regression: the defaults on the slowest vehicle, their limit-cycle guard off
+        m = simulate_split(zoo, _unguarded(plain), scenario, HOVER).metrics
         assert (m["rotor_saturation_fraction"] or 0.0) > 0.2
+
+
+def _unguarded(cfg: CompanionConfig) -> CompanionConfig:
+    return dataclasses.replace(cfg, limit_cycle=dataclasses.replace(cfg.limit_cycle, enabled=False))
+
+
+@pytest.mark.parametrize("kind", ["pid", "bsnn"])
+def test_the_defaults_limit_cycling_behind_the_slowest_vehicle_fall_back_to_the_cautious_loop(kind):
+    """heavy_550 on the defaults in the zoo's steady wind: the position loop swings between its tilt limits
+    (guard off: 50-51° of tilt, the rotors saturated 41 % (pid) and 64 % (bsnn) of the time); the guard trips
+    within its first window and a half (3.0 s today) and the flight goes on on the cautious bandwidths, which
+    hold the vehicle: the last 8 s within 15° of tilt and the rotors free (bsnn within 0.15 m), the whole run
+    under half the unguarded error (bsnn 0.55 against 2.56 m, pid 0.93 against 2.33 m). No other zoo flight,
+    on the defaults or identified, trips it (docs/controller.md)."""
+    zoo = load_zoo("heavy_550")
+    plain = _config(zoo, kind)
+    scenario = ScenarioConfig(duration_s=20.0, disturbance=_wind(zoo))
+    res = simulate_split(zoo, plain, scenario, HOVER)
+    off = simulate_split(zoo, _unguarded(plain), scenario, HOVER).metrics
+    m = res.metrics
+    assert m["limit_cycle_fallback"] and m["limit_cycles"] == 1 and m["limit_cycle_s"] is not None
+    assert 3.0 <= m["limit_cycle_s"] < 4.5, m["limit_cycle_s"]
+    assert off["limit_cycle_s"] is None and (off["rotor_saturation_fraction"] or 0.0) > 0.2
+    assert m["rmse_position_m"] < 0.5 * off["rmse_position_m"], (m["rmse_position_m"], off["rmse_position_m"])
+    last = np.asarray(res.log["t_s"]) > 12.0
+    error_m = np.linalg.norm(res.log["position_ned_m"][last] - res.log["reference_ned_m"][last], axis=1)
+    euler = res.log["euler_rad"][last]
+    tilt_deg = np.degrees(np.arccos(np.cos(euler[:, 0]) * np.cos(euler[:, 1])))
+    assert tilt_deg.max() < 15.0, tilt_deg.max()
+    # the observer cancels the wind; pid's integrator, at the cautious ω_c, is still winding in (0.71 m)
+    assert error_m.max() < (0.15 if kind == "bsnn" else 1.0), error_m.max()
+    assert not res.log["mixer_saturated"][last].any()
 
 
 @pytest.mark.parametrize("name", ["px4_330", "heavy_550"])  # PX4's default loop, and the sluggish one
