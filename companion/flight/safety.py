@@ -3,8 +3,11 @@ state (a vehicle that hit the ground may report nothing useful). Pure: samples i
 
 A touchdown is the altitude above the start coming within ``touchdown_altitude_m`` of the ground after
 the vehicle has been airborne (above ``airborne_altitude_m``). Its speed is the largest downward
-velocity in the ``window_s`` before it; above ``impact_speed_m_s`` it is an **impact**. Either during the
-take-off or the mission is unplanned. The flight loop never reports an impact or an unplanned touchdown
+velocity in the ``window_s`` before it and on until the descent stops (:data:`SETTLED_M_S`, or ``window_s``
+after); above ``impact_speed_m_s`` it is an **impact**. Either during the
+take-off or the mission is unplanned. After a touchdown, a hop of more than :data:`BOUNCE_M` above the
+touchdown altitude that comes down faster than the impact speed is an impact too (a bounce); one that comes
+down softly is not counted again. The flight loop never reports an impact or an unplanned touchdown
 as a success (exit 6, :data:`~companion.flight.offboard.EXIT_MISSION_FAILED`).
 
 A **limit cycle** of the position loop (:class:`LimitCycleDetector`) is the loop asking for its tilt limit
@@ -30,7 +33,17 @@ from dataclasses import dataclass
 from mavlink_bridge.common.schema import param
 
 __all__ = ["TouchdownConfig", "TouchdownMonitor", "Touchdown", "LimitCycleConfig", "LimitCycleDetector",
-           "AT_LIMIT_FRACTION"]
+           "AT_LIMIT_FRACTION", "BOUNCE_M", "SETTLED_M_S"]
+
+
+SETTLED_M_S = 0.2
+"""m/s of descent below which a touchdown's descent has stopped (the ground reached): its speed is taken up
+to there, or ``window_s`` after the touchdown altitude was crossed."""
+BOUNCE_M = 0.02
+"""m above the touchdown altitude that re-arms the impact check after a touchdown without the vehicle being
+airborne again: heavy_550 landing on the defaults with the limit-cycle guard off bounced 6, 5 and 11 cm and came
+down from the last at 1.21 m/s on the SITL's truth, which the companion, waiting for 0.5 m, never saw (exit 0;
+``configs/campaigns/zoo_mavlink_limit_cycle.toml``). 2 cm is seven times the zoo's 3 mm of position noise."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,26 +74,49 @@ class TouchdownMonitor:
         self.config = config
         self.ground = ground_altitude_m
         self.airborne = False
+        self.hopped = False  # off the ground by more than BOUNCE_M, not airborne: a bounce or a failed climb
         self.events: list[Touchdown] = []
         self._recent: deque[tuple[float, float]] = deque()
+        self._pending: tuple[float, float, bool] | None = None  # (t s, speed so far m/s, airborne before)
 
     def update(self, t_s: float, altitude_m: float, vz_ned_m_s: float) -> Touchdown | None:
+        """A touchdown after the vehicle was airborne, or an impact after a hop below the airborne height
+        (a landing that bounces: :data:`BOUNCE_M`), once the descent that brought it has stopped; None
+        otherwise."""
         c = self.config
         recent = self._recent
         recent.append((t_s, vz_ned_m_s))
         while recent and recent[0][0] < t_s - c.window_s:
             recent.popleft()
         height = altitude_m - self.ground
+        event = None
+        if self._pending is not None:
+            t0, speed, was_airborne = self._pending
+            speed = max(speed, vz_ned_m_s)
+            if vz_ned_m_s >= SETTLED_M_S and t_s - t0 < c.window_s and height <= c.touchdown_altitude_m + BOUNCE_M:
+                self._pending = (t0, speed, was_airborne)
+                return None
+            self._pending = None
+            event = self._touchdown(t0, speed, was_airborne)
         if height > c.airborne_altitude_m:
-            self.airborne = True
-            return None
-        if self.airborne and height < c.touchdown_altitude_m:
-            self.airborne = False
-            speed = max(v for _, v in recent)
-            event = Touchdown(t_s, speed, speed > c.impact_speed_m_s)
-            self.events.append(event)
-            return event
-        return None
+            self.airborne, self.hopped = True, False
+        elif height > c.touchdown_altitude_m + BOUNCE_M:
+            self.hopped = True
+        elif height < c.touchdown_altitude_m and (self.airborne or self.hopped) and event is None:
+            # the speed is the fastest of the window before and of the descent on until it stops: a fall
+            # still gains speed below the touchdown altitude (heavy_550's last bounce read 0.67 m/s at 8 cm,
+            # 1.17 m/s at the ground in the same telemetry; the SITL's truth 1.21 m/s)
+            self._pending = (t_s, max(v for _, v in recent), self.airborne)
+            self.airborne = self.hopped = False
+        return event
+
+    def _touchdown(self, t_s: float, speed_m_s: float, was_airborne: bool) -> Touchdown | None:
+        impact = speed_m_s > self.config.impact_speed_m_s
+        if not was_airborne and not impact:
+            return None  # a bounce that came down softly: the touchdown it follows was counted
+        event = Touchdown(t_s, speed_m_s, impact)
+        self.events.append(event)
+        return event
 
     @property
     def impacts(self) -> list[Touchdown]:

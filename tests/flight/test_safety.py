@@ -1,5 +1,6 @@
-"""The limit-cycle guard on its own (:class:`companion.flight.safety.LimitCycleDetector`, pure) and the
-fallback it leads to (:func:`companion.flight.identification.limit_cycle_fallback`)."""
+"""The limit-cycle guard on its own (:class:`companion.flight.safety.LimitCycleDetector`, pure), the
+fallback it leads to (:func:`companion.flight.identification.limit_cycle_fallback`), and the touchdown
+monitor's bounces."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,7 +10,14 @@ import pytest
 
 from companion.config import load_companion
 from companion.flight.identification import cautious, limit_cycle_fallback
-from companion.flight.safety import AT_LIMIT_FRACTION, LimitCycleConfig, LimitCycleDetector
+from companion.flight.safety import (
+    AT_LIMIT_FRACTION,
+    LimitCycleConfig,
+    LimitCycleDetector,
+    Touchdown,
+    TouchdownConfig,
+    TouchdownMonitor,
+)
 from mavlink_bridge.common.configfile import ConfigError, load
 
 TILT_MAX_RAD = math.radians(35.0)
@@ -96,3 +104,66 @@ def test_a_bad_limit_cycle_section_names_the_file_and_the_key(tmp_path, key, val
 def test_the_guard_is_on_in_the_defaults():
     assert dataclasses.asdict(load_companion(None).limit_cycle) == {"enabled": True, "window_s": 3.0,
                                                                    "at_limit_fraction": 0.10}
+
+
+def _descend(monitor: TouchdownMonitor, t_s: float, from_m: float, to_m: float, speed_m_s: float,
+             dt_s: float = 0.01) -> tuple[float, list[Touchdown]]:
+    """Feed a straight climb (``speed_m_s`` < 0) or descent (> 0, NED) from ``from_m`` to ``to_m`` above the
+    start, a descent then stopped there (one sample at rest: the ground); the time it ends at and the
+    events."""
+    events, h = [], from_m
+    while (h > to_m) if speed_m_s > 0 else (h < to_m):
+        h -= speed_m_s * dt_s
+        t_s += dt_s
+        event = monitor.update(t_s, h, speed_m_s)
+        if event is not None:
+            events.append(event)
+    if speed_m_s > 0:
+        t_s += dt_s
+        event = monitor.update(t_s, to_m, 0.0)
+        if event is not None:
+            events.append(event)
+    return t_s, events
+
+
+def test_a_landing_that_bounces_and_comes_down_hard_is_an_impact_and_a_soft_bounce_is_not_counted():
+    """The SITL's truth read heavy_550 landing at 0.9 m/s, bouncing 6, 5 and 11 cm and hitting at 1.21 m/s from
+    the last; waiting for 0.5 m before it counted another touchdown, the companion saw the first alone and
+    said exit 0. Now a hop above the touchdown altitude + 2 cm re-arms the impact check: a hard second contact
+    is an impact, a soft one not another touchdown, and a vehicle sitting on the ground in 3 mm of noise
+    never re-arms it. The speed is the fall's own down to the ground, not the one it had at the touchdown
+    altitude (there the same telemetry read 0.67 m/s of the 1.17 it hit with)."""
+    config = TouchdownConfig()
+    monitor = TouchdownMonitor(config)
+    t, first = _descend(monitor, 0.0, 2.0, 0.0, 0.9)
+    assert [e.impact for e in first] == [False] and first[0].speed_m_s == pytest.approx(0.9)
+    t, _ = _descend(monitor, t, 0.0, 0.06, -0.5)  # a 6 cm bounce: under the touchdown altitude + 2 cm
+    t, low = _descend(monitor, t, 0.06, 0.0, 0.6)
+    t, _ = _descend(monitor, t, 0.0, 0.11, -0.5)  # 11 cm
+    t, soft = _descend(monitor, t, 0.11, 0.0, 0.5)
+    assert low == [] and soft == []
+    t, _ = _descend(monitor, t, 0.0, 0.11, -0.5)
+    t, hard = _descend(monitor, t, 0.11, 0.0, 1.3)
+    assert [(e.impact, e.speed_m_s) for e in hard] == [(True, pytest.approx(1.3))]
+    assert len(monitor.events) == 2 and len(monitor.impacts) == 1
+    still = TouchdownMonitor(config)
+    for k in range(2000):  # on the ground, the position's noise (3 mm) and a descent rate noise of 2 m/s
+        assert still.update(0.01 * k, 0.003 * math.sin(1.7 * k), 2.0 * math.sin(0.9 * k)) is None
+
+
+def test_a_fall_still_gaining_speed_below_the_touchdown_altitude_is_judged_at_the_ground():
+    """Down at 0.6 m/s to the touchdown altitude (0.08 m), then falling at 9 m/s²: the ground is reached at
+    1.32 m/s, an impact that the speed at 8 cm (0.6 m/s) would have called soft; judged once the descent
+    has stopped, not before."""
+    monitor = TouchdownMonitor(TouchdownConfig())
+    t, h, v, events = 0.0, 2.0, 0.6, []
+    while h > 0.08:  # down at 0.6 m/s to the touchdown altitude
+        t, h = t + 0.01, h - 0.006
+        assert monitor.update(t, h, 0.6) is None
+    while h > 0.0:  # then accelerating at 9 m/s² to the ground
+        t, v = t + 0.01, v + 0.09
+        h -= v * 0.01
+        e = monitor.update(t, max(h, 0.0), v)
+        assert e is None  # not before the descent has stopped
+    e = monitor.update(t + 0.01, 0.0, 0.0)
+    assert e is not None and e.impact and e.speed_m_s == pytest.approx(v) and v > 1.2
