@@ -24,7 +24,8 @@
 Exit codes: 0 mission complete, landed, disarmed; 2 refused before arming (bad config, mission,
 vehicle); 3 the vehicle left OFFBOARD; 4 link lost; 5 a command failed (OFFBOARD, arming); 6 mission
 failed (unexpected touchdown, impact, stale or implausible telemetry handed to LAND); 7 the in-flight
-envelope was left (geofence, ceiling) and the vehicle's LAND took over; 130 interrupted (after landing
+envelope was left (geofence, ceiling, speed, tilt, or the position loop limit-cycling on its slowest
+bandwidths) and the vehicle's LAND took over; 130 interrupted (after landing
 when it was flying).
 """
 from __future__ import annotations
