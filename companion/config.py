@@ -4,8 +4,8 @@
 A companion file is an overlay on the bundled ``companion/default.toml``: it lists only what differs. The
 same defaults fly the zoo's vehicles (``configs/zoo/``) with only the mass and the thrust map changed, but
 for the slowest (heavy_550), which needs ``fly --identify`` (on the defaults its position loop limit-cycles
-until ``[limit_cycle]`` falls back to the cautious bandwidths). This module imports nothing of ``sitl``: the flight path never reads a vehicle's truth
-(:mod:`companion.offline.configs` does, for the simulator).
+until ``[limit_cycle]`` falls back to the cautious bandwidths). This module imports nothing of ``sitl``:
+the flight path never reads a vehicle's truth (:mod:`companion.offline.configs` does, for the simulator).
 """
 from __future__ import annotations
 

@@ -156,7 +156,7 @@ def test_a_fall_still_gaining_speed_below_the_touchdown_altitude_is_judged_at_th
     1.32 m/s, an impact that the speed at 8 cm (0.6 m/s) would have called soft; judged once the descent
     has stopped, not before."""
     monitor = TouchdownMonitor(TouchdownConfig())
-    t, h, v, events = 0.0, 2.0, 0.6, []
+    t, h, v = 0.0, 2.0, 0.6
     while h > 0.08:  # down at 0.6 m/s to the touchdown altitude
         t, h = t + 0.01, h - 0.006
         assert monitor.update(t, h, 0.6) is None
