@@ -375,8 +375,8 @@ def cautious(companion: CompanionConfig, link_round_trip_s: float | None = None)
     (:class:`~companion.flight.safety.LimitCycleDetector`), there with the link's round trip (s) measured so
     far (``link_round_trip_s``, split evenly; ``None``: the slowest response's). The defaults themselves
     limit-cycle behind heavy_550's loop (offline, steady wind: rotor saturation 53–73 %, 2–3 m; over MAVLink,
-    impacts); this flies it (bsnn 0.043 m) and the stiff ones
-    too (racer_250 0.010 m, micro_30g 0.007 m, iris_450 0.017 m; ``companion sim --zoo NAME --scenario
+    impacts; both with the limit-cycle guard off); this flies it (bsnn 0.043 m) and the stiff ones too
+    (racer_250 0.010 m, micro_30g 0.007 m, iris_450 0.017 m; ``companion sim --zoo NAME --scenario
     configs/scenarios/zoo_hover_wind.toml --config`` its overlay)."""
     slowest = dataclasses.replace(SLOWEST_RESPONSE, link_round_trip_s=link_round_trip_s)
     return dataclasses.replace(tuned(companion, slowest, observer_ratio=CAUTIOUS_OBSERVER_RATIO),

@@ -110,6 +110,6 @@ class Metrics(TypedDict, total=False):
     observer_input: str
     tilt_max_deg: float
     tilt_p99_deg: float
-    limit_cycle_s: float | None  # the split simulator's: the position loop's first limit cycle (s), or None
+    limit_cycle_s: float | None  # the position loop's first limit cycle (s; the flight's: flight time), or None
     limit_cycle_fallback: bool  # it flew the cautious bandwidths from there (companion.flight.safety)
-    limit_cycles: int  # how many times the guard tripped
+    limit_cycles: int  # the split simulator's: how many times the guard tripped
