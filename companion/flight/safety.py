@@ -4,7 +4,9 @@ state (a vehicle that hit the ground may report nothing useful). Pure: samples i
 A touchdown is the altitude above the start coming within ``touchdown_altitude_m`` of the ground after
 the vehicle has been airborne (above ``airborne_altitude_m``). Its speed is the largest downward
 velocity in the ``window_s`` before it and on until the descent stops (:data:`SETTLED_M_S`, or ``window_s``
-after); above ``impact_speed_m_s`` it is an **impact**. Either during the
+after), and the speed the last sample still descending extrapolates to at the ground (the contact falls
+between two samples: :meth:`TouchdownMonitor._contact_speed`); above ``impact_speed_m_s`` it is an
+**impact**. Either during the
 take-off or the mission is unplanned. After a touchdown, a hop of more than :data:`BOUNCE_M` above the
 touchdown altitude that comes down faster than the impact speed is an impact too (a bounce); one that comes
 down softly is not counted again. The flight loop never reports an impact or an unplanned touchdown
@@ -33,7 +35,8 @@ from dataclasses import dataclass
 from mavlink_bridge.common.schema import param
 
 __all__ = ["TouchdownConfig", "TouchdownMonitor", "Touchdown", "LimitCycleConfig", "LimitCycleDetector",
-           "AT_LIMIT_FRACTION", "BOUNCE_M", "SETTLED_M_S"]
+           "AT_LIMIT_FRACTION", "BOUNCE_M", "SETTLED_M_S", "CONTACT_FIT_S", "CONTACT_HEIGHT_NOISE_M",
+           "FREE_FALL_M_S2"]
 
 
 SETTLED_M_S = 0.2
@@ -44,6 +47,18 @@ BOUNCE_M = 0.02
 airborne again: heavy_550 landing on the defaults with the limit-cycle guard off bounced 6, 5 and 11 cm and came
 down from the last at 1.21 m/s on the SITL's truth, which the companion, waiting for 0.5 m, never saw (exit 0;
 ``configs/campaigns/zoo_mavlink_limit_cycle.toml``). 2 cm is seven times the zoo's 3 mm of position noise."""
+
+
+CONTACT_FIT_S = 0.05
+"""s of descent before the last sample still descending whose slope is the acceleration the contact speed is
+extrapolated with (:meth:`TouchdownMonitor._contact_speed`): six samples of a 100 Hz LOCAL_POSITION_NED, two of
+a 30 Hz one."""
+CONTACT_HEIGHT_NOISE_M = 0.01
+"""m added to the last descending sample's height above the ground before it bounds the fall still to come:
+about three standard deviations of the zoo's 3 mm of position noise, which puts a vehicle a few mm from the
+ground at or below it."""
+FREE_FALL_M_S2 = 9.81
+"""m/s²: no descent speeds up faster than free fall, the rotors pushing only up (drag neglected)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,11 +93,22 @@ class TouchdownMonitor:
         self.events: list[Touchdown] = []
         self._recent: deque[tuple[float, float]] = deque()
         self._pending: tuple[float, float, bool] | None = None  # (t s, speed so far m/s, airborne before)
+        self._before: deque[tuple[float, float, float]] = deque()  # (t s, height m, vz m/s), CONTACT_FIT_S
 
     def update(self, t_s: float, altitude_m: float, vz_ned_m_s: float) -> Touchdown | None:
         """A touchdown after the vehicle was airborne, or an impact after a hop below the airborne height
         (a landing that bounces: :data:`BOUNCE_M`), once the descent that brought it has stopped; None
         otherwise."""
+        event = self._update(t_s, altitude_m, vz_ned_m_s)
+        before = self._before
+        if before and t_s < before[-1][0]:  # time went back (a reboot): those samples fit nothing now
+            before.clear()
+        before.append((t_s, altitude_m - self.ground, vz_ned_m_s))
+        while before[0][0] < t_s - CONTACT_FIT_S:
+            before.popleft()
+        return event
+
+    def _update(self, t_s: float, altitude_m: float, vz_ned_m_s: float) -> Touchdown | None:
         c = self.config
         recent = self._recent
         recent.append((t_s, vz_ned_m_s))
@@ -97,6 +123,8 @@ class TouchdownMonitor:
                 self._pending = (t0, speed, was_airborne)
                 return None
             self._pending = None
+            if vz_ned_m_s < SETTLED_M_S:  # stopped: the contact came after the last sample still descending
+                speed = max(speed, self._contact_speed(t_s))
             event = self._touchdown(t0, speed, was_airborne)
         if height > c.airborne_altitude_m:
             self.airborne, self.hopped = True, False
@@ -109,6 +137,29 @@ class TouchdownMonitor:
             self._pending = (t_s, max(v for _, v in recent), self.airborne)
             self.airborne = self.hopped = False
         return event
+
+    def _contact_speed(self, t_s: float) -> float:
+        """The fastest the vehicle can have met the ground (m/s, down) between the last sample still
+        descending (speed v, height h above the ground) and this one at ``t_s``, at rest: the descent's
+        acceleration a (the least-squares slope of the samples :data:`CONTACT_FIT_S` up to the last, within
+        [0, g]: the rotors push only up) held on, bounded both by the time, ``v + a (t - t_last)``, and by the
+        height left, ``sqrt(v² + 2 a (h + CONTACT_HEIGHT_NOISE_M))``. v alone where the descent was not
+        speeding up (a landing) or a single sample was there to fit; 0 with none."""
+        fit = self._before
+        if not fit:
+            return 0.0
+        t_last, height_last, v_last = fit[-1]
+        n = len(fit)
+        t_mean = sum(s[0] for s in fit) / n
+        v_mean = sum(s[2] for s in fit) / n
+        spread = sum((s[0] - t_mean) ** 2 for s in fit)
+        if not spread > 0.0:
+            return v_last
+        slope = sum((s[0] - t_mean) * (s[2] - v_mean) for s in fit) / spread
+        accel = min(max(slope, 0.0), FREE_FALL_M_S2)
+        by_time = v_last + accel * max(t_s - t_last, 0.0)
+        by_height = math.sqrt(v_last * v_last + 2.0 * accel * (max(height_last, 0.0) + CONTACT_HEIGHT_NOISE_M))
+        return min(by_time, by_height)
 
     def _touchdown(self, t_s: float, speed_m_s: float, was_airborne: bool) -> Touchdown | None:
         impact = speed_m_s > self.config.impact_speed_m_s

@@ -166,4 +166,54 @@ def test_a_fall_still_gaining_speed_below_the_touchdown_altitude_is_judged_at_th
         e = monitor.update(t, max(h, 0.0), v)
         assert e is None  # not before the descent has stopped
     e = monitor.update(t + 0.01, 0.0, 0.0)
-    assert e is not None and e.impact and e.speed_m_s == pytest.approx(v) and v > 1.2
+    # the contact came between the last sample still falling and the one at rest: at most 10 ms more at 9 m/s²
+    assert e is not None and e.impact and v > 1.2 and v <= e.speed_m_s <= v + 0.09 + 1e-9
+
+
+HEAVY_550_LAST_BOUNCE = [  # (time_boot_ms, height above the start m, vz NED m/s), its LOCAL_POSITION_NED
+    (42710, 0.0975, -0.284), (42722, 0.1037, -0.235), (42730, 0.1044, -0.229), (42740, 0.1073, -0.193),
+    (42752, 0.1041, -0.148), (42762, 0.1122, -0.105), (42770, 0.1106, -0.070), (42782, 0.1065, -0.005),
+    (42790, 0.1148, 0.040), (42800, 0.1067, 0.129), (42810, 0.1044, 0.172), (42822, 0.1009, 0.256),
+    (42830, 0.1047, 0.306), (42840, 0.0987, 0.366), (42852, 0.0944, 0.475), (42860, 0.0915, 0.531),
+    (42870, 0.0811, 0.571), (42882, 0.0762, 0.670), (42890, 0.0745, 0.722), (42902, 0.0666, 0.814),
+    (42910, 0.0533, 0.864), (42920, 0.0449, 0.922), (42932, 0.0359, 0.994), (42942, 0.0229, 1.071),
+    (42950, 0.0190, 1.121), (42960, 0.0026, 1.166), (42972, -0.0040, -0.003), (42984, 0.0005, -0.007),
+    (42992, -0.0062, 0.005)]
+
+
+def test_the_contact_between_two_samples_is_judged_at_the_speed_the_fall_reached_there():
+    """heavy_550 (the limit-cycle guard off, ``ladrc``, the payload step over MAVLink) came down from its last
+    bounce at 1.209 m/s on the SITL's truth; its telemetry's last sample still falling read 1.166 m/s (2.6 mm
+    up, speeding up at about 6 m/s²), the next one at rest 12 ms later, and the companion said exit 0. The
+    contact lies between them: extrapolated there the fall is an impact, by no more than the fall could gain
+    (4 cm/s). A landing at a steady 0.7 m/s in the same noise is read at its speed, and a fall whose telemetry
+    stops for a second before the ground is bounded by the height left, not by the second."""
+    monitor = TouchdownMonitor(TouchdownConfig())
+    t = 0.0
+    t, _ = _descend(monitor, t, 0.0, 2.0, -1.0)  # airborne
+    t, first = _descend(monitor, t, 2.0, 0.0, 0.7)
+    assert [(e.impact, round(e.speed_m_s, 6)) for e in first] == [(False, 0.7)]  # steady: no extrapolation
+    t, _ = _descend(monitor, t, 0.0, 0.11, -0.5)  # the hop that re-arms the check
+    events = [e for ms, h, vz in HEAVY_550_LAST_BOUNCE if (e := monitor.update(t + ms / 1000.0, h, vz)) is not None]
+    assert max(vz for _, _, vz in HEAVY_550_LAST_BOUNCE) < 1.2  # no sample alone says impact
+    assert len(events) == 1 and events[0].impact and 1.209 <= events[0].speed_m_s <= 1.25
+
+    noisy = TouchdownMonitor(TouchdownConfig())
+    t, _ = _descend(noisy, 0.0, 0.0, 2.0, -1.0)
+    h, k, landing = 2.0, 0, []
+    while h > 0.0:  # 0.7 m/s, the position's 3 mm and the velocity's 2 cm/s of noise
+        t, h, k = t + 0.01, h - 0.007, k + 1
+        e = noisy.update(t, h + 0.003 * math.sin(1.7 * k), 0.7 + 0.02 * math.sin(2.3 * k))
+        landing += [e] if e is not None else []
+    landing += [e] if (e := noisy.update(t + 0.01, 0.0, 0.0)) is not None else []
+    assert len(landing) == 1 and not landing[0].impact and landing[0].speed_m_s < 0.75
+
+    stalled = TouchdownMonitor(TouchdownConfig())
+    t, _ = _descend(stalled, 0.0, 0.0, 2.0, -1.0)
+    t, h, v = t, 0.2, 0.5
+    while h > 0.01:  # falling at 5 m/s² to 1 cm, then the telemetry's next sample a second later, at rest
+        t, v = t + 0.01, v + 0.05
+        h -= v * 0.01
+        assert stalled.update(t, h, v) is None
+    e = stalled.update(t + 1.0, 0.0, 0.0)
+    assert e is not None and v < e.speed_m_s <= math.sqrt(v * v + 2.0 * 5.0 * (h + 0.01)) + 1e-6
