@@ -5,8 +5,9 @@ A touchdown is the altitude above the start coming within ``touchdown_altitude_m
 the vehicle has been airborne (above ``airborne_altitude_m``). Its speed is the largest downward
 velocity in the ``window_s`` before it and on until the descent stops (:data:`SETTLED_M_S`, or ``window_s``
 after), and the speed the last sample still descending extrapolates to at the ground (the contact falls
-between two samples: :meth:`TouchdownMonitor._contact_speed`); above ``impact_speed_m_s`` it is an
-**impact**. Either during the
+between two samples: :meth:`TouchdownMonitor._contact_speed`); a descent that stopped a few cm above the
+ground and goes on within :data:`FOLLOW_S` is the same touchdown, at the faster of the two speeds. Above
+``impact_speed_m_s`` it is an **impact**. Either during the
 take-off or the mission is unplanned. After a touchdown, a hop of more than :data:`BOUNCE_M` above the
 touchdown altitude that comes down faster than the impact speed is an impact too (a bounce); one that comes
 down softly is not counted again. The flight loop never reports an impact or an unplanned touchdown
@@ -36,7 +37,7 @@ from mavlink_bridge.common.schema import param
 
 __all__ = ["TouchdownConfig", "TouchdownMonitor", "Touchdown", "LimitCycleConfig", "LimitCycleDetector",
            "AT_LIMIT_FRACTION", "BOUNCE_M", "SETTLED_M_S", "CONTACT_FIT_S", "CONTACT_HEIGHT_NOISE_M",
-           "FREE_FALL_M_S2"]
+           "FREE_FALL_M_S2", "FOLLOW_S"]
 
 
 SETTLED_M_S = 0.2
@@ -57,6 +58,13 @@ CONTACT_HEIGHT_NOISE_M = 0.01
 """m added to the last descending sample's height above the ground before it bounds the fall still to come:
 about three standard deviations of the zoo's 3 mm of position noise, which puts a vehicle a few mm from the
 ground at or below it."""
+FOLLOW_S = 4.0
+"""s after a touchdown's descent stopped within which a descent again (at :data:`SETTLED_M_S` or more, below
+the touchdown altitude + :data:`BOUNCE_M`) is still its contact, the stop having come a few cm above the
+ground. The companion's own landing is minimum-jerk to the ground (``Mission.descent_from``): from 2 m at
+0.5 m/s its last 8 cm take 1.2 s as planned, racer_250's 1.1 s behind the SITL; the vehicle's LAND is faster
+(PX4's MPC_LAND_SPEED 0.7 m/s by default, ArduCopter's LAND_SPEED 30 cm/s at the least). A vehicle held
+above the ground longer is not landing."""
 FREE_FALL_M_S2 = 9.81
 """m/s²: no descent speeds up faster than free fall, the rotors pushing only up (drag neglected)."""
 
@@ -83,7 +91,8 @@ class Touchdown:
 
 
 class TouchdownMonitor:
-    """Feed it every new position (vehicle time s, altitude above the start m, NED vertical speed m/s)."""
+    """Feed it every new position (vehicle time s, altitude above the start m, NED vertical speed m/s);
+    :attr:`events` holds the touchdowns counted, each with the fastest contact seen of it so far."""
 
     def __init__(self, config: TouchdownConfig, ground_altitude_m: float = 0.0) -> None:
         self.config = config
@@ -92,12 +101,15 @@ class TouchdownMonitor:
         self.hopped = False  # off the ground by more than BOUNCE_M, not airborne: a bounce or a failed climb
         self.events: list[Touchdown] = []
         self._recent: deque[tuple[float, float]] = deque()
-        self._pending: tuple[float, float, bool] | None = None  # (t s, speed so far m/s, airborne before)
+        # (t s, speed so far m/s, airborne before, the rest of a descent that stopped above the ground)
+        self._pending: tuple[float, float, bool, bool] | None = None
+        self._following_since: float | None = None  # a touchdown that stopped above the ground: when (s)
         self._before: deque[tuple[float, float, float]] = deque()  # (t s, height m, vz m/s), CONTACT_FIT_S
 
     def update(self, t_s: float, altitude_m: float, vz_ned_m_s: float) -> Touchdown | None:
         """A touchdown after the vehicle was airborne, or an impact after a hop below the airborne height
-        (a landing that bounces: :data:`BOUNCE_M`), once the descent that brought it has stopped; None
+        (a landing that bounces: :data:`BOUNCE_M`), once the descent that brought it has stopped; a touchdown
+        counted before, again, when the rest of its descent (:data:`FOLLOW_S`) has made it an impact; None
         otherwise."""
         event = self._update(t_s, altitude_m, vz_ned_m_s)
         before = self._before
@@ -117,24 +129,39 @@ class TouchdownMonitor:
         height = altitude_m - self.ground
         event = None
         if self._pending is not None:
-            t0, speed, was_airborne = self._pending
+            t0, speed, was_airborne, follows = self._pending
             speed = max(speed, vz_ned_m_s)
             if vz_ned_m_s >= SETTLED_M_S and t_s - t0 < c.window_s and height <= c.touchdown_altitude_m + BOUNCE_M:
-                self._pending = (t0, speed, was_airborne)
+                self._pending = (t0, speed, was_airborne, follows)
                 return None
             self._pending = None
             if vz_ned_m_s < SETTLED_M_S:  # stopped: the contact came after the last sample still descending
                 speed = max(speed, self._contact_speed(t_s))
-            event = self._touchdown(t0, speed, was_airborne)
+            event = self._follow_up(speed) if follows else self._touchdown(t0, speed, was_airborne)
+            if height <= c.touchdown_altitude_m + BOUNCE_M and not follows:
+                # the descent has stopped, but maybe above the ground (a slow last approach, or a vehicle held
+                # a few cm up): for FOLLOW_S the rest of the way down is this touchdown's contact, and it may
+                # come faster. racer_250 behind the SITL came down its last 8 cm in 1.1 s at 0.12-0.03 m/s
+                # and fell the last centimetre, meeting the ground at 0.28 m/s on the truth, read 0.17 m/s at
+                # 8 cm; 8 cm of free fall is 1.25 m/s
+                self._following_since = t0
         if height > c.airborne_altitude_m:
             self.airborne, self.hopped = True, False
+            self._following_since = None
         elif height > c.touchdown_altitude_m + BOUNCE_M:
             self.hopped = True
+            self._following_since = None
+        elif self._following_since is not None and event is None and self._pending is None:
+            if t_s - self._following_since > FOLLOW_S:
+                self._following_since = None  # on the ground, or held above it too long to be landing
+            elif vz_ned_m_s >= SETTLED_M_S:
+                self._pending = (t_s, vz_ned_m_s, False, True)
         elif height < c.touchdown_altitude_m and (self.airborne or self.hopped) and event is None:
             # the speed is the fastest of the window before and of the descent on until it stops: a fall
             # still gains speed below the touchdown altitude (heavy_550's last bounce read 0.67 m/s at 8 cm,
             # 1.17 m/s at the ground in the same telemetry; the SITL's truth 1.21 m/s)
-            self._pending = (t_s, max(v for _, v in recent), self.airborne)
+            self._pending = (t_s, max(v for _, v in recent), self.airborne, False)
+            self._following_since = None
             self.airborne = self.hopped = False
         return event
 
@@ -160,6 +187,18 @@ class TouchdownMonitor:
         by_time = v_last + accel * max(t_s - t_last, 0.0)
         by_height = math.sqrt(v_last * v_last + 2.0 * accel * (max(height_last, 0.0) + CONTACT_HEIGHT_NOISE_M))
         return min(by_time, by_height)
+
+    def _follow_up(self, speed_m_s: float) -> Touchdown | None:
+        """The rest of a descent that stopped above the ground came down at ``speed_m_s``: the touchdown it
+        ends takes that speed if faster, and is returned if that makes it an impact it was not."""
+        if not self.events:
+            return self._touchdown(self._following_since or 0.0, speed_m_s, False)
+        last = self.events[-1]
+        if speed_m_s <= last.speed_m_s:
+            return None
+        updated = Touchdown(last.t_s, speed_m_s, last.impact or speed_m_s > self.config.impact_speed_m_s)
+        self.events[-1] = updated
+        return updated if updated.impact and not last.impact else None
 
     def _touchdown(self, t_s: float, speed_m_s: float, was_airborne: bool) -> Touchdown | None:
         impact = speed_m_s > self.config.impact_speed_m_s

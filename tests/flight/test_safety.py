@@ -12,6 +12,7 @@ from companion.config import load_companion
 from companion.flight.identification import cautious, limit_cycle_fallback
 from companion.flight.safety import (
     AT_LIMIT_FRACTION,
+    FOLLOW_S,
     LimitCycleConfig,
     LimitCycleDetector,
     Touchdown,
@@ -217,3 +218,55 @@ def test_the_contact_between_two_samples_is_judged_at_the_speed_the_fall_reached
         assert stalled.update(t, h, v) is None
     e = stalled.update(t + 1.0, 0.0, 0.0)
     assert e is not None and v < e.speed_m_s <= math.sqrt(v * v + 2.0 * 5.0 * (h + 0.01)) + 1e-6
+
+
+def test_a_descent_that_stops_above_the_ground_is_judged_where_it_meets_it():
+    """Once a touchdown has stopped descending a few cm up (a slow last approach, or a vehicle held there), the
+    rest of the way down is its contact: racer_250 behind the SITL crossed 8 cm at 0.12 m/s, crept to 1 cm,
+    and fell the rest, meeting the ground at 0.28 m/s on the truth, while the companion kept the 0.17 m/s it
+    had at 8 cm. A vehicle that stops at 7.8 cm and drops from there (a thrust cut: 1.24 m/s at the ground) is
+    an impact, which the touchdown at 8 cm alone called soft; one held above the ground longer than
+    ``FOLLOW_S`` is not landing, and its later drop is not that touchdown's."""
+    creep = TouchdownMonitor(TouchdownConfig())
+    t, _ = _descend(creep, 0.0, 0.0, 2.0, -1.0)  # airborne
+    h, v, events = 2.0, 0.5, []
+    while h > 0.0:  # 0.5 m/s slowing to 0.12 at 8 cm and 0.03 at 1 cm, then falling at 6 m/s² to the ground
+        if h > 0.01:
+            v = 0.5 if h > 0.5 else (0.12 + 0.38 * (h - 0.08) / 0.42 if h > 0.08 else 0.03 + 0.09 * (h - 0.01) / 0.07)
+        else:
+            v += 6.0 * 0.01
+        t, h = t + 0.01, h - v * 0.01
+        events += [e] if (e := creep.update(t, max(h, 0.0), v)) is not None else []
+    events += [e] if (e := creep.update(t + 0.01, 0.0, 0.0)) is not None else []
+    assert [e.impact for e in events] == [False] and len(creep.events) == 1
+    assert events[0].speed_m_s < 0.2 and creep.events[0].speed_m_s == pytest.approx(v, abs=0.07) and v > 0.3
+
+    stall = TouchdownMonitor(TouchdownConfig())
+    t, _ = _descend(stall, 0.0, 0.0, 2.0, -1.0)
+    t, soft = _descend(stall, t, 2.0, 0.078, 0.1)  # the touchdown: 0.1 m/s at 8 cm, at rest at 7.8 cm
+    assert [(e.impact, round(e.speed_m_s, 6)) for e in soft] == [(False, 0.1)]
+    for k in range(100):  # held at 7.8 cm for a second
+        assert stall.update(t + 0.01 * (k + 1), 0.078, 0.0) is None
+    t += 1.0
+    h, v, drop = 0.078, 0.0, []
+    while h > 0.0:  # then a free fall
+        t, v = t + 0.01, v + 0.0981
+        h -= v * 0.01
+        drop += [e] if (e := stall.update(t, max(h, 0.0), v)) is not None else []
+    drop += [e] if (e := stall.update(t + 0.01, 0.0, 0.0)) is not None else []
+    assert math.sqrt(2 * 9.81 * 0.078) > 1.2
+    assert len(drop) == 1 and drop[0].impact and drop[0].speed_m_s > 1.2
+    assert len(stall.events) == 1 and stall.impacts == drop  # the same touchdown, now an impact
+
+    held = TouchdownMonitor(TouchdownConfig())
+    t, _ = _descend(held, 0.0, 0.0, 2.0, -1.0)
+    t, _ = _descend(held, t, 2.0, 0.078, 0.1)
+    for k in range(int(FOLLOW_S * 100) + 10):  # held longer than FOLLOW_S
+        assert held.update(t + 0.01 * (k + 1), 0.078, 0.0) is None
+    t += FOLLOW_S + 0.1
+    h, v = 0.078, 0.0
+    while h > 0.0:
+        t, v = t + 0.01, v + 0.0981
+        h -= v * 0.01
+        assert held.update(t, max(h, 0.0), v) is None
+    assert held.update(t + 0.01, 0.0, 0.0) is None and held.impacts == []
