@@ -667,8 +667,9 @@ class FlightLoop:
             ref = self._descent(t_flight) if self._descent is not None else self.mission.sample(t_flight)
             self.recorder.reference(pos_ms, ref)
             sp = self.controller.update(t_flight, state, ref, dt)
+            roll_m, pitch_m, _ = euler_from_quat(state.q_nb)
             if (self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
-                    and self.limit_cycle.update(t_flight, sp.roll_rad, sp.pitch_rad)):
+                    and self.limit_cycle.update(t_flight, sp.roll_rad, sp.pitch_rad, roll_m, pitch_m)):
                 self._on_limit_cycle(now, t_flight)
             p_m, r_m = state.position_ned_m, ref.position_ned_m
             error_ned_m = (p_m[0] - r_m[0], p_m[1] - r_m[1], p_m[2] - r_m[2])  # m, NED: the vehicle less its reference
@@ -797,8 +798,9 @@ class FlightLoop:
         the first time on bandwidths faster than the cautious ones, fly on those from the next step (the
         thrust map and the gain networks kept, the link's round trip measured so far; everything carried
         over); otherwise hand the vehicle to its LAND (exit 7). A pending identification still retunes when
-        its hover is over: on what it measured."""
-        self.limit_cycle.reset()
+        its hover is over: on what it measured. From here the guard counts the command alone (the vehicle's
+        swing is the previous loop's: :meth:`~companion.flight.safety.LimitCycleDetector.reset`)."""
+        self.limit_cycle.reset(count_measured=False)
         first = self._limit_cycle_s is None
         if first:
             self._limit_cycle_s = t_flight

@@ -14,7 +14,8 @@ down softly is not counted again. The flight loop never reports an impact or an 
 as a success (exit 6, :data:`~companion.flight.offboard.EXIT_MISSION_FAILED`).
 
 A **limit cycle** of the position loop (:class:`LimitCycleDetector`) is the loop asking for its tilt limit
-one way and the other on the same axis, for a share of a window: the attitude loop behind it is slower than
+(or the vehicle flying past it) one way and the other on the same axis, for a share of a window: the
+attitude loop behind it is slower than
 the bandwidths assume, and the command and the vehicle have come out of phase. ArduPilot watches its loops
 for the same thing, an actuator demand slewing past a limit one way and then the other, and lowers their
 gains when it does ("Limit Cycle Detection", ardupilot.org/copter/docs/common-servo-limit-cycle-detection.html;
@@ -22,8 +23,9 @@ gains when it does ("Limit Cycle Detection", ardupilot.org/copter/docs/common-se
 mode change does not count). Here the sign of the command at its limit stands for the slew: a loop whose
 bandwidth is too fast behind a slow vehicle swings between the limits (the zoo's heavy_550 on the defaults,
 offline: at its 35° limit both ways for 10-20 % of a 3 s window, within 3-14 s of the start), while no
-flight of the zoo on the defaults or identified came within 6° of it (28.7° the largest tilt asked). The
-slew itself separates them less well (docs/controller.md, "A loop too fast for its vehicle").
+flight of the zoo on the defaults or identified came within 6° of it (28.7° the largest tilt asked, 29°
+the largest flown). The slew itself separates them less well (docs/controller.md, "A loop too fast for its
+vehicle").
 The flight loop falls back to the cautious bandwidths (:func:`~companion.flight.identification.cautious`)
 when it trips, and hands a second trip to the vehicle's LAND.
 """
@@ -232,20 +234,31 @@ class LimitCycleConfig:
 
 class LimitCycleDetector:
     """Feed it every setpoint of the position loop (vehicle or flight time s; the roll and pitch asked, rad,
-    the ``(φ*, θ*)`` of eq. 7's inversion in the heading frame); :meth:`update` is True once a full window
-    holds the limit at ``at_limit_fraction`` of its samples with one axis at both signs. :meth:`reset` starts
-    a new window (after a change of bandwidths). Pure: samples in, a verdict out."""
+    the ``(φ*, θ*)`` of eq. 7's inversion in the heading frame; and the roll and pitch measured then, Z-Y-X
+    Euler angles of the vehicle's attitude, the same frame); :meth:`update` is True once a full window holds
+    the limit at ``at_limit_fraction`` of its samples with one axis at both signs. An axis is at the limit
+    when it is asked within :data:`AT_LIMIT_FRACTION` of the tilt limit, or measured past the limit itself:
+    the vehicle swinging beyond what it can be asked is the same cycle, with the position loop's command
+    just inside the band (heavy_550 under ``pid`` with the payload step, offline: asked ±30-34°, tilted to 43°).
+    :meth:`reset` starts a new window (after a change of bandwidths). Pure: samples in, a verdict out."""
 
     def __init__(self, config: LimitCycleConfig, tilt_max_rad: float) -> None:
         self.config = config
         self.limit_rad = AT_LIMIT_FRACTION * tilt_max_rad
+        self.measured_limit_rad = tilt_max_rad
+        self.count_measured = True
         self._samples: deque[tuple[float, int, int]] = deque()  # (t s, roll's sign at the limit, pitch's)
         self._counts = [0, 0, 0, 0]  # samples in the window at the limit: roll +, roll -, pitch +, pitch -
         self._at_limit = 0  # samples in the window with either axis at the limit
         self._since_s: float | None = None  # the first sample since the last reset
 
-    def _sign(self, angle_rad: float) -> int:
-        return 1 if angle_rad >= self.limit_rad else (-1 if angle_rad <= -self.limit_rad else 0)
+    def _sign(self, asked_rad: float, measured_rad: float) -> int:
+        """+1 or -1 for an axis at the limit that way (asked, else measured), 0 if not or not finite."""
+        if math.isfinite(asked_rad) and abs(asked_rad) >= self.limit_rad:
+            return 1 if asked_rad > 0.0 else -1
+        if self.count_measured and math.isfinite(measured_rad) and abs(measured_rad) >= self.measured_limit_rad:
+            return 1 if measured_rad > 0.0 else -1
+        return 0
 
     def _count(self, roll: int, pitch: int, step: int) -> None:
         c = self._counts
@@ -256,21 +269,29 @@ class LimitCycleDetector:
         if roll or pitch:
             self._at_limit += step
 
-    def reset(self) -> None:
+    def reset(self, *, count_measured: bool | None = None) -> None:
+        """A new window. ``count_measured=False``: from now on the command alone counts, not the attitude
+        measured (after a fallback the vehicle's swing takes seconds to die out, and it is the previous
+        loop's: heavy_550's weak motor, offline, tripped again at the first full window after the fallback
+        on the attitude alone, while the cautious loop's command stayed inside the band)."""
+        if count_measured is not None:
+            self.count_measured = count_measured
         self._samples.clear()
         self._counts = [0, 0, 0, 0]
         self._at_limit = 0
         self._since_s = None
 
-    def update(self, t_s: float, roll_ref_rad: float, pitch_ref_rad: float) -> bool:
-        """One setpoint; True while the window shows a limit cycle. A non-finite angle counts as none."""
+    def update(self, t_s: float, roll_ref_rad: float, pitch_ref_rad: float,
+               roll_rad: float = math.nan, pitch_rad: float = math.nan) -> bool:
+        """One setpoint (and the attitude measured with it, if known); True while the window shows a limit
+        cycle. A non-finite angle counts as none."""
         if not self.config.enabled or not math.isfinite(t_s):
             return False
         samples = self._samples
         if samples and t_s < samples[-1][0]:  # time went back: a new window
             self.reset()
-        roll = self._sign(roll_ref_rad) if math.isfinite(roll_ref_rad) else 0
-        pitch = self._sign(pitch_ref_rad) if math.isfinite(pitch_ref_rad) else 0
+        roll = self._sign(roll_ref_rad, roll_rad)
+        pitch = self._sign(pitch_ref_rad, pitch_rad)
         samples.append((t_s, roll, pitch))
         self._count(roll, pitch, 1)
         if self._since_s is None:

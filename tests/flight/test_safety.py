@@ -65,6 +65,34 @@ def test_a_one_sided_limit_a_small_swing_and_a_single_spike_are_not_a_limit_cycl
     assert _first_trip(LimitCycleDetector(config, TILT_MAX_RAD), longer) is not None
 
 
+def test_a_vehicle_swinging_past_the_limit_while_asked_inside_it_is_a_limit_cycle():
+    """heavy_550 under ``pid`` with the payload step tilted to 43° while its position loop asked ±30-34°, just
+    inside the 5 % band: measured past the limit both ways it is the same cycle and trips; measured past it
+    one way (leaning into a gust), or within it both ways, it does not; a measured NaN counts as none."""
+    config = LimitCycleConfig()
+    asked = _swing(0.9 * AT_LIMIT_FRACTION * TILT_MAX_RAD, 1.6, 10.0)  # inside the band
+    flown = _swing(1.25 * TILT_MAX_RAD, 1.6, 10.0)  # the vehicle overshooting it: past 35° both ways
+    both = [(*a, *f) for a, f in zip(asked, flown, strict=True)]
+    assert _first_trip(LimitCycleDetector(config, TILT_MAX_RAD), asked) is None
+    detector = LimitCycleDetector(config, TILT_MAX_RAD)
+    trips = [k * DT_S for k, sample in enumerate(both) if detector.update(k * DT_S, *sample)]
+    assert trips and trips[0] == pytest.approx(3.0, abs=1.5 * DT_S)
+    one_way = [(*a, f[0], max(f[1], 0.0)) for a, f in zip(asked, flown, strict=True)]
+    within = [(*a, f[0], 0.97 * TILT_MAX_RAD * math.copysign(1.0, f[1])) for a, f in zip(asked, flown, strict=True)]
+    nan = [(*a, math.nan, math.nan) for a in asked]
+    for samples in (one_way, within, nan):
+        detector = LimitCycleDetector(config, TILT_MAX_RAD)
+        assert not any(detector.update(k * DT_S, *sample) for k, sample in enumerate(samples))
+    # after a fallback the vehicle's swing is the previous loop's: the command alone counts from then on
+    detector = LimitCycleDetector(config, TILT_MAX_RAD)
+    detector.reset(count_measured=False)
+    assert not any(detector.update(k * DT_S, *sample) for k, sample in enumerate(both))
+    asked_limit = [(*a, *f) for a, f in zip(_swing(2.0 * TILT_MAX_RAD, 1.5, 10.0), flown, strict=True)]
+    detector.reset()  # count_measured as it was (False)
+    trips = [k * DT_S for k, sample in enumerate(asked_limit) if detector.update(k * DT_S, *sample)]
+    assert trips and trips[0] == pytest.approx(3.0, abs=1.5 * DT_S) and not detector.count_measured
+
+
 def test_nonfinite_angles_count_as_none_time_going_back_restarts_and_disabled_never_trips():
     swing = _swing(2.0 * TILT_MAX_RAD, 1.5, 10.0)
     nan = [(math.nan, math.nan)] * 1000
