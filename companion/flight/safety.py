@@ -23,9 +23,9 @@ gains when it does ("Limit Cycle Detection", ardupilot.org/copter/docs/common-se
 mode change does not count). Here the sign of the command at its limit stands for the slew: a loop whose
 bandwidth is too fast behind a slow vehicle swings between the limits (the zoo's heavy_550 on the defaults,
 offline: at its 35° limit both ways for 10-20 % of a 3 s window, within 3-14 s of the start), while no
-flight of the zoo on the defaults or identified came within 6° of it (28.7° the largest tilt asked, 29°
-the largest flown). The slew itself separates them less well (docs/controller.md, "A loop too fast for its
-vehicle").
+flight of the zoo on the defaults or identified came within 6° of it (28.7° the largest tilt asked; the
+largest flown 32°, px4_330 in turbulence, offline over 5 seeds, so no axis past 35°). The slew itself
+separates them less well (docs/controller.md, "A loop too fast for its vehicle").
 The flight loop falls back to the cautious bandwidths (:func:`~companion.flight.identification.cautious`)
 when it trips, and hands a second trip to the vehicle's LAND.
 """

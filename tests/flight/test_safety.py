@@ -161,7 +161,7 @@ def test_a_landing_that_bounces_and_comes_down_hard_is_an_impact_and_a_soft_boun
     said exit 0. Now a hop above the touchdown altitude + 2 cm re-arms the impact check: a hard second contact
     is an impact, a soft one not another touchdown, and a vehicle sitting on the ground in 3 mm of noise
     never re-arms it. The speed is the fall's own down to the ground, not the one it had at the touchdown
-    altitude (there the same telemetry read 0.67 m/s of the 1.17 it hit with)."""
+    altitude (there the same telemetry read 0.67 m/s, 1.17 at its last sample falling)."""
     config = TouchdownConfig()
     monitor = TouchdownMonitor(config)
     t, first = _descend(monitor, 0.0, 2.0, 0.0, 0.9)
