@@ -1,33 +1,32 @@
-"""Touchdown and impact from the telemetry itself, independent of what the vehicle says of its landed
-state (a vehicle that hit the ground may report nothing useful). Pure: samples in, events out.
+"""Touchdown and impact from the telemetry itself, independent of what the vehicle says of its landed state (a
+vehicle that hit the ground may report nothing useful). Pure: samples in, events out.
 
-A touchdown is the altitude above the start coming within ``touchdown_altitude_m`` of the ground after
-the vehicle has been airborne (above ``airborne_altitude_m``). Its speed is the largest downward
-velocity in the ``window_s`` before it and on until the descent stops (:data:`SETTLED_M_S`, or ``window_s``
-after), and the speed the last sample still descending extrapolates to at the ground (the contact falls
-between two samples: :meth:`TouchdownMonitor._contact_speed`); a descent that stopped a few cm above the
-ground and goes on within :data:`FOLLOW_S` is the same touchdown, at the faster of the two speeds. Above
-``impact_speed_m_s`` it is an **impact**. Either during the
-take-off or the mission is unplanned. After a touchdown, a hop of more than :data:`BOUNCE_M` above the
-touchdown altitude that comes down faster than the impact speed is an impact too (a bounce); one that comes
-down softly is not counted again. The flight loop never reports an impact or an unplanned touchdown
-as a success (exit 6, :data:`~companion.flight.offboard.EXIT_MISSION_FAILED`).
+A touchdown is the altitude above the start coming within ``touchdown_altitude_m`` of the ground after the
+vehicle has been airborne (above ``airborne_altitude_m``). Its speed is the largest downward velocity in the
+``window_s`` before it and on until the descent stops (:data:`SETTLED_M_S`, or ``window_s`` after), and the
+speed the last sample still descending extrapolates to at the ground (the contact falls between two samples:
+:meth:`TouchdownMonitor._contact_speed`); a descent that stopped a few cm above the ground and goes on within
+:data:`FOLLOW_S` is the same touchdown, at the faster of the two speeds. Above ``impact_speed_m_s`` it is an
+**impact**. One during the take-off or the mission is unplanned. After a touchdown, a hop of more than
+:data:`BOUNCE_M` above the touchdown altitude that comes down faster than the impact speed is an impact too (a
+bounce); one that comes down softly is not counted again. The flight loop never reports an impact or an
+unplanned touchdown as a success (exit 6, :data:`~companion.flight.offboard.EXIT_MISSION_FAILED`).
 
-A **limit cycle** of the position loop (:class:`LimitCycleDetector`) is the loop asking for its tilt limit
-(or the vehicle flying past it) one way and the other on the same axis, for a share of a window: the
-attitude loop behind it is slower than
-the bandwidths assume, and the command and the vehicle have come out of phase. ArduPilot watches its loops
-for the same thing, an actuator demand slewing past a limit one way and then the other, and lowers their
-gains when it does ("Limit Cycle Detection", ardupilot.org/copter/docs/common-servo-limit-cycle-detection.html;
-``libraries/Filter/SlewLimiter.cpp``: N exceedances of each sign within a window, so that one spike from a
-mode change does not count). Here the sign of the command at its limit stands for the slew: a loop whose
-bandwidth is too fast behind a slow vehicle swings between the limits (the zoo's heavy_550 on the defaults,
-offline: at its 35° limit both ways for 10-20 % of a 3 s window, within 3-14 s of the start), while no
-flight of the zoo on the defaults or identified came within 6° of it (28.7° the largest tilt asked; the
-largest flown 32°, px4_330 in turbulence, offline over 5 seeds, so no axis past 35°). The slew itself
-separates them less well (docs/controller.md, "A loop too fast for its vehicle").
-The flight loop falls back to the cautious bandwidths (:func:`~companion.flight.identification.cautious`)
-when it trips, and hands a second trip to the vehicle's LAND.
+A **limit cycle** of the position loop (:class:`LimitCycleDetector`) is the loop asking for its tilt limit (or
+the vehicle flying past it) one way and the other on the same axis, for a share of a window: the attitude loop
+behind it is slower than the bandwidths assume, and the command and the vehicle have come out of phase.
+ArduPilot watches its loops for the same thing, an actuator demand slewing past a limit one way and then the
+other, and lowers their gains when it does ("Limit Cycle Detection",
+ardupilot.org/copter/docs/common-servo-limit-cycle-detection.html; ``libraries/Filter/SlewLimiter.cpp``: N
+exceedances of each sign within a window, so that one spike from a mode change does not count). Here the sign
+of the command at its limit stands for the slew: a loop whose bandwidth is too fast behind a slow vehicle
+swings between the limits (the zoo's heavy_550 on the defaults, offline: at its 35° limit both ways for 10-20
+% of a 3 s window, within 3-14 s of the start), while no flight of the zoo on the defaults or identified came
+within 6° of it (28.7° the largest tilt asked; the largest flown 32°, px4_330 in turbulence, offline over 5
+seeds, so no axis past 35°). The slew itself separates them less well (docs/controller.md, "A loop too fast
+for its vehicle"). The flight loop falls back to the cautious bandwidths
+(:func:`~companion.flight.identification.cautious`) when it trips, and hands a second trip to the vehicle's
+LAND.
 """
 from __future__ import annotations
 
