@@ -667,9 +667,9 @@ class FlightLoop:
             ref = self._descent(t_flight) if self._descent is not None else self.mission.sample(t_flight)
             self.recorder.reference(pos_ms, ref)
             sp = self.controller.update(t_flight, state, ref, dt)
-            roll_m, pitch_m, _ = euler_from_quat(state.q_nb)
+            roll_now_rad, pitch_now_rad, _ = euler_from_quat(state.q_nb)  # measured, Z-Y-X
             if (self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
-                    and self.limit_cycle.update(t_flight, sp.roll_rad, sp.pitch_rad, roll_m, pitch_m)):
+                    and self.limit_cycle.update(t_flight, sp.roll_rad, sp.pitch_rad, roll_now_rad, pitch_now_rad)):
                 self._on_limit_cycle(now, t_flight)
             p_m, r_m = state.position_ned_m, ref.position_ned_m
             error_ned_m = (p_m[0] - r_m[0], p_m[1] - r_m[1], p_m[2] - r_m[2])  # m, NED: the vehicle less its reference
@@ -683,10 +683,9 @@ class FlightLoop:
                 # recorded sp.roll_rad had the vehicle answer faster than its setpoint, and the fit took the
                 # bundled SITL's 0.1 s loop after 0.05 s for 0.052 s with no dead time, R² 0.73)
                 roll_sent, pitch_sent, _ = euler_from_quat(q_sp)
-                roll_now = euler_from_quat(state.q_nb)[0]
                 asked = thrust_normalized
                 roll, thrust_normalized = ident.step(t_flight - self.mission.t_takeoff, roll_sent,
-                                                     thrust_normalized, roll_now, state.velocity_ned_m_s[2],
+                                                     thrust_normalized, roll_now_rad, state.velocity_ned_m_s[2],
                                                      error_ned_m)
                 if roll != roll_sent:  # a doublet: the attitude it shapes, no rate feed-forward
                     q_sp, rates_ff = quat_from_euler(roll, pitch_sent, sp.yaw_rad), (0.0, 0.0, 0.0)

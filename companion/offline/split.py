@@ -123,8 +123,8 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
         state = VehicleState(pos, vel, q, rates, True, False, specific_force_frd_m_s2=force)
         ref = traj.sample(t)
         sp = ctl.update(t, state, ref, dt)
-        roll_m, pitch_m, _ = euler_from_quat(q)
-        if guard.update(t, sp.roll_rad, sp.pitch_rad, roll_m, pitch_m):  # as the flight loop: cautious, once
+        roll_rad, pitch_rad, _ = euler_from_quat(q)  # measured, Z-Y-X
+        if guard.update(t, sp.roll_rad, sp.pitch_rad, roll_rad, pitch_rad):  # as the flight loop: cautious, once
             guard.reset(count_measured=False)
             fallback = limit_cycle_fallback(dataclasses.replace(companion, controller=ctl_cfg),
                                             zoo.transport.round_trip_s) if not limit_cycles else None
