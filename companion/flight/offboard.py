@@ -18,6 +18,8 @@
   refused: retry every ``arm_retry_period_s`` up to ``arm_max_wait_s`` (ArduCopter refuses for ~20 s
   after boot), then :data:`EXIT_COMMAND_FAILED`.
 - An interrupt (Ctrl-C) lands first when flying, then ends with :data:`EXIT_INTERRUPTED`.
+- Handed to the vehicle's LAND in the air (an abort): until the LAND is accepted the stream holds level at
+  the hover thrust estimate (a lost or refused command is retried, bounded); zero thrust only on the ground.
 - A touchdown in the middle of the mission (it could not hold altitude) is not a success: LAND, wait
   for the disarm, end with :data:`EXIT_MISSION_FAILED`.
 
@@ -134,6 +136,7 @@ class OffboardMachine:
         self._link_lost_since: float | None = None
         self._interrupted = False
         self._land_requested = False
+        self._aborted = False  # handed to the vehicle's LAND in flight (abort), not after a touchdown
         self._intervals_done = False
         self._interval_tries = 0
         self._refusal: str | None = None
@@ -155,6 +158,7 @@ class OffboardMachine:
         if self._failure is None:
             self._failure, self._failure_code = reason, code
         self._go(now, Phase.LAND_CONFIRM)
+        self._aborted = True
         self._land_requested = False
         self._pending = None  # the land command goes out at the next tick
         self._next_try = now
@@ -326,7 +330,12 @@ class OffboardMachine:
         if now - self.since > c.land_confirm_timeout_s:
             return self._end(now, EXIT_COMMAND_FAILED, "the vehicle did not disarm after landing")
         if not self._land_requested:
-            return self._command(now, "land", True, "idle")
+            # until the vehicle has taken the LAND it flies what it is sent: after an abort in the air (the
+            # command lost, refused or not yet answered) level at the hover thrust, never zero thrust. The
+            # altitude says where it is (the landed state lags by its stream's period: a vehicle that leaves
+            # the fence at take-off is still "on the ground" for up to 0.5 s)
+            airborne = self._aborted and v.altitude_m >= c.touchdown_altitude_m
+            return self._command(now, "land", True, "hold_level" if airborne else "idle")
         return Decision(False, "idle")
 
     def _command(self, now: float, name: str, stream: bool, control: str, message: str | None = None) -> Decision:

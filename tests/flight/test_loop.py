@@ -386,6 +386,36 @@ def test_leaving_the_geofence_in_flight_hands_over_to_land_with_exit_7(config):
     assert result.exit_code == EXIT_ENVELOPE and "geofence" in result.message
 
 
+def test_an_abort_in_the_air_holds_the_hover_thrust_until_the_land_is_accepted(config):
+    """The LAND asked over a link that loses it (no ACK, three retries, then again a second later): the
+    vehicle stays in OFFBOARD, in the air, flying what it is sent. Level at the hover thrust, never zero."""
+    cfg = dataclasses.replace(config, geofence=dataclasses.replace(config.geofence, radius_m=3.0))
+    clock = ManualClock()
+    loop, link, ap = make_loop(cfg, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    ap.silent.add(MavCmd.NAV_LAND)
+    ap.velocity_ned_m_s = (0.0, 0.0, -1.0)
+    for k in range(100):  # climbs to 1 m at 1 m/s
+        ap.position_ned_m = (0.0, 0.0, -0.01 * k)
+        assert run(loop, link, ap, clock, 0.01) is None
+    ap.velocity_ned_m_s = (0.0, 2.0, 0.0)
+    for k in range(200):  # then drifts east at 2 m/s, out of the fence
+        ap.position_ned_m = (0.0, 0.02 * k, -1.0)
+        if run(loop, link, ap, clock, 0.01) is not None or loop.machine.phase is Phase.LAND_CONFIRM:
+            break
+    assert loop.machine.phase is Phase.LAND_CONFIRM
+    n_before = len(ap.setpoints())
+    assert run(loop, link, ap, clock, 3.0) is None
+    pending = ap.setpoints()[n_before:]
+    assert len(ap.commands(MavCmd.NAV_LAND)) >= 4 and len(pending) >= 250, "asked again, streaming meanwhile"
+    m, g = cfg.controller.model.mass_kg, cfg.controller.model.gravity_m_s2
+    hover = cfg.thrust_map.normalise(m * g, m, g)
+    assert all(abs(s.thrust - hover) < 1e-6 and abs(s.q[0] - 1.0) < 1e-6 for s in pending)
+    ap.silent.discard(MavCmd.NAV_LAND)
+    result = _land_and_disarm(loop, link, ap, clock)
+    assert result.exit_code == EXIT_ENVELOPE and "geofence" in result.message
+
+
 def test_the_accelerometer_input_asks_for_the_imu_and_falls_back_with_a_warning_when_none_comes(config):
     ctl = dataclasses.replace(config.controller, observer_input="accelerometer")
     cfg = dataclasses.replace(config, controller=ctl)

@@ -130,6 +130,19 @@ def test_a_touchdown_in_the_middle_of_the_mission_is_a_failure_after_landing():
     assert d.exit_code == EXIT_MISSION_FAILED and "unexpected touchdown" in (d.message or "")
 
 
+def test_an_abort_in_the_air_holds_level_while_the_land_is_refused_and_idles_only_on_the_ground():
+    drv = Driver(OffboardMachine(CFG), refuse={"land"})
+    fly_to_takeoff(drv)
+    airborne = VehicleView(0.1, 0.01, True, True, False, 1.0, "mission")
+    drv.until(airborne, Phase.MISSION)
+    drv.m.abort(drv.t, "geofence", 7)
+    decisions = [drv.step(airborne) for _ in range(300)]  # 3 s, the LAND refused every time
+    assert drv.m.phase is Phase.LAND_CONFIRM and drv.commands.count("land") >= 3
+    assert all(d.stream and d.control == "hold_level" for d in decisions)
+    on_ground = VehicleView(0.1, 0.01, True, False, True, 0.0, "mission")
+    assert all(drv.step(on_ground).control == "idle" for _ in range(10))
+
+
 def test_an_interrupt_in_flight_lands_first_then_exits_130():
     drv = Driver(OffboardMachine(CFG))
     fly_to_takeoff(drv)
