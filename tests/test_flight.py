@@ -56,6 +56,35 @@ def test_calm_hover_mission(flight):
     assert r.returncode == 0 and m["rmse_position_m"] < 0.02 and m["max_error_position_m"] < 0.08
 
 
+def test_a_lockstep_flight_is_the_same_every_run_down_to_its_touchdown(flight):
+    """Twice the same flight: every metric of the flight identical, the touchdown the companion read in
+    the vehicle's own LAND too (stepped through it, not flown by the SITL in real time after the hand-over).
+    What may differ measures the machine (wall times) or the SITL's stream before the first setpoint, sent at
+    wall rate while time stands still (IMU samples)."""
+    from pymavlink import mavutil
+
+    machine = {"wall_time_s", "sim_speed_x", "loop_period_wall_p50_s", "loop_period_wall_p99_s", "imu_samples"}
+    runs = []
+    for k in range(2):
+        f = flight(scenario="helix_calm")
+        r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover", report=f"rep{k}")
+        assert r.returncode == 0, r.stdout + r.stderr
+        log = mavutil.mavlink_connection(str(f.tmp / f"rep{k}" / "flight.tlog"))
+        after_land: list[tuple[int, float, float]] | None = None
+        while (msg := log.recv_match()) is not None:  # the vehicle's positions from the LAND asked on
+            if msg.get_type() == "COMMAND_LONG" and msg.command == M.MAV_CMD_NAV_LAND and after_land is None:
+                after_land = []
+            elif msg.get_type() == "LOCAL_POSITION_NED" and after_land is not None:
+                after_land.append((msg.time_boot_ms, msg.z, msg.vz))
+        runs.append((m, f.truth(), after_land))
+    (a, truth_a, land_a), (b, truth_b, land_b) = runs
+    assert a["touchdowns"] >= 1 and 0.0 < a["touchdown_speed_max_m_s"] < 1.0 and a["lockstep_ticks"] > 100
+    assert {k: v for k, v in a.items() if k not in machine} == {k: v for k, v in b.items() if k not in machine}
+    assert truth_a["max_touchdown_speed_m_s"] == truth_b["max_touchdown_speed_m_s"]
+    assert land_a and len(land_a) > 100 and land_a == land_b  # the LAND sampled alike: one step a sample
+    assert {t1 - t0 for (t0, _, _), (t1, _, _) in zip(land_a, land_a[1:], strict=False)} == {10}
+
+
 @pytest.mark.parametrize("extra", ["[controller.model]\nmass_kg = 0.455", "[thrust_map]\nmax_thrust_n = 26.0"],
                          ids=["mass-30%", "thrust-map+30%"])
 def test_wrong_mass_or_thrust_map_in_the_companion_config_is_absorbed(flight, tmp_path, extra):
@@ -287,7 +316,9 @@ def test_tlog_is_readable_and_holds_setpoints_and_telemetry(disturbed_flights, t
         counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
         if msg.get_type() == "COMMAND_LONG":
             commands[msg.command] = commands.get(msg.command, 0) + 1
-    assert counts["SET_ATTITUDE_TARGET"] == m["setpoints_sent"] + m["setpoint_retransmits"]
+    assert counts["SET_ATTITUDE_TARGET"] == m["setpoints_sent"] + m["setpoint_retransmits"] + m["lockstep_ticks"]
+    # the vehicle's LAND stepped in lockstep from the LAND to the disarm (the SITL's land detector: 3 s)
+    assert 1.0 / 0.01 < m["lockstep_ticks"] < 10.0 / 0.01
     assert m["setpoint_retransmits"] < 0.05 * m["setpoints_sent"]  # a lossless link: rare (a slow answer)
     assert counts["POSITION_TARGET_LOCAL_NED"] > 3000  # the recorded reference
     assert counts["LOCAL_POSITION_NED"] > 2000 and counts["ATTITUDE_QUATERNION"] > 2000

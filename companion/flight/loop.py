@@ -6,7 +6,9 @@ Each tick takes the messages that arrived since the last one and
    count) and the :class:`~mavlink_bridge.mavlink.commands.CommandTracker` (ACKs, retries);
 2. paces itself: in real time every ``1/loop_rate_hz`` on its clock; in lockstep on each new
    LOCAL_POSITION_NED (the vehicle's time drives the loop and dt), resending the last setpoint when the
-   vehicle has been quiet for 40 ms while streaming (a lost setpoint stalls a lockstep vehicle);
+   vehicle has been quiet for 40 ms while streaming (a lost setpoint stalls a lockstep vehicle), and
+   through the vehicle's own LAND sending a level zero-thrust setpoint a step, which only steps its time
+   (:meth:`FlightLoop._clock_tick`: the landing is then as deterministic as the flight);
 3. asks the :class:`~companion.flight.offboard.OffboardMachine` what to do (stream, command, end);
 4. computes thrust and attitude with the :class:`~companion.control.ThrustAttitudeController` on the
    mission reference (measured NED position and velocity, ``q_nb``, FRD rates in; dt from the
@@ -158,6 +160,7 @@ class FlightStats:
 
     setpoints_sent: int = 0
     setpoint_retransmits: int = 0
+    lockstep_ticks: int = 0  # lockstep: setpoints sent only to step the vehicle's time through its LAND
     achieved_loop_rate_hz: float | None = None
     dt_p50_s: float = 0.0
     dt_p99_s: float = 0.0
@@ -290,6 +293,7 @@ class FlightLoop:
         self._interrupted = False
         self._sent = 0
         self._retransmits = 0
+        self._ticks = 0  # lockstep: setpoints that only stepped the vehicle's time (its LAND)
         self._dts: list[float] = []
         self._send_walls: list[float] = []
         self.touchdowns = TouchdownMonitor(config.touchdown)
@@ -627,7 +631,8 @@ class FlightLoop:
         return tel.view(now, self._mission_phase())
 
     def _control(self, now: float, d: Decision) -> FlightResult | None:
-        self._streaming = d.stream
+        ticking = self.lockstep and not d.stream and self.machine.phase is Phase.LAND_CONFIRM
+        self._streaming = d.stream or ticking
         if d.message and d.message != self._message:
             self._message = d.message
             if self.progress:
@@ -640,6 +645,9 @@ class FlightLoop:
         if self._deferred is not None and not self.commands.busy:
             self._start(self._deferred, now)
         state = tel.state(now)
+        if ticking:
+            self._clock_tick(tel.position_ms or 0, tel.yaw_rad())
+            return None
         if not d.stream or state is None:
             return None
         if self._takeoff_ms is not None and self._flight_t0_ms is None:
@@ -719,6 +727,19 @@ class FlightLoop:
                 self.progress(f"{self.machine.phase.value:<12} {mode:<9} {'armed' if tel.armed else 'disarmed':<8} "
                               f"alt {-state.position_ned_m[2]:5.2f} m  error {err}")
         return None
+
+    def _clock_tick(self, pos_ms: int, yaw_rad: float) -> None:
+        """Lockstep, the vehicle in its own LAND: a setpoint that only steps its time (level, zero thrust; a
+        vehicle out of OFFBOARD flies none, PX4's and the SITL's alike). A lockstep SITL advances one period per
+        setpoint and, without them, runs on in real time (``sitl/shell.py``); the LAND and the touchdown it ends
+        in were then sampled on the wall clock, and the touchdown speed read from them differed from run to run
+        by a few cm/s. Stepped, the whole flight is the same every run. Counted apart (``lockstep_ticks``)."""
+        frame = self.profile.setpoint(self.link.mav, pos_ms, self.link.target, quat_from_euler(0.0, 0.0, yaw_rad),
+                                      (0.0, 0.0, 0.0), 0.0, TYPE_MASK_IGNORE_RATES)
+        self._last_setpoint = frame
+        self._send(frame)
+        self._last_sent_wall = self.clock.wall()
+        self._ticks += 1
 
     def _fit_identification(self) -> tuple[float, float, float] | None:
         """The identification hover's fit, once, kept for the result; the attitude's (τ s, dead time s, R²)
@@ -909,7 +930,7 @@ class FlightLoop:
         periods = np.diff(self._send_walls) if len(self._send_walls) > 2 else None
         c = self.machine.counters
         stats = FlightStats(
-            setpoints_sent=self._sent, setpoint_retransmits=self._retransmits,
+            setpoints_sent=self._sent, setpoint_retransmits=self._retransmits, lockstep_ticks=self._ticks,
             achieved_loop_rate_hz=(n_rows - 1) / flight_s if flight_s > 0 else None,
             dt_p50_s=float(np.percentile(d, 50)), dt_p99_s=float(np.percentile(d, 99)),
             telemetry_gap_max_s=float(d.max()),
