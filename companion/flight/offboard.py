@@ -22,6 +22,9 @@
   the hover thrust estimate (a lost or refused command is retried, bounded); zero thrust only on the ground.
 - A touchdown in the middle of the mission (it could not hold altitude) is not a success: LAND, wait
   for the disarm, end with :data:`EXIT_MISSION_FAILED`.
+- The wait for the disarm after a hand-over (``land_confirm_timeout_s``) begins once a LAND at 0.3 m/s
+  (:data:`LAND_DESCENT_FLOOR_M_S`) would have come down from where it began: a LAND from altitude is
+  waited for, a vehicle that does not come down is :data:`EXIT_COMMAND_FAILED` ("did not land").
 
 Exit codes: 0 mission complete, landed, disarmed; 2 refused before arming (bad config, mission,
 vehicle); 3 the vehicle left OFFBOARD; 4 link lost; 5 a command failed (OFFBOARD, arming); 6 mission
@@ -39,7 +42,7 @@ from mavlink_bridge.common.schema import param
 
 __all__ = ["Phase", "OffboardConfig", "VehicleView", "Decision", "OffboardMachine", "EXIT_OK", "EXIT_CONFIG",
            "EXIT_LEFT_OFFBOARD", "EXIT_LINK_LOST", "EXIT_COMMAND_FAILED", "EXIT_MISSION_FAILED",
-           "EXIT_ENVELOPE", "EXIT_INTERRUPTED"]
+           "EXIT_ENVELOPE", "EXIT_INTERRUPTED", "LAND_DESCENT_FLOOR_M_S"]
 
 EXIT_OK = 0
 EXIT_CONFIG = 2
@@ -49,6 +52,12 @@ EXIT_COMMAND_FAILED = 5
 EXIT_MISSION_FAILED = 6
 EXIT_ENVELOPE = 7
 EXIT_INTERRUPTED = 130
+
+LAND_DESCENT_FLOOR_M_S = 0.3
+"""The slowest LAND descent an autopilot allows, m/s: ArduCopter's LAND_SPD_MS ranges 0.3–2 m/s
+(ArduCopter/mode_land.cpp), PX4's MPC_LAND_SPEED from 0.6 and its MPC_LAND_CRWL, 0.3 by default, below
+MPC_LAND_ALT3 over a distance sensor (src/modules/mc_pos_control/multicopter_takeoff_land_params.c). The
+wait for a disarm after a hand-over adds the time a LAND from its altitude takes at this speed."""
 
 
 class Phase(Enum):
@@ -82,7 +91,8 @@ class OffboardConfig:
     arm_retry_period_s: float = param(1.0, max=60, unit="s", gt=0.0)
     arm_max_wait_s: float = param(30.0, max=600, unit="s", gt=0.0)
     touchdown_altitude_m: float = param(0.1, max=10, unit="m", gt=0.0)
-    land_confirm_timeout_s: float = param(20.0, max=600, unit="s", gt=0.0)
+    land_confirm_timeout_s: float = param(20.0, max=600, unit="s", gt=0.0, doc="the wait for the disarm once "
+                                          "handed to the vehicle's LAND, after its descent at 0.3 m/s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,6 +147,7 @@ class OffboardMachine:
         self._interrupted = False
         self._land_requested = False
         self._aborted = False  # handed to the vehicle's LAND in flight (abort), not after a touchdown
+        self._confirm_altitude_m = 0.0
         self._intervals_done = False
         self._interval_tries = 0
         self._refusal: str | None = None
@@ -148,6 +159,7 @@ class OffboardMachine:
 
     def _go(self, now: float, phase: Phase) -> None:
         self.phase, self.since = phase, now
+        self._confirm_altitude_m = 0.0  # the highest altitude seen in LAND_CONFIRM (where the LAND began)
         self.counters.phase_times[phase.value] = now
 
     def abort(self, now: float, reason: str, code: int = EXIT_MISSION_FAILED) -> None:
@@ -249,6 +261,7 @@ class OffboardMachine:
                 self.counters.stale_events += 1
             if now - self._stale_since > c.stale_hold_s:
                 self._go(now, Phase.LAND_CONFIRM)
+                self._aborted = True
                 self._failure = self._failure or "telemetry stale (lost or implausible): handed to the vehicle's LAND"
                 return self._command(now, "land", True, "hold_level", "telemetry stale: asking the vehicle to land")
             return Decision(True, "hold_level", message="telemetry stale: holding level")
@@ -327,7 +340,14 @@ class OffboardMachine:
                 return self._end(now, self._failure_code, f"{self._failure}; landed and disarmed")
             code = EXIT_INTERRUPTED if self._interrupted else EXIT_OK
             return self._end(now, code, "landed and disarmed")
-        if now - self.since > c.land_confirm_timeout_s:
+        # the LAND's time to come down from where it was handed over, at the slowest descent an autopilot
+        # allows, before the wait for the disarm: a LAND from 25 m takes 36 s at PX4's default 0.7 m/s
+        self._confirm_altitude_m = max(self._confirm_altitude_m, v.altitude_m)
+        descent_s = max(0.0, self._confirm_altitude_m - c.touchdown_altitude_m) / LAND_DESCENT_FLOOR_M_S
+        if now - self.since > c.land_confirm_timeout_s + descent_s:
+            if not v.landed and v.altitude_m >= c.touchdown_altitude_m:
+                return self._end(now, EXIT_COMMAND_FAILED, f"the vehicle did not land: {v.altitude_m:.1f} m up "
+                                 f"{now - self.since:.0f} s after it was handed to its LAND")
             return self._end(now, EXIT_COMMAND_FAILED, "the vehicle did not disarm after landing")
         if not self._land_requested:
             # until the vehicle has taken the LAND it flies what it is sent: after an abort in the air (the

@@ -1,6 +1,7 @@
 """The offboard state machine on its own: views in, decisions out, every exit path."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -11,6 +12,7 @@ from companion.flight.offboard import (
     EXIT_LINK_LOST,
     EXIT_MISSION_FAILED,
     EXIT_OK,
+    LAND_DESCENT_FLOOR_M_S,
     Decision,
     OffboardConfig,
     OffboardMachine,
@@ -130,12 +132,16 @@ def test_a_touchdown_in_the_middle_of_the_mission_is_a_failure_after_landing():
     assert d.exit_code == EXIT_MISSION_FAILED and "unexpected touchdown" in (d.message or "")
 
 
-def test_an_abort_in_the_air_holds_level_while_the_land_is_refused_and_idles_only_on_the_ground():
-    drv = Driver(OffboardMachine(CFG), refuse={"land"})
+@pytest.mark.parametrize("why", ["abort", "stale"])
+def test_a_hand_over_in_the_air_holds_level_while_the_land_is_refused_and_idles_only_on_the_ground(why):
+    drv = Driver(OffboardMachine(OffboardConfig(stale_hold_s=1.0)), refuse={"land"})
     fly_to_takeoff(drv)
     airborne = VehicleView(0.1, 0.01, True, True, False, 1.0, "mission")
     drv.until(airborne, Phase.MISSION)
-    drv.m.abort(drv.t, "geofence", 7)
+    if why == "abort":
+        drv.m.abort(drv.t, "geofence", 7)
+    else:  # the telemetry stops for longer than the stale hold, then comes back
+        drv.until(dataclasses.replace(airborne, telemetry_age_s=CFG.stale_telemetry_s + 0.1), Phase.LAND_CONFIRM)
     decisions = [drv.step(airborne) for _ in range(300)]  # 3 s, the LAND refused every time
     assert drv.m.phase is Phase.LAND_CONFIRM and drv.commands.count("land") >= 3
     assert all(d.stream and d.control == "hold_level" for d in decisions)
@@ -161,6 +167,34 @@ def test_a_vehicle_that_never_disarms_after_landing_is_exit_5():
     drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "landed"), Phase.LAND_CONFIRM)
     d = drv.until(VehicleView(0.1, 0.01, True, False, True, 0.0, "landed"), Phase.DONE)
     assert d.exit_code == EXIT_COMMAND_FAILED and "did not disarm" in (d.message or "")
+
+
+def test_a_land_from_altitude_is_waited_for_and_a_vehicle_that_stays_up_is_exit_5():
+    """Handed over at 25 m: PX4's LAND at 0.7 m/s takes 36 s, longer than the 20 s wait for the disarm."""
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    drv.until(VehicleView(0.1, 0.01, True, True, False, 25.0, "mission"), Phase.MISSION)
+    drv.m.abort(drv.t, "geofence", 7)
+    t0 = drv.t
+    d = drv.step(VehicleView(0.1, 0.01, True, True, False, 25.0, "mission"))
+    while drv.t - t0 < 36.0:  # comes down at 0.7 m/s in LAND
+        d = drv.step(VehicleView(0.1, 0.01, True, False, False, 25.0 - 0.7 * (drv.t - t0), "mission"))
+        assert d.exit_code is None, d.message
+    for _ in range(300):  # on the ground; the land detector disarms it 3 s later
+        d = drv.step(VehicleView(0.1, 0.01, True, False, True, 0.0, "mission"))
+    d = drv.until(VehicleView(0.1, 0.01, False, False, True, 0.0, "mission"), Phase.DONE)
+    assert d.exit_code == 7 and "geofence" in (d.message or "")
+    # the same hand-over, and the vehicle holds 25 m: bounded, and said so
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    up = VehicleView(0.1, 0.01, True, False, False, 25.0, "mission")
+    drv.until(dataclasses.replace(up, offboard=True), Phase.MISSION)
+    drv.m.abort(drv.t, "geofence", 7)
+    t0 = drv.t
+    d = drv.until(up, Phase.DONE, seconds=200)
+    waited = CFG.land_confirm_timeout_s + (25.0 - CFG.touchdown_altitude_m) / LAND_DESCENT_FLOOR_M_S
+    assert d.exit_code == EXIT_COMMAND_FAILED and "did not land: 25.0 m up" in (d.message or "")
+    assert drv.t - t0 == pytest.approx(waited, abs=0.05)
 
 
 def test_stale_telemetry_in_flight_holds_then_asks_the_vehicle_to_land():
