@@ -729,11 +729,15 @@ class FlightLoop:
         return None
 
     def _clock_tick(self, pos_ms: int, yaw_rad: float) -> None:
-        """Lockstep, the vehicle in its own LAND: a setpoint that only steps its time (level, zero thrust; a
-        vehicle out of OFFBOARD flies none, PX4's and the SITL's alike). A lockstep SITL advances one period per
-        setpoint and, without them, runs on in real time (``sitl/shell.py``); the LAND and the touchdown it ends
-        in were then sampled on the wall clock, and the touchdown speed read from them differed from run to run
-        by a few cm/s. Stepped, the whole flight is the same every run. Counted apart (``lockstep_ticks``)."""
+        """Lockstep, the vehicle in its own LAND: a setpoint that only steps its time (level, zero thrust). A
+        vehicle out of its offboard mode flies none: PX4 publishes SET_ATTITUDE_TARGET's attitude only while its
+        nav_state is OFFBOARD (MavlinkReceiver::handle_message_set_attitude_target,
+        src/modules/mavlink/mavlink_receiver.cpp), ArduCopter drops it outside its guided modes
+        (GCS_MAVLINK_Copter, ArduCopter/GCS_Mavlink.cpp), the SITL's personalities alike. A lockstep SITL
+        advances one period per setpoint and, without them, runs on in real time (``sitl/shell.py``); the LAND
+        and the touchdown it ends in were then sampled on the wall clock, and the touchdown speed read from them
+        differed from run to run by a few cm/s. Stepped, the whole flight is the same every run. Counted apart
+        (``lockstep_ticks``)."""
         frame = self.profile.setpoint(self.link.mav, pos_ms, self.link.target, quat_from_euler(0.0, 0.0, yaw_rad),
                                       (0.0, 0.0, 0.0), 0.0, TYPE_MASK_IGNORE_RATES)
         self._last_setpoint = frame
