@@ -676,9 +676,9 @@ def test_a_ground_station_heartbeat_forwarded_by_arducopter_does_not_change_the_
     assert gcs.connect(10) is not None
     stop = threading.Event()
 
-    def ground_station() -> None:  # a GCS heartbeat at 5 Hz for the whole flight, bounded in time
-        deadline = time.monotonic() + 120.0
-        while not stop.wait(0.2) and time.monotonic() < deadline:
+    def ground_station() -> None:  # a GCS heartbeat at 20 Hz for the whole flight, bounded in time (a lockstep
+        deadline = time.monotonic() + 120.0  # hover takes about 3 s of wall time)
+        while not stop.wait(0.05) and time.monotonic() < deadline:
             gcs.send(gcs.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE))
             gcs.poll(0.0)
 

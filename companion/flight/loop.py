@@ -645,8 +645,9 @@ class FlightLoop:
         if self._deferred is not None and not self.commands.busy:
             self._start(self._deferred, now)
         state = tel.state(now)
-        if ticking:
-            self._clock_tick(tel.position_ms or 0, tel.yaw_rad())
+        if ticking:  # stamped with the vehicle's clock, which runs on through rejected positions: a tick
+            # stamped with the last accepted position's time would be a repeat and stall a lockstep vehicle
+            self._clock_tick(tel.clock_ms or 0, tel.yaw_rad())
             return None
         if not d.stream or state is None:
             return None
@@ -728,7 +729,7 @@ class FlightLoop:
                               f"alt {-state.position_ned_m[2]:5.2f} m  error {err}")
         return None
 
-    def _clock_tick(self, pos_ms: int, yaw_rad: float) -> None:
+    def _clock_tick(self, clock_ms: int, yaw_rad: float) -> None:
         """Lockstep, the vehicle in its own LAND: a setpoint that only steps its time (level, zero thrust). A
         vehicle out of its offboard mode flies none: PX4 publishes SET_ATTITUDE_TARGET's attitude only while its
         nav_state is OFFBOARD (MavlinkReceiver::handle_message_set_attitude_target,
@@ -738,8 +739,8 @@ class FlightLoop:
         and the touchdown it ends in were then sampled on the wall clock, and the touchdown speed read from them
         differed from run to run by a few cm/s. Stepped, the whole flight is the same every run. Counted apart
         (``lockstep_ticks``)."""
-        frame = self.profile.setpoint(self.link.mav, pos_ms, self.link.target, quat_from_euler(0.0, 0.0, yaw_rad),
-                                      (0.0, 0.0, 0.0), 0.0, TYPE_MASK_IGNORE_RATES)
+        frame = self.profile.setpoint(self.link.mav, clock_ms, self.link.target,
+                                      quat_from_euler(0.0, 0.0, yaw_rad), (0.0, 0.0, 0.0), 0.0, TYPE_MASK_IGNORE_RATES)
         self._last_setpoint = frame
         self._send(frame)
         self._last_sent_wall = self.clock.wall()
