@@ -345,6 +345,10 @@ class OffboardMachine:
         self._confirm_altitude_m = max(self._confirm_altitude_m, v.altitude_m)
         descent_s = max(0.0, self._confirm_altitude_m - c.touchdown_altitude_m) / LAND_DESCENT_FLOOR_M_S
         if now - self.since > c.land_confirm_timeout_s + descent_s:
+            if v.telemetry_age_s > c.stale_telemetry_s:  # where it is is not known: say what is
+                return self._end(now, EXIT_COMMAND_FAILED, f"the vehicle did not disarm {now - self.since:.0f} s "
+                                 f"after it was handed to its LAND; its last position, {v.telemetry_age_s:.1f} s "
+                                 f"old, {v.altitude_m:.1f} m up")
             if not v.landed and v.altitude_m >= c.touchdown_altitude_m:
                 return self._end(now, EXIT_COMMAND_FAILED, f"the vehicle did not land: {v.altitude_m:.1f} m up "
                                  f"{now - self.since:.0f} s after it was handed to its LAND")

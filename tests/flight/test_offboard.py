@@ -195,6 +195,13 @@ def test_a_land_from_altitude_is_waited_for_and_a_vehicle_that_stays_up_is_exit_
     waited = CFG.land_confirm_timeout_s + (25.0 - CFG.touchdown_altitude_m) / LAND_DESCENT_FLOOR_M_S
     assert d.exit_code == EXIT_COMMAND_FAILED and "did not land: 25.0 m up" in (d.message or "")
     assert drv.t - t0 == pytest.approx(waited, abs=0.05)
+    # and handed over on stale telemetry that never comes back: the last position is not where it is
+    drv = Driver(OffboardMachine(OffboardConfig(stale_hold_s=1.0)))
+    fly_to_takeoff(drv)
+    drv.until(dataclasses.replace(up, offboard=True), Phase.MISSION)
+    d = drv.until(dataclasses.replace(up, offboard=True, telemetry_age_s=0.5), Phase.DONE, seconds=200)
+    assert d.exit_code == EXIT_COMMAND_FAILED and "its last position" in (d.message or "")
+    assert "did not land" not in (d.message or "")
 
 
 def test_stale_telemetry_in_flight_holds_then_asks_the_vehicle_to_land():
