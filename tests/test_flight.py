@@ -59,11 +59,10 @@ def test_calm_hover_mission(flight):
 def test_a_lockstep_flight_is_the_same_every_run_down_to_its_touchdown(flight):
     """Twice the same flight: every metric of the flight identical, the touchdown the companion read in
     the vehicle's own LAND too (stepped through it, not flown by the SITL in real time after the hand-over).
-    What may differ measures the machine (wall times) or the SITL's stream before the first setpoint, sent at
-    wall rate while time stands still (IMU samples)."""
+    What may differ measures the machine (wall times)."""
     from pymavlink import mavutil
 
-    machine = {"wall_time_s", "sim_speed_x", "loop_period_wall_p50_s", "loop_period_wall_p99_s", "imu_samples"}
+    machine = {"wall_time_s", "sim_speed_x", "loop_period_wall_p50_s", "loop_period_wall_p99_s"}
     runs = []
     for k in range(2):
         f = flight(scenario="helix_calm")

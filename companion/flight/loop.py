@@ -179,7 +179,7 @@ class FlightStats:
     impacts: int = 0
     touchdown_speed_max_m_s: float | None = None
     nan_events: int = 0
-    imu_samples: int = 0  # accelerometer readings taken (the accelerometer observer input)
+    imu_samples: int = 0  # accelerometer readings received, one per instant of the vehicle
     link_rtt_p50_s: float | None = None  # TIMESYNC round trips, on the loop's clock
     link_rtt_max_s: float | None = None
     link_compensated_s: float | None = None  # the round trip the controller took from TIMESYNC before take-off

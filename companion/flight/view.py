@@ -77,7 +77,8 @@ class VehicleTelemetry:
         self.extended: Any = None   # EXTENDED_SYS_STATE
         self.specific_force_frd_m_s2: tuple[float, float, float] | None = None  # HIGHRES_IMU or SCALED_IMU
         self.imu_clock = -math.inf        # the loop clock's time of the newest accelerometer reading
-        self.imu_samples = 0
+        self.imu_samples = 0  # distinct instants read: a frame repeating the newest one's stamp is not counted
+        self._imu_stamp_us = -1  # (a lockstep SITL repeats the standing instant at wall rate before its first step)
         self.params: dict[str, float] = {}  # PARAM_VALUEs of the vehicle (bounded: MAX_PARAMS names)
         self.heartbeat_clock = -math.inf  # the loop clock's time of the newest HEARTBEAT, s
         self.position_clock = -math.inf   # ... of the newest LOCAL_POSITION_NED
@@ -153,7 +154,10 @@ class VehicleTelemetry:
                 f = (m.xacc * k, m.yacc * k, m.zacc * k)
                 if _finite(*f) and max(abs(x) for x in f) <= MAX_SPECIFIC_FORCE_M_S2:
                     self.specific_force_frd_m_s2, self.imu_clock = f, now
-                    self.imu_samples += 1
+                    stamp_us = int(m.time_usec) if kind == "HIGHRES_IMU" else int(m.time_boot_ms) * 1000
+                    if stamp_us > self._imu_stamp_us:
+                        self.imu_samples += 1
+                        self._imu_stamp_us = stamp_us
                 else:
                     self.counters.rejected_messages += 1
         return new_position

@@ -441,7 +441,7 @@ def test_an_imu_reading_reaches_the_controller_only_while_fresh(config):
             c.mav.highres_imu_encode(10_000, 0.1, 0.0, -9.8, 0, 0, 0, 0, 0, 0, 1013, 0, 0, 25, 7),
             c.mav.scaled_imu_encode(10, 0, 0, 200_00, 0, 0, 0, 0, 0, 0, 0)]  # 20 g: beyond an IMU's range
     decoded = [m for msg in msgs for m in Codec(250, 1).decode(c.encode(msg))]
-    tel.ingest(decoded, 5.0)
+    tel.ingest(decoded + decoded[3:4], 5.0)  # the reading's instant once more: one reading
     assert tel.imu_samples == 1 and tel.counters.rejected_messages == 1
     fresh, stale = tel.state(5.05), tel.state(5.5)
     assert fresh is not None and fresh.specific_force_frd_m_s2 == pytest.approx((0.1, 0.0, -9.8), abs=1e-5)
