@@ -737,7 +737,7 @@ class FlightLoop:
         (GCS_MAVLINK_Copter, ArduCopter/GCS_Mavlink.cpp), the SITL's personalities alike. A lockstep SITL
         advances one period per setpoint and, without them, runs on in real time (``sitl/shell.py``); the LAND
         and the touchdown it ends in were then sampled on the wall clock, and the touchdown speed read from them
-        differed from run to run by a few cm/s. Stepped, the whole flight is the same every run. Counted apart
+        differed from run to run by up to 1.3 cm/s. Stepped, the whole flight is the same every run. Counted apart
         (``lockstep_ticks``)."""
         frame = self.profile.setpoint(self.link.mav, clock_ms, self.link.target,
                                       quat_from_euler(0.0, 0.0, yaw_rad), (0.0, 0.0, 0.0), 0.0, TYPE_MASK_IGNORE_RATES)
