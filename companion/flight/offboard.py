@@ -232,7 +232,10 @@ class OffboardMachine:
                 self.counters.link_losses += 1
             if now - self._link_lost_since > c.link_lost_exit_s:
                 return self._end(now, 4, f"link lost: no HEARTBEAT for {v.heartbeat_age_s:.1f} s")
-            return Decision(flying, "hold_level" if flying else "idle", message="link lost: waiting")
+            # level at the hover thrust in the air; on the ground (a touchdown, its LAND pending) no thrust
+            # that could lift it off again
+            hold = flying and v.altitude_m >= c.touchdown_altitude_m
+            return Decision(flying, "hold_level" if hold else "idle", message="link lost: waiting")
         self._link_lost_since = None
         # -- interrupt -----------------------------------------------------------------------------
         if self._interrupted:

@@ -100,6 +100,13 @@ def test_link_lost_in_flight_holds_level_then_ends_with_exit_4():
     d = drv.until(lost, Phase.DONE)
     assert d.exit_code == EXIT_LINK_LOST and drv.t - t0 == pytest.approx(CFG.link_lost_exit_s, abs=0.02)
     assert drv.m.counters.link_losses == 1
+    # on the ground after a touchdown in the mission, the LAND asked: no hover thrust to lift it off again
+    drv = Driver(OffboardMachine(CFG), refuse={"land"})
+    fly_to_takeoff(drv)
+    drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "mission"), Phase.MISSION)
+    drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "mission"), Phase.LAND_CONFIRM)
+    d = drv.step(VehicleView(CFG.heartbeat_timeout_s + 0.1, 0.01, True, True, True, 0.0, "mission"))
+    assert "link lost" in (d.message or "") and d.control == "idle"
 
 
 def test_offboard_refused_is_retried_with_backoff_a_bounded_number_of_times():
