@@ -11,7 +11,9 @@
 - HEARTBEAT older than ``heartbeat_timeout_s`` = link lost: reported; after ``link_lost_exit_s`` more
   it ends with :data:`EXIT_LINK_LOST`.
 - Telemetry older than ``stale_telemetry_s`` in flight: hold level at the hover thrust estimate for at
-  most ``stale_hold_s``, then ask the vehicle to LAND.
+  most ``stale_hold_s``, then ask the vehicle to LAND. Every such hold (a lost link, stale or implausible
+  telemetry, a LAND not yet taken) is at no thrust where the last altitude is on the ground: never a
+  lift-off blind.
 - ``sensor_failure_run`` positions in a row rejected as impossible (a jump, a value no quadrotor has): a
   failed sensor or a lying link. No hold on it: ask the vehicle to LAND at once, on its own estimator.
 - Offboard refused (DENIED, TEMPORARILY_REJECTED) or no ACK: retry with backoff, bounded; arming
@@ -232,10 +234,7 @@ class OffboardMachine:
                 self.counters.link_losses += 1
             if now - self._link_lost_since > c.link_lost_exit_s:
                 return self._end(now, 4, f"link lost: no HEARTBEAT for {v.heartbeat_age_s:.1f} s")
-            # level at the hover thrust in the air; on the ground (a touchdown, its LAND pending) no thrust
-            # that could lift it off again
-            hold = flying and v.altitude_m >= c.touchdown_altitude_m
-            return Decision(flying, "hold_level" if hold else "idle", message="link lost: waiting")
+            return Decision(flying, self._hold(v) if flying else "idle", message="link lost: waiting")
         self._link_lost_since = None
         # -- interrupt -----------------------------------------------------------------------------
         if self._interrupted:
@@ -255,7 +254,7 @@ class OffboardMachine:
             self.counters.stale_events += 1
             self.abort(now, f"position telemetry implausible ({v.implausible_run} in a row: a failed sensor or a "
                        f"lying link): handed to the vehicle's LAND", EXIT_MISSION_FAILED)
-            return self._command(now, "land", True, "hold_level", "position telemetry implausible: asking the "
+            return self._command(now, "land", True, self._hold(v), "position telemetry implausible: asking the "
                                  "vehicle to land")
         # -- stale telemetry -----------------------------------------------------------------------
         if flying and ph is not Phase.LAND_CONFIRM and v.telemetry_age_s > c.stale_telemetry_s:
@@ -266,8 +265,8 @@ class OffboardMachine:
                 self._go(now, Phase.LAND_CONFIRM)
                 self._aborted = True
                 self._failure = self._failure or "telemetry stale (lost or implausible): handed to the vehicle's LAND"
-                return self._command(now, "land", True, "hold_level", "telemetry stale: asking the vehicle to land")
-            return Decision(True, "hold_level", message="telemetry stale: holding level")
+                return self._command(now, "land", True, self._hold(v), "telemetry stale: asking the vehicle to land")
+            return Decision(True, self._hold(v), message="telemetry stale: holding level")
         self._stale_since = None
         # -- the sequence --------------------------------------------------------------------------
         if ph is Phase.CONNECTING:
@@ -358,12 +357,17 @@ class OffboardMachine:
             return self._end(now, EXIT_COMMAND_FAILED, "the vehicle did not disarm after landing")
         if not self._land_requested:
             # until the vehicle has taken the LAND it flies what it is sent: after an abort in the air (the
-            # command lost, refused or not yet answered) level at the hover thrust, never zero thrust. The
-            # altitude says where it is (the landed state lags by its stream's period: a vehicle that leaves
-            # the fence at take-off is still "on the ground" for up to 0.5 s)
-            airborne = self._aborted and v.altitude_m >= c.touchdown_altitude_m
-            return self._command(now, "land", True, "hold_level" if airborne else "idle")
+            # command lost, refused or not yet answered) level at the hover thrust, never zero thrust
+            return self._command(now, "land", True, self._hold(v) if self._aborted else "idle")
         return Decision(False, "idle")
+
+    def _hold(self, v: VehicleView) -> str:
+        """What to hold while the companion cannot fly (a lost link, stale or implausible telemetry, a LAND not
+        yet taken): level at the hover thrust estimate in the air, no thrust on the ground (before lift-off,
+        after a touchdown), where the hover thrust could lift the vehicle off blind. The altitude, the last
+        accepted, says where it is: the landed state lags by its stream's period (a vehicle that leaves the
+        fence at take-off is still "on the ground" for up to 0.5 s)."""
+        return "hold_level" if v.altitude_m >= self.c.touchdown_altitude_m else "idle"
 
     def _command(self, now: float, name: str, stream: bool, control: str, message: str | None = None) -> Decision:
         if self._pending is not None or now < self._next_try:

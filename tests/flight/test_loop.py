@@ -186,10 +186,20 @@ def test_a_foreign_heartbeat_does_not_change_the_flight(config):
     assert loop.telemetry.system_id == 1 and loop.telemetry.counters.foreign_messages >= 5
 
 
+def _climb(loop: FlightLoop, link: VehicleLink, ap: ScriptedAutopilot, clock: ManualClock, to_m: float = 1.0) -> None:
+    """The scripted vehicle climbs at 1 m/s to ``to_m`` (it does not fly what it is sent)."""
+    ap.velocity_ned_m_s = (0.0, 0.0, -1.0)
+    for k in range(int(to_m * 100) + 1):
+        ap.position_ned_m = (ap.position_ned_m[0], ap.position_ned_m[1], -0.01 * k)
+        assert run(loop, link, ap, clock, 0.01) is None
+    ap.velocity_ned_m_s = (0.0, 0.0, 0.0)
+
+
 def test_stale_telemetry_holds_level_at_hover_thrust_then_asks_to_land(config):
     clock = ManualClock()
     loop, link, ap = make_loop(config, WallClock(clock.wall))
     assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    _climb(loop, link, ap, clock)
     ap.send_position = False  # heartbeats go on, position and attitude stop
     n_before = len(ap.setpoints())
     assert run(loop, link, ap, clock, 2.5, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
@@ -204,6 +214,19 @@ def test_stale_telemetry_holds_level_at_hover_thrust_then_asks_to_land(config):
     run(loop, link, ap, clock, 0.5)
     assert ap.commands(MavCmd.NAV_LAND), "the vehicle was asked to land"
     assert loop.machine.counters.stale_events == 1
+
+
+def test_stale_telemetry_before_lift_off_never_lifts_the_vehicle_off_blind(config):
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    ap.send_position = False  # on the ground, armed, taking off: the telemetry stops
+    n_before = len(ap.setpoints())
+    assert run(loop, link, ap, clock, 2.5, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
+    sent = ap.setpoints()[n_before:]  # the take-off flies on the last state for stale_telemetry_s, then holds
+    held = [s for s in sent if s.type_mask == 7]
+    assert loop.machine.phase is Phase.LAND_CONFIRM and len(held) >= 95 and len(sent) - len(held) <= 32
+    assert all(s.thrust == 0.0 and abs(s.q[0] - 1.0) < 1e-6 for s in held)  # level, no thrust: it stays down
 
 
 def test_lockstep_clock_ticks_on_new_positions_with_the_vehicles_dt_and_resends_a_lost_setpoint(config):
