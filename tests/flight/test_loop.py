@@ -417,10 +417,7 @@ def test_an_abort_in_the_air_holds_the_hover_thrust_until_the_land_is_accepted(c
     loop, link, ap = make_loop(cfg, WallClock(clock.wall))
     assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
     ap.silent.add(MavCmd.NAV_LAND)
-    ap.velocity_ned_m_s = (0.0, 0.0, -1.0)
-    for k in range(100):  # climbs to 1 m at 1 m/s
-        ap.position_ned_m = (0.0, 0.0, -0.01 * k)
-        assert run(loop, link, ap, clock, 0.01) is None
+    _climb(loop, link, ap, clock)
     ap.velocity_ned_m_s = (0.0, 2.0, 0.0)
     for k in range(200):  # then drifts east at 2 m/s, out of the fence
         ap.position_ned_m = (0.0, 0.02 * k, -1.0)
