@@ -467,6 +467,47 @@ def test_telemetry_blackout_runs_the_stale_path_and_the_flight_goes_on(flight):
             proc.kill()
 
 
+def test_a_blackout_longer_than_the_stale_hold_hands_over_to_land_and_the_lockstep_land_ends_on_the_ground(flight):
+    """No position or attitude from the vehicle (its HEARTBEATs come on) until the companion has asked for its
+    LAND: the SITL's clock stands while the companion's setpoints repeat one instant (answered as repeats);
+    once the telemetry is back the companion's ticks step the vehicle's LAND on from its first new instant,
+    down to the disarm: exit 6 (the stale telemetry), the vehicle on the ground."""
+    import threading
+
+    f = flight(scenario=None)
+    companion_port = free_udp_port()
+    relay = Relay(f.port, companion_port)
+    f.port = companion_port
+    dark = threading.Event()
+    relay.to_companion = lambda m: None if dark.is_set() and m.get_type() in (
+        "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION") else m
+    proc = subprocess.Popen(f.companion_args("--controller", "ladrc", mission="hover"), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        lines = []
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("companion: mission"):
+                break
+        dark.set()
+        for line in proc.stdout:
+            lines.append(line)
+            if "asking the vehicle to land" in line:
+                break
+        dark.clear()
+        out, _ = proc.communicate(timeout=120)
+        text = "".join(lines) + out
+        assert proc.returncode == 6 and "telemetry stale" in text, text
+    finally:
+        relay.close()
+        if proc.poll() is None:
+            proc.kill()
+    truth = f.truth()
+    assert truth["lockstep_repeats"] > 20, truth  # the SITL's clock stood while the telemetry was dark
+    assert truth["on_ground"] and not truth["armed"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
+
+
 def test_ctrl_c_lands_the_vehicle_before_exiting(flight):
     f = flight(scenario=None)
     proc = subprocess.Popen(f.companion_args("--controller", "pid", mission="helix"), cwd=REPO,

@@ -294,6 +294,7 @@ class FlightLoop:
         self._sent = 0
         self._retransmits = 0
         self._ticks = 0  # lockstep: setpoints that only stepped the vehicle's time (its LAND)
+        self._last_tick_ms: int | None = None
         self._dts: list[float] = []
         self._send_walls: list[float] = []
         self.touchdowns = TouchdownMonitor(config.touchdown)
@@ -632,7 +633,7 @@ class FlightLoop:
 
     def _control(self, now: float, d: Decision) -> FlightResult | None:
         ticking = self.lockstep and not d.stream and self.machine.phase is Phase.LAND_CONFIRM
-        self._streaming = d.stream or ticking
+        self._streaming = d.stream  # (a tick is never resent: below)
         if d.message and d.message != self._message:
             self._message = d.message
             if self.progress:
@@ -738,7 +739,15 @@ class FlightLoop:
         advances one period per setpoint and, without them, runs on in real time (``sitl/shell.py``); the LAND
         and the touchdown it ends in were then sampled on the wall clock, and the touchdown speed read from them
         differed from run to run by up to 1.3 cm/s. Stepped, the whole flight is the same every run. Counted apart
-        (``lockstep_ticks``)."""
+        (``lockstep_ticks``).
+
+        One tick per new instant of the vehicle, never resent: a tick on a clock that stands (a telemetry
+        blackout) would be a repeat, which the SITL answers without stepping and which keeps it from falling
+        back to real time: the LAND would stand still. Without ticks the SITL runs its LAND on in real time
+        after 0.2 s, as it did before them, and the ticks resume with its first new instant."""
+        if clock_ms == self._last_tick_ms:
+            return
+        self._last_tick_ms = clock_ms
         frame = self.profile.setpoint(self.link.mav, clock_ms, self.link.target,
                                       quat_from_euler(0.0, 0.0, yaw_rad), (0.0, 0.0, 0.0), 0.0, TYPE_MASK_IGNORE_RATES)
         self._last_setpoint = frame

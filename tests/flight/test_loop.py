@@ -259,6 +259,37 @@ def test_lockstep_clock_ticks_on_new_positions_with_the_vehicles_dt_and_resends_
     assert (resent.q, resent.thrust, resent.time_boot_ms) == (last.q, last.thrust, last.time_boot_ms)
 
 
+def test_in_lockstep_the_vehicles_land_is_stepped_one_tick_per_instant_and_a_standing_clock_gets_none(config):
+    """Handed to its LAND, the vehicle is stepped by a level zero-thrust setpoint per new instant of its clock;
+    when its clock stands (a blackout; the SITL answering repeats) no tick, and none resent, so that the SITL
+    falls back to real time instead of standing still."""
+    cfg = dataclasses.replace(config, geofence=dataclasses.replace(config.geofence, radius_m=3.0),
+                              link=dataclasses.replace(config.link, lockstep=True))
+    wall = ManualClock()
+    loop, link, ap = make_loop(cfg, LockstepClock(wall.wall))
+    assert run(loop, link, ap, wall, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    _climb(loop, link, ap, wall)
+    ap.position_ned_m = (0.0, 3.5, -1.0)  # out of the fence (a jump: rejected, then the run of them hands over)
+    assert run(loop, link, ap, wall, 2.0, until=lambda lp: bool(ap.commands(MavCmd.NAV_LAND))) is None
+    ap.mode = px4_custom_mode(Px4Main.AUTO, Px4AutoSub.LAND)
+    assert run(loop, link, ap, wall, 0.1) is None
+    ap.step(0)  # collect what was sent (the same instant again: no new instant for the loop)
+    n = len(ap.setpoints())
+    assert run(loop, link, ap, wall, 1.0) is None  # 100 new instants
+    ap.step(0)
+    ticks = ap.setpoints()[n:]
+    assert len(ticks) == 100 and loop._ticks >= 100
+    assert all(t.thrust == 0.0 and t.type_mask == 7 for t in ticks)
+    assert len({t.time_boot_ms for t in ticks}) == 100  # one per instant, each a new one
+    n, before = len(ap.setpoints()), loop._retransmits
+    for _ in range(100):  # 1 s of wall time, the vehicle's clock standing
+        wall.t += 0.01
+        ap.step(0)
+        assert loop.tick(link.poll(0.0)) is None
+    ap.step(0)
+    assert len(ap.setpoints()) == n and loop._retransmits == before
+
+
 def test_in_lockstep_one_setpoint_starts_a_vehicle_clock_standing_at_zero(config):
     """Before its first step the SITL's clock stands at 0 and a setpoint answering it is stamped 0, which the
     SITL cannot tell from a new one. A second setpoint while the first step is slow (resent, or ticked on the
