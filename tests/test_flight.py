@@ -9,6 +9,7 @@ import sys
 import time
 import tomllib
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -434,7 +435,9 @@ def test_ten_percent_packet_loss_the_mission_still_completes(flight):
         relay.close()
 
 
-def test_telemetry_blackout_runs_the_stale_path_and_the_flight_goes_on(flight):
+def _hover_with_a_dark_spell(flight, dark: Any, until: str) -> tuple[int, str, Any]:
+    """A hover through a relay: ``dark(relay, True)`` once the mission begins, ``dark(relay, False)`` once a line
+    of the companion's contains ``until``; the companion's exit code, its output and the :class:`Flight`."""
     f = flight(scenario=None)
     companion_port = free_udp_port()
     relay = Relay(f.port, companion_port)
@@ -448,23 +451,29 @@ def test_telemetry_blackout_runs_the_stale_path_and_the_flight_goes_on(flight):
             lines.append(line)
             if line.startswith("companion: mission"):
                 break
-        relay.blackout.set()  # nothing from the vehicle for ~1 s of wall time
-        assert proc.stdout is not None
+        dark(relay, True)
         for line in proc.stdout:
             lines.append(line)
-            if "telemetry stale" in line:
+            if until in line:
                 break
-        relay.blackout.clear()
+        dark(relay, False)
         out, _ = proc.communicate(timeout=120)
-        text = "".join(lines) + out
-        assert proc.returncode == 0, text
-        assert "telemetry stale: holding level" in text
-        m = json.loads((f.tmp / "rep" / "metrics.json").read_text())
-        assert m["stale_telemetry_events"] >= 1
+        return proc.returncode, "".join(lines) + out, f
     finally:
         relay.close()
         if proc.poll() is None:
             proc.kill()
+
+
+def test_telemetry_blackout_runs_the_stale_path_and_the_flight_goes_on(flight):
+    def blackout(relay: Relay, on: bool) -> None:  # nothing from the vehicle for ~1 s of wall time
+        (relay.blackout.set if on else relay.blackout.clear)()
+
+    code, text, f = _hover_with_a_dark_spell(flight, blackout, "telemetry stale")
+    assert code == 0, text
+    assert "telemetry stale: holding level" in text
+    m = json.loads((f.tmp / "rep" / "metrics.json").read_text())
+    assert m["stale_telemetry_events"] >= 1
 
 
 def test_a_blackout_longer_than_the_stale_hold_hands_over_to_land_and_the_lockstep_land_ends_on_the_ground(flight):
@@ -472,37 +481,12 @@ def test_a_blackout_longer_than_the_stale_hold_hands_over_to_land_and_the_lockst
     LAND: the SITL's clock stands while the companion's setpoints repeat one instant (answered as repeats);
     once the telemetry is back the companion's ticks step the vehicle's LAND on from its first new instant,
     down to the disarm: exit 6 (the stale telemetry), the vehicle on the ground."""
-    import threading
+    def positions_dark(relay: Relay, on: bool) -> None:
+        relay.to_companion = (lambda m: None if m.get_type() in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
+                              else m) if on else None
 
-    f = flight(scenario=None)
-    companion_port = free_udp_port()
-    relay = Relay(f.port, companion_port)
-    f.port = companion_port
-    dark = threading.Event()
-    relay.to_companion = lambda m: None if dark.is_set() and m.get_type() in (
-        "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION") else m
-    proc = subprocess.Popen(f.companion_args("--controller", "ladrc", mission="hover"), cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        lines = []
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line)
-            if line.startswith("companion: mission"):
-                break
-        dark.set()
-        for line in proc.stdout:
-            lines.append(line)
-            if "asking the vehicle to land" in line:
-                break
-        dark.clear()
-        out, _ = proc.communicate(timeout=120)
-        text = "".join(lines) + out
-        assert proc.returncode == 6 and "telemetry stale" in text, text
-    finally:
-        relay.close()
-        if proc.poll() is None:
-            proc.kill()
+    code, text, f = _hover_with_a_dark_spell(flight, positions_dark, "asking the vehicle to land")
+    assert code == 6 and "telemetry stale" in text, text
     truth = f.truth()
     assert truth["lockstep_repeats"] > 20, truth  # the SITL's clock stood while the telemetry was dark
     assert truth["on_ground"] and not truth["armed"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
