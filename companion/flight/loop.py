@@ -645,11 +645,11 @@ class FlightLoop:
             self._start(d.command, now)
         if self._deferred is not None and not self.commands.busy:
             self._start(self._deferred, now)
-        state = tel.state(now)
         if ticking:  # stamped with the vehicle's clock, which runs on through rejected positions: a tick
             # stamped with the last accepted position's time would be a repeat and stall a lockstep vehicle
             self._clock_tick(tel.clock_ms or 0, tel.yaw_rad())
             return None
+        state = tel.state(now)
         if not d.stream or state is None:
             return None
         if self._takeoff_ms is not None and self._flight_t0_ms is None:
@@ -750,7 +750,6 @@ class FlightLoop:
         self._last_tick_ms = clock_ms
         frame = self.profile.setpoint(self.link.mav, clock_ms, self.link.target,
                                       quat_from_euler(0.0, 0.0, yaw_rad), (0.0, 0.0, 0.0), 0.0, TYPE_MASK_IGNORE_RATES)
-        self._last_setpoint = frame
         self._send(frame)
         self._last_sent_wall = self.clock.wall()
         self._ticks += 1
