@@ -8,13 +8,15 @@ another system and non-finite setpoints are counted and dropped (:class:`ShellSt
 
 Pacing (``speed``): ``1.0`` real time, ``N`` N× real time, or ``lockstep``: simulated time advances one
 ``lockstep_period_s`` per received setpoint (deterministic, as fast as the client answers) and falls
-back to real time when setpoints stop for ``lockstep_fallback_s`` of wall time, so heartbeats and the
-offboard-loss failsafe still run (counted while armed in OFFBOARD:
+back to real time when no setpoint has stepped it for ``lockstep_fallback_s`` of wall time, so heartbeats and
+the offboard-loss failsafe still run (counted while armed in OFFBOARD:
 ``ShellStats.realtime_fallback_offboard_s``, in ``sitl run --truth-summary``; such a flight is no longer
 deterministic). A setpoint repeating the one that made the last step (the same nonzero ``time_boot_ms``)
-does not step (:meth:`MavlinkShell._repeated`). Before the first setpoint, simulated time stands at its
-start (every lockstep flight begins at the same instant of its scenario) while the links are sent the
-standing state at wall rate, so a client can connect. Every timestamp on the wire is simulated time.
+does not step (:meth:`MavlinkShell._repeated`), nor does it hold the fallback off: a client that only
+repeats has stopped hearing the vehicle, whose time runs on as a real vehicle's would. Before the first
+setpoint, simulated time stands at its start (every lockstep flight begins at the same instant of its
+scenario) while the links are sent the standing state at wall rate, so a client can connect. Every
+timestamp on the wire is simulated time.
 """
 from __future__ import annotations
 
@@ -178,7 +180,7 @@ class MavlinkShell:
                                   {mid: 0.0 for mid in DEFAULT_RATES_HZ}) for ep in endpoints}
         self._wall0 = time.monotonic()
         self._sim0 = 0.0
-        self._last_setpoint_wall = -math.inf
+        self._last_step_wall = -math.inf  # lockstep: when a setpoint last stepped the vehicle (wall clock)
         self._fell_back = False  # lockstep: in a real-time fallback since the last setpoint
         self._stats_period = stats_period_s
         self._stats_next = time.monotonic() + stats_period_s
@@ -352,10 +354,10 @@ class MavlinkShell:
                 return
             self.stats.setpoints += 1
             if self.lockstep:
-                self._last_setpoint_wall = time.monotonic()
                 if msg.time_boot_ms != 0 and msg.time_boot_ms == self._stepped_on_ms and self._ms_per_step:
                     self._repeated(endpoint)
                     return
+                self._last_step_wall = time.monotonic()
                 self._stepped_on_ms = msg.time_boot_ms
                 self.sim.advance(self.lockstep_period_s)
                 self.stats.lockstep_steps += 1
@@ -483,7 +485,15 @@ class MavlinkShell:
         repeat is applied (the same setpoint) but does not step; the present instant's position and attitude
         go to its sender again, from the measurement already made at this instant, in case the repeat
         came because they were lost. A client that stamps nothing (0) steps on every setpoint, and so does every
-        client when the period is under 1 ms (two instants can share a time_boot_ms)."""
+        client when the period is under 1 ms (two instants can share a time_boot_ms).
+
+        Nor does a repeat keep the vehicle in lockstep: only a step holds off the real-time fallback. A client
+        that repeats for ``lockstep_fallback_s`` (0.2 s, five of the companion's resends) has not heard the
+        vehicle's telemetry for that long (a downlink lost, positions dark); a real vehicle's time does not
+        stand then, and it flies what the setpoints carry (the companion's stale-telemetry hold) at the speed of
+        the wall. Holding off the fallback on repeats stood the vehicle's clock still through the blackout: the
+        hold the companion timed on its own clock was never flown, and its LAND asked at the end of it began
+        where the hold had."""
         self.stats.lockstep_repeats += 1
         intervals, _ = self._streams[id(endpoint)]
         for mid in (M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
@@ -575,7 +585,7 @@ class MavlinkShell:
             return
         falling_back = False
         if self.lockstep:
-            if now - self._last_setpoint_wall < self.lockstep_fallback_s:
+            if now - self._last_step_wall < self.lockstep_fallback_s:
                 self._wall0, self._sim0 = now, self.sim.t  # setpoints drive time; keep the anchor fresh
                 self._fell_back = False
                 return

@@ -477,10 +477,13 @@ def test_telemetry_blackout_runs_the_stale_path_and_the_flight_goes_on(flight):
 
 
 def test_a_blackout_longer_than_the_stale_hold_hands_over_to_land_and_the_lockstep_land_ends_on_the_ground(flight):
-    """No position or attitude from the vehicle (its HEARTBEATs come on) until the companion has asked for its
-    LAND: the SITL's clock stands while the companion's setpoints repeat one instant (answered as repeats);
-    once the telemetry is back the companion's ticks step the vehicle's LAND on from its first new instant,
-    down to the disarm: exit 6 (the stale telemetry), the vehicle on the ground."""
+    """No position or attitude from the vehicle (its HEARTBEATs and other streams come on) until the companion
+    has asked for its LAND. The companion's setpoints repeat the last instant it knows; 0.2 s of repeats and
+    the SITL flies on in real time, as a vehicle would, the companion's stale hold (0.3 s stale, then 2 s of
+    hold, level at the hover thrust: in OFFBOARD, not stepped) and then its LAND; once the telemetry is back
+    the companion's ticks step that LAND on from its first new instant, down to the disarm: exit 6 (the stale
+    telemetry), the vehicle on the ground. (Before, the repeats stood the SITL's clock still: the hold was
+    timed and never flown.)"""
     def positions_dark(relay: Relay, on: bool) -> None:
         relay.to_companion = (lambda m: None if m.get_type() in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
                               else m) if on else None
@@ -488,7 +491,11 @@ def test_a_blackout_longer_than_the_stale_hold_hands_over_to_land_and_the_lockst
     code, text, f = _hover_with_a_dark_spell(flight, positions_dark, "asking the vehicle to land")
     assert code == 6 and "telemetry stale" in text, text
     truth = f.truth()
-    assert truth["lockstep_repeats"] > 20, truth  # the SITL's clock stood while the telemetry was dark
+    assert truth["lockstep_repeats"] > 20, truth  # the companion repeated its last instant while dark ...
+    # ... and the vehicle flew the hold in real time, in OFFBOARD: stale_telemetry_s + stale_hold_s, less the
+    # SITL's 0.2 s before it runs on, and the LAND command's round trip
+    assert truth["realtime_fallbacks"] >= 1 and 1.8 < truth["realtime_fallback_offboard_s"] < 3.0, truth
+    assert truth["max_altitude_m"] < 1.5 + 0.3, truth  # held level at the hover thrust: no climb away
     assert truth["on_ground"] and not truth["armed"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
 
 

@@ -2,6 +2,7 @@
 import json
 import math
 import os
+import time
 from typing import Any
 
 import numpy as np
@@ -188,6 +189,47 @@ def test_a_lockstep_setpoint_sent_twice_steps_once(sitl_factory, tmp_path):
     s.stop()
     truth = json.loads((tmp_path / "truth.json").read_text())
     assert truth["lockstep_repeats"] == 1
+
+
+def test_a_lockstep_client_that_only_repeats_lets_the_vehicle_fly_on_in_real_time(sitl_factory, tmp_path):
+    """A client that hears nothing new resends its last setpoint (a repeat, stepping nothing). Once it has done
+    only that for the fallback's 0.2 s, its downlink is lost: the vehicle's time runs on in real time, flying
+    the setpoint the repeats carry, still in OFFBOARD (they are a stream); a new instant's setpoint steps it
+    again, one period a setpoint. Before, the repeats held the vehicle's clock still for as long as they came."""
+    s = sitl_factory("--speed", LOCKSTEP, "--truth-summary", str(tmp_path / "truth.json"))
+    link = s.link()
+    drv = _take_off_in_offboard(link, Lockstep(link), altitude_m=1.0)
+    drv.step(20)
+
+    def stamped(t_ms):
+        return link.mav.set_attitude_target_encode(t_ms, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, HOVER)
+
+    link.send(stamped(drv.t_ms))  # steps ...
+    m = link.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > drv.t_ms, 5.0)
+    assert m is not None and m.time_boot_ms == drv.t_ms + 10
+    t_stood = m.time_boot_ms
+    repeats, moved, deadline = 0, None, time.monotonic() + 5.0
+    while moved is None and time.monotonic() < deadline:  # ... and then only repeats, every 40 ms at most
+        link.send(stamped(drv.t_ms))
+        repeats += 1
+        moved = link.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > t_stood + 300, 0.04)
+    assert moved is not None, "the vehicle's clock stood through the repeats"
+    assert repeats >= 5  # not before the fallback's 0.2 s of wall time
+    hb = link.wait("HEARTBEAT", 3.0)
+    assert hb is not None and hb.custom_mode == OFFBOARD and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    stamps = []
+    latest = moved.time_boot_ms
+    for _ in range(20):  # the client hears the vehicle again: each setpoint answers the newest instant
+        link.send(stamped(latest))
+        m = link.wait(lambda m, t=latest: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > t, 5.0)
+        assert m is not None, "lockstep stalled"
+        latest = m.time_boot_ms
+        stamps.append(latest)
+    assert set(np.diff(stamps)) == {10}  # in lockstep again
+    s.stop()
+    truth = json.loads((tmp_path / "truth.json").read_text())
+    assert truth["realtime_fallbacks"] == 1 and truth["realtime_fallback_offboard_s"] > 0.25
+    assert truth["lockstep_repeats"] >= 5 and truth["armed"]
 
 
 def test_stream_loss_fails_safe_lands_and_disarms(sitl_factory, tmp_path):
