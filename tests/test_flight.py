@@ -60,14 +60,38 @@ def test_calm_hover_mission(flight):
 def test_a_lockstep_flight_is_the_same_every_run_down_to_its_touchdown(flight):
     """Twice the same flight: every metric of the flight identical, the touchdown the companion read in
     the vehicle's own LAND too (stepped through it, not flown by the SITL in real time after the hand-over).
-    What may differ measures the machine (wall times)."""
+    What may differ measures the machine (wall times). A third time through a relay that loses two of the
+    LAND's ticks: each is resent after 40 ms, and the flight is the same but for those two resends (a lost
+    tick was not resent before, and the SITL ran that LAND on in real time)."""
     from pymavlink import mavutil
 
     machine = {"wall_time_s", "sim_speed_x", "loop_period_wall_p50_s", "loop_period_wall_p99_s"}
+    land_asked, ticks_seen, lost = [False], set(), [3, 60]
+
+    def lose_two_ticks(msg: Any) -> Any:
+        if msg.get_type() == "COMMAND_LONG" and msg.command == M.MAV_CMD_NAV_LAND:
+            land_asked[0] = True
+        elif (land_asked[0] and msg.get_type() == "SET_ATTITUDE_TARGET" and msg.thrust == 0.0
+              and msg.time_boot_ms not in ticks_seen):
+            ticks_seen.add(msg.time_boot_ms)
+            if len(ticks_seen) in lost:
+                return None  # its first sending; a resend (the same instant) passes
+        return msg
+
     runs = []
-    for k in range(2):
+    for k in range(3):
         f = flight(scenario="helix_calm")
-        r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover", report=f"rep{k}")
+        relay = None
+        if k == 2:
+            companion_port = free_udp_port()
+            relay = Relay(f.port, companion_port)
+            relay.to_vehicle = lose_two_ticks
+            f.port = companion_port
+        try:
+            r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover", report=f"rep{k}")
+        finally:
+            if relay is not None:
+                relay.close()
         assert r.returncode == 0, r.stdout + r.stderr
         log = mavutil.mavlink_connection(str(f.tmp / f"rep{k}" / "flight.tlog"))
         after_land: list[tuple[int, float, float]] | None = None
@@ -77,12 +101,17 @@ def test_a_lockstep_flight_is_the_same_every_run_down_to_its_touchdown(flight):
             elif msg.get_type() == "LOCAL_POSITION_NED" and after_land is not None:
                 after_land.append((msg.time_boot_ms, msg.z, msg.vz))
         runs.append((m, f.truth(), after_land))
-    (a, truth_a, land_a), (b, truth_b, land_b) = runs
+    (a, truth_a, land_a), (b, truth_b, land_b), (c, truth_c, land_c) = runs
     assert a["touchdowns"] >= 1 and 0.0 < a["touchdown_speed_max_m_s"] < 1.0 and a["lockstep_ticks"] > 100
     assert {k: v for k, v in a.items() if k not in machine} == {k: v for k, v in b.items() if k not in machine}
     assert truth_a["max_touchdown_speed_m_s"] == truth_b["max_touchdown_speed_m_s"]
     assert land_a and len(land_a) > 100 and land_a == land_b  # the LAND sampled alike: one step a sample
     assert {t1 - t0 for (t0, _, _), (t1, _, _) in zip(land_a, land_a[1:], strict=False)} == {10}
+    assert len(ticks_seen) > max(lost) and a["setpoint_retransmits"] == 0 and c["setpoint_retransmits"] == 2
+    resends = machine | {"setpoint_retransmits"}
+    assert {k: v for k, v in a.items() if k not in resends} == {k: v for k, v in c.items() if k not in resends}
+    assert land_c == land_a  # stepped through, each instant 10 ms on from the last
+    assert truth_c["max_touchdown_speed_m_s"] == truth_a["max_touchdown_speed_m_s"]
 
 
 @pytest.mark.parametrize("extra", ["[controller.model]\nmass_kg = 0.455", "[thrust_map]\nmax_thrust_n = 26.0"],

@@ -8,7 +8,7 @@ Each tick takes the messages that arrived since the last one and
    LOCAL_POSITION_NED (the vehicle's time drives the loop and dt), resending the last setpoint when the
    vehicle has been quiet for 40 ms while streaming (a lost setpoint stalls a lockstep vehicle), and
    through the vehicle's own LAND sending a level zero-thrust setpoint a step, which only steps its time
-   (:meth:`FlightLoop._clock_tick`: the landing is then as deterministic as the flight);
+   (:meth:`FlightLoop._clock_tick`: the landing is then as deterministic as the flight), resent alike;
 3. asks the :class:`~companion.flight.offboard.OffboardMachine` what to do (stream, command, end);
 4. computes thrust and attitude with the :class:`~companion.control.ThrustAttitudeController` on the
    mission reference (measured NED position and velocity, ``q_nb``, FRD rates in; dt from the
@@ -68,7 +68,7 @@ __all__ = ["FlightLoop", "FlightResult", "FlightStats", "Clock", "WallClock", "L
            "LOCKSTEP_RESEND_AFTER_S", "LOCKSTEP_FALLBACK_S"]
 
 LOCKSTEP_RESEND_AFTER_S = 0.04
-"""Lockstep: resend the last setpoint after this much wall time without new telemetry while streaming."""
+"""Lockstep: resend the last setpoint (or LAND tick) after this much wall time without new telemetry."""
 LOCKSTEP_FALLBACK_S = 0.5
 """Lockstep: a vehicle quiet for this long (wall s) no longer paces the loop; it ticks on the clock."""
 LOCKSTEP_CLOCK_GRACE_S = 0.2
@@ -284,6 +284,7 @@ class FlightLoop:
         self._params_original: dict[str, float] = {}
         self._last_control_ms: int | None = None
         self._streaming = False
+        self._ticking = False  # lockstep: stepping the vehicle's LAND (_clock_tick)
         self._imu_requests, self._imu_next_request, self._imu_fallback = 0, -math.inf, False
         self._last_setpoint: Any = None
         self._last_sent_wall = -math.inf
@@ -556,9 +557,9 @@ class FlightLoop:
             quiet = self.clock.quiet_s()
             if not new_position and self.machine.phase is not Phase.CONNECTING and quiet < LOCKSTEP_FALLBACK_S:
                 wall = self.clock.wall()
-                if (self._streaming and quiet > LOCKSTEP_RESEND_AFTER_S and self._last_setpoint is not None
-                        and wall - self._last_sent_wall > LOCKSTEP_RESEND_AFTER_S):
-                    self._send(self._last_setpoint)  # a lost setpoint stalls a lockstep vehicle
+                if ((self._streaming or self._ticking) and quiet > LOCKSTEP_RESEND_AFTER_S
+                        and self._last_setpoint is not None and wall - self._last_sent_wall > LOCKSTEP_RESEND_AFTER_S):
+                    self._send(self._last_setpoint)  # a lost setpoint (or tick) stalls a lockstep vehicle
                     self._retransmits += 1
                     self._last_sent_wall = wall
                 return False
@@ -633,7 +634,7 @@ class FlightLoop:
 
     def _control(self, now: float, d: Decision) -> FlightResult | None:
         ticking = self.lockstep and not d.stream and self.machine.phase is Phase.LAND_CONFIRM
-        self._streaming = d.stream  # (a tick is never resent: below)
+        self._streaming, self._ticking = d.stream, ticking
         if d.message and d.message != self._message:
             self._message = d.message
             if self.progress:
@@ -741,15 +742,17 @@ class FlightLoop:
         differed from run to run by up to 1.3 cm/s. Stepped, the whole flight is the same every run. Counted apart
         (``lockstep_ticks``).
 
-        One tick per new instant of the vehicle, never resent: a tick on a clock that stands (a telemetry
-        blackout) would be a repeat, which the SITL answers without stepping and which keeps it from falling
-        back to real time: the LAND would stand still. Without ticks the SITL runs its LAND on in real time
-        after 0.2 s, as it did before them, and the ticks resume with its first new instant."""
+        One tick per new instant of the vehicle, resent like a setpoint after 40 ms of silence (:meth:`_due`): a
+        tick lost on the link left the SITL without a step, and it ran the rest of that LAND in real time. A
+        resent tick the SITL has had is a repeat, answered with the present instant and no step; on a clock
+        that stands (the telemetry dark) repeats are all the SITL gets, and 0.2 s of them let it run on in
+        real time (``sitl/shell.py``, ``MavlinkShell._repeated``) until the ticks answer its new instants."""
         if clock_ms == self._last_tick_ms:
             return
         self._last_tick_ms = clock_ms
         frame = self.profile.setpoint(self.link.mav, clock_ms, self.link.target,
                                       quat_from_euler(0.0, 0.0, yaw_rad), (0.0, 0.0, 0.0), 0.0, TYPE_MASK_IGNORE_RATES)
+        self._last_setpoint = frame
         self._send(frame)
         self._last_sent_wall = self.clock.wall()
         self._ticks += 1

@@ -259,10 +259,10 @@ def test_lockstep_clock_ticks_on_new_positions_with_the_vehicles_dt_and_resends_
     assert (resent.q, resent.thrust, resent.time_boot_ms) == (last.q, last.thrust, last.time_boot_ms)
 
 
-def test_in_lockstep_the_vehicles_land_is_stepped_one_tick_per_instant_and_a_standing_clock_gets_none(config):
+def test_in_lockstep_the_vehicles_land_is_stepped_one_tick_per_instant_and_a_quiet_vehicle_gets_it_again(config):
     """Handed to its LAND, the vehicle is stepped by a level zero-thrust setpoint per new instant of its clock;
-    when its clock stands (a blackout; the SITL answering repeats) no tick, and none resent, so that the SITL
-    falls back to real time instead of standing still."""
+    when it goes quiet (the tick lost, or its answer) the last tick is resent every 40 ms, the same instant's,
+    until the companion's own fallback (0.5 s of silence); no new tick on a clock that stands."""
     cfg = dataclasses.replace(config, geofence=dataclasses.replace(config.geofence, radius_m=3.0),
                               link=dataclasses.replace(config.link, lockstep=True))
     wall = ManualClock()
@@ -281,13 +281,16 @@ def test_in_lockstep_the_vehicles_land_is_stepped_one_tick_per_instant_and_a_sta
     assert len(ticks) == 100 and loop._ticks >= 100
     assert all(t.thrust == 0.0 and t.type_mask == 7 for t in ticks)
     assert len({t.time_boot_ms for t in ticks}) == 100  # one per instant, each a new one
-    n, before = len(ap.setpoints()), loop._retransmits
-    for _ in range(100):  # 1 s of wall time, the vehicle's clock standing
+    n, before, ticks_before = len(ap.setpoints()), loop._retransmits, loop._ticks
+    ap.send_position = False
+    for _ in range(100):  # 1 s of wall time, the vehicle quiet and its clock standing
         wall.t += 0.01
         ap.step(0)
         assert loop.tick(link.poll(0.0)) is None
     ap.step(0)
-    assert len(ap.setpoints()) == n and loop._retransmits == before
+    resent = ap.setpoints()[n:]
+    assert 10 <= len(resent) == loop._retransmits - before <= 0.5 / 0.04 and loop._ticks == ticks_before
+    assert {(t.time_boot_ms, t.thrust, t.type_mask) for t in resent} == {(ticks[-1].time_boot_ms, 0.0, 7)}
 
 
 def test_in_lockstep_one_setpoint_starts_a_vehicle_clock_standing_at_zero(config):
