@@ -128,6 +128,63 @@ def test_forged_full_thrust_for_one_second_is_never_reported_as_a_success(flight
     assert truth["on_ground"] and not truth["armed"], truth
 
 
+def test_a_landed_state_forged_in_the_hover_changes_nothing(flight):
+    """For 3 s of the hover at 1.5 m every EXTENDED_SYS_STATE says ON_GROUND (a land detector firing in the
+    air, or a frame that lies). Believed, it was an unexpected touchdown: the companion asked for the LAND
+    and streamed zero thrust in the air until it was taken. Not believed 1 m up or more (counted): the
+    mission completes (exit 0), and the vehicle came down once, at its landing."""
+    from mavlink_bridge.mavlink.wire import mavlink as M
+
+    fault = AfterTakeoff(lambda m: edited(m, landed_state=M.MAV_LANDED_STATE_ON_GROUND)
+                         if m.get_type() == "EXTENDED_SYS_STATE" else m, for_s=3.0)
+
+    def setup(relay):
+        relay.to_companion = fault.telemetry
+
+    r, m, truth, relay = _fly_through(flight, setup, "--controller", "ladrc")
+    assert fault.applied >= 4
+    assert r.returncode == 0 and m["exit_code"] == 0, r.stdout + r.stderr
+    assert m["rejected_messages"] >= fault.applied
+    assert truth["touchdown_count"] == 1 and truth["max_distance_m"] < 0.5, truth
+    _assert_safe_end(truth, r)
+
+
+def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_lands_itself(flight):
+    """From 3 s into the hover every HEARTBEAT of the vehicle's says disarmed. The companion streamed on to a
+    vehicle it was told could not fly, and ended a success (exit 0). Now, the HEARTBEATs saying so for 1.5 s,
+    a disarm in the air: exit 6 at once. The vehicle, armed all along, loses its setpoints and its own
+    offboard-loss failsafe lands and disarms it (the SITL's real HEARTBEATs, watched on a second port)."""
+    from mavlink_bridge.mavlink.client import VehicleLink
+    from mavlink_bridge.mavlink.wire import mavlink as M
+
+    fault = AfterTakeoff(lambda m: edited(m, base_mode=m.base_mode & ~M.MAV_MODE_FLAG_SAFETY_ARMED)
+                         if m.get_type() == "HEARTBEAT" else m)
+    f = flight(scenario=None)
+    companion_port = free_udp_port()
+    relay = Relay(f.port, companion_port)
+    relay.to_companion = fault.telemetry
+    f.port = companion_port
+    try:
+        r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover")
+    finally:
+        relay.close()
+    assert fault.applied >= 2
+    assert r.returncode == 6 and "disarmed in flight, 1.5 m up" in r.stdout, r.stdout + r.stderr
+    watch = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
+    try:
+        watch.send(watch.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4))
+        down = watch.wait(lambda msg: msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1
+                          and not msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 30.0)
+    finally:
+        watch.close()
+    assert down is not None, "the vehicle was left armed"
+    truth = f.truth()
+    # it flew on in OFFBOARD (in real time) for the loss failsafe's 1 s, then its LAND took it down
+    assert 0.7 < truth["realtime_fallback_offboard_s"] < 1.5 and truth["mode"] == "LAND", truth
+    assert truth["max_distance_m"] < 0.5 and truth["max_altitude_m"] < 1.8, truth
+    _assert_safe_end(truth, r)
+
+
 def test_200_ms_of_link_delay_in_flight_is_measured_and_handed_to_land(flight):
     """Real time (delay means nothing in lockstep): from 3 s into the hover every datagram, each way, is
     200 ms late. The companion measures the round trip (TIMESYNC), hands the vehicle to its LAND and exits

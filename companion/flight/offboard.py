@@ -24,6 +24,10 @@
   the hover thrust estimate (a lost or refused command is retried, bounded); zero thrust only on the ground.
 - A touchdown in the middle of the mission (it could not hold altitude) is not a success: LAND, wait
   for the disarm, end with :data:`EXIT_MISSION_FAILED`.
+- A disarm while it flies the vehicle (TAKEOFF, MISSION, LANDING), reported for :data:`DISARM_CONFIRM_S`, ends
+  the flight :data:`EXIT_MISSION_FAILED`, but in its landing within :data:`NEAR_GROUND_M` of the ground
+  (its land detector came first: at once); a disarm reported that high up after a hand-over to LAND is
+  one in the air too, never "landed and disarmed".
 - The wait for the disarm after a hand-over (``land_confirm_timeout_s``) begins once a LAND at 0.3 m/s
   (:data:`LAND_DESCENT_FLOOR_M_S`) would have come down from where it began: a LAND from altitude is
   waited for, a vehicle that does not come down is :data:`EXIT_COMMAND_FAILED` ("did not land").
@@ -44,7 +48,8 @@ from mavlink_bridge.common.schema import param
 
 __all__ = ["Phase", "OffboardConfig", "VehicleView", "Decision", "OffboardMachine", "EXIT_OK", "EXIT_CONFIG",
            "EXIT_LEFT_OFFBOARD", "EXIT_LINK_LOST", "EXIT_COMMAND_FAILED", "EXIT_MISSION_FAILED",
-           "EXIT_ENVELOPE", "EXIT_INTERRUPTED", "LAND_DESCENT_FLOOR_M_S"]
+           "EXIT_ENVELOPE", "EXIT_INTERRUPTED", "LAND_DESCENT_FLOOR_M_S", "NEAR_GROUND_M",
+           "DISARM_CONFIRM_S"]
 
 EXIT_OK = 0
 EXIT_CONFIG = 2
@@ -60,6 +65,22 @@ LAND_DESCENT_FLOOR_M_S = 0.3
 (ArduCopter/mode_land.cpp), PX4's MPC_LAND_SPEED from 0.6 and its MPC_LAND_CRWL, 0.3 by default, below
 MPC_LAND_ALT3 over a distance sensor (src/modules/mc_pos_control/multicopter_takeoff_land_params.c). The
 wait for a disarm after a hand-over adds the time a LAND from its altitude takes at this speed."""
+
+
+NEAR_GROUND_M = 1.0
+"""How far above the start (m, the altitude the telemetry gives) the vehicle may be when it says it is on the
+ground or has disarmed there. PX4's own land detector enters ground contact only below 1 m when it knows
+the distance to the ground (``DIST_FROM_GROUND_THRESHOLD``, src/modules/land_detector/
+MulticopterLandDetector.h), and its documentation warns that a wrong hover thrust gives ground contact
+or maybe-landed "while still in air", descending (docs/en/advanced_config/land_detector.md). Higher up, a
+landed state (EXTENDED_SYS_STATE ON_GROUND) is not believed (:class:`~companion.flight.view.VehicleTelemetry`:
+a detector's false positive, a corrupted or forged frame; believed, it cut the thrust in the air while the
+LAND it asked for was pending), and a disarm is a disarm in the air: never a landing."""
+
+
+DISARM_CONFIRM_S = 1.5
+"""A disarm while the vehicle is flown counts once its HEARTBEATs (1 Hz from PX4 and ArduCopter) have said so
+for this long, s: two in a row, so that one corrupted or forged HEARTBEAT does not end a healthy flight."""
 
 
 class Phase(Enum):
@@ -157,6 +178,7 @@ class OffboardMachine:
         self._failure: str | None = None  # why the flight failed although the vehicle is safe
         self._failure_code = EXIT_MISSION_FAILED
         self._connect_since: float | None = None
+        self._disarmed_since: float | None = None  # the HEARTBEATs say disarmed while it is flown, since
         self.exit_code: int | None = None
 
     def _go(self, now: float, phase: Phase) -> None:
@@ -249,6 +271,19 @@ class OffboardMachine:
         if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and self._offboard_seen and not v.offboard:
             self.counters.mode_changes += 1
             return self._end(now, EXIT_LEFT_OFFBOARD, "the vehicle left OFFBOARD: stopped commanding")
+        # -- the vehicle disarmed while it was flown ------------------------------------------------
+        if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and not v.armed:
+            if ph is Phase.LANDING and v.altitude_m < NEAR_GROUND_M:
+                ph = Phase.LAND_CONFIRM  # down, and disarmed by its land detector before its landed state came
+                self._go(now, ph)
+            else:
+                if self._disarmed_since is None:
+                    self._disarmed_since = now
+                if now - self._disarmed_since >= DISARM_CONFIRM_S:
+                    self._failure = self._failure or f"the vehicle disarmed in flight, {v.altitude_m:.1f} m up"
+                    return self._end(now, EXIT_MISSION_FAILED, self._failure)
+        else:
+            self._disarmed_since = None
         # -- a failed position sensor (or a link that lies): no hold on it ---------------------------
         if flying and ph is not Phase.LAND_CONFIRM and v.implausible_run >= c.sensor_failure_run:
             self.counters.stale_events += 1
@@ -338,6 +373,9 @@ class OffboardMachine:
             return Decision(True, "fly")
         # LAND_CONFIRM: the vehicle's LAND mode finishes and disarms
         if not v.armed:
+            if v.telemetry_age_s <= c.stale_telemetry_s and v.altitude_m >= NEAR_GROUND_M:
+                up = f"the vehicle disarmed {v.altitude_m:.1f} m up, in the air"
+                return self._end(now, EXIT_MISSION_FAILED, f"{self._failure}; {up}" if self._failure else up)
             if self._failure is not None:
                 return self._end(now, self._failure_code, f"{self._failure}; landed and disarmed")
             code = EXIT_INTERRUPTED if self._interrupted else EXIT_OK

@@ -2,15 +2,14 @@
 
 :class:`VehicleTelemetry` takes the decoded messages of each tick and keeps the newest HEARTBEAT,
 LOCAL_POSITION_NED (NED position and velocity), ATTITUDE_QUATERNION (``q_nb`` and FRD body rates) and
-EXTENDED_SYS_STATE (landed state) *of one vehicle*: it locks on at the first autopilot HEARTBEAT
-(component 1) and counts everything from other systems or components as foreign, never letting it
-change the flight. A position that is not finite or not reachable from the last accepted one (beyond
-3 g of acceleration, 60 m/s, 10 km), or an attitude that is not a unit quaternion, is counted and
-dropped (the last good one stays): nothing non-finite or impossible reaches the controller, and a sensor
-that keeps failing goes stale, which hands the vehicle to its own LAND. From the
-cache it builds the offboard machine's
-:class:`~companion.flight.offboard.VehicleView` and the controller's
-:class:`~companion.control.VehicleState`. No sockets: the loop feeds it.
+EXTENDED_SYS_STATE (landed state, believed near the ground alone) *of one vehicle*: it locks on at the
+first autopilot HEARTBEAT (component 1) and counts everything from other systems or components as
+foreign, never letting it change the flight. A position that is not finite or not reachable from the
+last accepted one (beyond 3 g of acceleration, 60 m/s, 10 km), or an attitude that is not a unit
+quaternion, is counted and dropped (the last good one stays): nothing non-finite or impossible reaches
+the controller, and a sensor that keeps failing goes stale, which hands the vehicle to its own LAND. From
+the cache it builds the offboard machine's :class:`~companion.flight.offboard.VehicleView` and the
+controller's :class:`~companion.control.VehicleState`. No sockets: the loop feeds it.
 """
 from __future__ import annotations
 
@@ -19,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.control import VehicleState
-from companion.flight.offboard import VehicleView
+from companion.flight.offboard import NEAR_GROUND_M, VehicleView
 from companion.flight.profiles import AUTOPILOT_PROFILES, Profile, profile_for
 from mavlink_bridge.common.frames import euler_from_quat, is_unit_quaternion
 from mavlink_bridge.mavlink.modes import MAV_MODE_FLAG_SAFETY_ARMED, LandedState, MavType
@@ -142,6 +141,8 @@ class VehicleTelemetry:
                     self.counters.rejected_messages += 1
             elif kind == "EXTENDED_SYS_STATE":
                 self.extended = m
+                if m.landed_state == LandedState.ON_GROUND and not self._near_ground():
+                    self.counters.rejected_messages += 1  # on the ground, it says, metres up: not believed
             elif kind == "TIMESYNC":
                 if m.tc1 != 0:  # a reply (a request has tc1 = 0)
                     self.timesync_replies.append((m.ts1, self.clock_s))
@@ -220,8 +221,15 @@ class VehicleTelemetry:
 
     @property
     def landed(self) -> bool:
+        """The vehicle's landed state (EXTENDED_SYS_STATE ON_GROUND), believed only while its last accepted
+        position is within :data:`~companion.flight.offboard.NEAR_GROUND_M` of the start (a landed state
+        reported higher is counted as rejected)."""
         ext = self.extended
-        return bool(ext is not None and ext.landed_state == LandedState.ON_GROUND)
+        return bool(ext is not None and ext.landed_state == LandedState.ON_GROUND and self._near_ground())
+
+    def _near_ground(self) -> bool:
+        p = self.position
+        return p is None or -p.z < NEAR_GROUND_M
 
     @property
     def vehicle_time_s(self) -> float:

@@ -195,6 +195,38 @@ def _climb(loop: FlightLoop, link: VehicleLink, ap: ScriptedAutopilot, clock: Ma
     ap.velocity_ned_m_s = (0.0, 0.0, 0.0)
 
 
+def test_a_landed_state_reported_metres_up_is_not_believed_and_no_thrust_is_cut(config):
+    """EXTENDED_SYS_STATE saying ON_GROUND with the vehicle 3 m up (a land detector's false positive, or a frame
+    that lies), for 2 s with the LAND unanswered: believed, it was an "unexpected touchdown", and the stream
+    went to zero thrust in the air while the LAND was pending (199 setpoints of it). Now counted as rejected,
+    and the mission flies on. Within 1 m of the ground the same report is a touchdown."""
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    _climb(loop, link, ap, clock, 3.0)
+    assert run(loop, link, ap, clock, 4.0, until=lambda lp: lp.machine.phase is Phase.MISSION) is None
+    ap.silent.add(MavCmd.NAV_LAND)
+    n, rejected = len(ap.setpoints()), loop.telemetry.counters.rejected_messages
+    for _ in range(200):
+        ap.send(ap.mav.extended_sys_state_encode(0, LandedState.ON_GROUND))
+        assert run(loop, link, ap, clock, 0.01) is None
+    ap.step(0)
+    sent = ap.setpoints()[n:]
+    assert loop.machine.phase is Phase.MISSION and not ap.commands(MavCmd.NAV_LAND)
+    assert len(sent) >= 195 and min(s.thrust for s in sent) > 0.05  # flown, never cut
+    assert loop.telemetry.counters.rejected_messages - rejected >= 200
+    ap.velocity_ned_m_s = (0.0, 0.0, 1.0)  # down at 1 m/s to 0.5 m
+    for k in range(250):
+        ap.position_ned_m = (0.0, 0.0, -3.0 + 0.01 * k)
+        assert run(loop, link, ap, clock, 0.01) is None
+    ap.velocity_ned_m_s = (0.0, 0.0, 0.0)
+    assert loop.machine.phase is Phase.MISSION and -loop.telemetry.position.z == pytest.approx(0.51)
+    ap.send(ap.mav.extended_sys_state_encode(0, LandedState.ON_GROUND))
+    assert run(loop, link, ap, clock, 0.05, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
+    assert loop.machine.phase is Phase.LAND_CONFIRM  # ... and there the same report is a touchdown
+    assert loop._message == "unexpected touchdown during the mission"
+
+
 def test_stale_telemetry_holds_level_at_hover_thrust_then_asks_to_land(config):
     clock = ManualClock()
     loop, link, ap = make_loop(config, WallClock(clock.wall))

@@ -7,12 +7,14 @@ import math
 import pytest
 
 from companion.flight.offboard import (
+    DISARM_CONFIRM_S,
     EXIT_COMMAND_FAILED,
     EXIT_INTERRUPTED,
     EXIT_LINK_LOST,
     EXIT_MISSION_FAILED,
     EXIT_OK,
     LAND_DESCENT_FLOOR_M_S,
+    NEAR_GROUND_M,
     Decision,
     OffboardConfig,
     OffboardMachine,
@@ -154,6 +156,51 @@ def test_a_hand_over_in_the_air_holds_level_while_the_land_is_refused_and_idles_
     assert all(d.stream and d.control == "hold_level" for d in decisions)
     on_ground = VehicleView(0.1, 0.01, True, False, True, 0.0, "mission")
     assert all(drv.step(on_ground).control == "idle" for _ in range(10))
+
+
+@pytest.mark.parametrize("phase", [Phase.TAKEOFF, Phase.MISSION, Phase.LANDING])
+def test_a_disarm_while_the_vehicle_is_flown_ends_the_flight_as_failed_but_in_its_landing_on_the_ground(phase):
+    """A HEARTBEAT without the armed flag while the companion flies the vehicle: a disarm in the air (a kill
+    switch, a failsafe, or a frame that lies) is exit 6 at once, never a flight that goes on streaming to a
+    vehicle that cannot fly it (it did, for as long as the wall-clock limit allowed). In its landing within
+    NEAR_GROUND_M of the ground, it is the land detector's disarm ahead of its landed state: exit 0. In the
+    air the HEARTBEATs must say so for DISARM_CONFIRM_S: one that lies between two armed ones changes nothing."""
+    mission_phase = {Phase.TAKEOFF: "takeoff", Phase.MISSION: "mission", Phase.LANDING: "landing"}[phase]
+    for altitude_m in (3.0, 0.05):
+        drv = Driver(OffboardMachine(CFG))
+        fly_to_takeoff(drv)
+        flying = VehicleView(0.1, 0.01, True, True, False, altitude_m, mission_phase)
+        if phase is not Phase.TAKEOFF:
+            drv.until(flying, phase)
+        assert drv.m.phase is phase
+        disarmed = dataclasses.replace(flying, armed=False)
+        d = drv.step(disarmed)
+        if phase is Phase.LANDING and altitude_m < NEAR_GROUND_M:
+            assert d.exit_code == EXIT_OK and d.message == "landed and disarmed"
+            continue
+        for _ in range(100):  # one HEARTBEAT's second of "disarmed", then armed again: a glitch
+            assert drv.step(disarmed).exit_code is None
+        drv.step(flying)
+        t0 = drv.t
+        d = drv.until(disarmed, Phase.DONE)
+        assert drv.t - t0 == pytest.approx(DISARM_CONFIRM_S, abs=0.025)  # 10 ms steps
+        assert d.exit_code == EXIT_MISSION_FAILED and f"disarmed in flight, {altitude_m:.1f} m up" in (d.message or "")
+
+
+def test_a_disarm_reported_metres_up_after_the_hand_over_is_one_in_the_air():
+    """Handed to its LAND at 3 m: the vehicle disarmed there, the telemetry fresh, is no landing (exit 6, and
+    said so); on the ground it is (the abort's own exit); on stale telemetry its last position says nothing."""
+    for altitude_m, age_s, code, text in ((3.0, 0.01, EXIT_MISSION_FAILED, "disarmed 3.0 m up, in the air"),
+                                          (0.0, 0.01, 7, "geofence; landed and disarmed"),
+                                          (3.0, 1.0, 7, "geofence; landed and disarmed")):
+        drv = Driver(OffboardMachine(CFG))
+        fly_to_takeoff(drv)
+        up = VehicleView(0.1, 0.01, True, True, False, 3.0, "mission")
+        drv.until(up, Phase.MISSION)
+        drv.m.abort(drv.t, "geofence", 7)
+        drv.step(dataclasses.replace(up, offboard=False))
+        d = drv.step(VehicleView(0.1, age_s, False, False, altitude_m < NEAR_GROUND_M, altitude_m, "mission"))
+        assert d.exit_code == code and text in (d.message or ""), d.message
 
 
 def test_an_interrupt_in_flight_lands_first_then_exits_130():
