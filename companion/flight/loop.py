@@ -57,11 +57,11 @@ from companion.flight.offboard import (
 from companion.flight.profiles import TYPE_MASK_IGNORE_RATES, Profile, Px4Profile
 from companion.flight.recorder import FlightRecorder
 from companion.flight.safety import LimitCycleDetector, TouchdownMonitor
-from companion.flight.view import VehicleTelemetry
+from companion.flight.view import AUTOPILOT_COMPONENT, VehicleTelemetry
 from companion.guidance.mission import Mission, MissionConfig
 from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler, tilt_rad
 from mavlink_bridge.common.records import FlightLog
-from mavlink_bridge.mavlink.commands import CommandTracker
+from mavlink_bridge.mavlink.commands import CommandTracker, answers_for
 from mavlink_bridge.mavlink.modes import MavAutopilot, MavCmd, MavType, mode_name
 
 __all__ = ["FlightLoop", "FlightResult", "FlightStats", "Clock", "WallClock", "LockstepClock",
@@ -375,7 +375,8 @@ class FlightLoop:
         self._latency(now)
         self._compensate_link()
         self._imu(now)
-        outcome = self.commands.check(now, msgs)
+        outcome = self.commands.check(now, answers_for(msgs, (tel.system_id or 0, AUTOPILOT_COMPONENT),
+                                                       (self.config.link.system_id, self.config.link.component_id)))
         if outcome is not None:
             machine.on_result(now, outcome.name, outcome.accepted)
         if not self._due(now, new_position or vehicle_time_moved):

@@ -135,7 +135,8 @@ class VehicleTelemetry:
                     new_position = True
             elif kind == "ATTITUDE_QUATERNION":
                 if is_unit_quaternion((m.q1, m.q2, m.q3, m.q4)) and _finite(m.rollspeed, m.pitchspeed, m.yawspeed):
-                    self.attitude = m
+                    if self.attitude is None or m.time_boot_ms >= self.attitude.time_boot_ms:
+                        self.attitude = m  # one that comes late (a second path, a reordering link) is the past
                     self._tick_clock(m.time_boot_ms)
                 else:
                     self.counters.rejected_messages += 1
@@ -154,10 +155,10 @@ class VehicleTelemetry:
                 k = 1.0 if kind == "HIGHRES_IMU" else STANDARD_GRAVITY_M_S2 / 1000.0  # SCALED_IMU is in mG
                 f = (m.xacc * k, m.yacc * k, m.zacc * k)
                 if _finite(*f) and max(abs(x) for x in f) <= MAX_SPECIFIC_FORCE_M_S2:
-                    self.specific_force_frd_m_s2, self.imu_clock = f, now
                     stamp_us = int(m.time_usec) if kind == "HIGHRES_IMU" else int(m.time_boot_ms) * 1000
-                    if stamp_us > self._imu_stamp_us:
-                        self.imu_samples += 1
+                    if stamp_us >= self._imu_stamp_us:  # a reading older than the one held is the past
+                        self.specific_force_frd_m_s2, self.imu_clock = f, now
+                        self.imu_samples += stamp_us > self._imu_stamp_us
                         self._imu_stamp_us = stamp_us
                 else:
                     self.counters.rejected_messages += 1

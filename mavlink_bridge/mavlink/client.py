@@ -13,7 +13,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from mavlink_bridge.mavlink.commands import CommandOutcome, CommandTracker, ack_test
+from mavlink_bridge.mavlink.commands import CommandOutcome, CommandTracker, ack_test, answers_for
 from mavlink_bridge.mavlink.connection import parse_connection
 from mavlink_bridge.mavlink.endpoints import Endpoint, open_endpoint
 from mavlink_bridge.mavlink.signing import Signing
@@ -111,11 +111,13 @@ class VehicleLink:
             msg = self.mav.command_long_encode(self.target, target_component, command, 0, *p)
         text_mark = len(self.texts)
         tracker = CommandTracker(self.send, timeout_s, retries)
+        own = (self.codec.mav.srcSystem, self.codec.mav.srcComponent)  # the ACK is addressed to us
         tracker.start(str(command), time.monotonic(), [msg], ack_test(command))
         while True:
             if on_wait is not None:
                 on_wait()
-            outcome = tracker.check(time.monotonic(), self.poll(0.01))
+            answers = answers_for(self.poll(0.01), (self.target, target_component or 1), own)
+            outcome = tracker.check(time.monotonic(), answers)
             if outcome is None:
                 continue
             text = " ".join(self.texts[text_mark:])

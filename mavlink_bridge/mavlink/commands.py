@@ -18,7 +18,7 @@ from typing import Any
 
 from mavlink_bridge.mavlink.modes import MavResult
 
-__all__ = ["CommandTracker", "CommandOutcome", "ack_test", "AcceptTest"]
+__all__ = ["CommandTracker", "CommandOutcome", "ack_test", "AcceptTest", "answers_for"]
 
 AcceptTest = Callable[[Any], "bool | None"]
 """``accept(msg)``: True accepted, False refused, None not an answer to this command."""
@@ -64,6 +64,29 @@ def ack_test(command: int, needed: int = 1) -> AcceptTest:
         return True if seen >= needed else None
 
     return test
+
+
+def answers_for(received: Sequence[Any], vehicle: tuple[int, int], own: tuple[int, int]) -> list[Any]:
+    """What in ``received`` may answer our commands: the vehicle's own frames (its system and component id),
+    and of those addressed (a COMMAND_ACK's ``target_system`` and ``target_component``, MAVLink 2 extensions)
+    only those to ``own`` ids or to no one (0: a MAVLink 1 sender; ArduPilot acknowledges a reboot so).
+
+    PX4 and ArduPilot address each COMMAND_ACK to the command's sender (MavlinkReceiver::acknowledge,
+    src/modules/mavlink/mavlink_receiver.cpp; GCS_MAVLINK::handle_command_long,
+    libraries/GCS_MAVLink/GCS_Common.cpp). Any COMMAND_ACK of the right command was taken before: another
+    system's (a second vehicle, a forged frame on the companion's port), or the vehicle's answer to a ground
+    station's command seen through a router, was our command's outcome; a LAND acknowledged so ended the
+    companion's hold of a vehicle that never took it."""
+    v_sys, v_comp = vehicle
+    o_sys, o_comp = own
+    out = []
+    for m in received:
+        if m.get_srcSystem() != v_sys or m.get_srcComponent() != v_comp:
+            continue
+        if getattr(m, "target_system", 0) not in (0, o_sys) or getattr(m, "target_component", 0) not in (0, o_comp):
+            continue
+        out.append(m)
+    return out
 
 
 class CommandTracker:

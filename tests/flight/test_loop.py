@@ -477,7 +477,10 @@ def test_leaving_the_geofence_in_flight_hands_over_to_land_with_exit_7(config):
 
 def test_an_abort_in_the_air_holds_the_hover_thrust_until_the_land_is_accepted(config):
     """The LAND asked over a link that loses it (no ACK, three retries, then again a second later): the
-    vehicle stays in OFFBOARD, in the air, flying what it is sent. Level at the hover thrust, never zero."""
+    vehicle stays in OFFBOARD, in the air, flying what it is sent. Level at the hover thrust, never zero.
+    Meanwhile two COMMAND_ACKs ACCEPTED of NAV_LAND every 0.5 s that are not the answer: another system's
+    (sysid 2) and the vehicle's own to a ground station (target 255/190). Taken for it, they stopped the
+    hold (the LAND "accepted", the stream ended) while the vehicle, still in OFFBOARD, had taken none."""
     cfg = dataclasses.replace(config, geofence=dataclasses.replace(config.geofence, radius_m=3.0))
     clock = ManualClock()
     loop, link, ap = make_loop(cfg, WallClock(clock.wall))
@@ -491,7 +494,11 @@ def test_an_abort_in_the_air_holds_the_hover_thrust_until_the_land_is_accepted(c
             break
     assert loop.machine.phase is Phase.LAND_CONFIRM
     n_before = len(ap.setpoints())
-    assert run(loop, link, ap, clock, 3.0) is None
+    other = Codec(2, 1)
+    for _ in range(6):
+        ap.end.send(other.encode(other.mav.command_ack_encode(MavCmd.NAV_LAND, MavResult.ACCEPTED)))
+        ap.send(ap.mav.command_ack_encode(MavCmd.NAV_LAND, MavResult.ACCEPTED, 0, 0, 255, 190))
+        assert run(loop, link, ap, clock, 0.5) is None
     pending = ap.setpoints()[n_before:]
     assert len(ap.commands(MavCmd.NAV_LAND)) >= 4 and len(pending) >= 250, "asked again, streaming meanwhile"
     m, g = cfg.controller.model.mass_kg, cfg.controller.model.gravity_m_s2

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from mavlink_bridge.mavlink.commands import CommandTracker, ack_test
+from mavlink_bridge.mavlink.commands import CommandTracker, ack_test, answers_for
 from mavlink_bridge.mavlink.connection import parse_connection
 from mavlink_bridge.mavlink.endpoints import ENDPOINT_KINDS, Endpoint, UdpEndpoint, memory_pair, open_endpoint
 from mavlink_bridge.mavlink.modes import MavCmd, MavResult
@@ -152,6 +152,27 @@ def test_the_tracker_reports_accept_and_refusal_from_the_ack():
     with pytest.raises(RuntimeError):
         tr.start("a", 2.0, ["f"], ack_test(1))
         tr.start("b", 2.0, ["f"], ack_test(2))
+
+
+def test_only_the_vehicles_own_frames_addressed_to_us_or_to_no_one_may_answer_a_command():
+    """PX4 and ArduPilot address a COMMAND_ACK to the command's sender; another system's ACK, or the
+    vehicle's ACK to a ground station, is not ours (a PARAM_VALUE, addressed to no one, may be)."""
+    vehicle, stranger = Codec(1, 1), Codec(2, 1)
+    camera = Codec(1, 100)  # the vehicle's system, another component
+
+    def ack(codec: Codec, target: tuple[int, int]):
+        m = codec.mav.command_ack_encode(MavCmd.NAV_LAND, MavResult.ACCEPTED, 0, 0, *target)
+        return codec.decode(codec.encode(m))[0]
+
+    ours, unaddressed = ack(vehicle, (245, 191)), ack(vehicle, (0, 0))
+    to_gcs, to_other_component = ack(vehicle, (255, 190)), ack(vehicle, (245, 100))
+    param = vehicle.decode(vehicle.encode(vehicle.mav.param_value_encode(b"GUID_OPTIONS", 8.0, 6, 1, 0)))[0]
+    received = [ack(stranger, (245, 191)), ack(camera, (245, 191)), to_gcs, to_other_component, ours, unaddressed,
+                param]
+    assert answers_for(received, (1, 1), (245, 191)) == [ours, unaddressed, param]
+    tr = CommandTracker(_Recorder())
+    tr.start("land", 0.0, ["f"], ack_test(MavCmd.NAV_LAND))
+    assert tr.check(0.1, answers_for(received[:4], (1, 1), (245, 191))) is None  # none of them answers it
 
 
 def test_a_flood_of_new_peers_does_not_push_out_the_real_one():
