@@ -376,8 +376,11 @@ class OffboardMachine:
             if v.telemetry_age_s <= c.stale_telemetry_s and v.altitude_m >= NEAR_GROUND_M:
                 up = f"the vehicle disarmed {v.altitude_m:.1f} m up, in the air"
                 return self._end(now, EXIT_MISSION_FAILED, f"{self._failure}; {up}" if self._failure else up)
+            landed = "landed and disarmed"
+            if v.altitude_m >= NEAR_GROUND_M:  # on stale telemetry (above): where it disarmed is not known
+                landed = f"disarmed; its last position, {v.telemetry_age_s:.1f} s old, {v.altitude_m:.1f} m up"
             if self._failure is not None:
-                return self._end(now, self._failure_code, f"{self._failure}; landed and disarmed")
+                return self._end(now, self._failure_code, f"{self._failure}; {landed}")
             code = EXIT_INTERRUPTED if self._interrupted else EXIT_OK
             return self._end(now, code, "landed and disarmed")
         # the LAND's time to come down from where it was handed over, at the slowest descent an autopilot

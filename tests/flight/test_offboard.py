@@ -189,10 +189,12 @@ def test_a_disarm_while_the_vehicle_is_flown_ends_the_flight_as_failed_but_in_it
 
 def test_a_disarm_reported_metres_up_after_the_hand_over_is_one_in_the_air():
     """Handed to its LAND at 3 m: the vehicle disarmed there, the telemetry fresh, is no landing (exit 6, and
-    said so); on the ground it is (the abort's own exit); on stale telemetry its last position says nothing."""
+    said so); on the ground it is (the abort's own exit); on stale telemetry its last position says nothing
+    of where it disarmed, and the message says that instead of "landed"."""
     for altitude_m, age_s, code, text in ((3.0, 0.01, EXIT_MISSION_FAILED, "disarmed 3.0 m up, in the air"),
                                           (0.0, 0.01, 7, "geofence; landed and disarmed"),
-                                          (3.0, 1.0, 7, "geofence; landed and disarmed")):
+                                          (3.0, 1.0, 7, "geofence; disarmed; its last position, 1.0 s old, "
+                                                         "3.0 m up")):
         drv = Driver(OffboardMachine(CFG))
         fly_to_takeoff(drv)
         up = VehicleView(0.1, 0.01, True, True, False, 3.0, "mission")
