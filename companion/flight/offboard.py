@@ -28,6 +28,9 @@
   the flight :data:`EXIT_MISSION_FAILED`, but in its landing within :data:`NEAR_GROUND_M` of the ground
   (its land detector came first: at once); a disarm reported that high up after a hand-over to LAND is
   one in the air too, never "landed and disarmed".
+- A LAND acknowledged ACCEPTED is taken once a HEARTBEAT shows the vehicle out of OFFBOARD; one that still says
+  OFFBOARD ``heartbeat_timeout_s`` after the ACK has not taken it: the hold streams again and the LAND is
+  asked again.
 - The wait for the disarm after a hand-over (``land_confirm_timeout_s``) begins once a LAND at 0.3 m/s
   (:data:`LAND_DESCENT_FLOOR_M_S`) would have come down from where it began: a LAND from altitude is
   waited for, a vehicle that does not come down is :data:`EXIT_COMMAND_FAILED` ("did not land").
@@ -150,6 +153,7 @@ class _Counters:
     stale_events: int = 0
     mode_changes: int = 0
     link_losses: int = 0
+    land_not_taken: int = 0  # a LAND ACCEPTED whose HEARTBEATs went on saying OFFBOARD (asked again)
     phase_times: dict = field(default_factory=dict)
 
 
@@ -169,6 +173,7 @@ class OffboardMachine:
         self._link_lost_since: float | None = None
         self._interrupted = False
         self._land_requested = False
+        self._land_accepted_at: float | None = None  # the LAND's ACCEPTED, until a HEARTBEAT shows it taken
         self._aborted = False  # handed to the vehicle's LAND in flight (abort), not after a touchdown
         self._confirm_altitude_m = 0.0
         self._intervals_done = False
@@ -232,6 +237,7 @@ class OffboardMachine:
             self._next_try = now + self.c.arm_retry_period_s
         elif command == "land":
             self._land_requested = accepted
+            self._land_accepted_at = now if accepted else None
             if not accepted:
                 self._next_try = now + 1.0
 
@@ -396,10 +402,20 @@ class OffboardMachine:
                 return self._end(now, EXIT_COMMAND_FAILED, f"the vehicle did not land: {v.altitude_m:.1f} m up "
                                  f"{now - self.since:.0f} s after it was handed to its LAND")
             return self._end(now, EXIT_COMMAND_FAILED, "the vehicle did not disarm after landing")
+        again = None
+        if self._land_accepted_at is not None:
+            if not v.offboard:
+                self._land_accepted_at = None  # taken: its HEARTBEAT shows another mode
+            elif now - self._land_accepted_at > c.heartbeat_timeout_s:
+                # ACCEPTED, and its HEARTBEATs still say OFFBOARD: a LAND not taken (an ACK that lies, or a
+                # mode switched back): it is flown again, and asked again
+                self._land_requested, self._land_accepted_at = False, None
+                self.counters.land_not_taken += 1
+                again = "the vehicle accepted its LAND but still reports OFFBOARD: asking again"
         if not self._land_requested:
             # until the vehicle has taken the LAND it flies what it is sent: after an abort in the air (the
             # command lost, refused or not yet answered) level at the hover thrust, never zero thrust
-            return self._command(now, "land", True, self._hold(v) if self._aborted else "idle")
+            return self._command(now, "land", True, self._hold(v) if self._aborted else "idle", again)
         return Decision(False, "idle")
 
     def _hold(self, v: VehicleView) -> str:

@@ -205,6 +205,27 @@ def test_a_disarm_reported_metres_up_after_the_hand_over_is_one_in_the_air():
         assert d.exit_code == code and text in (d.message or ""), d.message
 
 
+def test_a_land_accepted_and_not_taken_is_flown_and_asked_again():
+    """Aborted at 3 m, the LAND acknowledged ACCEPTED, and the vehicle's HEARTBEATs still say OFFBOARD: the
+    companion stopped streaming and waited (its hold ended on the word of one ACK). After heartbeat_timeout_s
+    it holds level again and asks again; once a HEARTBEAT shows the LAND taken, it streams nothing."""
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    up = VehicleView(0.1, 0.01, True, True, False, 3.0, "mission")
+    drv.until(up, Phase.MISSION)
+    drv.m.abort(drv.t, "geofence", 7)
+    assert drv.step(up).command == "land"
+    quiet = [drv.step(up) for _ in range(int(CFG.heartbeat_timeout_s * 100))]
+    assert not any(d.stream for d in quiet) and drv.commands.count("land") == 1
+    d = drv.step(up)
+    assert d.command == "land" and d.stream and d.control == "hold_level"
+    assert "still reports OFFBOARD" in (d.message or "")
+    assert drv.m.counters.land_not_taken == 1
+    taken = dataclasses.replace(up, offboard=False)
+    later = [drv.step(taken) for _ in range(1000)]  # 10 s in the vehicle's LAND
+    assert not any(d.stream for d in later) and drv.commands.count("land") == 2 and drv.m.counters.land_not_taken == 1
+
+
 def test_an_interrupt_in_flight_lands_first_then_exits_130():
     drv = Driver(OffboardMachine(CFG))
     fly_to_takeoff(drv)
