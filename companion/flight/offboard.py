@@ -379,16 +379,16 @@ class OffboardMachine:
             return Decision(True, "fly")
         # LAND_CONFIRM: the vehicle's LAND mode finishes and disarms
         if not v.armed:
-            if v.telemetry_age_s <= c.stale_telemetry_s and v.altitude_m >= NEAR_GROUND_M:
-                up = f"the vehicle disarmed {v.altitude_m:.1f} m up, in the air"
-                return self._end(now, EXIT_MISSION_FAILED, f"{self._failure}; {up}" if self._failure else up)
-            landed = "landed and disarmed"
-            if v.altitude_m >= NEAR_GROUND_M:  # on stale telemetry (above): where it disarmed is not known
-                landed = f"disarmed; its last position, {v.telemetry_age_s:.1f} s old, {v.altitude_m:.1f} m up"
-            if self._failure is not None:
-                return self._end(now, self._failure_code, f"{self._failure}; {landed}")
-            code = EXIT_INTERRUPTED if self._interrupted else EXIT_OK
-            return self._end(now, code, "landed and disarmed")
+            code = self._failure_code if self._failure is not None else (
+                EXIT_INTERRUPTED if self._interrupted else EXIT_OK)
+            outcome = "landed and disarmed"
+            if v.altitude_m >= NEAR_GROUND_M:
+                if v.telemetry_age_s <= c.stale_telemetry_s:  # it is up there: a disarm in the air
+                    code, outcome = EXIT_MISSION_FAILED, f"the vehicle disarmed {v.altitude_m:.1f} m up, in the air"
+                else:  # where it disarmed is not known, and never a success
+                    code = code if code != EXIT_OK else EXIT_MISSION_FAILED
+                    outcome = f"disarmed; its last position, {v.telemetry_age_s:.1f} s old, {v.altitude_m:.1f} m up"
+            return self._end(now, code, f"{self._failure}; {outcome}" if self._failure is not None else outcome)
         # the LAND's time to come down from where it was handed over, at the slowest descent an autopilot
         # allows, before the wait for the disarm: a LAND from 25 m takes 36 s at PX4's default 0.7 m/s
         self._confirm_altitude_m = max(self._confirm_altitude_m, v.altitude_m)

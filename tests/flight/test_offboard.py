@@ -203,6 +203,13 @@ def test_a_disarm_reported_metres_up_after_the_hand_over_is_one_in_the_air():
         drv.step(dataclasses.replace(up, offboard=False))
         d = drv.step(VehicleView(0.1, age_s, False, False, altitude_m < NEAR_GROUND_M, altitude_m, "mission"))
         assert d.exit_code == code and text in (d.message or ""), d.message
+    # landed by the companion, and then a disarm reported from 3 m on stale telemetry: never exit 0
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
+    drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "landed"), Phase.LAND_CONFIRM)
+    d = drv.step(VehicleView(0.1, 1.0, False, False, False, 3.0, "landed"))
+    assert d.exit_code == EXIT_MISSION_FAILED and "its last position, 1.0 s old, 3.0 m up" in (d.message or "")
 
 
 def test_a_land_accepted_and_not_taken_is_flown_and_asked_again():
