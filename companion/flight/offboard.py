@@ -10,10 +10,10 @@
 - No autopilot HEARTBEAT within ``connect_timeout_s``: :data:`EXIT_LINK_LOST` (an unreachable vehicle).
 - HEARTBEAT older than ``heartbeat_timeout_s`` = link lost: reported; after ``link_lost_exit_s`` more
   it ends with :data:`EXIT_LINK_LOST`.
-- Telemetry older than ``stale_telemetry_s`` in flight: hold level at the hover thrust estimate for at
-  most ``stale_hold_s``, then ask the vehicle to LAND. Every such hold (a lost link, stale or implausible
-  telemetry, a LAND not yet taken) is at no thrust where the last altitude is on the ground: never a
-  lift-off blind.
+- Telemetry (the position or the attitude) older than ``stale_telemetry_s`` in flight: hold level at the
+  hover thrust estimate for at most ``stale_hold_s``, then ask the vehicle to LAND. Every such hold (a
+  lost link, stale or implausible telemetry, a LAND not yet taken) is at no thrust where the last altitude
+  is on the ground: never a lift-off blind.
 - ``sensor_failure_run`` positions in a row rejected as impossible (a jump, a value no quadrotor has): a
   failed sensor or a lying link. No hold on it: ask the vehicle to LAND at once, on its own estimator.
 - Offboard refused (DENIED, TEMPORARILY_REJECTED) or no ACK: retry with backoff, bounded; arming
@@ -126,13 +126,21 @@ class VehicleView:
     """What the shell knows of the vehicle at a tick (ages in the shell's clock, s)."""
 
     heartbeat_age_s: float
-    telemetry_age_s: float
+    telemetry_age_s: float  # of the newest accepted position
     armed: bool
     offboard: bool
     landed: bool
     altitude_m: float
     mission_phase: str  # the mission reference's phase at the current flight time
     implausible_run: int = 0  # positions rejected in a row as impossible
+    attitude_age_s: float = 0.0  # of the newest accepted attitude
+
+    @property
+    def state_age_s(self) -> float:
+        """The age of the older half of what the controller flies on, the position and the attitude, s: an
+        attitude stream that stops, or whose every frame is rejected, goes stale as a position stream does
+        (it was flown on, frozen, to the end of the mission)."""
+        return max(self.telemetry_age_s, self.attitude_age_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -298,7 +306,7 @@ class OffboardMachine:
             return self._command(now, "land", True, self._hold(v), "position telemetry implausible: asking the "
                                  "vehicle to land")
         # -- stale telemetry -----------------------------------------------------------------------
-        if flying and ph is not Phase.LAND_CONFIRM and v.telemetry_age_s > c.stale_telemetry_s:
+        if flying and ph is not Phase.LAND_CONFIRM and v.state_age_s > c.stale_telemetry_s:
             if self._stale_since is None:
                 self._stale_since = now
                 self.counters.stale_events += 1
@@ -322,7 +330,7 @@ class OffboardMachine:
             return Decision(False, "idle")
         if ph is Phase.PREFLIGHT:
             if not self._intervals_done and self._interval_tries >= c.offboard_attempts:
-                if v.telemetry_age_s > c.telemetry_fresh_s:  # bounded: never retried forever
+                if v.state_age_s > c.telemetry_fresh_s:  # bounded: never retried forever
                     return self._end(now, EXIT_COMMAND_FAILED, "the vehicle did not accept the telemetry rates "
                                      "(SET_MESSAGE_INTERVAL) and sends no fresh telemetry")
                 self._intervals_done = True  # it streams on its own rates: fly on them, and say so
@@ -330,10 +338,14 @@ class OffboardMachine:
                                 "(SET_MESSAGE_INTERVAL): flying on the rates it sends")
             if not self._intervals_done:  # the telemetry it needs, at the rate it needs
                 return self._command(now, "intervals", True, "idle")
-            if v.telemetry_age_s <= c.telemetry_fresh_s:
+            if v.state_age_s <= c.telemetry_fresh_s:  # a position and an attitude, both fresh
                 if self.needs_params:
                     return self._command(now, "params", True, "idle")
                 self._go(now, Phase.STREAMING)
+            elif now - self.since > c.connect_timeout_s:  # its rates accepted, and still not both: bounded
+                what = "position" if v.telemetry_age_s > c.telemetry_fresh_s else "attitude"
+                return self._end(now, EXIT_LINK_LOST, f"no fresh {what} from the vehicle within "
+                                 f"{c.connect_timeout_s:.0f} s of asking for it")
             return Decision(True, "idle")
         if ph is Phase.STREAMING:
             if now - self.since >= c.stream_before_offboard_s:

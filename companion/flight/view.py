@@ -81,6 +81,7 @@ class VehicleTelemetry:
         self.params: dict[str, float] = {}  # PARAM_VALUEs of the vehicle (bounded: MAX_PARAMS names)
         self.heartbeat_clock = -math.inf  # the loop clock's time of the newest HEARTBEAT, s
         self.position_clock = -math.inf   # ... of the newest LOCAL_POSITION_NED
+        self.attitude_clock = -math.inf   # ... of the newest ATTITUDE_QUATERNION accepted
         self.position_ms: int | None = None  # its time_boot_ms (the vehicle's clock)
         self.clock_ms: int | None = None  # the vehicle's clock from any of its time-stamped frames (below)
         self.counters = TelemetryCounters()
@@ -137,6 +138,7 @@ class VehicleTelemetry:
                 if is_unit_quaternion((m.q1, m.q2, m.q3, m.q4)) and _finite(m.rollspeed, m.pitchspeed, m.yawspeed):
                     if self.attitude is None or m.time_boot_ms >= self.attitude.time_boot_ms:
                         self.attitude = m  # one that comes late (a second path, a reordering link) is the past
+                        self.attitude_clock = now
                     self._tick_clock(m.time_boot_ms)
                 else:
                     self.counters.rejected_messages += 1
@@ -247,7 +249,7 @@ class VehicleTelemetry:
         p = self.position
         return VehicleView(now - self.heartbeat_clock, now - self.position_clock if p is not None else math.inf,
                            self.armed, self.offboard, self.landed, -p.z if p is not None else 0.0, mission_phase,
-                           self.counters.implausible_run)
+                           self.counters.implausible_run, now - self.attitude_clock)
 
     def state(self, now: float | None = None) -> VehicleState | None:
         """The controller's measurement (NED position and velocity, ``q_nb``, FRD rates), once both came;

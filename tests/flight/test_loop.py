@@ -227,6 +227,39 @@ def test_a_landed_state_reported_metres_up_is_not_believed_and_no_thrust_is_cut(
     assert loop._message == "unexpected touchdown during the mission"
 
 
+@pytest.mark.parametrize("attitude", ["nan", "stopped"])
+def test_an_attitude_stream_that_goes_bad_or_stops_is_stale_telemetry_and_the_vehicle_is_handed_to_land(config,
+                                                                                                       attitude):
+    """The positions flow on; every ATTITUDE_QUATERNION is a NaN (rejected), or none comes. The controller flew
+    on the last good attitude, frozen, to the end of the mission (3000 rejected in 30 s, never a hold). Now the
+    attitude's age counts as the position's: the hold at the hover thrust, then the vehicle's LAND."""
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    _climb(loop, link, ap, clock, 2.0)
+    send = ap.send
+
+    def bad_attitude(msg: Any) -> None:
+        if msg.get_type() == "ATTITUDE_QUATERNION":
+            if attitude == "stopped":
+                return
+            msg.q1 = math.nan
+        send(msg)
+
+    ap.send = bad_attitude  # type: ignore[method-assign]
+    n = len(ap.setpoints())
+    assert run(loop, link, ap, clock, 2.0, until=lambda lp: bool(ap.commands(MavCmd.NAV_LAND))) is None
+    assert ap.commands(MavCmd.NAV_LAND) and loop.machine.phase is Phase.LAND_CONFIRM
+    assert "telemetry stale" in (loop._message or "")
+    m_kg, g = config.controller.model.mass_kg, config.controller.model.gravity_m_s2
+    hover = config.thrust_map.normalise(m_kg * g, m_kg, g)
+    held = [sp for sp in ap.setpoints()[n:] if sp.type_mask == 7]
+    assert len(held) >= 0.9 * config.offboard.stale_hold_s * 100  # level at the hover thrust meanwhile
+    assert all(abs(sp.thrust - hover) < 1e-6 for sp in held)
+    if attitude == "nan":
+        assert loop.telemetry.counters.rejected_messages >= 100
+
+
 def test_stale_telemetry_holds_level_at_hover_thrust_then_asks_to_land(config):
     clock = ManualClock()
     loop, link, ap = make_loop(config, WallClock(clock.wall))

@@ -233,6 +233,18 @@ def test_a_land_accepted_and_not_taken_is_flown_and_asked_again():
     assert not any(d.stream for d in later) and drv.commands.count("land") == 2 and drv.m.counters.land_not_taken == 1
 
 
+def test_no_arming_without_a_fresh_attitude_and_the_wait_for_it_is_bounded():
+    """Positions, and no attitude (or a stale one): the machine never streams towards OFFBOARD, and ends with
+    exit 4 once connect_timeout_s has passed since the rates were asked for (it waited for ever)."""
+    drv = Driver(OffboardMachine(OffboardConfig(connect_timeout_s=5.0)))
+    no_attitude = view(attitude_age_s=math.inf)
+    d = drv.until(no_attitude, Phase.DONE, seconds=6.0)
+    assert d.exit_code == EXIT_LINK_LOST and "no fresh attitude from the vehicle within 5 s" in (d.message or "")
+    assert drv.commands == ["intervals"] and drv.t == pytest.approx(5.0, abs=0.05)
+    drv = Driver(OffboardMachine(CFG))
+    drv.until(view(attitude_age_s=0.05), Phase.STREAMING)  # fresh: on it goes
+
+
 def test_an_interrupt_in_flight_lands_first_then_exits_130():
     drv = Driver(OffboardMachine(CFG))
     fly_to_takeoff(drv)
