@@ -192,6 +192,8 @@ class OffboardMachine:
         self._failure_code = EXIT_MISSION_FAILED
         self._connect_since: float | None = None
         self._disarmed_since: float | None = None  # the HEARTBEATs say disarmed while it is flown, since
+        self._disarm_seen_at: float | None = None  # LAND_CONFIRM: the HEARTBEATs say disarmed, since
+        self._disarmed_above = False  # ... and it was then above the touchdown altitude
         self.exit_code: int | None = None
 
     def _go(self, now: float, phase: Phase) -> None:
@@ -391,6 +393,17 @@ class OffboardMachine:
             return Decision(True, "fly")
         # LAND_CONFIRM: the vehicle's LAND mode finishes and disarms
         if not v.armed:
+            if self._disarm_seen_at is None:
+                self._disarm_seen_at = now
+                self._disarmed_above = (v.telemetry_age_s <= c.stale_telemetry_s
+                                        and c.touchdown_altitude_m <= v.altitude_m < NEAR_GROUND_M)
+            if self._disarmed_above and now - self._disarm_seen_at < DISARM_CONFIRM_S:
+                # disarmed above the ground: what it comes down to is watched (the shell judges an impact from
+                # the telemetry, once the descent has stopped) before the flight ends. It ended at once: a
+                # disarm at 0.5 m, a fall at 3 m/s the telemetry was never read for, was "landed and disarmed",
+                # exit 0. Not the landed state: PX4's land detector reports a disarmed vehicle landed wherever
+                # it is (MulticopterLandDetector::_get_landed_state, src/modules/land_detector/)
+                return Decision(False, "idle")
             code = self._failure_code if self._failure is not None else (
                 EXIT_INTERRUPTED if self._interrupted else EXIT_OK)
             outcome = "landed and disarmed"
@@ -401,6 +414,7 @@ class OffboardMachine:
                     code = code if code != EXIT_OK else EXIT_MISSION_FAILED
                     outcome = f"disarmed; its last position, {v.telemetry_age_s:.1f} s old, {v.altitude_m:.1f} m up"
             return self._end(now, code, f"{self._failure}; {outcome}" if self._failure is not None else outcome)
+        self._disarm_seen_at = None
         # the LAND's time to come down from where it was handed over, at the slowest descent an autopilot
         # allows, before the wait for the disarm: a LAND from 25 m takes 36 s at PX4's default 0.7 m/s
         self._confirm_altitude_m = max(self._confirm_altitude_m, v.altitude_m)

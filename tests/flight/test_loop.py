@@ -10,7 +10,13 @@ import pytest
 
 from companion.config import CompanionConfig, load_companion, load_mission
 from companion.flight.loop import LOCKSTEP_FALLBACK_S, FlightLoop, FlightResult, LockstepClock, WallClock
-from companion.flight.offboard import EXIT_COMMAND_FAILED, EXIT_ENVELOPE, EXIT_LEFT_OFFBOARD, Phase
+from companion.flight.offboard import (
+    EXIT_COMMAND_FAILED,
+    EXIT_ENVELOPE,
+    EXIT_LEFT_OFFBOARD,
+    EXIT_MISSION_FAILED,
+    Phase,
+)
 from companion.flight.recorder import FlightRecorder
 from mavlink_bridge.common.configfile import builtin_config
 from mavlink_bridge.mavlink.client import VehicleLink
@@ -466,6 +472,33 @@ def _land_and_disarm(loop: FlightLoop, link: VehicleLink, ap: ScriptedAutopilot,
     result = run(loop, link, ap, clock, 10.0)
     assert result is not None
     return result
+
+
+def test_a_disarm_half_a_metre_up_in_the_landing_and_the_fall_after_it_is_an_impact_never_a_success(config):
+    """The companion's own descent at 0.5 m, and the vehicle disarms (its HEARTBEAT) and falls: the flight waits
+    to see where it comes down, and the telemetry's touchdown watch calls the 3 m/s fall an impact (exit 6).
+    Ended at the disarm, it was "landed and disarmed", exit 0, the fall never read."""
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    _climb(loop, link, ap, clock, 1.5)
+    assert run(loop, link, ap, clock, 15.0, until=lambda lp: lp.machine.phase is Phase.LANDING) is None
+    ap.velocity_ned_m_s = (0.0, 0.0, 0.5)
+    for k in range(200):  # down at 0.5 m/s to 0.5 m
+        ap.position_ned_m = (0.0, 0.0, -1.5 + 0.005 * k)
+        assert run(loop, link, ap, clock, 0.01) is None
+    ap.armed = False
+    ap.heartbeat()
+    speed = 0.5
+    while ap.position_ned_m[2] < 0.0:  # falls, from 0.5 m/s, at g
+        speed += 9.81 * 0.01
+        ap.velocity_ned_m_s = (0.0, 0.0, speed)
+        ap.position_ned_m = (0.0, 0.0, min(0.0, ap.position_ned_m[2] + speed * 0.01))
+        assert run(loop, link, ap, clock, 0.01) is None, "ended in the fall"
+    ap.velocity_ned_m_s = (0.0, 0.0, 0.0)
+    result = run(loop, link, ap, clock, 3.0)
+    assert result is not None and result.exit_code == EXIT_MISSION_FAILED, result
+    assert "impact at 3." in result.message and result.stats.impacts == 1
 
 
 def test_a_persistent_position_offset_is_rejected_and_handed_to_land_never_a_success(config):

@@ -212,6 +212,22 @@ def test_a_disarm_reported_metres_up_after_the_hand_over_is_one_in_the_air():
     assert d.exit_code == EXIT_MISSION_FAILED and "its last position, 1.0 s old, 3.0 m up" in (d.message or "")
 
 
+def test_a_disarm_just_above_the_ground_is_watched_before_the_flight_ends():
+    """Landed by the companion (0.05 m), then its HEARTBEAT says disarmed with the vehicle 0.5 m up (a bounce, a
+    land detector early): the flight does not end for DISARM_CONFIRM_S, whatever the altitude does meanwhile,
+    so that the shell's touchdown watch sees the fall; on the ground it ends at once."""
+    for start_m, ends_after_s in ((0.5, DISARM_CONFIRM_S), (0.05, 0.0)):
+        drv = Driver(OffboardMachine(CFG))
+        fly_to_takeoff(drv)
+        drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
+        drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "landed"), Phase.LAND_CONFIRM)
+        t0 = drv.t + 0.01
+        d = drv.step(VehicleView(0.1, 0.01, False, True, True, start_m, "landed"))
+        while d.exit_code is None:  # it falls to the ground in 0.3 s
+            d = drv.step(VehicleView(0.1, 0.01, False, True, True, max(0.0, start_m - 1.7 * (drv.t - t0)), "landed"))
+        assert d.exit_code == EXIT_OK and drv.t - t0 == pytest.approx(ends_after_s, abs=0.015)
+
+
 def test_a_land_accepted_and_not_taken_is_flown_and_asked_again():
     """Aborted at 3 m, the LAND acknowledged ACCEPTED, and the vehicle's HEARTBEATs still say OFFBOARD: the
     companion stopped streaming and waited (its hold ended on the word of one ACK). After heartbeat_timeout_s
