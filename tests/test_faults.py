@@ -152,7 +152,7 @@ def test_a_landed_state_forged_in_the_hover_changes_nothing(flight):
 def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_lands_itself(flight):
     """From 3 s into the hover every HEARTBEAT of the vehicle's says disarmed. The companion streamed on to a
     vehicle it was told could not fly, and ended a success (exit 0). Now, the HEARTBEATs saying so for 1.5 s,
-    a disarm in the air: exit 6 at once. The vehicle, armed all along, loses its setpoints and its own
+    a disarm in the air: exit 6 then. The vehicle, armed all along, loses its setpoints and its own
     offboard-loss failsafe lands and disarms it (the SITL's real HEARTBEATs, watched on a second port)."""
     from mavlink_bridge.mavlink.client import VehicleLink
     from mavlink_bridge.mavlink.wire import mavlink as M

@@ -161,10 +161,10 @@ def test_a_hand_over_in_the_air_holds_level_while_the_land_is_refused_and_idles_
 @pytest.mark.parametrize("phase", [Phase.TAKEOFF, Phase.MISSION, Phase.LANDING])
 def test_a_disarm_while_the_vehicle_is_flown_ends_the_flight_as_failed_but_in_its_landing_on_the_ground(phase):
     """A HEARTBEAT without the armed flag while the companion flies the vehicle: a disarm in the air (a kill
-    switch, a failsafe, or a frame that lies) is exit 6 at once, never a flight that goes on streaming to a
-    vehicle that cannot fly it (it did, for as long as the wall-clock limit allowed). In its landing within
-    NEAR_GROUND_M of the ground, it is the land detector's disarm ahead of its landed state: exit 0. In the
-    air the HEARTBEATs must say so for DISARM_CONFIRM_S: one that lies between two armed ones changes nothing."""
+    switch, a failsafe, or a frame that lies) is exit 6 once the HEARTBEATs have said so for DISARM_CONFIRM_S
+    (one that lies between two armed ones changes nothing), never a flight that goes on streaming to a vehicle
+    that cannot fly it (it did, for as long as the wall-clock limit allowed). In its landing, on the ground,
+    it is the land detector's disarm ahead of its landed state: exit 0 at once."""
     mission_phase = {Phase.TAKEOFF: "takeoff", Phase.MISSION: "mission", Phase.LANDING: "landing"}[phase]
     for altitude_m in (3.0, 0.05):
         drv = Driver(OffboardMachine(CFG))
