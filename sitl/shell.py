@@ -181,7 +181,7 @@ class MavlinkShell:
         self._wall0 = time.monotonic()
         self._sim0 = 0.0
         self._last_step_wall = -math.inf  # lockstep: when a setpoint last stepped the vehicle (wall clock)
-        self._fell_back = False  # lockstep: in a real-time fallback since the last setpoint
+        self._fell_back = False  # lockstep: in a real-time fallback since the last step
         self._stats_period = stats_period_s
         self._stats_next = time.monotonic() + stats_period_s
         self._last_dropped = 0

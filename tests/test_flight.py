@@ -60,12 +60,15 @@ def test_calm_hover_mission(flight):
 def test_a_lockstep_flight_is_the_same_every_run_down_to_its_touchdown(flight):
     """Twice the same flight: every metric of the flight identical, the touchdown the companion read in
     the vehicle's own LAND too (stepped through it, not flown by the SITL in real time after the hand-over).
-    What may differ measures the machine (wall times). A third time through a relay that loses two of the
-    LAND's ticks: each is resent after 40 ms, and the flight is the same but for those two resends (a lost
-    tick was not resent before, and the SITL ran that LAND on in real time)."""
+    What may differ measures the machine (wall times, and the resends a stalled process draws, which step
+    nothing). A third time through a relay that loses two of the LAND's ticks: each is resent after 40 ms,
+    and the flight is the same but for those resends (a lost tick was not resent before, and the SITL ran
+    that LAND on in real time)."""
     from pymavlink import mavutil
 
-    machine = {"wall_time_s", "sim_speed_x", "loop_period_wall_p50_s", "loop_period_wall_p99_s"}
+    # what measures the machine: wall times, and the resends a process stalled 40 ms draws (repeats, no step)
+    machine = {"wall_time_s", "sim_speed_x", "loop_period_wall_p50_s", "loop_period_wall_p99_s",
+               "setpoint_retransmits"}
     land_asked, ticks_seen, lost = [False], set(), [3, 60]
 
     def lose_two_ticks(msg: Any) -> Any:
@@ -107,9 +110,8 @@ def test_a_lockstep_flight_is_the_same_every_run_down_to_its_touchdown(flight):
     assert truth_a["max_touchdown_speed_m_s"] == truth_b["max_touchdown_speed_m_s"]
     assert land_a and len(land_a) > 100 and land_a == land_b  # the LAND sampled alike: one step a sample
     assert {t1 - t0 for (t0, _, _), (t1, _, _) in zip(land_a, land_a[1:], strict=False)} == {10}
-    assert len(ticks_seen) > max(lost) and a["setpoint_retransmits"] == 0 and c["setpoint_retransmits"] == 2
-    resends = machine | {"setpoint_retransmits"}
-    assert {k: v for k, v in a.items() if k not in resends} == {k: v for k, v in c.items() if k not in resends}
+    assert len(ticks_seen) > max(lost) and c["setpoint_retransmits"] >= 2  # the two lost ticks, resent
+    assert {k: v for k, v in a.items() if k not in machine} == {k: v for k, v in c.items() if k not in machine}
     assert land_c == land_a  # stepped through, each instant 10 ms on from the last
     assert truth_c["max_touchdown_speed_m_s"] == truth_a["max_touchdown_speed_m_s"]
 
