@@ -192,8 +192,7 @@ class OffboardMachine:
         self._failure_code = EXIT_MISSION_FAILED
         self._connect_since: float | None = None
         self._disarmed_since: float | None = None  # the HEARTBEATs say disarmed while it is flown, since
-        self._disarm_seen_at: float | None = None  # LAND_CONFIRM: the HEARTBEATs say disarmed, since
-        self._disarmed_above = False  # ... and it was then above the touchdown altitude
+        self._disarmed_above = False  # ... and it was then just above the ground (fresh telemetry)
         self.exit_code: int | None = None
 
     def _go(self, now: float, phase: Phase) -> None:
@@ -288,18 +287,20 @@ class OffboardMachine:
             self.counters.mode_changes += 1
             return self._end(now, EXIT_LEFT_OFFBOARD, "the vehicle left OFFBOARD: stopped commanding")
         # -- the vehicle disarmed while it was flown ------------------------------------------------
-        if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and not v.armed:
+        if flying and not v.armed:
+            if self._disarmed_since is None:
+                self._disarmed_since = now
+                self._disarmed_above = (v.telemetry_age_s <= c.stale_telemetry_s
+                                        and c.touchdown_altitude_m <= v.altitude_m < NEAR_GROUND_M)
+        else:
+            self._disarmed_since = None
+        if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and self._disarmed_since is not None:
             if ph is Phase.LANDING and v.altitude_m < NEAR_GROUND_M:
                 ph = Phase.LAND_CONFIRM  # down, and disarmed by its land detector before its landed state came
                 self._go(now, ph)
-            else:
-                if self._disarmed_since is None:
-                    self._disarmed_since = now
-                if now - self._disarmed_since >= DISARM_CONFIRM_S:
-                    self._failure = self._failure or f"the vehicle disarmed in flight, {v.altitude_m:.1f} m up"
-                    return self._end(now, EXIT_MISSION_FAILED, self._failure)
-        else:
-            self._disarmed_since = None
+            elif now - self._disarmed_since >= DISARM_CONFIRM_S:
+                self._failure = self._failure or f"the vehicle disarmed in flight, {v.altitude_m:.1f} m up"
+                return self._end(now, EXIT_MISSION_FAILED, self._failure)
         # -- a failed position sensor (or a link that lies): no hold on it ---------------------------
         if flying and ph is not Phase.LAND_CONFIRM and v.implausible_run >= c.sensor_failure_run:
             self.counters.stale_events += 1
@@ -392,12 +393,8 @@ class OffboardMachine:
                 return self._command(now, "land", True, "idle")
             return Decision(True, "fly")
         # LAND_CONFIRM: the vehicle's LAND mode finishes and disarms
-        if not v.armed:
-            if self._disarm_seen_at is None:
-                self._disarm_seen_at = now
-                self._disarmed_above = (v.telemetry_age_s <= c.stale_telemetry_s
-                                        and c.touchdown_altitude_m <= v.altitude_m < NEAR_GROUND_M)
-            if self._disarmed_above and now - self._disarm_seen_at < DISARM_CONFIRM_S:
+        if self._disarmed_since is not None:
+            if self._disarmed_above and now - self._disarmed_since < DISARM_CONFIRM_S:
                 # disarmed above the ground: what it comes down to is watched (the shell judges an impact from
                 # the telemetry, once the descent has stopped) before the flight ends. It ended at once: a
                 # disarm at 0.5 m, a fall at 3 m/s the telemetry was never read for, was "landed and disarmed",
@@ -414,7 +411,6 @@ class OffboardMachine:
                     code = code if code != EXIT_OK else EXIT_MISSION_FAILED
                     outcome = f"disarmed; its last position, {v.telemetry_age_s:.1f} s old, {v.altitude_m:.1f} m up"
             return self._end(now, code, f"{self._failure}; {outcome}" if self._failure is not None else outcome)
-        self._disarm_seen_at = None
         # the LAND's time to come down from where it was handed over, at the slowest descent an autopilot
         # allows, before the wait for the disarm: a LAND from 25 m takes 36 s at PX4's default 0.7 m/s
         self._confirm_altitude_m = max(self._confirm_altitude_m, v.altitude_m)
