@@ -8,6 +8,7 @@ speed, armed at the end) and that the companion did not call it a success.
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import pytest
@@ -185,6 +186,61 @@ def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_lands_i
     _assert_safe_end(truth, r)
 
 
+def test_a_second_client_streaming_setpoints_on_another_port_is_seen_and_the_vehicle_handed_to_land(flight):
+    """Real time (a second client would step a lockstep SITL): from 3 s into the hover a client on the SITL's
+    second port (a ground station's script) streams its own SET_ATTITUDE_TARGET at 50 Hz, 15° of roll at the
+    thrust the vehicle flies, and the vehicle in OFFBOARD flies it between the companion's. The companion's
+    telemetry shows only a drift; the vehicle's ATTITUDE_TARGET shows setpoints the companion never sent. It
+    hands the vehicle to its LAND (exit 6, said so), and the vehicle really lands softly near where it was."""
+    import threading
+    import time
+
+    from mavlink_bridge.mavlink.client import VehicleLink
+    from mavlink_bridge.mavlink.wire import mavlink as M
+
+    f = flight("--speed", "1", scenario=None)
+    stop = threading.Event()
+    sent: list[float] = []  # wall time of each setpoint the intruder sent
+    roll_15 = [math.cos(math.radians(7.5)), math.sin(math.radians(7.5)), 0.0, 0.0]
+
+    def intrude() -> None:
+        link = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
+        airborne_ms: int | None = None
+        t_ms, thrust, next_hb = 0, None, 0.0
+        end = time.monotonic() + 120.0  # bounded: at most 2 minutes, at most 3000 setpoints
+        try:
+            while not stop.is_set() and time.monotonic() < end and len(sent) < 3000:
+                if time.monotonic() >= next_hb:
+                    link.send(link.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4))
+                    next_hb = time.monotonic() + 1.0
+                for msg in link.poll(0.02):
+                    if msg.get_type() == "LOCAL_POSITION_NED":
+                        t_ms = msg.time_boot_ms
+                        if airborne_ms is None and -msg.z > 1.0:
+                            airborne_ms = t_ms
+                    elif msg.get_type() == "ATTITUDE_TARGET" and not sent:
+                        thrust = msg.thrust  # what the vehicle flies: the companion's thrust
+                if airborne_ms is not None and t_ms - airborne_ms >= 3000 and thrust is not None:
+                    link.send(link.mav.set_attitude_target_encode(t_ms, 1, 1, 7, roll_15, 0.0, 0.0, 0.0, thrust))
+                    sent.append(time.monotonic())
+        finally:
+            link.close()
+
+    intruder = threading.Thread(target=intrude, daemon=True)
+    intruder.start()
+    try:
+        r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover", lockstep=False)
+    finally:
+        stop.set()
+        intruder.join(5)
+    truth = f.truth()
+    assert len(sent) >= 20, "the second client streamed"
+    assert r.returncode == 6 and "another source commands the vehicle" in r.stdout, r.stdout + r.stderr
+    assert m["foreign_setpoints"] >= 3, m
+    assert truth["mode"] == "LAND" and truth["max_distance_m"] < 1.5, truth
+    _assert_safe_end(truth, r)
+
+
 def test_200_ms_of_link_delay_in_flight_is_measured_and_handed_to_land(flight):
     """Real time (delay means nothing in lockstep): from 3 s into the hover every datagram, each way, is
     200 ms late. The companion measures the round trip (TIMESYNC), hands the vehicle to its LAND and exits
@@ -262,6 +318,7 @@ def test_other_systems_heartbeats_and_a_nan_and_a_zero_quaternion_change_nothing
     assert broken == ["nan", "zero"]
     assert r.returncode == 0 and "Traceback" not in r.stderr, r.stdout + r.stderr
     assert m["foreign_messages"] >= 30 and m["rejected_messages"] >= 2, m
+    assert m["setpoint_echoes"] >= 100 and m["foreign_setpoints"] == 0, m  # the vehicle flew the companion's alone
     assert m["rmse_position_m"] < 0.02
     assert truth["max_distance_m"] < 0.1 and truth["max_altitude_m"] < 1.7, truth
     _assert_safe_end(truth, r)

@@ -41,6 +41,7 @@ import numpy as np
 from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
 from companion.control.identify import IdentificationError, Identified, ThrustNotIdentified
+from companion.flight.echo import FOREIGN_ECHOES, FOREIGN_WINDOW_S, SetpointEcho
 from companion.flight.identification import IdentificationRun, limit_cycle_fallback, tuned, tuned_on_attitude
 from companion.flight.offboard import (
     EXIT_COMMAND_FAILED,
@@ -180,6 +181,8 @@ class FlightStats:
     touchdown_speed_max_m_s: float | None = None
     nan_events: int = 0
     imu_samples: int = 0  # accelerometer readings received, one per instant of the vehicle
+    setpoint_echoes: int = 0  # the vehicle's ATTITUDE_TARGETs compared with what the companion sent (PX4)
+    foreign_setpoints: int = 0  # ... that were none of them: another source's (companion/flight/echo.py)
     link_rtt_p50_s: float | None = None  # TIMESYNC round trips, on the loop's clock
     link_rtt_max_s: float | None = None
     link_compensated_s: float | None = None  # the round trip the controller took from TIMESYNC before take-off
@@ -300,6 +303,8 @@ class FlightLoop:
         self._send_walls: list[float] = []
         self.touchdowns = TouchdownMonitor(config.touchdown)
         self.limit_cycle = LimitCycleDetector(config.limit_cycle, config.controller.tilt_max_rad)
+        self.echo = SetpointEcho()
+        self._intruded = False  # another source's setpoints seen, and acted on
         self._limit_cycle_s: float | None = None
         self._limit_cycle_fallback = False
         self._failure: str | None = None  # an impact or unplanned touchdown seen in the telemetry
@@ -375,6 +380,7 @@ class FlightLoop:
         self._latency(now)
         self._compensate_link()
         self._imu(now)
+        self._watch_setpoints(now)
         outcome = self.commands.check(now, answers_for(msgs, (tel.system_id or 0, AUTOPILOT_COMPONENT),
                                                        (self.config.link.system_id, self.config.link.component_id)))
         if outcome is not None:
@@ -488,6 +494,29 @@ class FlightLoop:
             if self.progress:
                 self.progress("warning: no accelerometer from the vehicle (HIGHRES_IMU / SCALED_IMU): the observer "
                               "predicts with the attitude instead")
+
+    def _watch_setpoints(self, now: float) -> None:
+        """Another source commanding the vehicle (:mod:`companion.flight.echo`): the vehicle's ATTITUDE_TARGETs
+        compared with what the companion sent, while it flies a vehicle armed in OFFBOARD (PX4 profile). The
+        verdict hands the vehicle to its own LAND (exit 6): out of OFFBOARD it flies neither source."""
+        if not self.profile.echoes_attitude_setpoint:
+            return
+        tel, echo = self.telemetry, self.echo
+        flying = self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
+        echo.watch(now, flying and self._streaming and tel.armed and tel.offboard)
+        for q, thrust in tel.attitude_targets:
+            echo.echo(now, q, thrust)
+        if self._intruded or not flying or not echo.intruded(now) or echo.last_foreign is None:
+            return
+        self._intruded = True
+        w, x, y, z, thrust = echo.last_foreign
+        roll, pitch, _ = euler_from_quat((w, x, y, z))
+        reason = (f"another source commands the vehicle: {FOREIGN_ECHOES} of the attitude setpoints it flew within "
+                  f"{FOREIGN_WINDOW_S:.0f} s were none of the companion's (the last: roll {math.degrees(roll):.0f}°, "
+                  f"pitch {math.degrees(pitch):.0f}°, thrust {thrust:.2f}); handed to the vehicle's LAND")
+        if self.progress:
+            self.progress(reason)
+        self.machine.abort(now, reason, EXIT_MISSION_FAILED)
 
     def _heartbeat(self) -> None:
         """The companion's own HEARTBEAT at 1 Hz from the start: an onboard controller, so that an autopilot
@@ -714,6 +743,7 @@ class FlightLoop:
             thrust_normalized = self._hover_normalized if d.control == "hold_level" else 0.0
         frame = self.profile.setpoint(self.link.mav, pos_ms, self.link.target, q_sp, rates_ff, thrust_normalized,
                                       type_mask)
+        self.echo.sent(now, q_sp, thrust_normalized)
         self._last_setpoint = frame
         self._send(frame)
         self._last_sent_wall = self.clock.wall()
@@ -962,6 +992,7 @@ class FlightLoop:
             touchdown_speed_max_m_s=max((e.speed_m_s for e in self.touchdowns.events), default=None),
             nan_events=self.controller.invalid_input_events + self.controller.nonfinite_output_events,
             imu_samples=self.telemetry.imu_samples, imu_fallback=self._imu_fallback,
+            setpoint_echoes=self.echo.echoes, foreign_setpoints=self.echo.foreign_echoes,
             link_rtt_p50_s=float(np.median(self._rtts)) if self._rtts else None,
             link_rtt_max_s=max(self._rtts) if self._rtts else None, link_compensated_s=self._link_compensated_s,
             limit_cycle_s=self._limit_cycle_s, limit_cycle_fallback=self._limit_cycle_fallback,

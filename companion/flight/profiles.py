@@ -39,13 +39,16 @@ class Profile:
     offboard_mode: int = 0
     needs_params = False
     spool_up_s = 0.0
+    """After arming, how long the vehicle holds its motors before it flies what it is sent (the mission clock,
+    the integrators and the learning wait that long, or until the vehicle climbs)."""
     uses_rate_feedforward = True
     """Whether the autopilot takes SET_ATTITUDE_TARGET's roll and pitch rates beside the attitude (as a
     feed-forward); when not, the flight loop folds them into the attitude setpoint."""
     imu_message_id = M.MAVLINK_MSG_ID_HIGHRES_IMU
     """The accelerometer message the autopilot sends (HIGHRES_IMU: m/s²)."""
-    """After arming, how long the vehicle holds its motors before it flies what it is sent (the mission clock,
-    the integrators and the learning wait that long, or until the vehicle climbs)."""
+    echoes_attitude_setpoint = False
+    """Whether the autopilot's ATTITUDE_TARGET is the SET_ATTITUDE_TARGET it flies, unchanged, so that one the
+    companion did not send is another source's (:mod:`companion.flight.echo`)."""
 
     def is_offboard(self, custom_mode: int) -> bool:
         raise NotImplementedError
@@ -112,6 +115,9 @@ class Px4Profile(Profile):
     # mavlink_receiver.cpp, handle_message_set_attitude_target: with the attitude given only body_yaw_rate is
     # kept (yaw_sp_move_rate); ArduCopter passes all three to set_angle (sitl/autopilot/modes.py has both)
     uses_rate_feedforward = False
+    # the same handler publishes q and thrust unchanged as vehicle_attitude_setpoint in OFFBOARD, and
+    # streams/ATTITUDE_TARGET.hpp sends that topic back (companion/flight/echo.py)
+    echoes_attitude_setpoint = True
 
     def is_offboard(self, custom_mode: int) -> bool:
         return px4_decode(custom_mode)[0] == Px4Main.OFFBOARD

@@ -90,6 +90,9 @@ class VehicleTelemetry:
         """The last :meth:`ingest`'s TIMESYNC replies of the vehicle: ``(ts1, clock_s)``, the stamp echoed and
         the vehicle's clock (s, :attr:`clock_s`) when the reply arrived, in arrival order (the frames before it
         in the tick moved that clock, those after it not)."""
+        self.attitude_targets: list[tuple[tuple[float, float, float, float], float]] = []
+        """The last :meth:`ingest`'s ATTITUDE_TARGETs of the vehicle, finite ones: ``(q, thrust)``, the setpoint
+        it reports it flies (:mod:`companion.flight.echo`)."""
 
     def ingest(self, msgs: list[Any], now: float) -> bool:
         """Take a tick's messages (``now`` on the loop's clock, s); True when a newer position arrived.
@@ -100,6 +103,7 @@ class VehicleTelemetry:
         """
         new_position = False
         self.timesync_replies = []
+        self.attitude_targets = []
         for m in msgs:
             src, comp = m.get_srcSystem(), m.get_srcComponent()
             kind = m.get_type()
@@ -146,6 +150,12 @@ class VehicleTelemetry:
                 self.extended = m
                 if m.landed_state == LandedState.ON_GROUND and not self._near_ground():
                     self.counters.rejected_messages += 1  # on the ground, it says, metres up: not believed
+            elif kind == "ATTITUDE_TARGET":
+                q = (m.q[0], m.q[1], m.q[2], m.q[3])
+                if _finite(*q, m.thrust):
+                    self.attitude_targets.append((q, m.thrust))
+                else:
+                    self.counters.rejected_messages += 1
             elif kind == "TIMESYNC":
                 if m.tc1 != 0:  # a reply (a request has tc1 = 0)
                     self.timesync_replies.append((m.ts1, self.clock_s))

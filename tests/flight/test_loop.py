@@ -72,6 +72,11 @@ class ScriptedAutopilot:
         self._next_hb_ms = 0
         self.timesync_delay_ms = 0  # how late TIMESYNCs are answered (the link's round trip)
         self._timesync: list[tuple[int, int]] = []
+        self.echo_period_ms = 0  # ATTITUDE_TARGET of the setpoint flown this often (PX4: 100), armed in OFFBOARD
+        self.second_source: tuple[tuple[float, float, float, float], float] | None = None
+        """(q, thrust) of another client, which the vehicle flies every other echo (interleaved)"""
+        self._flown: tuple[tuple[float, float, float, float], float] | None = None
+        self._echoes = 0
 
     def send(self, msg: Any) -> None:
         self.end.send(self.codec.encode(msg))
@@ -101,7 +106,14 @@ class ScriptedAutopilot:
                     self.send(self.mav.command_ack_encode(m.command, result))
                 elif m.get_type() == "TIMESYNC" and m.tc1 == 0:
                     self._timesync.append((self.t_ms + self.timesync_delay_ms, m.ts1))
+                elif m.get_type() == "SET_ATTITUDE_TARGET" and self.mode == OFFBOARD:
+                    self._flown = (cast(Any, tuple(m.q)), m.thrust)
         self.t_ms += dt_ms
+        if (self.echo_period_ms and self.t_ms % self.echo_period_ms == 0 and self._flown is not None
+                and self.mode == OFFBOARD and self.armed):
+            self._echoes += 1
+            q, thrust = self.second_source if self.second_source and self._echoes % 2 else self._flown
+            self.send(self.mav.attitude_target_encode(self.t_ms, 7, list(q), 0.0, 0.0, 0.0, thrust))
         if self.t_ms >= self._next_hb_ms:
             self.heartbeat()
             landed = LandedState.ON_GROUND if self.position_ned_m[2] > -0.05 else LandedState.IN_AIR
@@ -771,3 +783,48 @@ def test_a_limit_cycle_falls_back_to_the_cautious_loop_and_a_second_hands_the_ve
     result = _land_and_disarm(loop, link, ap, clock)
     assert result.exit_code == EXIT_ENVELOPE and "limit-cycles" in result.message, result.message
     assert result.stats.limit_cycle_fallback and result.stats.limit_cycle_s is not None
+
+
+def _to_mission(loop: FlightLoop, link: VehicleLink, ap: ScriptedAutopilot, clock: ManualClock) -> None:
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
+    _climb(loop, link, ap, clock, 1.5)
+    assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.MISSION) is None
+
+
+def test_the_vehicles_echo_of_the_companions_own_setpoints_is_never_another_source(config):
+    """PX4 streams the setpoint it flies (ATTITUDE_TARGET, 10 Hz, float32): through the take-off and the hover
+    every echo is one of the companion's, none is foreign, and the flight goes on."""
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    ap.echo_period_ms = 100
+    _to_mission(loop, link, ap, clock)
+    assert run(loop, link, ap, clock, 5.0) is None
+    assert loop.machine.phase is Phase.MISSION
+    assert loop.echo.echoes >= 60 and loop.echo.foreign_echoes == 0, (loop.echo.echoes, loop.echo.foreign_echoes)
+
+
+def test_a_second_source_flown_by_the_vehicle_hands_it_to_land_and_is_never_a_success(config):
+    """Another client streams its own attitude setpoint (20° of roll at 0.9 thrust) to the vehicle in OFFBOARD,
+    which flies it between the companion's: every other echo is the other's. The companion hands the vehicle
+    to its LAND within a second (exit 6, said so). Before it, one forged echo, and then two 1.5 s apart, are
+    counted and change nothing."""
+    clock = ManualClock()
+    said: list[str] = []
+    loop, link, ap = make_loop(config, WallClock(clock.wall), said.append)
+    ap.echo_period_ms = 100
+    _to_mission(loop, link, ap, clock)
+    roll_20 = (math.cos(math.radians(10.0)), math.sin(math.radians(10.0)), 0.0, 0.0)
+    for _ in range(3):
+        ap.send(ap.mav.attitude_target_encode(ap.t_ms, 7, list(roll_20), 0.0, 0.0, 0.0, 0.9))
+        assert run(loop, link, ap, clock, 1.5) is None
+    assert loop.echo.foreign_echoes == 3 and loop.machine.phase is Phase.MISSION
+    assert not ap.commands(MavCmd.NAV_LAND)
+    assert run(loop, link, ap, clock, 1.0) is None  # the last forged one leaves the window
+    ap.second_source = (roll_20, 0.9)
+    assert run(loop, link, ap, clock, 1.0, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
+    assert loop.machine.phase is Phase.LAND_CONFIRM
+    reason = [s for s in said if "another source commands the vehicle" in s]
+    assert reason and "roll 20°" in reason[0] and "thrust 0.90" in reason[0], said
+    result = _land_and_disarm(loop, link, ap, clock)
+    assert result.exit_code == EXIT_MISSION_FAILED and "another source" in result.message, result.message
+    assert result.stats.foreign_setpoints >= 6 and result.stats.setpoint_echoes > result.stats.foreign_setpoints

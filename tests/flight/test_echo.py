@@ -1,0 +1,66 @@
+"""The setpoint echo (companion/flight/echo.py): what the vehicle says it flies against what was sent."""
+from __future__ import annotations
+
+import struct
+
+from companion.flight.echo import ECHO_GRACE_S, ECHO_WINDOW_S, FOREIGN_ECHOES, FOREIGN_WINDOW_S, SetpointEcho
+
+LEVEL = (1.0, 0.0, 0.0, 0.0)
+TILTED = (0.9848077530122080, 0.1736481776669303, 0.0, 0.0)  # 20° of roll
+
+
+def _float32(*values: float) -> tuple[float, ...]:
+    return struct.unpack(f"<{len(values)}f", struct.pack(f"<{len(values)}f", *values))
+
+
+def _watched(t_s: float = 0.0) -> SetpointEcho:
+    echo = SetpointEcho()
+    echo.watch(t_s, True)
+    return echo
+
+
+def test_an_echo_of_a_setpoint_sent_is_ours_to_float32_rounding_and_anything_else_is_foreign():
+    echo = _watched()
+    t = ECHO_GRACE_S
+    echo.sent(t, TILTED, 0.4321)
+    *q, thrust = _float32(*TILTED, 0.4321)
+    assert not echo.echo(t + 0.05, (q[0], q[1], q[2], q[3]), thrust)
+    assert echo.echo(t + 0.05, TILTED, 0.4331)  # a thousandth of thrust off: not ours
+    assert echo.echo(t + 0.05, LEVEL, 0.4321)
+    assert echo.echo(t + 0.05, (float("nan"), 0.0, 0.0, 0.0), 0.4321)
+    assert (echo.echoes, echo.foreign_echoes) == (4, 3)
+
+
+def test_a_setpoint_older_than_the_window_is_no_longer_an_echo():
+    echo = _watched()
+    echo.sent(1.0, LEVEL, 0.5)
+    echo.sent(1.0 + ECHO_WINDOW_S + 0.01, TILTED, 0.5)  # what is sent later pushes the old one out
+    assert not echo.echo(1.0 + ECHO_WINDOW_S + 0.02, TILTED, 0.5)
+    assert echo.echo(1.0 + ECHO_WINDOW_S + 0.02, LEVEL, 0.5)
+
+
+def test_echoes_count_only_while_watched_and_past_the_grace_each_time_the_watch_begins():
+    echo = SetpointEcho()
+    assert not echo.echo(0.0, TILTED, 0.9) and echo.echoes == 0  # not watched
+    echo.watch(1.0, True)
+    assert not echo.echo(1.0 + ECHO_GRACE_S - 0.01, TILTED, 0.9)  # in the grace
+    assert echo.echo(1.0 + ECHO_GRACE_S, TILTED, 0.9)
+    echo.watch(2.0, False)
+    echo.watch(3.0, True)
+    assert not echo.echo(3.1, TILTED, 0.9)  # a new grace
+    assert echo.foreign_echoes == 1
+
+
+def test_another_source_is_enough_foreign_echoes_within_the_window_and_never_one():
+    echo = _watched()
+    t = 1.0
+    for k in range(FOREIGN_ECHOES - 1):
+        echo.echo(t + k * 0.1, TILTED, 0.9)
+        assert not echo.intruded(t + k * 0.1)
+    # the next comes after the first has left the window: still not enough
+    late = t + FOREIGN_WINDOW_S + 0.05
+    echo.echo(late, TILTED, 0.9)
+    assert not echo.intruded(late)
+    echo.echo(late + 0.03, TILTED, 0.9)  # with the second, still within the window
+    assert echo.intruded(late + 0.03)
+    assert echo.last_foreign == (*TILTED, 0.9)
