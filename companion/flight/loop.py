@@ -20,7 +20,8 @@ Besides: it sends its own HEARTBEAT at 1 Hz from the start, routes to the locked
 the telemetry for an impact or an unplanned touchdown (:mod:`companion.flight.safety`: never a success),
 watches its own position loop for a limit cycle (the same module: the first falls back to the cautious
 bandwidths, :func:`~companion.flight.identification.limit_cycle_fallback`, the next hands the vehicle to its
-LAND, exit 7), and before it ends, disarms a vehicle left armed on the ground.
+LAND, exit 7), watches the setpoint the vehicle says it flies for another source's (:mod:`companion.flight.echo`:
+its LAND, exit 6), and before it ends, disarms a vehicle left armed on the ground.
 
 The loop never blocks and never reads a clock of its own: :class:`WallClock` (real time) and
 :class:`LockstepClock` (the vehicle's time, running on with the wall clock once the vehicle stops

@@ -2,7 +2,8 @@
 
 :class:`VehicleTelemetry` takes the decoded messages of each tick and keeps the newest HEARTBEAT,
 LOCAL_POSITION_NED (NED position and velocity), ATTITUDE_QUATERNION (``q_nb`` and FRD body rates) and
-EXTENDED_SYS_STATE (landed state, believed near the ground alone) *of one vehicle*: it locks on at the
+EXTENDED_SYS_STATE (landed state, believed near the ground alone) *of one vehicle*, and passes its
+ATTITUDE_TARGETs (the setpoint it flies) to the loop's :mod:`~companion.flight.echo`: it locks on at the
 first autopilot HEARTBEAT (component 1) and counts everything from other systems or components as
 foreign, never letting it change the flight. A position that is not finite or not reachable from the
 last accepted one (beyond 3 g of acceleration, 60 m/s, 10 km), or an attitude that is not a unit
