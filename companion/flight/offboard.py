@@ -5,8 +5,8 @@
     → MISSION → LANDING (own descent to touchdown) → LAND_CONFIRM (vehicle LAND, disarm seen) → DONE
 
 - It never fights the vehicle: once in OFFBOARD, if the vehicle reports another mode that the companion
-  did not ask for (a failsafe, a pilot, another client), it stops commanding and ends with
-  :data:`EXIT_LEFT_OFFBOARD`.
+  did not ask for (a failsafe, a pilot, another client) for :data:`MODE_CONFIRM_S`, it stops commanding and
+  ends with :data:`EXIT_LEFT_OFFBOARD`; one HEARTBEAT that says so, corrupted or forged, ends nothing.
 - No autopilot HEARTBEAT within ``connect_timeout_s``: :data:`EXIT_LINK_LOST` (an unreachable vehicle).
 - HEARTBEAT older than ``heartbeat_timeout_s`` = link lost: reported; after ``link_lost_exit_s`` more
   it ends with :data:`EXIT_LINK_LOST`.
@@ -37,7 +37,8 @@
 
 Exit codes: 0 mission complete, landed, disarmed; 2 refused before arming (bad config, mission,
 vehicle); 3 the vehicle left OFFBOARD; 4 link lost; 5 a command failed (OFFBOARD, arming); 6 mission
-failed (unexpected touchdown, impact, stale or implausible telemetry handed to LAND); 7 the in-flight
+failed (unexpected touchdown, impact, a disarm in flight, another source's setpoints flown
+(:mod:`companion.flight.echo`), stale or implausible telemetry handed to LAND); 7 the in-flight
 envelope was left (geofence, ceiling, speed, tilt, or the position loop limit-cycling on its slowest
 bandwidths) and the vehicle's LAND took over; 130 interrupted (after landing
 when it was flying).
@@ -52,7 +53,7 @@ from mavlink_bridge.common.schema import param
 __all__ = ["Phase", "OffboardConfig", "VehicleView", "Decision", "OffboardMachine", "EXIT_OK", "EXIT_CONFIG",
            "EXIT_LEFT_OFFBOARD", "EXIT_LINK_LOST", "EXIT_COMMAND_FAILED", "EXIT_MISSION_FAILED",
            "EXIT_ENVELOPE", "EXIT_INTERRUPTED", "LAND_DESCENT_FLOOR_M_S", "NEAR_GROUND_M",
-           "DISARM_CONFIRM_S"]
+           "DISARM_CONFIRM_S", "MODE_CONFIRM_S"]
 
 EXIT_OK = 0
 EXIT_CONFIG = 2
@@ -84,6 +85,16 @@ LAND it asked for was pending), and a disarm is a disarm in the air: never a lan
 DISARM_CONFIRM_S = 1.5
 """A disarm while the vehicle is flown counts once its HEARTBEATs (1 Hz from PX4 and ArduCopter) have said so
 for this long, s: two in a row, so that one corrupted or forged HEARTBEAT does not end a healthy flight."""
+
+
+MODE_CONFIRM_S = 1.5
+"""The vehicle out of OFFBOARD while it is flown counts once its HEARTBEATs have said so for this long, s (two
+in a row, as :data:`DISARM_CONFIRM_S`): one forged HEARTBEAT of another mode ended the flight (exit 3), the
+companion's stream stopped, and the vehicle, still in OFFBOARD, fell to its offboard-loss failsafe. The
+setpoints streamed meanwhile into a mode that really changed are flown by no one: PX4 publishes
+SET_ATTITUDE_TARGET's attitude only while its nav_state is OFFBOARD (MavlinkReceiver::
+handle_message_set_attitude_target), and ArduCopter drops it outside its guided modes (GCS_MAVLINK_Copter,
+ArduCopter/GCS_Mavlink.cpp)."""
 
 
 class Phase(Enum):
@@ -188,6 +199,7 @@ class OffboardMachine:
         self._interval_tries = 0
         self._refusal: str | None = None
         self._offboard_seen = False  # a HEARTBEAT has shown OFFBOARD since we asked for it
+        self._left_since: float | None = None  # flown, and its HEARTBEATs show another mode: since when (s)
         self._failure: str | None = None  # why the flight failed although the vehicle is safe
         self._failure_code = EXIT_MISSION_FAILED
         self._connect_since: float | None = None
@@ -284,8 +296,13 @@ class OffboardMachine:
         if ph in (Phase.ARMING, Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and v.offboard:
             self._offboard_seen = True
         if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and self._offboard_seen and not v.offboard:
-            self.counters.mode_changes += 1
-            return self._end(now, EXIT_LEFT_OFFBOARD, "the vehicle left OFFBOARD: stopped commanding")
+            if self._left_since is None:
+                self._left_since = now
+            if now - self._left_since >= MODE_CONFIRM_S:
+                self.counters.mode_changes += 1
+                return self._end(now, EXIT_LEFT_OFFBOARD, "the vehicle left OFFBOARD: stopped commanding")
+        else:
+            self._left_since = None
         # -- the vehicle disarmed while it was flown ------------------------------------------------
         if flying and not v.armed:
             if self._disarmed_since is None:

@@ -15,6 +15,7 @@ from companion.flight.offboard import (
     EXIT_ENVELOPE,
     EXIT_LEFT_OFFBOARD,
     EXIT_MISSION_FAILED,
+    MODE_CONFIRM_S,
     Phase,
 )
 from companion.flight.recorder import FlightRecorder
@@ -182,15 +183,25 @@ def test_arming_refused_retries_at_its_period_then_ends_with_exit_5(config):
 
 
 def test_offboard_lost_in_flight_stops_commanding_and_exits_3(config):
+    """One HEARTBEAT of another mode (forged, or corrupted past its CRC) ends nothing: it ended the flight
+    (exit 3) and the stream, and the vehicle, still in OFFBOARD, fell to its offboard-loss failsafe. The mode
+    really changed, the HEARTBEATs saying so for MODE_CONFIRM_S: exit 3, the stream stopped."""
     clock = ManualClock()
     loop, link, ap = make_loop(config, WallClock(clock.wall))
     assert run(loop, link, ap, clock, 10.0, until=lambda lp: lp.machine.phase is Phase.TAKEOFF) is None
     assert loop.machine.phase is Phase.TAKEOFF and ap.armed and ap.mode == OFFBOARD
+    _climb(loop, link, ap, clock, 1.5)
+    changes = loop.telemetry.counters.mode_changes
+    ap.heartbeat(mode=HOLD)  # one HEARTBEAT that lies, between two true ones (500 ms apart)
+    assert run(loop, link, ap, clock, 3.0) is None
+    assert loop.machine.phase in (Phase.TAKEOFF, Phase.MISSION)
+    assert loop.telemetry.counters.mode_changes == changes + 2  # to HOLD and back: seen, and flown through
     ap.mode = HOLD  # a failsafe or a pilot took the vehicle
     n_before = len(ap.setpoints())
     result = run(loop, link, ap, clock, 3.0)
     assert result is not None and result.exit_code == EXIT_LEFT_OFFBOARD
-    assert len(ap.setpoints()) - n_before <= 60  # stopped within the heartbeat period it took to see it
+    # stopped once two HEARTBEATs said so: the period it took to see the first (0.5 s) and MODE_CONFIRM_S
+    assert len(ap.setpoints()) - n_before <= (0.5 + MODE_CONFIRM_S) * 100 + 1
 
 
 def test_a_foreign_heartbeat_does_not_change_the_flight(config):
