@@ -150,6 +150,31 @@ def test_a_landed_state_forged_in_the_hover_changes_nothing(flight):
     _assert_safe_end(truth, r)
 
 
+def test_one_heartbeat_forged_with_another_mode_in_the_hover_changes_nothing(flight):
+    """3 s into the hover one HEARTBEAT of the vehicle's says HOLD. Believed, it ended the flight (exit 3), the
+    companion stopped streaming, and the vehicle, still in OFFBOARD, fell to its offboard-loss failsafe. Now
+    the next HEARTBEAT says OFFBOARD again: the mission completes (exit 0), the vehicle landed once, softly."""
+    hold = 4 << 16 | 3 << 24  # PX4 AUTO.LOITER
+
+    def forge(m):
+        if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and fault.applied == 0:
+            return edited(m, custom_mode=hold)
+        return m
+
+    fault = AfterTakeoff(forge)
+
+    def setup(relay):
+        relay.to_companion = fault.telemetry
+
+    r, m, truth, relay = _fly_through(flight, setup, "--controller", "ladrc")
+    assert fault.applied == 1
+    assert r.returncode == 0 and m["exit_code"] == 0, r.stdout + r.stderr
+    assert m["mode_changes"] >= 2, m  # seen: to HOLD and back
+    assert truth["touchdown_count"] == 1 and truth["max_distance_m"] < 0.5, truth
+    assert truth["realtime_fallback_offboard_s"] == 0.0, truth  # the stream never stopped
+    _assert_safe_end(truth, r)
+
+
 def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_lands_itself(flight):
     """From 3 s into the hover every HEARTBEAT of the vehicle's says disarmed. The companion streamed on to a
     vehicle it was told could not fly, and ended a success (exit 0). Now, the HEARTBEATs saying so for 1.5 s,
