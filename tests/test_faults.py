@@ -106,8 +106,10 @@ def test_position_and_velocity_of_1e30_are_handed_to_land_where_the_vehicle_real
 
 def test_forged_full_thrust_for_one_second_is_never_reported_as_a_success(flight):
     """Someone on the link rewrites the companion's thrust to 1.0 for 1 s of vehicle time, 3 s into the
-    hover. The vehicle really climbs (truth); the companion sees it and never reports success; whatever
-    touchdown follows is at a safe speed or reported as an impact."""
+    hover. The vehicle really climbs (truth); the companion never reports success; whatever touchdown
+    follows is at a safe speed or reported as an impact. The vehicle's ATTITUDE_TARGET shows the thrust it
+    flies, which the companion never sent: handed to its LAND on that (exit 6) 1.6 m above the hover. It
+    was caught by the envelope's speed limit before (7.7 m/s, exit 7), 5.3 m above it."""
     fault = AfterTakeoff(lambda m: m, for_s=1.0)
 
     def setup(relay):
@@ -123,7 +125,9 @@ def test_forged_full_thrust_for_one_second_is_never_reported_as_a_success(flight
     r, m, truth, relay = _fly_through(flight, setup, "--controller", "pid")
     assert fault.applied > 20  # setpoints forged until the companion stopped sending
     assert truth["max_altitude_m"] > 1.5 + 1.0, truth  # the forgery was real: the vehicle climbed
-    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stdout + r.stderr
+    assert r.returncode == 6 and "another source commands the vehicle" in r.stdout, r.stdout + r.stderr
+    assert "thrust 1.00" in r.stdout and m["foreign_setpoints"] >= 3, m
+    assert truth["max_altitude_m"] < 1.5 + 3.0, truth
     if truth["max_touchdown_speed_m_s"] > LAND_SPEED_M_S + 0.3:
         assert "impact" in r.stdout, (r.stdout, truth)
     assert truth["on_ground"] and not truth["armed"], truth
