@@ -24,10 +24,11 @@
   the hover thrust estimate (a lost or refused command is retried, bounded); zero thrust only on the ground.
 - A touchdown in the middle of the mission (it could not hold altitude) is not a success: LAND, wait
   for the disarm, end with :data:`EXIT_MISSION_FAILED`.
-- A disarm while it flies the vehicle (TAKEOFF, MISSION, LANDING), reported for :data:`DISARM_CONFIRM_S`, ends
-  the flight :data:`EXIT_MISSION_FAILED`, but in its landing within :data:`NEAR_GROUND_M` of the ground
-  (its land detector came first: at once); a disarm reported that high up after a hand-over to LAND is
-  one in the air too, never "landed and disarmed".
+- A disarm counts once reported for :data:`DISARM_CONFIRM_S`, on the ground too (one forged HEARTBEAT there
+  ended the flight exit 0, the vehicle armed). While it flies the vehicle (TAKEOFF, MISSION, LANDING) it
+  ends the flight :data:`EXIT_MISSION_FAILED`, but in its landing within :data:`NEAR_GROUND_M` of the
+  ground (its land detector came first: then it is the landing's end); a disarm reported that high up after
+  a hand-over to LAND is one in the air too, never "landed and disarmed".
 - A LAND acknowledged ACCEPTED is taken once a HEARTBEAT shows the vehicle out of OFFBOARD; one that still says
   OFFBOARD ``heartbeat_timeout_s`` after the ACK has not taken it: the hold streams again and the LAND is
   asked again.
@@ -83,8 +84,9 @@ LAND it asked for was pending), and a disarm is a disarm in the air: never a lan
 
 
 DISARM_CONFIRM_S = 1.5
-"""A disarm while the vehicle is flown counts once its HEARTBEATs (1 Hz from PX4 and ArduCopter) have said so
-for this long, s: two in a row, so that one corrupted or forged HEARTBEAT does not end a healthy flight."""
+"""A disarm counts once its HEARTBEATs (1 Hz from PX4 and ArduCopter) have said so for this long, s: two in a
+row, so that one corrupted or forged HEARTBEAT neither ends a healthy flight nor, on the ground, makes a
+vehicle still armed a success."""
 
 
 MODE_CONFIRM_S = 1.5
@@ -204,7 +206,6 @@ class OffboardMachine:
         self._failure_code = EXIT_MISSION_FAILED
         self._connect_since: float | None = None
         self._disarmed_since: float | None = None  # the HEARTBEATs say disarmed while it is flown, since
-        self._disarmed_above = False  # ... and it was then just above the ground (fresh telemetry)
         self.exit_code: int | None = None
 
     def _go(self, now: float, phase: Phase) -> None:
@@ -307,8 +308,6 @@ class OffboardMachine:
         if flying and not v.armed:
             if self._disarmed_since is None:
                 self._disarmed_since = now
-                self._disarmed_above = (v.telemetry_age_s <= c.stale_telemetry_s
-                                        and c.touchdown_altitude_m <= v.altitude_m < NEAR_GROUND_M)
         else:
             self._disarmed_since = None
         if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and self._disarmed_since is not None:
@@ -411,12 +410,14 @@ class OffboardMachine:
             return Decision(True, "fly")
         # LAND_CONFIRM: the vehicle's LAND mode finishes and disarms
         if self._disarmed_since is not None:
-            if self._disarmed_above and now - self._disarmed_since < DISARM_CONFIRM_S:
-                # disarmed above the ground: what it comes down to is watched (the shell judges an impact from
-                # the telemetry, once the descent has stopped) before the flight ends. It ended at once: a
-                # disarm at 0.5 m, a fall at 3 m/s the telemetry was never read for, was "landed and disarmed",
-                # exit 0. Not the landed state: PX4's land detector reports a disarmed vehicle landed wherever
-                # it is (MulticopterLandDetector::_get_landed_state, src/modules/land_detector/)
+            if now - self._disarmed_since < DISARM_CONFIRM_S:
+                # a disarm counts once two HEARTBEATs have said so, here too: one that lies, on the ground,
+                # ended the flight "landed and disarmed", exit 0, with the vehicle armed. And what a vehicle
+                # disarmed above the ground comes down to is watched meanwhile (the shell judges an impact
+                # from the telemetry, once the descent has stopped): ended at once, a disarm at 0.5 m, a fall
+                # at 3 m/s the telemetry was never read for, was "landed and disarmed", exit 0. Not the landed
+                # state: PX4's land detector reports a disarmed vehicle landed wherever it is
+                # (MulticopterLandDetector::_get_landed_state, src/modules/land_detector/)
                 return Decision(False, "idle")
             code = self._failure_code if self._failure is not None else (
                 EXIT_INTERRUPTED if self._interrupted else EXIT_OK)

@@ -164,7 +164,7 @@ def test_a_disarm_while_the_vehicle_is_flown_ends_the_flight_as_failed_but_in_it
     switch, a failsafe, or a frame that lies) is exit 6 once the HEARTBEATs have said so for DISARM_CONFIRM_S
     (one that lies between two armed ones changes nothing), never a flight that goes on streaming to a vehicle
     that cannot fly it (it did, for as long as the wall-clock limit allowed). In its landing, on the ground,
-    it is the land detector's disarm ahead of its landed state: exit 0 at once."""
+    it is the land detector's disarm ahead of its landed state: exit 0, once confirmed alike."""
     mission_phase = {Phase.TAKEOFF: "takeoff", Phase.MISSION: "mission", Phase.LANDING: "landing"}[phase]
     for altitude_m in (3.0, 0.05):
         drv = Driver(OffboardMachine(CFG))
@@ -174,10 +174,13 @@ def test_a_disarm_while_the_vehicle_is_flown_ends_the_flight_as_failed_but_in_it
             drv.until(flying, phase)
         assert drv.m.phase is phase
         disarmed = dataclasses.replace(flying, armed=False)
-        d = drv.step(disarmed)
         if phase is Phase.LANDING and altitude_m < NEAR_GROUND_M:
+            t0 = drv.t
+            d = drv.until(disarmed, Phase.DONE)
+            assert drv.t - t0 == pytest.approx(DISARM_CONFIRM_S, abs=0.025)
             assert d.exit_code == EXIT_OK and d.message == "landed and disarmed"
             continue
+        d = drv.step(disarmed)
         for _ in range(100):  # one HEARTBEAT's second of "disarmed", then armed again: a glitch
             assert drv.step(disarmed).exit_code is None
         drv.step(flying)
@@ -201,22 +204,33 @@ def test_a_disarm_reported_metres_up_after_the_hand_over_is_one_in_the_air():
         drv.until(up, Phase.MISSION)
         drv.m.abort(drv.t, "geofence", 7)
         drv.step(dataclasses.replace(up, offboard=False))
-        d = drv.step(VehicleView(0.1, age_s, False, False, altitude_m < NEAR_GROUND_M, altitude_m, "mission"))
+        d = drv.until(VehicleView(0.1, age_s, False, False, altitude_m < NEAR_GROUND_M, altitude_m, "mission"),
+                      Phase.DONE)
         assert d.exit_code == code and text in (d.message or ""), d.message
     # landed by the companion, and then a disarm reported from 3 m on stale telemetry: never exit 0
     drv = Driver(OffboardMachine(CFG))
     fly_to_takeoff(drv)
     drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
     drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "landed"), Phase.LAND_CONFIRM)
-    d = drv.step(VehicleView(0.1, 1.0, False, False, False, 3.0, "landed"))
+    d = drv.until(VehicleView(0.1, 1.0, False, False, False, 3.0, "landed"), Phase.DONE)
     assert d.exit_code == EXIT_MISSION_FAILED and "its last position, 1.0 s old, 3.0 m up" in (d.message or "")
 
 
-def test_a_disarm_just_above_the_ground_is_watched_before_the_flight_ends():
+def test_a_disarm_on_or_just_above_the_ground_ends_the_flight_once_confirmed():
     """Landed by the companion (0.05 m), then its HEARTBEAT says disarmed with the vehicle 0.5 m up (a bounce, a
     land detector early): the flight does not end for DISARM_CONFIRM_S, whatever the altitude does meanwhile,
-    so that the shell's touchdown watch sees the fall; on the ground it ends at once."""
-    for start_m, ends_after_s in ((0.5, DISARM_CONFIRM_S), (0.05, 0.0)):
+    so that the shell's touchdown watch sees the fall; on the ground it ends then too. It ended at once there,
+    so that one HEARTBEAT that lies, the vehicle still armed in its LAND, made the flight a success: now an
+    armed one after it and the flight waits on."""
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
+    on_ground = VehicleView(0.1, 0.01, True, True, True, 0.0, "landed")
+    drv.until(on_ground, Phase.LAND_CONFIRM)
+    for _ in range(100):  # one HEARTBEAT's second of "disarmed", then armed again
+        assert drv.step(dataclasses.replace(on_ground, armed=False)).exit_code is None
+    assert all(drv.step(on_ground).exit_code is None for _ in range(500)) and drv.m.phase is Phase.LAND_CONFIRM
+    for start_m in (0.5, 0.05):
         drv = Driver(OffboardMachine(CFG))
         fly_to_takeoff(drv)
         drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
@@ -225,7 +239,7 @@ def test_a_disarm_just_above_the_ground_is_watched_before_the_flight_ends():
         d = drv.step(VehicleView(0.1, 0.01, False, True, True, start_m, "landed"))
         while d.exit_code is None:  # it falls to the ground in 0.3 s
             d = drv.step(VehicleView(0.1, 0.01, False, True, True, max(0.0, start_m - 1.7 * (drv.t - t0)), "landed"))
-        assert d.exit_code == EXIT_OK and drv.t - t0 == pytest.approx(ends_after_s, abs=0.015)
+        assert d.exit_code == EXIT_OK and drv.t - t0 == pytest.approx(DISARM_CONFIRM_S, abs=0.015)
 
 
 def test_a_land_accepted_and_not_taken_is_flown_and_asked_again():
