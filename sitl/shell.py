@@ -188,6 +188,7 @@ class MavlinkShell:
         self._mode_seen = (sim.autopilot.armed, sim.autopilot.mode)
         self.telemetry = telemetry  # a TelemetryPublisher for the ground truth, or None
         self._meas_t = -1.0
+        self._echoed_setpoint_t: float | None = None  # arrival time of the setpoint the last ATTITUDE_TARGET echoed
         self._imu_t, self._imu_f = -1.0, (0.0, 0.0, 0.0)
         self._timesync: list = []  # (due, ts1, endpoint): replies waiting out the link's round trip
         self._partnered: set[int] = set()  # PX4: id() of the endpoints routed to their one partner
@@ -248,6 +249,14 @@ class MavlinkShell:
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, ap.landed_state)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            if ap.px4 and ap.mode is Mode.OFFBOARD:
+                # PX4 streams ATTITUDE_TARGET on an update of vehicle_attitude_setpoint (streams/
+                # ATTITUDE_TARGET.hpp), which in OFFBOARD only a SET_ATTITUDE_TARGET received publishes
+                # (mavlink_receiver.cpp): without a new setpoint, none (a stale one would read as another's)
+                times = ap.setpoint.times
+                if not times or times[-1] == self._echoed_setpoint_t:
+                    return None
+                self._echoed_setpoint_t = times[-1]
             q_sp, thrust = ap.attitude_target
             return mav.attitude_target_encode(tb, 7, list(q_sp), 0.0, 0.0, 0.0, thrust)
         if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:

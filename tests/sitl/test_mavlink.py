@@ -163,6 +163,44 @@ def test_thrust_above_hover_climbs_and_attitude_step_is_tracked(sitl_factory):
     assert euler_from_quat(tuple(t.q))[0] == pytest.approx(0.2, abs=1e-6)
 
 
+def test_px4_echoes_the_setpoint_it_flies_and_nothing_without_a_new_one(sitl_factory):
+    """In OFFBOARD the PX4 personality's ATTITUDE_TARGET is the last SET_ATTITUDE_TARGET received, from whichever
+    client, to float32 (PX4: mavlink_receiver.cpp publishes it unchanged, streams/ATTITUDE_TARGET.hpp sends it
+    on an update): a second client's setpoint shows as that client's. With no setpoint for 0.5 s (the stream
+    stopped, the vehicle still in OFFBOARD) none comes, where a stale echo would read as another source's; once
+    the offboard-loss failsafe has taken the vehicle, its own loop's setpoints are echoed again."""
+    s = sitl_factory("--speed", LOCKSTEP)
+    link = s.link()
+    drv = _take_off_in_offboard(link, Lockstep(link))
+    q = quat_from_euler(0.1, -0.05, 0.3)
+    drv.step(12, q=q, thrust=0.4321)  # ATTITUDE_TARGET streams at 10 Hz
+    t = drv.last["ATTITUDE_TARGET"]
+    assert tuple(t.q) == pytest.approx(q, abs=1e-6) and t.thrust == pytest.approx(0.4321, abs=1e-6)
+    other = VehicleLink(f"udpout:127.0.0.1:{s.port}", system=246)
+    try:
+        other.send(other.mav.set_attitude_target_encode(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.6))
+        seen = link.wait(lambda m: m.get_type() == "ATTITUDE_TARGET" and abs(m.thrust - 0.6) < 1e-6, 5.0)
+        assert seen is not None and tuple(seen.q) == (1.0, 0.0, 0.0, 0.0)  # the other client's, flown
+    finally:
+        other.close()
+    drv.step(12, q=q, thrust=HOVER)
+    link.drain()
+    targets, modes = [], []
+    end = time.monotonic() + 0.5  # no setpoint for 0.5 s of wall time: the SITL runs on in real time
+    while time.monotonic() < end:
+        for m in link.poll(0.05):
+            if m.get_type() == "ATTITUDE_TARGET":
+                targets.append(m)
+            elif m.get_type() == "HEARTBEAT":
+                modes.append(m.custom_mode)
+    # at most the echo of the last setpoint, due at the next 10 Hz instant; then none
+    assert len(targets) <= 1 and all(abs(t.thrust - HOVER) < 1e-6 for t in targets), len(targets)
+    assert all(mode == OFFBOARD for mode in modes), modes
+    landing = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == LAND, 5.0)
+    assert landing is not None  # the offboard-loss failsafe (1 s)
+    assert link.wait(lambda m: m.get_type() == "ATTITUDE_TARGET", 2.0) is not None  # the LAND's own
+
+
 def test_a_lockstep_setpoint_sent_twice_steps_once(sitl_factory, tmp_path):
     """A setpoint stamped like the one that made the last step (the companion's resend after 40 ms without
     telemetry) is a repeat: the vehicle does not step on it, and answers it with the present instant again.
