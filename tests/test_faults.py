@@ -52,10 +52,11 @@ class AfterTakeoff:
         return msg
 
 
-def _fly_through(flight, relay_setup, *companion: str, mission: str = "hover", sitl=(), timeout: float = 240):
-    """A SITL, a relay in front of the companion set up by ``relay_setup(relay)``, a flight; returns the
-    companion's result, its metrics and the SITL's truth."""
-    f = flight(*sitl, scenario=None)
+def _fly_through(flight, relay_setup, *companion: str, mission: str = "hover", sitl=(), timeout: float = 240,
+                 scenario: str | None = None):
+    """A SITL (under ``scenario``, configs/scenarios/, or none), a relay in front of the companion set up by
+    ``relay_setup(relay)``, a flight; returns the companion's result, its metrics and the SITL's truth."""
+    f = flight(*sitl, scenario=scenario)
     companion_port = free_udp_port()
     relay = Relay(f.port, companion_port)
     try:
@@ -105,11 +106,14 @@ def test_position_and_velocity_of_1e30_are_handed_to_land_where_the_vehicle_real
 
 
 def test_forged_full_thrust_for_one_second_is_never_reported_as_a_success(flight):
-    """Someone on the link rewrites the companion's thrust to 1.0 for 1 s of vehicle time, 3 s into the
-    hover. The vehicle really climbs (truth); the companion never reports success; whatever touchdown
-    follows is at a safe speed or reported as an impact. The vehicle's ATTITUDE_TARGET shows the thrust it
-    flies, which the companion never sent: handed to its LAND on that (exit 6) 1.6 m above the hover. It
-    was caught by the envelope's speed limit before (7.7 m/s, exit 7), 5.3 m above it."""
+    """Someone on the link rewrites the companion's thrust to 1.0 for 1 s of vehicle time, 3 s into a hover in
+    a steady wind (so that the companion's attitude leans into it). The vehicle really climbs (truth); the
+    companion never reports success; whatever touchdown follows is at a safe speed or reported as an impact.
+    The vehicle's ATTITUDE_TARGET shows the companion's attitude at a thrust it never sent: its setpoints
+    altered on the way, handed to its LAND on that (exit 6) 1.6 m above the hover, with no HEARTBEAT waited
+    for. It was caught by the envelope's speed limit before (7.7 m/s, exit 7, 5.3 m above it in calm air; a
+    level attitude, which the vehicle's own loop could ask for too, waits for the HEARTBEAT, and the
+    envelope comes first)."""
     fault = AfterTakeoff(lambda m: m, for_s=1.0)
 
     def setup(relay):
@@ -122,10 +126,10 @@ def test_forged_full_thrust_for_one_second_is_never_reported_as_a_success(flight
             return msg
         relay.to_vehicle = forge
 
-    r, m, truth, relay = _fly_through(flight, setup, "--controller", "pid")
+    r, m, truth, relay = _fly_through(flight, setup, "--controller", "pid", scenario="zoo_hover_wind")
     assert fault.applied > 20  # setpoints forged until the companion stopped sending
     assert truth["max_altitude_m"] > 1.5 + 1.0, truth  # the forgery was real: the vehicle climbed
-    assert r.returncode == 6 and "another source commands the vehicle" in r.stdout, r.stdout + r.stderr
+    assert r.returncode == 6 and "the companion's setpoints reach the vehicle altered" in r.stdout, r.stdout
     assert "thrust 1.00" in r.stdout and m["foreign_setpoints"] >= 3, m
     assert truth["max_altitude_m"] < 1.5 + 3.0, truth
     if truth["max_touchdown_speed_m_s"] > LAND_SPEED_M_S + 0.3:

@@ -1,5 +1,6 @@
 """Whose setpoints the vehicle flies: the autopilot's echo of its attitude setpoint against what the companion
-sent. Pure: what was sent and what came back, with the loop's clock (s), in; a verdict out.
+sent. Pure: what was sent and what came back, on the vehicle's clock (s, so that a lockstep flight counts
+the same every run), in; a verdict out.
 
 A vehicle in its offboard mode flies the last SET_ATTITUDE_TARGET it received from *anyone*: a second client on
 another port (a ground station's script, a forgotten node on the companion computer, a forged stream) that
@@ -14,16 +15,21 @@ update (src/modules/mavlink/streams/ATTITUDE_TARGET.hpp), at 10 Hz on an onboard
 mavlink_main.cpp). Every ATTITUDE_TARGET of a vehicle flown by the companion alone is one of the
 setpoints it sent in the last round trip and stream period, to float32 rounding.
 
-:class:`SetpointEcho` keeps what was sent for :data:`ECHO_WINDOW_S` and counts an echo that matches none of
-it as foreign; :data:`FOREIGN_ECHOES` of them within :data:`FOREIGN_WINDOW_S` is another source commanding the
-vehicle (one foreign echo is not: a corrupted or forged frame, the setpoint of the mode before OFFBOARD). The
-flight loop watches while it streams to a vehicle that is armed and in OFFBOARD (after
-:data:`ECHO_GRACE_S`) and hands the vehicle to its own LAND when the verdict comes: out of OFFBOARD it flies
-neither source. ArduCopter's ATTITUDE_TARGET is no such echo: it reports its attitude controller's own
-target and throttle (GCS_MAVLINK_Copter::send_attitude_target, ArduCopter/GCS_Mavlink.cpp:
-``attitude_control->get_attitude_target_quat()``, ``get_throttle_in()``), which its input shaping and, in
-GUIDED_NOGPS, its climb-rate loop and spool-up make of the setpoint received (this SITL's ArduPilot personality
-alike), so the check is the PX4 profile's (:attr:`~companion.flight.profiles.Profile.echoes_attitude_setpoint`).
+:class:`SetpointEcho` keeps what was sent for :data:`ECHO_WINDOW_S` and counts an echo that matches none of it as
+foreign; :data:`FOREIGN_ECHOES` of them within :data:`FOREIGN_WINDOW_S` is another source commanding the vehicle
+(one foreign echo is not: a corrupted or forged frame, the setpoint of the mode before OFFBOARD), once a HEARTBEAT
+that came after the newest of them still says OFFBOARD. A vehicle that leaves OFFBOARD (a pilot, a failsafe)
+echoes its own loop's setpoints at once, up to a HEARTBEAT period before its HEARTBEAT says so: taken for another
+source, the pilot's HOLD was answered with a LAND (over the SITL, a "pilot" switching to HOLD). The watch ends on
+that HEARTBEAT, and the foreign echoes with it. The flight loop watches while it streams to a vehicle that is
+armed and in OFFBOARD (after :data:`ECHO_GRACE_S`) and hands the vehicle to its own LAND when the verdict comes:
+out of OFFBOARD it flies neither source. ArduCopter's ATTITUDE_TARGET is no such echo: it reports its attitude
+controller's own target (GCS_MAVLINK_Copter::send_attitude_target, ArduCopter/GCS_Mavlink.cpp:
+``attitude_control->get_attitude_target_quat()``), which its input shaping makes of the attitude received, so the
+check is the PX4 profile's (:attr:`~companion.flight.profiles.Profile.echoes_attitude_setpoint`). Its thrust,
+``get_throttle_in()``, is the one received once the motors are spooled up (GUIDED_NOGPS with GUID_OPTIONS bit 3:
+ModeGuided::angle_control_run, ``set_throttle_out(thrust, ...)``): a thrust-only check there is possible, and not
+built.
 """
 from __future__ import annotations
 
@@ -31,7 +37,7 @@ import math
 from collections import deque
 
 __all__ = ["SetpointEcho", "ECHO_WINDOW_S", "ECHO_TOLERANCE", "FOREIGN_ECHOES", "FOREIGN_WINDOW_S",
-           "ECHO_GRACE_S", "MAX_SENT"]
+           "ECHO_GRACE_S", "MAX_SENT", "ALTERED_MIN_TILT_RAD"]
 
 ECHO_WINDOW_S = 2.0
 """s of the companion's setpoints an echo may repeat: the round trip the position loop tolerates (200 ms at
@@ -49,6 +55,10 @@ FOREIGN_WINDOW_S = 2.0
 ECHO_GRACE_S = 0.5
 """s after the watch begins (the vehicle seen armed in OFFBOARD while the companion streams) before echoes count:
 one sent before it was armed, or by the mode before OFFBOARD, may still be on its way."""
+ALTERED_MIN_TILT_RAD = 1e-3
+"""The tilt (rad) an attitude of the companion's must have for an echo of it at another thrust to be its setpoint
+altered on the way (:meth:`SetpointEcho.intruded`): a level one is what the vehicle's own loop asks for too (a
+HOLD at the heading it has, in a calm simulation to the last bit), a tilted one to float32 never."""
 MAX_SENT = 4096
 """At most this many setpoints are kept (a loop at 1 kHz fills :data:`ECHO_WINDOW_S` with 2000)."""
 
@@ -62,11 +72,13 @@ class SetpointEcho:
 
     def __init__(self) -> None:
         self._sent: deque[tuple[float, tuple[float, ...]]] = deque(maxlen=MAX_SENT)
-        self._foreign: deque[float] = deque()
+        self._foreign: deque[tuple[float, bool]] = deque()  # (t s, the companion's attitude at another thrust)
+        self._heartbeats_at_newest = 0  # the vehicle's HEARTBEATs seen when the newest foreign echo came
         self._watch_since: float | None = None
         self.foreign_echoes = 0  # counted over the flight
         self.echoes = 0  # compared over the flight
         self.last_foreign: tuple[float, ...] | None = None  # (w, x, y, z, thrust) of the newest foreign echo
+        self.altered = False  # whether the verdict is on the companion's own setpoints, altered (:meth:`intruded`)
 
     def sent(self, t_s: float, q_nb: tuple[float, float, float, float], thrust_normalized: float) -> None:
         """A SET_ATTITUDE_TARGET the companion sent at ``t_s`` (loop clock, s): ``q_nb`` and its thrust (0–1)."""
@@ -76,30 +88,46 @@ class SetpointEcho:
 
     def watch(self, t_s: float, watching: bool) -> None:
         """Whether echoes count at ``t_s``: the vehicle armed in OFFBOARD and the companion streaming to it. The
-        grace (:data:`ECHO_GRACE_S`) starts anew each time the watch does."""
+        grace (:data:`ECHO_GRACE_S`) starts anew each time the watch does; a watch that ends forgets its
+        foreign echoes (a vehicle that left OFFBOARD echoes its own loop)."""
         if not watching:
             self._watch_since = None
+            self._foreign.clear()
         elif self._watch_since is None:
             self._watch_since = t_s
 
-    def echo(self, t_s: float, q_nb: tuple[float, float, float, float], thrust_normalized: float) -> bool:
-        """An ATTITUDE_TARGET at ``t_s``: True when it was counted foreign (watched, past the grace, and none of
-        the setpoints sent in the last :data:`ECHO_WINDOW_S`). A non-finite one is foreign: the companion never
-        sends one."""
+    def echo(self, t_s: float, q_nb: tuple[float, float, float, float], thrust_normalized: float,
+             heartbeats: int = 0) -> bool:
+        """An ATTITUDE_TARGET at ``t_s``, with ``heartbeats`` of the vehicle's HEARTBEATs seen so far: True when
+        it was counted foreign (watched, past the grace, and none of the setpoints sent in the last
+        :data:`ECHO_WINDOW_S`). A non-finite one is foreign: the companion never sends one. One whose attitude
+        is one the companion sent, at another thrust, is the companion's setpoint altered on its way."""
         if self._watch_since is None or t_s - self._watch_since < ECHO_GRACE_S:
             return False
         self.echoes += 1
         values = (*q_nb, thrust_normalized)
-        if math.isfinite(sum(values)) and any(_close(values, s) for _, s in reversed(self._sent)):
+        finite = math.isfinite(sum(values))
+        if finite and any(_close(values, s) for _, s in reversed(self._sent)):
             return False
         self.foreign_echoes += 1
         self.last_foreign = values
-        self._foreign.append(t_s)
+        half_tilt = math.sin(ALTERED_MIN_TILT_RAD / 2.0)
+        altered = (finite and q_nb[1] * q_nb[1] + q_nb[2] * q_nb[2] > half_tilt * half_tilt
+                   and any(_close(values[:4], s[:4]) for _, s in reversed(self._sent)))
+        self._foreign.append((t_s, altered))
+        self._heartbeats_at_newest = heartbeats
         return True
 
-    def intruded(self, t_s: float) -> bool:
+    def intruded(self, t_s: float, heartbeats: int = 0) -> bool:
         """Another source commands the vehicle: :data:`FOREIGN_ECHOES` foreign echoes within the last
-        :data:`FOREIGN_WINDOW_S` before ``t_s``."""
-        while self._foreign and self._foreign[0] < t_s - FOREIGN_WINDOW_S:
+        :data:`FOREIGN_WINDOW_S` before ``t_s``, and a HEARTBEAT since the newest (``heartbeats`` seen now
+        against then) while the watch lasts, that is one that still said OFFBOARD. Or as many of them the
+        companion's own attitude at another thrust (:attr:`altered`): no mode of the vehicle's flies the
+        companion's attitude to float32, so that is its stream rewritten on the way (a relay that lies) and
+        needs no HEARTBEAT (waiting for one, a forged full thrust had climbed to 7.7 m/s first)."""
+        while self._foreign and self._foreign[0][0] < t_s - FOREIGN_WINDOW_S:
             self._foreign.popleft()
-        return len(self._foreign) >= FOREIGN_ECHOES
+        if len(self._foreign) < FOREIGN_ECHOES:
+            return False
+        self.altered = sum(a for _, a in self._foreign) >= FOREIGN_ECHOES
+        return self.altered or heartbeats > self._heartbeats_at_newest

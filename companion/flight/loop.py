@@ -388,7 +388,9 @@ class FlightLoop:
             machine.on_result(now, outcome.name, outcome.accepted)
         if not self._due(now, new_position or vehicle_time_moved):
             return None
-        return self._control(now, machine.update(now, self._view(now)))
+        result = self._control(now, machine.update(now, self._view(now)))
+        self._watch_from_here()
+        return result
 
     def _timesync(self, now: float) -> None:
         """A TIMESYNC every ``TIMESYNC_PERIOD_S`` of the loop's clock (the vehicle's, in lockstep) once locked on."""
@@ -503,21 +505,36 @@ class FlightLoop:
         if not self.profile.echoes_attitude_setpoint:
             return
         tel, echo = self.telemetry, self.echo
+        t_s, heartbeats = tel.clock_s, tel.counters.heartbeats  # the vehicle's time: the same every lockstep run
         flying = self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
-        echo.watch(now, flying and self._streaming and tel.armed and tel.offboard)
+        if not (tel.armed and tel.offboard):
+            echo.watch(t_s, False)  # at once: a HEARTBEAT of another mode ends the watch before its echoes count
         for q, thrust in tel.attitude_targets:
-            echo.echo(now, q, thrust)
-        if self._intruded or not flying or not echo.intruded(now) or echo.last_foreign is None:
+            echo.echo(t_s, q, thrust, heartbeats)
+        if self._intruded or not flying or not echo.intruded(t_s, heartbeats) or echo.last_foreign is None:
             return
         self._intruded = True
         w, x, y, z, thrust = echo.last_foreign
         roll, pitch, _ = euler_from_quat((w, x, y, z))
-        reason = (f"another source commands the vehicle: {FOREIGN_ECHOES} of the attitude setpoints it flew within "
-                  f"{FOREIGN_WINDOW_S:.0f} s were none of the companion's (the last: roll {math.degrees(roll):.0f}°, "
-                  f"pitch {math.degrees(pitch):.0f}°, thrust {thrust:.2f}); handed to the vehicle's LAND")
+        what = ("the companion's setpoints reach the vehicle altered: {n} of the attitude setpoints it flew within "
+                "{w:.0f} s were the companion's attitude at another thrust" if echo.altered else
+                "another source commands the vehicle: {n} of the attitude setpoints it flew within {w:.0f} s were none "
+                "of the companion's").format(n=FOREIGN_ECHOES, w=FOREIGN_WINDOW_S)
+        reason = (f"{what} (the last: roll {math.degrees(roll):.0f}°, pitch {math.degrees(pitch):.0f}°, thrust "
+                  f"{thrust:.2f}); handed to the vehicle's LAND")
         if self.progress:
             self.progress(reason)
         self.machine.abort(now, reason, EXIT_MISSION_FAILED)
+
+    def _watch_from_here(self) -> None:
+        """Begin or end the echo watch on the decision just taken (the phase, the stream), at the vehicle's time
+        of the tick that took it: decided where the tick that saw it came (a tick without data, as the wall
+        clock has it, comes between or not), the grace began an instant early or late, and a lockstep flight
+        counted one echo more or less from run to run."""
+        if self.profile.echoes_attitude_setpoint:
+            tel = self.telemetry
+            flying = self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
+            self.echo.watch(tel.clock_s, flying and self._streaming and tel.armed and tel.offboard)
 
     def _heartbeat(self) -> None:
         """The companion's own HEARTBEAT at 1 Hz from the start: an onboard controller, so that an autopilot
@@ -744,7 +761,7 @@ class FlightLoop:
             thrust_normalized = self._hover_normalized if d.control == "hold_level" else 0.0
         frame = self.profile.setpoint(self.link.mav, pos_ms, self.link.target, q_sp, rates_ff, thrust_normalized,
                                       type_mask)
-        self.echo.sent(now, q_sp, thrust_normalized)
+        self.echo.sent(tel.clock_s, q_sp, thrust_normalized)
         self._last_setpoint = frame
         self._send(frame)
         self._last_sent_wall = self.clock.wall()

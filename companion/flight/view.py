@@ -54,6 +54,7 @@ class TelemetryCounters:
     """What the telemetry view saw besides the vehicle's state."""
 
     mode_changes: int = 0
+    heartbeats: int = 0  # the locked vehicle's HEARTBEATs accepted
     foreign_messages: int = 0  # from a system or component other than the locked vehicle's autopilot
     rejected_messages: int = 0  # the vehicle's, but not finite, not a rotation or not reachable: dropped
     implausible_run: int = 0  # positions rejected in a row (a failed sensor: the stale path hands over)
@@ -127,6 +128,7 @@ class VehicleTelemetry:
                 if self.heartbeat is not None and m.custom_mode != self.heartbeat.custom_mode:
                     self.counters.mode_changes += 1
                 self.heartbeat = m
+                self.counters.heartbeats += 1
                 self.heartbeat_clock = now
             elif kind == "LOCAL_POSITION_NED":
                 self._tick_clock(m.time_boot_ms)

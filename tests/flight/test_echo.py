@@ -55,12 +55,44 @@ def test_another_source_is_enough_foreign_echoes_within_the_window_and_never_one
     echo = _watched()
     t = 1.0
     for k in range(FOREIGN_ECHOES - 1):
-        echo.echo(t + k * 0.1, TILTED, 0.9)
-        assert not echo.intruded(t + k * 0.1)
+        echo.echo(t + k * 0.1, TILTED, 0.9, heartbeats=1)
+        assert not echo.intruded(t + k * 0.1, heartbeats=2)
     # the next comes after the first has left the window: still not enough
     late = t + FOREIGN_WINDOW_S + 0.05
-    echo.echo(late, TILTED, 0.9)
-    assert not echo.intruded(late)
-    echo.echo(late + 0.03, TILTED, 0.9)  # with the second, still within the window
-    assert echo.intruded(late + 0.03)
+    echo.echo(late, TILTED, 0.9, heartbeats=3)
+    assert not echo.intruded(late, heartbeats=4)
+    echo.echo(late + 0.03, TILTED, 0.9, heartbeats=4)  # with the second, still within the window
+    assert not echo.intruded(late + 0.03, heartbeats=4)  # no HEARTBEAT since the newest yet
+    assert echo.intruded(late + 0.04, heartbeats=5)  # one came, and the watch goes on: still OFFBOARD
     assert echo.last_foreign == (*TILTED, 0.9)
+
+
+def test_a_vehicle_leaving_offboard_echoes_its_own_loop_and_that_is_no_other_source():
+    """A pilot's HOLD: the vehicle's own loop's setpoints are echoed before its HEARTBEAT says HOLD. The watch
+    ends on that HEARTBEAT and forgets them; a verdict needed a HEARTBEAT after the newest of them."""
+    echo = _watched()
+    for k in range(5):
+        echo.echo(1.0 + 0.1 * k, LEVEL, 0.35, heartbeats=7)
+    assert not echo.intruded(1.45, heartbeats=7)
+    echo.watch(1.5, False)  # the next HEARTBEAT (the 8th) says HOLD
+    assert not echo.intruded(1.5, heartbeats=8)
+    echo.watch(1.6, True)  # back in OFFBOARD: a new grace, nothing remembered
+    assert not echo.intruded(1.6 + ECHO_GRACE_S, heartbeats=9) and echo.foreign_echoes == 5
+
+
+def test_the_companions_attitude_at_another_thrust_is_its_stream_altered_and_needs_no_heartbeat():
+    """No mode of the vehicle's flies the companion's attitude to float32: that at another thrust is its own
+    setpoint rewritten on the way, and the verdict comes without waiting for a HEARTBEAT."""
+    echo = _watched()
+    t = ECHO_GRACE_S
+    for k in range(FOREIGN_ECHOES):
+        t = ECHO_GRACE_S + 0.1 * k
+        echo.sent(t, TILTED, 0.45)
+        assert echo.echo(t + 0.02, TILTED, 1.0, heartbeats=3)
+    assert echo.intruded(t + 0.02, heartbeats=3) and echo.altered
+    other = _watched()
+    for k in range(FOREIGN_ECHOES):
+        other.sent(ECHO_GRACE_S + 0.1 * k, TILTED, 0.45)
+        other.echo(ECHO_GRACE_S + 0.1 * k + 0.02, LEVEL, 0.45, heartbeats=3)  # another attitude: not ours
+    assert not other.intruded(ECHO_GRACE_S + 0.3, heartbeats=3) and not other.altered
+    assert other.intruded(ECHO_GRACE_S + 0.3, heartbeats=4)

@@ -76,6 +76,7 @@ class ScriptedAutopilot:
         self.echo_period_ms = 0  # ATTITUDE_TARGET of the setpoint flown this often (PX4: 100), armed in OFFBOARD
         self.second_source: tuple[tuple[float, float, float, float], float] | None = None
         """(q, thrust) of another client, which the vehicle flies every other echo (interleaved)"""
+        self.own_setpoint = ((1.0, 0.0, 0.0, 0.0), 0.35)  # what its own loop asks for out of OFFBOARD (echoed)
         self._flown: tuple[tuple[float, float, float, float], float] | None = None
         self._echoes = 0
 
@@ -110,10 +111,11 @@ class ScriptedAutopilot:
                 elif m.get_type() == "SET_ATTITUDE_TARGET" and self.mode == OFFBOARD:
                     self._flown = (cast(Any, tuple(m.q)), m.thrust)
         self.t_ms += dt_ms
-        if (self.echo_period_ms and self.t_ms % self.echo_period_ms == 0 and self._flown is not None
-                and self.mode == OFFBOARD and self.armed):
+        if self.echo_period_ms and self.t_ms % self.echo_period_ms == 0 and self._flown is not None and self.armed:
             self._echoes += 1
             q, thrust = self.second_source if self.second_source and self._echoes % 2 else self._flown
+            if self.mode != OFFBOARD:
+                q, thrust = self.own_setpoint
             self.send(self.mav.attitude_target_encode(self.t_ms, 7, list(q), 0.0, 0.0, 0.0, thrust))
         if self.t_ms >= self._next_hb_ms:
             self.heartbeat()
@@ -817,8 +819,8 @@ def test_the_vehicles_echo_of_the_companions_own_setpoints_is_never_another_sour
 def test_a_second_source_flown_by_the_vehicle_hands_it_to_land_and_is_never_a_success(config):
     """Another client streams its own attitude setpoint (20° of roll at 0.9 thrust) to the vehicle in OFFBOARD,
     which flies it between the companion's: every other echo is the other's. The companion hands the vehicle
-    to its LAND within a second (exit 6, said so). Before it, one forged echo, and then two 1.5 s apart, are
-    counted and change nothing."""
+    to its LAND once a HEARTBEAT after them still says OFFBOARD, within 2 s (exit 6, said so). Before it, one
+    forged echo, and then two 1.5 s apart, are counted and change nothing."""
     clock = ManualClock()
     said: list[str] = []
     loop, link, ap = make_loop(config, WallClock(clock.wall), said.append)
@@ -832,10 +834,25 @@ def test_a_second_source_flown_by_the_vehicle_hands_it_to_land_and_is_never_a_su
     assert not ap.commands(MavCmd.NAV_LAND)
     assert run(loop, link, ap, clock, 1.0) is None  # the last forged one leaves the window
     ap.second_source = (roll_20, 0.9)
-    assert run(loop, link, ap, clock, 1.0, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
+    assert run(loop, link, ap, clock, 2.0, until=lambda lp: lp.machine.phase is Phase.LAND_CONFIRM) is None
     assert loop.machine.phase is Phase.LAND_CONFIRM
     reason = [s for s in said if "another source commands the vehicle" in s]
     assert reason and "roll 20°" in reason[0] and "thrust 0.90" in reason[0], said
     result = _land_and_disarm(loop, link, ap, clock)
     assert result.exit_code == EXIT_MISSION_FAILED and "another source" in result.message, result.message
     assert result.stats.foreign_setpoints >= 6 and result.stats.setpoint_echoes > result.stats.foreign_setpoints
+
+
+def test_a_pilots_hold_echoes_the_vehicles_own_loop_and_is_a_mode_change_never_another_source(config):
+    """The vehicle switched to HOLD (a pilot) just after a HEARTBEAT: for the half second before the next one says
+    so it echoes its own loop's setpoints, none of them the companion's. Taken for another source, that was a
+    LAND commanded into the pilot's HOLD; it is the mode change: exit 3, no LAND."""
+    clock = ManualClock()
+    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    ap.echo_period_ms = 100
+    _to_mission(loop, link, ap, clock)
+    assert run(loop, link, ap, clock, 1.0, until=lambda lp: ap._next_hb_ms - ap.t_ms == 490) is None
+    ap.mode = HOLD
+    result = run(loop, link, ap, clock, 5.0)
+    assert result is not None and result.exit_code == EXIT_LEFT_OFFBOARD, result
+    assert loop.echo.foreign_echoes >= 3 and not ap.commands(MavCmd.NAV_LAND)
