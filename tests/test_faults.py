@@ -239,23 +239,28 @@ def test_a_second_client_streaming_setpoints_on_another_port_is_seen_and_the_veh
     def intrude() -> None:
         link = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
         airborne_ms: int | None = None
-        t_ms, thrust, next_hb = 0, None, 0.0
+        t_ms, thrust, next_hb, next_sp = 0, None, 0.0, 0.0
         end = time.monotonic() + 120.0  # bounded: at most 2 minutes, at most 3000 setpoints
         try:
             while not stop.is_set() and time.monotonic() < end and len(sent) < 3000:
                 if time.monotonic() >= next_hb:
                     link.send(link.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4))
                     next_hb = time.monotonic() + 1.0
-                for msg in link.poll(0.02):
+                for msg in link.poll(max(0.0, min(next_sp, next_hb) - time.monotonic())):
                     if msg.get_type() == "LOCAL_POSITION_NED":
                         t_ms = msg.time_boot_ms
                         if airborne_ms is None and -msg.z > 1.0:
                             airborne_ms = t_ms
                     elif msg.get_type() == "ATTITUDE_TARGET" and not sent:
                         thrust = msg.thrust  # what the vehicle flies: the companion's thrust
-                if airborne_ms is not None and t_ms - airborne_ms >= 3000 and thrust is not None:
+                due = time.monotonic() >= next_sp
+                if due and airborne_ms is not None and t_ms - airborne_ms >= 3000 and thrust is not None:
+                    # on its own 50 Hz clock: a script answering the vehicle's telemetry as the companion does
+                    # lands just before the companion's setpoint at every instant, and is rarely flown
                     link.send(link.mav.set_attitude_target_encode(t_ms, 1, 1, 7, roll_15, 0.0, 0.0, 0.0, thrust))
                     sent.append(time.monotonic())
+                if due:
+                    next_sp = time.monotonic() + 0.02
         finally:
             link.close()
 
