@@ -430,9 +430,8 @@ class FlightLoop:
             slow = f"link round trip {1000 * rtt:.0f} ms, beyond the {1000 * budget:.0f} ms the position loop tolerates"
             if self.machine.phase in (Phase.TAKEOFF, Phase.MISSION):
                 reason = slow + "; handed to the vehicle's LAND"
-                if self.progress:
+                if self.machine.abort(now, reason, EXIT_MISSION_FAILED) and self.progress:
                     self.progress(reason)
-                self.machine.abort(now, reason, EXIT_MISSION_FAILED)
             else:  # before take-off: do not fly through it
                 self.machine.refuse(slow + " (give [controller.response] the delays to compensate them, or a "
                                     "slower position loop): refusing to take off")
@@ -513,7 +512,6 @@ class FlightLoop:
             echo.echo(t_s, q, thrust, heartbeats)
         if self._intruded or not flying or not echo.intruded(t_s, heartbeats) or echo.last_foreign is None:
             return
-        self._intruded = True
         w, x, y, z, thrust = echo.last_foreign
         roll, pitch, _ = euler_from_quat((w, x, y, z))
         what = ("the companion's setpoints reach the vehicle altered: {n} of the attitude setpoints it flew within "
@@ -522,15 +520,15 @@ class FlightLoop:
                 "of the companion's").format(n=FOREIGN_ECHOES, w=FOREIGN_WINDOW_S)
         reason = (f"{what} (the last: roll {math.degrees(roll):.0f}°, pitch {math.degrees(pitch):.0f}°, thrust "
                   f"{thrust:.2f}); handed to the vehicle's LAND")
-        if self.progress:
+        self._intruded = self.machine.abort(now, reason, EXIT_MISSION_FAILED)
+        if self._intruded and self.progress:
             self.progress(reason)
-        self.machine.abort(now, reason, EXIT_MISSION_FAILED)
 
     def _watch_from_here(self) -> None:
         """Begin or end the echo watch on the decision just taken (the phase, the stream), at the vehicle's time
-        of the tick that took it: decided where the tick that saw it came (a tick without data, as the wall
-        clock has it, comes between or not), the grace began an instant early or late, and a lockstep flight
-        counted one echo more or less from run to run."""
+        of the tick that took it. Decided at the next tick instead, the grace began an instant early or late as
+        a tick without data (the wall clock's) came between or not, and a lockstep flight counted one echo more
+        or less from run to run."""
         if self.profile.echoes_attitude_setpoint:
             tel = self.telemetry
             flying = self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
@@ -573,9 +571,8 @@ class FlightLoop:
                     breach = f"{tilt:.0f}° of tilt (limit {limit:.0f}°)"
         if breach is not None:
             reason = f"left the envelope: {breach}; handed to the vehicle's LAND"
-            if self.progress and self.machine.phase is not Phase.LAND_CONFIRM:
+            if self.machine.abort(now, reason, EXIT_ENVELOPE) and self.progress:
                 self.progress(reason)
-            self.machine.abort(now, reason, EXIT_ENVELOPE)
 
     def _watch_touchdown(self) -> None:
         p = self.telemetry.position
@@ -894,9 +891,8 @@ class FlightLoop:
             reason = (f"the position loop limit-cycles between its tilt limits (t = {t_flight:.1f} s) on "
                       f"ω_c {self.config.controller.position_xy.omega_c_rad_s:.2f} rad/s, the slowest it "
                       "flies; handed to the vehicle's LAND")
-            if self.progress and self.machine.phase is not Phase.LAND_CONFIRM:
+            if self.machine.abort(now, reason, EXIT_ENVELOPE) and self.progress:
                 self.progress(reason)
-            self.machine.abort(now, reason, EXIT_ENVELOPE)
             return
         self._limit_cycle_fallback = True
         if self.progress:

@@ -213,11 +213,14 @@ class OffboardMachine:
         self._confirm_altitude_m = 0.0  # the highest altitude seen in LAND_CONFIRM (where the LAND began)
         self.counters.phase_times[phase.value] = now
 
-    def abort(self, now: float, reason: str, code: int = EXIT_MISSION_FAILED) -> None:
+    def abort(self, now: float, reason: str, code: int = EXIT_MISSION_FAILED) -> bool:
         """Hand the vehicle to its own LAND now (an envelope breach, a failed sensor): the flight then ends
-        with ``code`` once it has landed and disarmed. Only while flying; the first reason is kept."""
-        if self.phase not in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING):
-            return
+        with ``code`` once it has landed and disarmed. Only while flying; the first reason is kept. Not while
+        the vehicle's HEARTBEATs say it has left OFFBOARD and :data:`MODE_CONFIRM_S` is not over: a LAND
+        commanded into a pilot's or a failsafe's mode fights it; confirmed, the flight ends exit 3, and back
+        in OFFBOARD (one HEARTBEAT that lied) the watch that asked asks again. True when taken."""
+        if self.phase not in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) or self._left_since is not None:
+            return False
         if self._failure is None:
             self._failure, self._failure_code = reason, code
         self._go(now, Phase.LAND_CONFIRM)
@@ -225,6 +228,7 @@ class OffboardMachine:
         self._land_requested = False
         self._pending = None  # the land command goes out at the next tick
         self._next_try = now
+        return True
 
     def refuse(self, reason: str) -> None:
         """Refuse to fly (a link too slow for the loop, seen before take-off): the next update ends the flight
@@ -319,9 +323,10 @@ class OffboardMachine:
                 return self._end(now, EXIT_MISSION_FAILED, self._failure)
         # -- a failed position sensor (or a link that lies): no hold on it ---------------------------
         if flying and ph is not Phase.LAND_CONFIRM and v.implausible_run >= c.sensor_failure_run:
+            if not self.abort(now, f"position telemetry implausible ({v.implausible_run} in a row: a failed sensor "
+                              f"or a lying link): handed to the vehicle's LAND", EXIT_MISSION_FAILED):
+                return Decision(True, self._hold(v))  # it is leaving OFFBOARD: its new mode decides (abort)
             self.counters.stale_events += 1
-            self.abort(now, f"position telemetry implausible ({v.implausible_run} in a row: a failed sensor or a "
-                       f"lying link): handed to the vehicle's LAND", EXIT_MISSION_FAILED)
             return self._command(now, "land", True, self._hold(v), "position telemetry implausible: asking the "
                                  "vehicle to land")
         # -- stale telemetry -----------------------------------------------------------------------
@@ -329,7 +334,7 @@ class OffboardMachine:
             if self._stale_since is None:
                 self._stale_since = now
                 self.counters.stale_events += 1
-            if now - self._stale_since > c.stale_hold_s:
+            if now - self._stale_since > c.stale_hold_s and self._left_since is None:  # no LAND into a new mode
                 self._go(now, Phase.LAND_CONFIRM)
                 self._aborted = True
                 self._failure = self._failure or "telemetry stale (lost or implausible): handed to the vehicle's LAND"

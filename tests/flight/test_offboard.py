@@ -10,10 +10,12 @@ from companion.flight.offboard import (
     DISARM_CONFIRM_S,
     EXIT_COMMAND_FAILED,
     EXIT_INTERRUPTED,
+    EXIT_LEFT_OFFBOARD,
     EXIT_LINK_LOST,
     EXIT_MISSION_FAILED,
     EXIT_OK,
     LAND_DESCENT_FLOOR_M_S,
+    MODE_CONFIRM_S,
     NEAR_GROUND_M,
     Decision,
     OffboardConfig,
@@ -338,3 +340,27 @@ def test_stale_telemetry_in_flight_holds_then_asks_the_vehicle_to_land():
     assert d.control == "hold_level" and drv.m.counters.stale_events == 1
     drv.until(stale, Phase.LAND_CONFIRM, seconds=2)
     assert drv.commands[-1] == "land"
+
+
+def test_no_land_is_commanded_into_a_mode_the_vehicle_is_leaving_for():
+    """The HEARTBEATs say HOLD (a pilot), not yet for MODE_CONFIRM_S: an abort (the envelope, the echo, a failed
+    sensor) commands no LAND into the pilot's mode, and the flight ends exit 3 once the mode is confirmed. Back
+    in OFFBOARD after one HEARTBEAT that lied, an abort is taken again."""
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    up = VehicleView(0.1, 0.01, True, True, False, 3.0, "mission")
+    drv.until(up, Phase.MISSION)
+    hold = dataclasses.replace(up, offboard=False)
+    drv.step(hold)
+    assert not drv.m.abort(drv.t, "geofence", 7) and drv.m.phase is Phase.MISSION
+    broken = dataclasses.replace(hold, implausible_run=CFG.sensor_failure_run)
+    decisions = [drv.step(broken) for _ in range(int(MODE_CONFIRM_S * 100) - 2)]
+    assert all(d.command is None and d.exit_code is None for d in decisions)
+    d = drv.until(hold, Phase.DONE)
+    assert d.exit_code == EXIT_LEFT_OFFBOARD and "land" not in drv.commands
+    drv = Driver(OffboardMachine(CFG))
+    fly_to_takeoff(drv)
+    drv.until(up, Phase.MISSION)
+    drv.step(hold)
+    drv.step(up)  # the next HEARTBEAT: OFFBOARD, the first one lied
+    assert drv.m.abort(drv.t, "geofence", 7) and drv.m.phase is Phase.LAND_CONFIRM
