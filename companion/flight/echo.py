@@ -49,7 +49,8 @@ ECHO_TOLERANCE = 1e-5
 copies the values unchanged; a second source's setpoint differs by far more."""
 FOREIGN_ECHOES = 3
 """Foreign echoes within :data:`FOREIGN_WINDOW_S` that make another source: 0.3 s of a vehicle flown by someone
-else alone, about 1 s when a second source streams beside the companion at its rate."""
+else alone, about 1 s when a second source streams beside the companion at its rate; then the HEARTBEAT that
+says it is still OFFBOARD, up to a second more (:meth:`SetpointEcho.intruded`)."""
 FOREIGN_WINDOW_S = 2.0
 """s within which :data:`FOREIGN_ECHOES` foreign echoes count together."""
 ECHO_GRACE_S = 0.5
@@ -81,7 +82,8 @@ class SetpointEcho:
         self.altered = False  # whether the verdict is on the companion's own setpoints, altered (:meth:`intruded`)
 
     def sent(self, t_s: float, q_nb: tuple[float, float, float, float], thrust_normalized: float) -> None:
-        """A SET_ATTITUDE_TARGET the companion sent at ``t_s`` (loop clock, s): ``q_nb`` and its thrust (0–1)."""
+        """A SET_ATTITUDE_TARGET the companion sent at ``t_s`` (the vehicle's clock, s): ``q_nb`` and its thrust
+        (normalised, 0–1)."""
         self._sent.append((t_s, (*q_nb, thrust_normalized)))
         while self._sent and self._sent[0][0] < t_s - ECHO_WINDOW_S:
             self._sent.popleft()
@@ -111,7 +113,7 @@ class SetpointEcho:
             return False
         self.foreign_echoes += 1
         self.last_foreign = values
-        half_tilt = math.sin(ALTERED_MIN_TILT_RAD / 2.0)
+        half_tilt = math.sin(ALTERED_MIN_TILT_RAD / 2.0)  # cos(tilt) = 1 − 2 (x² + y²), whatever the yaw
         altered = (finite and q_nb[1] * q_nb[1] + q_nb[2] * q_nb[2] > half_tilt * half_tilt
                    and any(_close(values[:4], s[:4]) for _, s in reversed(self._sent)))
         self._foreign.append((t_s, altered))
