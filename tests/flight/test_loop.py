@@ -73,7 +73,7 @@ class ScriptedAutopilot:
         self._next_hb_ms = 0
         self.timesync_delay_ms = 0  # how late TIMESYNCs are answered (the link's round trip)
         self._timesync: list[tuple[int, int]] = []
-        self.echo_period_ms = 0  # ATTITUDE_TARGET of the setpoint flown this often (PX4: 100), armed in OFFBOARD
+        self.echo_period_ms = 0  # ATTITUDE_TARGET of the setpoint flown this often (PX4: 100), while armed
         self.second_source: tuple[tuple[float, float, float, float], float] | None = None
         """(q, thrust) of another client, which the vehicle flies every other echo (interleaved)"""
         self.own_setpoint = ((1.0, 0.0, 0.0, 0.0), 0.35)  # what its own loop asks for out of OFFBOARD (echoed)
