@@ -36,6 +36,8 @@ from __future__ import annotations
 import math
 from collections import deque
 
+from mavlink_bridge.common.frames import tilt_rad
+
 __all__ = ["SetpointEcho", "ECHO_WINDOW_S", "ECHO_TOLERANCE", "FOREIGN_ECHOES", "FOREIGN_WINDOW_S",
            "ECHO_GRACE_S", "MAX_SENT", "ALTERED_MIN_TILT_RAD"]
 
@@ -113,8 +115,7 @@ class SetpointEcho:
             return False
         self.foreign_echoes += 1
         self.last_foreign = values
-        half_tilt = math.sin(ALTERED_MIN_TILT_RAD / 2.0)  # cos(tilt) = 1 − 2 (x² + y²), whatever the yaw
-        altered = (finite and q_nb[1] * q_nb[1] + q_nb[2] * q_nb[2] > half_tilt * half_tilt
+        altered = (finite and tilt_rad(q_nb) > ALTERED_MIN_TILT_RAD
                    and any(_close(values[:4], s[:4]) for _, s in reversed(self._sent)))
         self._foreign.append((t_s, altered))
         self._heartbeats_at_newest = heartbeats
