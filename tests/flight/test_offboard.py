@@ -64,6 +64,15 @@ def fly_to_takeoff(drv: Driver) -> None:
     drv.until(view(offboard=True, armed=True), Phase.TAKEOFF)
 
 
+def land_by_the_companion(machine: OffboardMachine) -> Driver:
+    """A flight to its own touchdown (the companion's descent), handed to the vehicle's LAND, still armed."""
+    drv = Driver(machine)
+    fly_to_takeoff(drv)
+    drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
+    drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "landed"), Phase.LAND_CONFIRM)
+    return drv
+
+
 def test_the_nominal_sequence_streams_before_offboard_and_ends_with_exit_0():
     drv = Driver(OffboardMachine(CFG))
     assert drv.step(view(heartbeat_age_s=math.inf)).stream is False  # connecting: nothing sent
@@ -210,10 +219,7 @@ def test_a_disarm_reported_metres_up_after_the_hand_over_is_one_in_the_air():
                       Phase.DONE)
         assert d.exit_code == code and text in (d.message or ""), d.message
     # landed by the companion, and then a disarm reported from 3 m on stale telemetry: never exit 0
-    drv = Driver(OffboardMachine(CFG))
-    fly_to_takeoff(drv)
-    drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
-    drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "landed"), Phase.LAND_CONFIRM)
+    drv = land_by_the_companion(OffboardMachine(CFG))
     d = drv.until(VehicleView(0.1, 1.0, False, False, False, 3.0, "landed"), Phase.DONE)
     assert d.exit_code == EXIT_MISSION_FAILED and "its last position, 1.0 s old, 3.0 m up" in (d.message or "")
 
@@ -233,10 +239,7 @@ def test_a_disarm_on_or_just_above_the_ground_ends_the_flight_once_confirmed():
         assert drv.step(dataclasses.replace(on_ground, armed=False)).exit_code is None
     assert all(drv.step(on_ground).exit_code is None for _ in range(500)) and drv.m.phase is Phase.LAND_CONFIRM
     for start_m in (0.5, 0.05):
-        drv = Driver(OffboardMachine(CFG))
-        fly_to_takeoff(drv)
-        drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
-        drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "landed"), Phase.LAND_CONFIRM)
+        drv = land_by_the_companion(OffboardMachine(CFG))
         t0 = drv.t + 0.01
         d = drv.step(VehicleView(0.1, 0.01, False, True, True, start_m, "landed"))
         while d.exit_code is None:  # it falls to the ground in 0.3 s
@@ -289,10 +292,7 @@ def test_an_interrupt_in_flight_lands_first_then_exits_130():
 
 
 def test_a_vehicle_that_never_disarms_after_landing_is_exit_5():
-    drv = Driver(OffboardMachine(OffboardConfig(land_confirm_timeout_s=2.0)))
-    fly_to_takeoff(drv)
-    drv.until(VehicleView(0.1, 0.01, True, True, False, 1.0, "landing"), Phase.LANDING)
-    drv.until(VehicleView(0.1, 0.01, True, True, True, 0.0, "landed"), Phase.LAND_CONFIRM)
+    drv = land_by_the_companion(OffboardMachine(OffboardConfig(land_confirm_timeout_s=2.0)))
     d = drv.until(VehicleView(0.1, 0.01, True, False, True, 0.0, "landed"), Phase.DONE)
     assert d.exit_code == EXIT_COMMAND_FAILED and "did not disarm" in (d.message or "")
 
