@@ -14,6 +14,10 @@ with the measured φ, θ (at ψ* = 0 this is the paper's eq. 10–11 exactly; th
 Guards: ``g − v_z ≥ margin``, ``|φ*|, |θ*| ≤ tilt_max``, ``u ∈ [u_min, u_max]``. What was actually
 commanded after those limits is turned back into accelerations and reported to the channels, so
 their observers predict with the true input and their integrators freeze while limited.
+
+:attr:`PositionStage.vertical_demand` is the last step's vertical command as a signed share of its limit
+(+1 the most upward it may ask, −1 the most downward): what the flight's limit-cycle guard watches for a
+vertical swing (:class:`~companion.flight.safety.LimitCycleDetector`).
 """
 from __future__ import annotations
 
@@ -38,7 +42,8 @@ class PositionStage:
     """The x, y, z channels and the virtual control of eqs. 9–11 (module docstring)."""
 
     __slots__ = ("x", "y", "z", "mass", "g", "tilt_max", "u_min", "u_max", "gz_min",
-                 "thrust_saturated", "tilt_saturated", "observer_input", "thrust_tau", "thrust_delay", "_u_cmd",
+                 "thrust_saturated", "tilt_saturated", "vertical_demand", "_vz_limit", "observer_input",
+                 "thrust_tau", "thrust_delay", "_u_cmd",
                  "_u_eff", "_a_prev", "_u_line", "_t_line")
 
     def __init__(self, config: ControllerConfig, dt: float) -> None:
@@ -53,6 +58,8 @@ class PositionStage:
         self.gz_min = config.limits.vertical_accel_margin_m_s2
         self.thrust_saturated = False
         self.tilt_saturated = False
+        self.vertical_demand = 0.0  # the last step's −v_z over the z channel's accel_limit, ±1 at a thrust limit
+        self._vz_limit = config.position_z.accel_limit  # m/s²
         self.observer_input = config.resolved_observer_input(False) if config.use_observer else "commanded"
         self.thrust_tau = config.response.thrust_time_constant_s
         self.thrust_delay = config.response.round_trip_s
@@ -98,6 +105,7 @@ class PositionStage:
             new_ch.carry_from(old_ch, (1.0 - k) * f, an)
         self.thrust_saturated = old.thrust_saturated
         self.tilt_saturated = old.tilt_saturated
+        self.vertical_demand = old.vertical_demand
 
     def thrust_applied(self, thrust_n: float) -> None:
         """Report the thrust the rotors produce (N), when the caller knows it (the offline simulator)."""
@@ -203,6 +211,12 @@ class PositionStage:
             u, thr_sat = self.u_min, True
         self.thrust_saturated = thr_sat
         self.tilt_saturated = tilt_sat
+        if thr_sat:
+            self.vertical_demand = 1.0 if u == self.u_max else -1.0
+        elif gz != g - vz:
+            self.vertical_demand = -1.0  # the vertical margin: the most downward it may ask
+        else:
+            self.vertical_demand = -vz / self._vz_limit
         if self._u_cmd is None:  # the first command after a reset: the thrust already in flight (reset())
             self._u_eff = u
             self._u_line.append((self._t_line, u))

@@ -383,15 +383,17 @@ def cautious(companion: CompanionConfig, link_round_trip_s: float | None = None)
                                thrust_map=companion.thrust_map)
 
 
-def limit_cycle_fallback(companion: CompanionConfig,
-                         link_round_trip_s: float | None = None) -> CompanionConfig | None:
+def limit_cycle_fallback(companion: CompanionConfig, link_round_trip_s: float | None = None,
+                         vertical: bool = False) -> CompanionConfig | None:
     """What a flight on ``companion`` falls back to when its position loop limit-cycles
     (:class:`~companion.flight.safety.LimitCycleDetector`): :func:`cautious` of it, its thrust map and gain
-    networks kept, with the link's measured ``link_round_trip_s`` (s), or ``None`` when ``companion``'s
-    horizontal loop is no faster than that already (a cautious flight, or one tuned slower still: there is
-    nothing slower to fall back to, and the vehicle's own LAND takes over)."""
+    networks kept, with the link's measured ``link_round_trip_s`` (s), or ``None`` when the loop that swings,
+    the horizontal one (or the vertical, ``vertical``), is no faster than that already (a cautious flight, or
+    one tuned slower still: there is nothing slower to fall back to, and the vehicle's own LAND takes over)."""
     fallback = cautious(companion, link_round_trip_s)
-    if fallback.controller.position_xy.omega_c_rad_s >= companion.controller.position_xy.omega_c_rad_s * (1.0 - 1e-9):
+    name = "position_z" if vertical else "position_xy"
+    flown = getattr(companion.controller, name).omega_c_rad_s
+    if getattr(fallback.controller, name).omega_c_rad_s >= flown * (1.0 - 1e-9):
         return None
     return fallback
 

@@ -189,6 +189,7 @@ class FlightStats:
     link_compensated_s: float | None = None  # the round trip the controller took from TIMESYNC before take-off
     limit_cycle_s: float | None = None  # flight time (s) the position loop was first seen limit-cycling
     limit_cycle_fallback: bool = False  # and fell back to the cautious bandwidths (else: the vehicle's LAND)
+    limit_cycle_axis: str | None = None  # what swung then: "tilt", "vertical" or "tilt and vertical"
     imu_fallback: bool = False  # the accelerometer was asked for and never came: the attitude input flew
     wall_time_s: float = 0.0
     flight_time_s: float = 0.0
@@ -308,6 +309,7 @@ class FlightLoop:
         self._intruded = False  # another source's setpoints seen, and acted on
         self._limit_cycle_s: float | None = None
         self._limit_cycle_fallback = False
+        self._limit_cycle_axis: str | None = None
         self._failure: str | None = None  # an impact or unplanned touchdown seen in the telemetry
         self._next_heartbeat_wall = -math.inf
         self._routed: Any = None
@@ -725,7 +727,8 @@ class FlightLoop:
             sp = self.controller.update(t_flight, state, ref, dt)
             roll_now_rad, pitch_now_rad, _ = euler_from_quat(state.q_nb)  # measured, Z-Y-X
             if (self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
-                    and self.limit_cycle.update(t_flight, sp.roll_rad, sp.pitch_rad, roll_now_rad, pitch_now_rad)):
+                    and self.limit_cycle.update(t_flight, sp.roll_rad, sp.pitch_rad, roll_now_rad, pitch_now_rad,
+                                                self.controller.position.vertical_demand)):
                 self._on_limit_cycle(now, t_flight)
             p_m, r_m = state.position_ned_m, ref.position_ned_m
             error_ned_m = (p_m[0] - r_m[0], p_m[1] - r_m[1], p_m[2] - r_m[2])  # m, NED: the vehicle less its reference
@@ -876,29 +879,34 @@ class FlightLoop:
                           f"ω_c {c.position_xy.omega_c_rad_s:.2f} / {c.position_z.omega_c_rad_s:.2f} rad/s (xy / z)")
 
     def _on_limit_cycle(self, now: float, t_flight: float) -> None:
-        """The position loop swings between its tilt limits (:class:`~companion.flight.safety.LimitCycleDetector`):
-        the first time on bandwidths faster than the cautious ones, fly on those from the next step (the
-        thrust map and the gain networks kept, the link's round trip measured so far; everything carried
-        over); otherwise hand the vehicle to its LAND (exit 7). A pending identification still retunes when
-        its hover is over: on what it measured. From here the guard counts the command alone (the vehicle's
-        swing is the previous loop's: :meth:`~companion.flight.safety.LimitCycleDetector.reset`)."""
+        """The position loop swings between its tilt limits, or its vertical loop between its thrust limits
+        (:class:`~companion.flight.safety.LimitCycleDetector`): the first time on bandwidths of that loop
+        faster than the cautious ones, fly on those from the next step (the thrust map and the gain networks
+        kept, the link's round trip measured so far; everything carried over); otherwise hand the vehicle to
+        its LAND (exit 7). A pending identification still retunes when its hover is over: on what it
+        measured. From here the guard counts the command alone (the vehicle's swing is the previous loop's:
+        :meth:`~companion.flight.safety.LimitCycleDetector.reset`)."""
+        axis = self.limit_cycle.axis
         self.limit_cycle.reset(count_measured=False)
+        vertical = axis == "vertical"
+        what = "its vertical loop limit-cycles between its thrust limits" if vertical else (
+            f"the position loop limit-cycles between its {'tilt and thrust' if 'vertical' in axis else 'tilt'} limits")
+        flown = self.config.controller.position_z if vertical else self.config.controller.position_xy
         first = self._limit_cycle_s is None
         if first:
-            self._limit_cycle_s = t_flight
-        fallback = limit_cycle_fallback(self.config, self._link_round_trip_s()) if first else None
+            self._limit_cycle_s, self._limit_cycle_axis = t_flight, axis
+        fallback = limit_cycle_fallback(self.config, self._link_round_trip_s(), vertical) if first else None
         if fallback is None:
-            reason = (f"the position loop limit-cycles between its tilt limits (t = {t_flight:.1f} s) on "
-                      f"ω_c {self.config.controller.position_xy.omega_c_rad_s:.2f} rad/s, the slowest it "
+            reason = (f"{what} (t = {t_flight:.1f} s) on ω_c {flown.omega_c_rad_s:.2f} rad/s, the slowest it "
                       "flies; handed to the vehicle's LAND")
             if self.machine.abort(now, reason, EXIT_ENVELOPE) and self.progress:
                 self.progress(reason)
             return
         self._limit_cycle_fallback = True
         if self.progress:
-            self.progress(f"warning: the position loop limit-cycles between its tilt limits (t = {t_flight:.1f} s) "
-                          f"on ω_c {self.config.controller.position_xy.omega_c_rad_s:.2f} rad/s: flying on the "
-                          f"cautious {fallback.controller.position_xy.omega_c_rad_s:.2f} rad/s")
+            slower = fallback.controller.position_z if vertical else fallback.controller.position_xy
+            self.progress(f"warning: {what} (t = {t_flight:.1f} s) on ω_c {flown.omega_c_rad_s:.2f} rad/s: "
+                          f"flying on the cautious {slower.omega_c_rad_s:.2f} rad/s")
         self._switch(fallback, 1.0)
 
     def _restore_learning(self) -> None:
@@ -1010,6 +1018,7 @@ class FlightLoop:
             link_rtt_p50_s=float(np.median(self._rtts)) if self._rtts else None,
             link_rtt_max_s=max(self._rtts) if self._rtts else None, link_compensated_s=self._link_compensated_s,
             limit_cycle_s=self._limit_cycle_s, limit_cycle_fallback=self._limit_cycle_fallback,
+            limit_cycle_axis=self._limit_cycle_axis,
             wall_time_s=wall, flight_time_s=flight_s, sim_speed_x=flight_s / wall if wall > 0 else None)
         if self.identification is not None and not self._identified_published:
             self._fit_identification()

@@ -227,29 +227,38 @@ class LimitCycleConfig:
     enabled: bool = param(True, doc="fall back to the cautious bandwidths on a limit cycle, land on a second")
     window_s: float = param(3.0, unit="s", gt=0.0, max=30.0, doc="how far back the limit's share is taken")
     at_limit_fraction: float = param(0.10, gt=0.0, max=1.0,
-                                     doc="share of the window with roll or pitch asked at the tilt limit, "
-                                         "the same axis at both signs within it")
+                                     doc="share of the window with roll or pitch asked at the tilt limit (or "
+                                         "the vertical command at its own), the same axis at both signs within it")
 
 
 class LimitCycleDetector:
     """Feed it every setpoint of the position loop (vehicle or flight time s; the roll and pitch asked, rad,
-    the ``(φ*, θ*)`` of eq. 7's inversion in the heading frame; and the roll and pitch measured then, Z-Y-X
-    Euler angles of the vehicle's attitude, the same frame); :meth:`update` is True once a full window holds
-    the limit at ``at_limit_fraction`` of its samples with one axis at both signs. An axis is at the limit
-    when it is asked within :data:`AT_LIMIT_FRACTION` of the tilt limit, or measured past the limit itself:
-    the vehicle swinging beyond what it can be asked is the same cycle, with the position loop's command
-    just inside the band (heavy_550 under ``pid`` with the payload step, offline: asked ±30-34°, tilted to 43°).
-    :meth:`reset` starts a new window (after a change of bandwidths). Pure: samples in, a verdict out."""
+    the ``(φ*, θ*)`` of eq. 7's inversion in the heading frame; the roll and pitch measured then, Z-Y-X
+    Euler angles of the vehicle's attitude, the same frame; and the vertical command as a signed share of its
+    limit, :attr:`~companion.control.position.PositionStage.vertical_demand`); :meth:`update` is True once a
+    full window holds the limit at ``at_limit_fraction`` of its samples with one axis at both signs, and
+    :attr:`axis` then says which swings (the tilt and the vertical each on its own share).
+
+    A tilt axis is at the limit when it is asked within :data:`AT_LIMIT_FRACTION` of the tilt limit, or
+    measured past the limit itself: the vehicle swinging beyond what it can be asked is the same cycle, with
+    the position loop's command just inside the band (heavy_550 under ``pid`` with the payload step, offline:
+    asked ±30-34°, tilted to 43°). The vertical axis is at its limit when its demand is within
+    :data:`AT_LIMIT_FRACTION` of ±1: a vertical loop too fast for the vehicle's thrust response swings between
+    its acceleration limits with the attitude level (heavy_550 tuned on a thrust lag read 0.6 of the truth,
+    offline in calm air: the thrust between 0.39 and 1.61 of the weight, the z channel's ``±accel_limit``,
+    the tilt never near its limit). :meth:`reset` starts a new window (after a change of bandwidths). Pure:
+    samples in, a verdict out."""
 
     def __init__(self, config: LimitCycleConfig, tilt_max_rad: float) -> None:
         self.config = config
         self.limit_rad = AT_LIMIT_FRACTION * tilt_max_rad
         self.measured_limit_rad = tilt_max_rad
         self.count_measured = True
-        self._samples: deque[tuple[float, int, int]] = deque()  # (t s, roll's sign at the limit, pitch's)
-        self._counts = [0, 0, 0, 0]  # samples in the window at the limit: roll +, roll -, pitch +, pitch -
-        self._at_limit = 0  # samples in the window with either axis at the limit
+        self._samples: deque[tuple[float, int, int, int]] = deque()  # (t s, roll's, pitch's, vertical's sign)
+        self._counts = [0] * 6  # samples in the window at the limit: roll +, -, pitch +, -, vertical +, -
+        self._at_limit = [0, 0]  # samples in the window with roll or pitch at the limit, with the vertical
         self._since_s: float | None = None  # the first sample since the last reset
+        self.axis = ""  # what the last verdict found swinging: "tilt", "vertical" or "tilt and vertical"
 
     def _sign(self, asked_rad: float, measured_rad: float) -> int:
         """+1 or -1 for an axis at the limit that way (asked, else measured), 0 if not or not finite."""
@@ -259,14 +268,15 @@ class LimitCycleDetector:
             return 1 if measured_rad > 0.0 else -1
         return 0
 
-    def _count(self, roll: int, pitch: int, step: int) -> None:
+    def _count(self, signs: tuple[int, int, int], step: int) -> None:
         c = self._counts
-        if roll:
-            c[0 if roll > 0 else 1] += step
-        if pitch:
-            c[2 if pitch > 0 else 3] += step
-        if roll or pitch:
-            self._at_limit += step
+        for i, sign in enumerate(signs):
+            if sign:
+                c[2 * i if sign > 0 else 2 * i + 1] += step
+        if signs[0] or signs[1]:
+            self._at_limit[0] += step
+        if signs[2]:
+            self._at_limit[1] += step
 
     def reset(self, *, count_measured: bool | None = None) -> None:
         """A new window. ``count_measured=False``: from now on the command alone counts, not the attitude
@@ -276,31 +286,36 @@ class LimitCycleDetector:
         if count_measured is not None:
             self.count_measured = count_measured
         self._samples.clear()
-        self._counts = [0, 0, 0, 0]
-        self._at_limit = 0
+        self._counts = [0] * 6
+        self._at_limit = [0, 0]
         self._since_s = None
 
     def update(self, t_s: float, roll_ref_rad: float, pitch_ref_rad: float,
-               roll_rad: float = math.nan, pitch_rad: float = math.nan) -> bool:
+               roll_rad: float = math.nan, pitch_rad: float = math.nan, vertical_demand: float = 0.0) -> bool:
         """One setpoint (and the attitude measured with it, if known); True while the window shows a limit
-        cycle. A non-finite angle counts as none."""
+        cycle. A non-finite angle or demand counts as none."""
         if not self.config.enabled or not math.isfinite(t_s):
             return False
         samples = self._samples
         if samples and t_s < samples[-1][0]:  # time went back: a new window
             self.reset()
-        roll = self._sign(roll_ref_rad, roll_rad)
-        pitch = self._sign(pitch_ref_rad, pitch_rad)
-        samples.append((t_s, roll, pitch))
-        self._count(roll, pitch, 1)
+        vertical = (0 if not math.isfinite(vertical_demand) or abs(vertical_demand) < AT_LIMIT_FRACTION
+                    else (1 if vertical_demand > 0.0 else -1))
+        signs = (self._sign(roll_ref_rad, roll_rad), self._sign(pitch_ref_rad, pitch_rad), vertical)
+        samples.append((t_s, *signs))
+        self._count(signs, 1)
         if self._since_s is None:
             self._since_s = t_s
         window = self.config.window_s
         while samples[0][0] < t_s - window:
-            _, r, p = samples.popleft()
-            self._count(r, p, -1)
+            _, r, p, v = samples.popleft()
+            self._count((r, p, v), -1)
         if t_s - self._since_s < window:  # not a full window yet
             return False
-        c = self._counts
-        both_ways = (c[0] > 0 and c[1] > 0) or (c[2] > 0 and c[3] > 0)
-        return both_ways and self._at_limit >= self.config.at_limit_fraction * len(samples)
+        c, share = self._counts, self.config.at_limit_fraction * len(samples)
+        tilt = ((c[0] > 0 and c[1] > 0) or (c[2] > 0 and c[3] > 0)) and self._at_limit[0] >= share
+        vertical = c[4] > 0 and c[5] > 0 and self._at_limit[1] >= share  # the tilt's share apart: its own
+        if not (tilt or vertical):
+            return False
+        self.axis = "tilt and vertical" if tilt and vertical else ("tilt" if tilt else "vertical")
+        return True

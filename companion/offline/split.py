@@ -105,6 +105,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     fold_lead = ctl_cfg.response.rate_fold_lead_s
     guard = LimitCycleDetector(companion.limit_cycle, ctl_cfg.tilt_max_rad)
     limit_cycles: list[float] = []  # s, each trip of the guard
+    limit_cycle_axis: str | None = None  # what swung at the first
     fell_back_at: int | None = None  # the step from which the cautious controller flies
     profile = profile_for(autopilot.personality)  # what the flight loop's profile sends (PX4 drops the rates)
     chans = (ctl.position.x, ctl.position.y, ctl.position.z)
@@ -124,11 +125,13 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
         ref = traj.sample(t)
         sp = ctl.update(t, state, ref, dt)
         roll_rad, pitch_rad, _ = euler_from_quat(q)  # measured, Z-Y-X
-        if guard.update(t, sp.roll_rad, sp.pitch_rad, roll_rad, pitch_rad):  # as the flight loop: cautious, once
-            guard.reset(count_measured=False)
+        if guard.update(t, sp.roll_rad, sp.pitch_rad, roll_rad, pitch_rad, ctl.position.vertical_demand):
+            guard.reset(count_measured=False)  # as the flight loop: cautious, once
             fallback = limit_cycle_fallback(dataclasses.replace(companion, controller=ctl_cfg),
-                                            zoo.transport.round_trip_s) if not limit_cycles else None
+                                            zoo.transport.round_trip_s,
+                                            guard.axis == "vertical") if not limit_cycles else None
             limit_cycles.append(t)
+            limit_cycle_axis = limit_cycle_axis or guard.axis
             if fallback is not None:
                 ctl_cfg = fallback.controller
                 slower = ThrustAttitudeController(ctl_cfg, dt)
@@ -183,7 +186,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
                     "sim_speed_x": duration / wall if wall > 0 else None})
     metrics.update({"limit_cycle_s": limit_cycles[0] if limit_cycles else None,
                     "limit_cycle_fallback": fell_back_at is not None,
-                    "limit_cycles": len(limit_cycles)})
+                    "limit_cycles": len(limit_cycles), "limit_cycle_axis": limit_cycle_axis})
     metrics.update({"vehicle": zoo.name, "observer_input": ctl_cfg.observer_input,
                     "tilt_max_deg": float(tilt.max()), "tilt_p99_deg": float(np.percentile(tilt, 99))})
     return SimResult(log, metrics)

@@ -112,4 +112,5 @@ class Metrics(TypedDict, total=False):
     tilt_p99_deg: float
     limit_cycle_s: float | None  # the position loop's first limit cycle (s; the flight's: flight time), or None
     limit_cycle_fallback: bool  # it flew the cautious bandwidths from there (companion.flight.safety)
+    limit_cycle_axis: str | None  # what swung then: "tilt", "vertical" or "tilt and vertical"
     limit_cycles: int  # the split simulator's: how many times the guard tripped

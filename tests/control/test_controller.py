@@ -123,6 +123,27 @@ def test_thrust_limit_holds_far_below_the_reference():
     assert sp.thrust_n == pytest.approx(cfg.model.mass_kg * (cfg.model.gravity_m_s2 + cfg.position_z.accel_limit))
 
 
+def test_the_vertical_demand_is_the_share_of_the_vertical_limit_asked():
+    """What the limit-cycle guard reads of the vertical loop: +1 asked the most upward (the z channel's
+    accel_limit, or the thrust at its maximum), −1 the most downward (its accel_limit down, the vertical margin
+    or the thrust at its minimum), and in between the command over the channel's limit; 0 at the hover."""
+    def demand(cfg: ControllerConfig, down_m: float) -> float:
+        ctl = ThrustAttitudeController(cfg, 0.01)
+        for k in range(20):
+            ctl.update(k * 0.01, VehicleState((0.0, 0.0, down_m), (0.0, 0.0, 0.0), LEVEL), hover_reference(0, 0, 2.0),
+                       0.01)
+        return ctl.position.vertical_demand
+
+    cfg = ControllerConfig(kind="pid")
+    assert demand(cfg, -2.0) == pytest.approx(0.0, abs=1e-9)
+    assert demand(cfg, 40.0) == 1.0 and demand(cfg, -40.0) == -1.0  # 42 m below / 38 m above the reference
+    assert 0.0 < demand(cfg, -1.99) < 0.05  # 1 cm low: a little up (NED z points down)
+    weak = dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, thrust_max_n=1.2 * 0.65 * 9.81))
+    assert demand(weak, -1.8) == 1.0  # 0.2 m low on a thrust-to-weight of 1.2: the thrust at its maximum
+    margin = dataclasses.replace(cfg, position_z=dataclasses.replace(cfg.position_z, accel_limit=12.0))
+    assert demand(margin, -40.0) == -1.0  # down at 12 m/s²: g − v_z held at the 2 m/s² margin
+
+
 def test_integrator_and_learning_freeze_while_landed():
     ctl = ThrustAttitudeController(ControllerConfig(kind="bsnn"), 0.01)
     state = VehicleState((0.2, 0.0, 0.0), (0.0, 0.0, 0.0), LEVEL, landed=True)

@@ -796,6 +796,41 @@ def test_a_limit_cycle_falls_back_to_the_cautious_loop_and_a_second_hands_the_ve
     result = _land_and_disarm(loop, link, ap, clock)
     assert result.exit_code == EXIT_ENVELOPE and "limit-cycles" in result.message, result.message
     assert result.stats.limit_cycle_fallback and result.stats.limit_cycle_s is not None
+    assert result.stats.limit_cycle_axis == "tilt"
+
+
+def test_a_vertical_limit_cycle_falls_back_to_the_cautious_vertical_loop_and_a_second_lands(config):
+    """The vehicle bobbing 0.5 m up and down at 0.7 Hz, level, in the hover (a vertical loop too fast for
+    its thrust response): the vertical command at its limit both ways, the guard trips on the vertical, the
+    flight goes on on the cautious vertical bandwidths (said in the progress, the horizontal ones slowed too),
+    and a second trip hands the vehicle to its LAND: exit 7, the message naming the thrust limits. Under `pid`:
+    the scripted vehicle answers no thrust, which an observer would read as a disturbance holding it up."""
+    lines: list[str] = []
+    clock = ManualClock()
+    pid = dataclasses.replace(config, controller=config.controller.with_kind("pid"))
+    loop, link, ap = make_loop(pid, WallClock(clock.wall), progress=lines.append)
+    _to_mission(loop, link, ap, clock)  # up to the hover's 1.5 m
+    omega_c_z = loop.config.controller.position_z.omega_c_rad_s
+    w = 2.0 * math.pi * 0.7
+    fell_back_after_s = None
+    for k in range(3000):
+        t = 0.01 * k
+        a, da = (0.5 * t, 0.5) if t < 1.0 else (0.5, 0.0)  # m, m/s: the swing grows over a second
+        down, v_down = -1.5 + a * math.sin(w * t), da * math.sin(w * t) + a * w * math.cos(w * t)
+        ap.position_ned_m, ap.velocity_ned_m_s = (0.0, 0.0, down), (0.0, 0.0, v_down)
+        assert run(loop, link, ap, clock, 0.01) is None
+        if fell_back_after_s is None and loop._limit_cycle_fallback:
+            fell_back_after_s = t
+        if loop.machine.phase is Phase.LAND_CONFIRM:
+            break
+    assert fell_back_after_s is not None and 0.5 < fell_back_after_s < 6.0, (fell_back_after_s, lines[-8:])
+    assert loop.config.controller.position_z.omega_c_rad_s < 0.7 * omega_c_z
+    assert any("vertical loop limit-cycles between its thrust limits" in line and "cautious" in line
+               for line in lines), lines
+    assert loop.machine.phase is Phase.LAND_CONFIRM
+    result = _land_and_disarm(loop, link, ap, clock)
+    assert result.exit_code == EXIT_ENVELOPE and "thrust limits" in result.message, result.message
+    assert result.stats.limit_cycle_fallback and result.stats.limit_cycle_axis == "vertical"
 
 
 def _to_mission(loop: FlightLoop, link: VehicleLink, ap: ScriptedAutopilot, clock: ManualClock) -> None:

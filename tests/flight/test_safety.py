@@ -93,6 +93,56 @@ def test_a_vehicle_swinging_past_the_limit_while_asked_inside_it_is_a_limit_cycl
     assert trips and trips[0] == pytest.approx(3.0, abs=1.5 * DT_S) and not detector.count_measured
 
 
+def _vertical_trips(demands: list[float], tilt: list[tuple[float, float]] | None = None) -> list[tuple[float, str]]:
+    """(time s, axis) of every step the guard reports a limit cycle, fed level setpoints (or ``tilt``'s) and
+    the vertical loop's demands."""
+    detector = LimitCycleDetector(LimitCycleConfig(), TILT_MAX_RAD)
+    tilt = tilt or [(0.0, 0.0)] * len(demands)
+    return [(k * DT_S, detector.axis) for k, (d, (roll, pitch)) in enumerate(zip(demands, tilt, strict=True))
+            if detector.update(k * DT_S, roll, pitch, vertical_demand=d)]
+
+
+def test_a_vertical_loop_swinging_between_its_thrust_limits_trips_with_the_attitude_level():
+    """heavy_550's vertical loop tuned on a thrust lag read 0.6 of the truth, offline: the thrust between 0.39
+    and 1.61 of the weight (the z channel's ±6 m/s²) at about 1 Hz while the roll and pitch stay level. The
+    demand at ±1 both ways trips at the first full window and says "vertical"; a climb or a payload held at
+    the upward limit alone, a swing inside the band, one short excursion each way, and non-finite demands do
+    not. The tilt's share and the vertical's are each their own: half the tenth on each does not trip."""
+    swing = [max(-1.0, min(1.0, 2.0 * math.sin(2 * math.pi * k * DT_S / 0.9))) for k in range(1000)]
+    trips = _vertical_trips(swing)
+    assert trips and trips[0][0] == pytest.approx(3.0, abs=1.5 * DT_S) and trips[0][1] == "vertical", trips[:1]
+    assert not _vertical_trips([1.0] * 1000)  # the most upward it may ask, held: a climb, a heavy payload
+    assert not _vertical_trips([0.9 * AT_LIMIT_FRACTION * math.sin(2 * math.pi * k * DT_S) for k in range(1000)])
+    spike = [0.0] * 500 + [1.0] * 10 + [-1.0] * 10 + [0.0] * 500
+    assert not _vertical_trips(spike)
+    assert not _vertical_trips([math.nan] * 1000) and not _vertical_trips([math.inf, -math.inf] * 500)
+    # 6 % of each window on the tilt (roll both ways) and 6 % on the vertical: neither share is a tenth
+    k_of = [k % 100 for k in range(1000)]
+    roll = [(TILT_MAX_RAD if k < 3 else (-TILT_MAX_RAD if k < 6 else 0.0), 0.0) for k in k_of]
+    vertical = [1.0 if 50 <= k < 53 else (-1.0 if 53 <= k < 56 else 0.0) for k in k_of]
+    assert not _vertical_trips(vertical, roll)
+    both = _vertical_trips(swing, _swing(2.0 * TILT_MAX_RAD, 1.5, 10.0))
+    assert both and both[0][1] == "tilt and vertical"
+
+
+def test_the_vertical_fallback_is_the_cautious_vertical_loop_and_there_is_none_below_it():
+    """A vertical limit cycle falls back when the cautious vertical loop is slower than the one flown, whatever
+    the horizontal one: heavy_550 identified flies the cautious horizontal bandwidths already (nothing slower
+    for a tilt swing) but a faster vertical loop than the cautious one; tuned to the cautious vertical loop or
+    below, there is none (the vehicle's LAND)."""
+    defaults = load_companion(None)
+    slow = cautious(defaults)
+    c = slow.controller
+    fast_z = dataclasses.replace(slow, controller=dataclasses.replace(
+        c, position_z=dataclasses.replace(c.position_z, omega_c_rad_s=1.7 * c.position_z.omega_c_rad_s)))
+    assert limit_cycle_fallback(fast_z) is None  # its horizontal loop is the cautious one
+    fallback = limit_cycle_fallback(fast_z, vertical=True)
+    assert fallback is not None
+    assert fallback.controller.position_z.omega_c_rad_s == pytest.approx(c.position_z.omega_c_rad_s)
+    assert limit_cycle_fallback(slow, vertical=True) is None
+    assert limit_cycle_fallback(defaults, vertical=True) is not None  # the defaults' ω_c_z 3 against 1.86
+
+
 def test_nonfinite_angles_count_as_none_time_going_back_restarts_and_disabled_never_trips():
     swing = _swing(2.0 * TILT_MAX_RAD, 1.5, 10.0)
     nan = [(math.nan, math.nan)] * 1000

@@ -214,6 +214,35 @@ def test_the_vertical_loop_survives_a_thrust_lag_read_a_quarter_short(kind):
     assert np.std(np.asarray(log["position_ned_m"])[after, 2]) < 0.005
 
 
+def test_a_vertical_loop_too_fast_for_the_thrust_falls_back_on_its_vertical_limit_cycle():
+    """heavy_550 tuned on a thrust lag read 0.6 of what its hover measured (ω_c_z 3.2 against 1.9): in a calm
+    hover `ladrc`'s vertical loop swings between its ±6 m/s² (the thrust 0.39-1.61 of the weight, level; the
+    tilt guard alone never tripped, and the thrust's std over the last 9 s was 0.14 of the weight). The guard
+    trips on the vertical, once, and the cautious vertical loop holds the thrust within 2 % of the weight over
+    the last 5 s. With the guard off the swing goes on."""
+    from companion.offline.split import identify_vehicle, tuned
+
+    zoo = load_zoo("heavy_550")
+    plain = companion_for(zoo, load_companion(None))
+    found = identify_vehicle(zoo, plain)
+    short = dataclasses.replace(found, thrust_time_constant_s=0.6 * found.thrust_time_constant_s,
+                                thrust_delay_s=0.6 * found.thrust_delay_s)
+    flown = tuned(plain, short)
+    flown = dataclasses.replace(flown, controller=flown.controller.with_kind("ladrc"))
+    weight_n = zoo.vehicle.mass_kg * zoo.vehicle.gravity_m_s2
+    scenario = ScenarioConfig(duration_s=15.0)
+    res = simulate_split(zoo, flown, scenario, HOVER)
+    m = res.metrics
+    assert m["limit_cycles"] == 1 and m["limit_cycle_axis"] == "vertical" and m["limit_cycle_fallback"], m
+    tripped_s = m["limit_cycle_s"]
+    assert tripped_s is not None and 3.0 <= tripped_s < 9.0, tripped_s
+    last = np.asarray(res.log["t_s"]) > 10.0
+    assert np.std(np.asarray(res.log["thrust_cmd_n"])[last]) < 0.02 * weight_n
+    off = simulate_split(zoo, _unguarded(flown), scenario, HOVER)
+    assert off.metrics["limit_cycle_s"] is None
+    assert np.std(np.asarray(off.log["thrust_cmd_n"])[last]) > 0.1 * weight_n
+
+
 @pytest.mark.parametrize("name", ["heavy_550", "racer_250"])
 def test_the_cautious_config_an_unknown_vehicle_takes_off_on_flies_the_slowest_and_a_stiff_one(name):
     """What `fly --identify` takes off and identifies on before it knows the vehicle: the defaults tuned for the
