@@ -265,7 +265,8 @@ def test_the_defaults_on_the_slowest_zoo_vehicle_fall_back_to_the_cautious_loop_
     assert m["limit_cycle_fallback"] and 0.0 < m["limit_cycle_s"] < 10.0, m
     assert truth["max_touchdown_speed_m_s"] < 1.0, truth
     assert m_off["limit_cycle_s"] is None and not m_off["limit_cycle_fallback"]
-    # the swing is cut short: 0.79 against 1.43 m today (the unguarded flight, 48° of tilt, came down at 1.25 m/s)
+    # the swing is cut short: 0.061 against 1.43 m today (tripped at 3.0 s on the vertical; 0.79 m when the tilt
+    # alone counted; the unguarded flight, 48° of tilt, came down at 1.25 m/s)
     assert m["rmse_position_m"] < 0.75 * m_off["rmse_position_m"], (m["rmse_position_m"], m_off["rmse_position_m"])
 
 

@@ -14,7 +14,9 @@ unplanned touchdown as a success (exit 6, :data:`~companion.flight.offboard.EXIT
 
 A **limit cycle** of the position loop (:class:`LimitCycleDetector`) is the loop asking for its tilt limit (or
 the vehicle flying past it) one way and the other on the same axis, for a share of a window: the attitude loop
-behind it is slower than the bandwidths assume, and the command and the vehicle have come out of phase.
+behind it is slower than the bandwidths assume, and the command and the vehicle have come out of phase. The
+vertical loop's command at its limit one way and the other is the same on the thrust's response (a vertical
+bandwidth set on a thrust lag read short), with the attitude level.
 ArduPilot watches its loops for the same thing, an actuator demand slewing past a limit one way and then the
 other, and lowers their gains when it does ("Limit Cycle Detection",
 ardupilot.org/copter/docs/common-servo-limit-cycle-detection.html; ``libraries/Filter/SlewLimiter.cpp``: N
@@ -26,7 +28,10 @@ within 6° of it (28.7° the largest tilt asked; the largest flown 32°, px4_330
 seeds, so no axis past 35°). The slew itself separates them less well (docs/controller.md, "A loop too fast
 for its vehicle"). The flight loop falls back to the cautious bandwidths
 (:func:`~companion.flight.identification.cautious`) when it trips, and hands a second trip to the vehicle's
-LAND.
+LAND. The vertical's share of the window is counted apart from the tilt's, so the tilt's verdicts are what
+they were: offline over the zoo (every vehicle, scenario and kind, on the defaults and identified, 5 seeds,
+1080 flights) it trips in the same 84 flights as the tilt alone did, all heavy_550's on the defaults, 30 of
+them sooner on the vertical.
 """
 from __future__ import annotations
 
