@@ -258,6 +258,8 @@ class MavlinkShell:
                     return None
                 self._echoed_setpoint_t = times[-1]
             q_sp, thrust = ap.attitude_target
+            if not ap.px4:  # ArduCopter's thrust field is get_throttle_in() (GCS_MAVLINK_Copter::send_attitude_target)
+                thrust = ap.throttle_in
             return mav.attitude_target_encode(tb, 7, list(q_sp), 0.0, 0.0, 0.0, thrust)
         if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
             return mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500,

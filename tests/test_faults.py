@@ -219,19 +219,26 @@ def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_lands_i
     _assert_safe_end(truth, r)
 
 
-def test_a_second_client_streaming_setpoints_on_another_port_is_seen_and_the_vehicle_handed_to_land(flight):
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_a_second_client_streaming_setpoints_on_another_port_is_seen_and_the_vehicle_handed_to_land(flight,
+                                                                                                   personality):
     """Real time (a second client would step a lockstep SITL): from 3 s into the hover a client on the SITL's
-    second port (a ground station's script) streams its own SET_ATTITUDE_TARGET at 50 Hz, 15° of roll at the
-    thrust the vehicle flies, and the vehicle in OFFBOARD flies it between the companion's. The companion's
-    telemetry shows only a drift; the vehicle's ATTITUDE_TARGET shows setpoints the companion never sent. It
-    hands the vehicle to its LAND (exit 6, said so), and the vehicle really lands softly near where it was."""
+    second port (a ground station's script) streams its own SET_ATTITUDE_TARGET at 50 Hz, 15° of roll, and the
+    vehicle in its offboard mode flies it between the companion's. The companion's telemetry shows only a
+    drift; the vehicle's ATTITUDE_TARGET shows setpoints the companion never sent. It hands the vehicle to its
+    LAND (exit 6, said so), and the vehicle really lands softly near where it was. PX4 echoes the attitude: the
+    other streams the thrust the vehicle flies, so its attitude alone gives it away. ArduCopter echoes the
+    thrust alone: the other streams a thrust near the hover's, 0.33 (what 15° of roll needs on the bundled
+    vehicle), which the companion never sends to 1e-5."""
     import threading
     import time
 
     from mavlink_bridge.mavlink.client import VehicleLink
     from mavlink_bridge.mavlink.wire import mavlink as M
 
-    f = flight("--speed", "1", scenario=None)
+    ardupilot = personality == "ardupilot"
+    f = flight("--speed", "1", *(("--personality", "ardupilot", "--imu-warmup", "0") if ardupilot else ()),
+               scenario=None)
     stop = threading.Event()
     sent: list[float] = []  # wall time of each setpoint the intruder sent
     roll_15 = [math.cos(math.radians(7.5)), math.sin(math.radians(7.5)), 0.0, 0.0]
@@ -239,19 +246,24 @@ def test_a_second_client_streaming_setpoints_on_another_port_is_seen_and_the_veh
     def intrude() -> None:
         link = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
         airborne_ms: int | None = None
-        t_ms, thrust, next_hb, next_sp = 0, None, 0.0, 0.0
+        t_ms, next_hb, next_sp = 0, 0.0, 0.0
+        thrust: float | None = 0.33 if ardupilot else None
         end = time.monotonic() + 120.0  # bounded: at most 2 minutes, at most 3000 setpoints
         try:
             while not stop.is_set() and time.monotonic() < end and len(sent) < 3000:
                 if time.monotonic() >= next_hb:
                     link.send(link.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4))
+                    if ardupilot and not t_ms:  # ArduPilot sends a link nothing but its HEARTBEAT until asked
+                        link.send(link.mav.command_long_encode(1, 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                               M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50_000,
+                                                               0, 0, 0, 0, 0))
                     next_hb = time.monotonic() + 1.0
                 for msg in link.poll(max(0.0, min(next_sp, next_hb) - time.monotonic())):
                     if msg.get_type() == "LOCAL_POSITION_NED":
                         t_ms = msg.time_boot_ms
                         if airborne_ms is None and -msg.z > 1.0:
                             airborne_ms = t_ms
-                    elif msg.get_type() == "ATTITUDE_TARGET" and not sent:
+                    elif msg.get_type() == "ATTITUDE_TARGET" and not sent and not ardupilot:
                         thrust = msg.thrust  # what the vehicle flies: the companion's thrust
                 due = time.monotonic() >= next_sp
                 if due and airborne_ms is not None and t_ms - airborne_ms >= 3000 and thrust is not None:

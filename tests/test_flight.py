@@ -763,3 +763,5 @@ def test_the_ardupilot_profile_flies_the_helix_with_every_controller(flight, kin
     r, m = f.fly("--controller", kind, "--quiet", mission="helix")
     assert r.returncode == 0, r.stdout + r.stderr
     assert m["rmse_position_m"] < 0.05 and m["touchdowns"] >= 1 and m["impacts"] == 0, m
+    # the thrust the vehicle flew (ATTITUDE_TARGET at 10 Hz, asked for) was the companion's all along
+    assert m["setpoint_echoes"] >= 100 and m["foreign_setpoints"] == 0, m

@@ -23,13 +23,22 @@ echoes its own loop's setpoints at once, up to a HEARTBEAT period before its HEA
 source, the pilot's HOLD was answered with a LAND (over the SITL, a "pilot" switching to HOLD). The watch ends on
 that HEARTBEAT, and the foreign echoes with it. The flight loop watches while it streams to a vehicle that is
 armed and in OFFBOARD (after :data:`ECHO_GRACE_S`) and hands the vehicle to its own LAND when the verdict comes:
-out of OFFBOARD it flies neither source. ArduCopter's ATTITUDE_TARGET is no such echo: it reports its attitude
-controller's own target (GCS_MAVLINK_Copter::send_attitude_target, ArduCopter/GCS_Mavlink.cpp:
-``attitude_control->get_attitude_target_quat()``), which its input shaping makes of the attitude received, so the
-check is the PX4 profile's (:attr:`~companion.flight.profiles.Profile.echoes_attitude_setpoint`). Its thrust,
-``get_throttle_in()``, is the one received once the motors are spooled up (GUIDED_NOGPS with GUID_OPTIONS bit 3:
-ModeGuided::angle_control_run, ``set_throttle_out(thrust, ...)``): a thrust-only check there is possible, and not
-built.
+out of OFFBOARD it flies neither source.
+
+ArduCopter's ATTITUDE_TARGET echoes the thrust alone (``thrust_only``): its ``q`` is its attitude controller's own
+target (GCS_MAVLINK_Copter::send_attitude_target, ArduCopter/GCS_Mavlink.cpp:
+``attitude_control->get_attitude_target_quat()``), which its input shaping makes of the attitude received, but
+its ``thrust`` is ``get_throttle_in()``, which in GUIDED_NOGPS with GUID_OPTIONS bit 3 is the thrust received
+(GCS_MAVLINK_Copter::handle_message_set_attitude_target takes ``constrain_float(packet.thrust, -1.0f, 1.0f)``;
+ModeGuided::angle_control_run, ArduCopter/mode_guided.cpp, ``set_throttle_out(guided_angle_state.thrust_norm,
+true, ...)``; AC_AttitudeControl_Multi::set_throttle_out stores it in ``_throttle_in`` before the angle boost).
+Where the mode zeroes the throttle itself (disarmed, landed, the arming delay and the spool-up:
+``make_safe_ground_handling``, ``zero_throttle_and_relax_ac``) it reports 0, so an echo of zero thrust is not
+compared; and it streams the value at the rate asked (SET_MESSAGE_INTERVAL, the ArduCopter profile asks 10 Hz)
+whether a new setpoint came or not, which repeats one the companion sent. A second source streaming beside
+the companion is seen by its thrust; one that sends the companion's thrust with its own attitude is not, and
+a relay that alters the companion's thrust reads as another source (the attitude that tells the two apart is
+not echoed: :attr:`SetpointEcho.altered` stays False).
 """
 from __future__ import annotations
 
@@ -71,9 +80,11 @@ def _close(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
 
 
 class SetpointEcho:
-    """The companion's recent setpoints and the foreign echoes among the vehicle's (module docstring)."""
+    """The companion's recent setpoints and the foreign echoes among the vehicle's (module docstring);
+    ``thrust_only``: the echo's thrust alone is compared, and a zero one not at all (ArduCopter)."""
 
-    def __init__(self) -> None:
+    def __init__(self, thrust_only: bool = False) -> None:
+        self.thrust_only = thrust_only
         self._sent: deque[tuple[float, tuple[float, ...]]] = deque(maxlen=MAX_SENT)
         self._foreign: deque[tuple[float, bool]] = deque()  # (t s, the companion's attitude at another thrust)
         self._heartbeats_at_newest = 0  # the vehicle's HEARTBEATs seen when the newest foreign echo came
@@ -108,14 +119,17 @@ class SetpointEcho:
         is one the companion sent, at another thrust, is the companion's setpoint altered on its way."""
         if self._watch_since is None or t_s - self._watch_since < ECHO_GRACE_S:
             return False
+        if self.thrust_only and thrust_normalized == 0.0:
+            return False  # ArduCopter's own zero throttle (module docstring)
         self.echoes += 1
         values = (*q_nb, thrust_normalized)
         finite = math.isfinite(sum(values))
-        if finite and any(_close(values, s) for _, s in reversed(self._sent)):
+        first = 4 if self.thrust_only else 0  # the thrust alone, or q and the thrust
+        if finite and any(_close(values[first:], s[first:]) for _, s in reversed(self._sent)):
             return False
         self.foreign_echoes += 1
         self.last_foreign = values
-        altered = (finite and tilt_rad(q_nb) > ALTERED_MIN_TILT_RAD
+        altered = (finite and not self.thrust_only and tilt_rad(q_nb) > ALTERED_MIN_TILT_RAD
                    and any(_close(values[:4], s[:4]) for _, s in reversed(self._sent)))
         self._foreign.append((t_s, altered))
         self._heartbeats_at_newest = heartbeats

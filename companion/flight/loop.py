@@ -305,7 +305,7 @@ class FlightLoop:
         self._send_walls: list[float] = []
         self.touchdowns = TouchdownMonitor(config.touchdown)
         self.limit_cycle = LimitCycleDetector(config.limit_cycle, config.controller.tilt_max_rad)
-        self.echo = SetpointEcho()
+        self.echo = SetpointEcho()  # thrust_only is the profile's, known once locked on (_watch_setpoints)
         self._intruded = False  # another source's setpoints seen, and acted on
         self._limit_cycle_s: float | None = None
         self._limit_cycle_fallback = False
@@ -501,11 +501,13 @@ class FlightLoop:
 
     def _watch_setpoints(self, now: float) -> None:
         """Another source commanding the vehicle (:mod:`companion.flight.echo`): the vehicle's ATTITUDE_TARGETs
-        compared with what the companion sent, while it flies a vehicle armed in OFFBOARD (PX4 profile). The
-        verdict hands the vehicle to its own LAND (exit 6): out of OFFBOARD it flies neither source."""
-        if not self.profile.echoes_attitude_setpoint:
+        compared with what the companion sent, while it flies a vehicle armed in OFFBOARD (PX4: the attitude and
+        the thrust; ArduCopter, in GUIDED_NOGPS: the thrust). The verdict hands the vehicle to its own LAND (exit
+        6): out of its offboard mode it flies neither source."""
+        if not self.profile.echoes_setpoint_thrust:
             return
         tel, echo = self.telemetry, self.echo
+        echo.thrust_only = not self.profile.echoes_attitude_setpoint
         t_s, heartbeats = tel.clock_s, tel.counters.heartbeats  # the vehicle's time: the same every lockstep run
         flying = self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
         if not (tel.armed and tel.offboard):
@@ -520,8 +522,9 @@ class FlightLoop:
                 "{w:.0f} s were the companion's attitude at another thrust" if echo.altered else
                 "another source commands the vehicle: {n} of the attitude setpoints it flew within {w:.0f} s were none "
                 "of the companion's").format(n=FOREIGN_ECHOES, w=FOREIGN_WINDOW_S)
-        reason = (f"{what} (the last: roll {math.degrees(roll):.0f}°, pitch {math.degrees(pitch):.0f}°, thrust "
-                  f"{thrust:.2f}); handed to the vehicle's LAND")
+        last = (f"thrust {thrust:.2f}" if echo.thrust_only else  # ArduCopter echoes its own attitude target
+                f"roll {math.degrees(roll):.0f}°, pitch {math.degrees(pitch):.0f}°, thrust {thrust:.2f}")
+        reason = f"{what} (the last: {last}); handed to the vehicle's LAND"
         self._intruded = self.machine.abort(now, reason, EXIT_MISSION_FAILED)
         if self._intruded and self.progress:
             self.progress(reason)
@@ -531,7 +534,7 @@ class FlightLoop:
         of the tick that took it. Decided at the next tick instead, the grace began an instant early or late as
         a tick without data (the wall clock's) came between or not, and a lockstep flight counted one echo more
         or less from run to run."""
-        if self.profile.echoes_attitude_setpoint:
+        if self.profile.echoes_setpoint_thrust:
             tel = self.telemetry
             flying = self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
             self.echo.watch(tel.clock_s, flying and self._streaming and tel.armed and tel.offboard)

@@ -49,6 +49,9 @@ class Profile:
     echoes_attitude_setpoint = False
     """Whether the autopilot's ATTITUDE_TARGET is the SET_ATTITUDE_TARGET it flies, unchanged, so that one the
     companion did not send is another source's (:mod:`companion.flight.echo`)."""
+    echoes_setpoint_thrust = False
+    """Whether its ATTITUDE_TARGET's thrust is the thrust it flies, unchanged (with the attitude or without it):
+    the echo check runs on the thrust alone when the attitude is not echoed."""
 
     def is_offboard(self, custom_mode: int) -> bool:
         raise NotImplementedError
@@ -118,6 +121,7 @@ class Px4Profile(Profile):
     # the same handler publishes q and thrust unchanged as vehicle_attitude_setpoint in OFFBOARD, and
     # streams/ATTITUDE_TARGET.hpp sends that topic back (companion/flight/echo.py)
     echoes_attitude_setpoint = True
+    echoes_setpoint_thrust = True
 
     def is_offboard(self, custom_mode: int) -> bool:
         return px4_decode(custom_mode)[0] == Px4Main.OFFBOARD
@@ -131,6 +135,20 @@ class ArduCopterProfile(Profile):
     needs_params = True
     spool_up_s = 2.5  # ARMING_DELAY_SEC (2 s, ArduCopter/config.h) + MOT_SPOOL_TIME (0.5 s by default)
     imu_message_id = M.MAVLINK_MSG_ID_SCALED_IMU  # mG
+    # ATTITUDE_TARGET's thrust is get_throttle_in(), the thrust received; its q the attitude controller's shaped
+    # target (GCS_MAVLINK_Copter::send_attitude_target; companion/flight/echo.py). Sent only when asked for:
+    # "intervals" asks 10 Hz (GCS_Common.cpp maps MAVLINK_MSG_ID_ATTITUDE_TARGET to MSG_ATTITUDE_TARGET)
+    echoes_setpoint_thrust = True
+    echo_interval_us = 100_000
+
+    def command(self, name: str, mav: Any, target: int, loop_rate_hz: float,
+                params: dict[str, float] | None = None) -> tuple[list[Any], AcceptTest]:
+        frames, test = super().command(name, mav, target, loop_rate_hz, params)
+        if name != "intervals":
+            return frames, test
+        frames.append(mav.command_long_encode(target, 1, MavCmd.SET_MESSAGE_INTERVAL, 0,
+                                              M.MAVLINK_MSG_ID_ATTITUDE_TARGET, self.echo_interval_us, 0, 0, 0, 0, 0))
+        return frames, ack_test(MavCmd.SET_MESSAGE_INTERVAL, needed=len(frames))
 
     def is_offboard(self, custom_mode: int) -> bool:
         return custom_mode == CopterMode.GUIDED_NOGPS

@@ -176,6 +176,12 @@ class Autopilot:
         self._last_estimate: Estimate | None = None
         self._ground_since: float | None = -math.inf  # on the ground since boot
         self.attitude_target: tuple[tuple[float, float, float, float], float] = ((1.0, 0.0, 0.0, 0.0), 0.0)
+        # what ArduCopter's ATTITUDE_TARGET reports as its thrust, AC_AttitudeControl::get_throttle_in(): in
+        # GUIDED_NOGPS with GUID_OPTIONS bit 3 the thrust received (ModeGuided::angle_control_run,
+        # set_throttle_out(thrust_norm, ...) stores it before the angle boost), 0 while the mode zeroes the
+        # throttle itself (disarmed, the arming delay, the spool-up: make_safe_ground_handling and
+        # zero_throttle_and_relax_ac, ArduCopter/mode_guided.cpp)
+        self.throttle_in = 0.0
 
     # -- facts ------------------------------------------------------------------------------------
 
@@ -393,16 +399,19 @@ class Autopilot:
         self._update_landed(now, est)
         self._failsafes(now)
         if not self.armed:
+            self.throttle_in = 0.0
             return 0.0, (0.0, 0.0, 0.0)
         q_sp, thrust_norm, rates_ff = self._attitude_thrust_setpoint(now, dt, est)
+        self.throttle_in = thrust_norm
         if not self.px4:  # ArduCopter's arming delay, then the spool-up ramp
             since = now - self._armed_at - self.config.arming_delay_s
             if since < 0.0:
-                self.attitude_target = (q_sp, 0.0)
+                self.attitude_target, self.throttle_in = (q_sp, 0.0), 0.0
                 return 0.0, (0.0, 0.0, 0.0)  # armed: the mixer keeps the rotors at idle
             spool = self.config.spool_time_s
             if since < spool:
                 thrust_norm *= since / spool
+                self.throttle_in = 0.0
         self.attitude_target = (q_sp, thrust_norm)
         return thrust_norm * self.vehicle.max_thrust_n, self.loops.attitude(est, q_sp, rates_ff, dt, self.landed)
 

@@ -96,3 +96,23 @@ def test_the_companions_attitude_at_another_thrust_is_its_stream_altered_and_nee
         other.echo(ECHO_GRACE_S + 0.1 * k + 0.02, LEVEL, 0.45, heartbeats=3)  # another attitude: not ours
     assert not other.intruded(ECHO_GRACE_S + 0.3, heartbeats=3) and not other.altered
     assert other.intruded(ECHO_GRACE_S + 0.3, heartbeats=4)
+
+
+def test_arducopters_echo_is_the_thrust_alone_and_its_own_zero_throttle_is_not_compared():
+    """ArduCopter's ATTITUDE_TARGET carries its attitude controller's shaped target with the thrust received:
+    its own attitude at the thrust sent is ours, another thrust is foreign whatever the attitude, a zero
+    thrust (the mode's own, on the ground and spooling up) is not compared at all, and the companion's
+    attitude at another thrust is another source's (the attitude that would tell it is not echoed)."""
+    echo = SetpointEcho(thrust_only=True)
+    echo.watch(0.0, True)
+    t = ECHO_GRACE_S
+    echo.sent(t, TILTED, 0.4321)
+    (thrust,) = _float32(0.4321)
+    shaped = (0.9961946980917455, 0.0871557427476582, 0.0, 0.0)  # 10° of roll on the way to the 20° sent
+    assert not echo.echo(t + 0.05, shaped, thrust)
+    assert not echo.echo(t + 0.05, LEVEL, 0.0) and echo.echoes == 1  # not compared, not counted
+    for k in range(FOREIGN_ECHOES):
+        assert echo.echo(t + 0.1 * (k + 1), TILTED, 0.6)
+    assert echo.intruded(t + 0.3, heartbeats=1) and not echo.altered
+    assert echo.echo(t + 0.4, shaped, float("nan"))
+    assert (echo.echoes, echo.foreign_echoes) == (FOREIGN_ECHOES + 2, FOREIGN_ECHOES + 1)

@@ -2,6 +2,7 @@
 import json
 import math
 import os
+import struct
 import time
 from typing import Any
 
@@ -199,6 +200,37 @@ def test_px4_echoes_the_setpoint_it_flies_and_nothing_without_a_new_one(sitl_fac
     landing = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == LAND, 5.0)
     assert landing is not None  # the offboard-loss failsafe (1 s)
     assert link.wait(lambda m: m.get_type() == "ATTITUDE_TARGET", 2.0) is not None  # the LAND's own
+
+
+def test_arducopter_echoes_the_thrust_it_flies_once_spooled_and_only_when_asked(sitl_factory):
+    """The ArduPilot personality's ATTITUDE_TARGET, as ArduCopter's (GCS_MAVLINK_Copter::send_attitude_target):
+    nothing until asked for; asked at 10 Hz, its thrust is get_throttle_in(), 0 while GUIDED_NOGPS zeroes the
+    throttle itself (the 2 s arming delay and the 0.5 s spool-up), then the thrust received, to float32 (GUID_OPTIONS
+    bit 3: thrust is throttle), a second client's as that client's."""
+    s = sitl_factory("--personality", "ardupilot", "--imu-warmup", "0", "--speed", LOCKSTEP)
+    link = s.link()
+    drv = Lockstep(link)
+    link.send(link.mav.param_set_encode(1, 1, b"GUID_OPTIONS", 8, M.MAV_PARAM_TYPE_INT32))
+    assert link.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_OPTIONS", 2) is not None
+    drv.step(50)
+    assert "ATTITUDE_TARGET" not in drv.last  # not asked for yet
+    link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE_TARGET, 100_000, on_wait=drv.setpoint)
+    link.command(M.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED_NOGPS, on_wait=drv.setpoint)
+    link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, on_wait=drv.setpoint)
+    thrusts: list[float] = []
+    link.listeners.append(lambda m: thrusts.append(m.thrust) if m.get_type() == "ATTITUDE_TARGET" else None)
+    drv.step(240, thrust=0.4321)  # the arming delay's 2 s and most of the spool-up's 0.5 s (the rotors ramping)
+    assert len(thrusts) >= 20 and all(t == 0.0 for t in thrusts), thrusts[-8:]
+    drv.step(60, thrust=0.4321)  # the spool-up over, 0.5 s flown
+    (sent,) = struct.unpack("<f", struct.pack("<f", 0.4321))
+    assert thrusts[-3:] == [sent] * 3, thrusts[-8:]
+    other = VehicleLink(f"udpout:127.0.0.1:{s.port}", system=246)
+    try:
+        other.send(other.mav.set_attitude_target_encode(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.6))
+        seen = link.wait(lambda m: m.get_type() == "ATTITUDE_TARGET" and abs(m.thrust - 0.6) < 1e-6, 5.0)
+        assert seen is not None  # the other client's thrust, flown
+    finally:
+        other.close()
 
 
 def test_a_lockstep_setpoint_sent_twice_steps_once(sitl_factory, tmp_path):
