@@ -763,6 +763,28 @@ def test_no_disarm_is_ever_forced_off_the_ground(config):
     assert loop.mission is not None and not loop._settled_on_ground()
 
 
+def _swing(loop: FlightLoop, link: VehicleLink, ap: ScriptedAutopilot, clock: ManualClock, axis: int,
+           amplitude_m: float, frequency_hz: float, centre_ned_m: tuple[float, float, float]) -> float | None:
+    """The scripted vehicle swinging along NED ``axis`` about ``centre_ned_m`` (the swing growing over its
+    first second) for up to 30 s, until the machine waits for the LAND it handed over; returns the time into
+    the swing the loop fell back to the cautious bandwidths (None: it did not)."""
+    w = 2.0 * math.pi * frequency_hz
+    fell_back_after_s = None
+    for k in range(3000):
+        t = 0.01 * k
+        a, da = (amplitude_m * t, amplitude_m) if t < 1.0 else (amplitude_m, 0.0)  # m, m/s
+        pos, vel = list(centre_ned_m), [0.0, 0.0, 0.0]
+        pos[axis] += a * math.sin(w * t)
+        vel[axis] = da * math.sin(w * t) + a * w * math.cos(w * t)
+        ap.position_ned_m, ap.velocity_ned_m_s = (pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2])
+        assert run(loop, link, ap, clock, 0.01) is None
+        if fell_back_after_s is None and loop._limit_cycle_fallback:
+            fell_back_after_s = t
+        if loop.machine.phase is Phase.LAND_CONFIRM:
+            break
+    return fell_back_after_s
+
+
 def test_a_limit_cycle_falls_back_to_the_cautious_loop_and_a_second_hands_the_vehicle_to_land(config):
     """The vehicle swinging 1.5 m east and west at 0.4 Hz from the take-off (what a loop too fast for its
     vehicle does): the position loop asks for its tilt limit both ways, the guard trips once its 3 s window
@@ -777,18 +799,7 @@ def test_a_limit_cycle_falls_back_to_the_cautious_loop_and_a_second_hands_the_ve
     for k in range(200):  # up to 2 m at 1 m/s, as a take-off climbs
         ap.position_ned_m, ap.velocity_ned_m_s = (0.0, 0.0, -0.01 * k), (0.0, 0.0, -1.0)
         assert run(loop, link, ap, clock, 0.01) is None
-    down_m, w = -2.0, 2.0 * math.pi * 0.4
-    fell_back_after_s = None
-    for k in range(3000):
-        t = 0.01 * k
-        a, da = (1.5 * t, 1.5) if t < 1.0 else (1.5, 0.0)  # m, m/s: the swing grows over a second
-        east, v_east = a * math.sin(w * t), da * math.sin(w * t) + a * w * math.cos(w * t)
-        ap.position_ned_m, ap.velocity_ned_m_s = (0.0, east, down_m), (0.0, v_east, 0.0)
-        assert run(loop, link, ap, clock, 0.01) is None
-        if fell_back_after_s is None and loop._limit_cycle_fallback:
-            fell_back_after_s = t
-        if loop.machine.phase is Phase.LAND_CONFIRM:
-            break
+    fell_back_after_s = _swing(loop, link, ap, clock, 1, 1.5, 0.4, (0.0, 0.0, -2.0))
     assert fell_back_after_s is not None and 0.5 < fell_back_after_s < 6.0, (fell_back_after_s, lines[-8:])
     assert loop.config.controller.position_xy.omega_c_rad_s < 0.5 * omega_c
     assert any("limit-cycles" in line and "cautious" in line for line in lines), lines
@@ -811,18 +822,7 @@ def test_a_vertical_limit_cycle_falls_back_to_the_cautious_vertical_loop_and_a_s
     loop, link, ap = make_loop(pid, WallClock(clock.wall), progress=lines.append)
     _to_mission(loop, link, ap, clock)  # up to the hover's 1.5 m
     omega_c_z = loop.config.controller.position_z.omega_c_rad_s
-    w = 2.0 * math.pi * 0.7
-    fell_back_after_s = None
-    for k in range(3000):
-        t = 0.01 * k
-        a, da = (0.5 * t, 0.5) if t < 1.0 else (0.5, 0.0)  # m, m/s: the swing grows over a second
-        down, v_down = -1.5 + a * math.sin(w * t), da * math.sin(w * t) + a * w * math.cos(w * t)
-        ap.position_ned_m, ap.velocity_ned_m_s = (0.0, 0.0, down), (0.0, 0.0, v_down)
-        assert run(loop, link, ap, clock, 0.01) is None
-        if fell_back_after_s is None and loop._limit_cycle_fallback:
-            fell_back_after_s = t
-        if loop.machine.phase is Phase.LAND_CONFIRM:
-            break
+    fell_back_after_s = _swing(loop, link, ap, clock, 2, 0.5, 0.7, (0.0, 0.0, -1.5))
     assert fell_back_after_s is not None and 0.5 < fell_back_after_s < 6.0, (fell_back_after_s, lines[-8:])
     assert loop.config.controller.position_z.omega_c_rad_s < 0.7 * omega_c_z
     assert any("vertical loop limit-cycles between its thrust limits" in line and "cautious" in line

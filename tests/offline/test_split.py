@@ -191,21 +191,27 @@ def test_the_identified_vertical_loop_takes_a_payload_behind_slow_motors_and_a_l
     assert np.abs(start["position_ned_m"][:, 2] + 2.0).max() < 0.06  # it dropped 0.11 m (0.040 m now: ω_c_z 1.85)
 
 
+def _heavy_550_on_a_thrust_lag_read_short(factor: float) -> tuple[ZooVehicle, CompanionConfig, CompanionConfig]:
+    """heavy_550, its config as its identification hover tunes it, and as it tunes it with the thrust's lag and
+    dead time read at ``factor`` of what the hover measured."""
+    from companion.offline.split import identify_vehicle, tuned
+
+    zoo = load_zoo("heavy_550")
+    plain = companion_for(zoo, load_companion(None))
+    found = identify_vehicle(zoo, plain)
+    short = dataclasses.replace(found, thrust_time_constant_s=factor * found.thrust_time_constant_s,
+                                thrust_delay_s=factor * found.thrust_delay_s)
+    return zoo, tuned(plain, found), tuned(plain, short)
+
+
 @pytest.mark.parametrize("kind", ["ladrc", "bsnn"])
 def test_the_vertical_loop_survives_a_thrust_lag_read_a_quarter_short(kind):
     """The in-flight fit in turbulence reads heavy_550's thrust lag up to 23 % short (0.131 s over MAVLink
     against the dedicated hover's 0.171 s). Tuned on that reading, the observer-based vertical loop must still
     not limit-cycle: in a calm hover, after the transient, the thrust varies by under 2 % of the weight and the
     height by under 5 mm. (At the earlier margin 0.6, ω_c 3.6 and ω_o 43: 12 N of thrust std on a 27 N vehicle.)"""
-    from companion.offline.split import identify_vehicle, tuned
-
-    zoo = load_zoo("heavy_550")
-    plain = companion_for(zoo, load_companion(None))
-    found = identify_vehicle(zoo, plain)
-    short = dataclasses.replace(found, thrust_time_constant_s=0.77 * found.thrust_time_constant_s,
-                                thrust_delay_s=0.77 * found.thrust_delay_s)
-    flown = tuned(plain, short)
-    assert flown.controller.position_z.omega_c_rad_s > tuned(plain, found).controller.position_z.omega_c_rad_s
+    zoo, identified, flown = _heavy_550_on_a_thrust_lag_read_short(0.77)
+    assert flown.controller.position_z.omega_c_rad_s > identified.controller.position_z.omega_c_rad_s
     log = simulate_split(zoo, dataclasses.replace(flown, controller=flown.controller.with_kind(kind)),
                          ScenarioConfig(duration_s=12.0), HOVER).log
     after = np.asarray(log["t_s"]) > 6.0
@@ -220,14 +226,7 @@ def test_a_vertical_loop_too_fast_for_the_thrust_falls_back_on_its_vertical_limi
     tilt guard alone never tripped, and the thrust's std over the last 9 s was 0.14 of the weight). The guard
     trips on the vertical, once, and the cautious vertical loop holds the thrust within 2 % of the weight over
     the last 5 s. With the guard off the swing goes on."""
-    from companion.offline.split import identify_vehicle, tuned
-
-    zoo = load_zoo("heavy_550")
-    plain = companion_for(zoo, load_companion(None))
-    found = identify_vehicle(zoo, plain)
-    short = dataclasses.replace(found, thrust_time_constant_s=0.6 * found.thrust_time_constant_s,
-                                thrust_delay_s=0.6 * found.thrust_delay_s)
-    flown = tuned(plain, short)
+    zoo, _, flown = _heavy_550_on_a_thrust_lag_read_short(0.6)
     flown = dataclasses.replace(flown, controller=flown.controller.with_kind("ladrc"))
     weight_n = zoo.vehicle.mass_kg * zoo.vehicle.gravity_m_s2
     scenario = ScenarioConfig(duration_s=15.0)
