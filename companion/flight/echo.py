@@ -48,7 +48,7 @@ from collections import deque
 from mavlink_bridge.common.frames import tilt_rad
 
 __all__ = ["SetpointEcho", "ECHO_WINDOW_S", "ECHO_TOLERANCE", "FOREIGN_ECHOES", "FOREIGN_WINDOW_S",
-           "ECHO_GRACE_S", "MAX_SENT", "ALTERED_MIN_TILT_RAD"]
+           "ECHO_GRACE_S", "ECHO_SILENT_S", "MAX_SENT", "ALTERED_MIN_TILT_RAD"]
 
 ECHO_WINDOW_S = 2.0
 """s of the companion's setpoints an echo may repeat: the round trip the position loop tolerates (200 ms at
@@ -71,6 +71,10 @@ ALTERED_MIN_TILT_RAD = 1e-3
 """The tilt (rad) an attitude of the companion's must have for an echo of it at another thrust to be its setpoint
 altered on the way (:meth:`SetpointEcho.intruded`): a level one is what the vehicle's own loop asks for too (a
 HOLD at the heading it has, in a calm simulation to the last bit), a tilted one to float32 never."""
+ECHO_SILENT_S = 5.0
+"""s of a watch past its grace without one echo compared after which the vehicle is taken to send none (50 at
+PX4's 10 Hz; an ArduCopter that refused the interval asked, a PX4 link in a mode that does not stream it): a
+second source would go unseen (:meth:`SetpointEcho.silent`)."""
 MAX_SENT = 4096
 """At most this many setpoints are kept (a loop at 1 kHz fills :data:`ECHO_WINDOW_S` with 2000)."""
 
@@ -110,6 +114,12 @@ class SetpointEcho:
             self._foreign.clear()
         elif self._watch_since is None:
             self._watch_since = t_s
+
+    def silent(self, t_s: float) -> bool:
+        """True when the watch has run :data:`ECHO_SILENT_S` past its grace by ``t_s`` (s) and not one echo
+        was compared in the flight: the check sees nothing."""
+        since = self._watch_since
+        return since is not None and self.echoes == 0 and t_s - since >= ECHO_GRACE_S + ECHO_SILENT_S
 
     def echo(self, t_s: float, q_nb: tuple[float, float, float, float], thrust_normalized: float,
              heartbeats: int = 0) -> bool:

@@ -42,7 +42,7 @@ import numpy as np
 from companion.config import CompanionConfig
 from companion.control import Reference, ThrustAttitudeController
 from companion.control.identify import IdentificationError, Identified, ThrustNotIdentified
-from companion.flight.echo import FOREIGN_ECHOES, FOREIGN_WINDOW_S, SetpointEcho
+from companion.flight.echo import ECHO_SILENT_S, FOREIGN_ECHOES, FOREIGN_WINDOW_S, SetpointEcho
 from companion.flight.identification import IdentificationRun, limit_cycle_fallback, tuned, tuned_on_attitude
 from companion.flight.offboard import (
     EXIT_COMMAND_FAILED,
@@ -307,6 +307,7 @@ class FlightLoop:
         self.limit_cycle = LimitCycleDetector(config.limit_cycle, config.controller.tilt_max_rad)
         self.echo = SetpointEcho()  # thrust_only is the profile's, known once locked on (_watch_setpoints)
         self._intruded = False  # another source's setpoints seen, and acted on
+        self._echo_silence_said = False
         self._limit_cycle_s: float | None = None
         self._limit_cycle_fallback = False
         self._limit_cycle_axis: str | None = None
@@ -514,6 +515,11 @@ class FlightLoop:
             echo.watch(t_s, False)  # at once: a HEARTBEAT of another mode ends the watch before its echoes count
         for q, thrust in tel.attitude_targets:
             echo.echo(t_s, q, thrust, heartbeats)
+        if not self._echo_silence_said and echo.silent(t_s):
+            self._echo_silence_said = True
+            if self.progress:
+                self.progress(f"warning: the vehicle sends no ATTITUDE_TARGET ({ECHO_SILENT_S:.0f} s in its offboard "
+                              "mode): another source of setpoints would go unseen")
         if self._intruded or not flying or not echo.intruded(t_s, heartbeats) or echo.last_foreign is None:
             return
         w, x, y, z, thrust = echo.last_foreign

@@ -3,7 +3,14 @@ from __future__ import annotations
 
 import struct
 
-from companion.flight.echo import ECHO_GRACE_S, ECHO_WINDOW_S, FOREIGN_ECHOES, FOREIGN_WINDOW_S, SetpointEcho
+from companion.flight.echo import (
+    ECHO_GRACE_S,
+    ECHO_SILENT_S,
+    ECHO_WINDOW_S,
+    FOREIGN_ECHOES,
+    FOREIGN_WINDOW_S,
+    SetpointEcho,
+)
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 TILTED = (0.9848077530122080, 0.1736481776669303, 0.0, 0.0)  # 20° of roll
@@ -116,3 +123,17 @@ def test_arducopters_echo_is_the_thrust_alone_and_its_own_zero_throttle_is_not_c
     assert echo.intruded(t + 0.3, heartbeats=1) and not echo.altered
     assert echo.echo(t + 0.4, shaped, float("nan"))
     assert (echo.echoes, echo.foreign_echoes) == (FOREIGN_ECHOES + 2, FOREIGN_ECHOES + 1)
+
+
+def test_a_watch_that_compares_no_echo_for_a_while_is_silent_and_one_echo_ends_that():
+    """A vehicle that sends no ATTITUDE_TARGET (an ArduCopter that refused the interval asked): once the watch
+    has run ECHO_SILENT_S past its grace with nothing compared, the check says it sees nothing; not before,
+    not unwatched, and not after one echo compared."""
+    echo = SetpointEcho()
+    assert not echo.silent(100.0)  # never watched
+    echo.watch(1.0, True)
+    assert not echo.silent(1.0 + ECHO_GRACE_S + ECHO_SILENT_S - 0.01)
+    assert echo.silent(1.0 + ECHO_GRACE_S + ECHO_SILENT_S)
+    echo.sent(7.0, LEVEL, 0.5)
+    echo.echo(7.0, LEVEL, 0.5)
+    assert not echo.silent(8.0)

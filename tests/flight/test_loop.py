@@ -843,12 +843,28 @@ def test_the_vehicles_echo_of_the_companions_own_setpoints_is_never_another_sour
     """PX4 streams the setpoint it flies (ATTITUDE_TARGET, 10 Hz, float32): through the take-off and the hover
     every echo is one of the companion's, none is foreign, and the flight goes on."""
     clock = ManualClock()
-    loop, link, ap = make_loop(config, WallClock(clock.wall))
+    said: list[str] = []
+    loop, link, ap = make_loop(config, WallClock(clock.wall), said.append)
     ap.echo_period_ms = 100
     _to_mission(loop, link, ap, clock)
     assert run(loop, link, ap, clock, 5.0) is None
     assert loop.machine.phase is Phase.MISSION
     assert loop.echo.echoes >= 60 and loop.echo.foreign_echoes == 0, (loop.echo.echoes, loop.echo.foreign_echoes)
+    assert not any("ATTITUDE_TARGET" in line for line in said), said
+
+
+def test_a_vehicle_that_sends_no_echo_is_said_to_leave_the_check_blind_once(config):
+    """No ATTITUDE_TARGET at all (an ArduCopter that refused the interval, a PX4 link that does not stream it):
+    the flight goes on, and the companion says once, about 5 s into its watch, that another source of setpoints
+    would go unseen."""
+    clock = ManualClock()
+    said: list[str] = []
+    loop, link, ap = make_loop(config, WallClock(clock.wall), said.append)
+    _to_mission(loop, link, ap, clock)
+    assert run(loop, link, ap, clock, 6.0) is None
+    assert loop.machine.phase is Phase.MISSION and loop.echo.echoes == 0
+    warned = [line for line in said if "sends no ATTITUDE_TARGET" in line]
+    assert len(warned) == 1 and "would go unseen" in warned[0], said
 
 
 def test_a_second_source_flown_by_the_vehicle_hands_it_to_land_and_is_never_a_success(config):
