@@ -213,7 +213,7 @@ class PositionStage:
         self.tilt_saturated = tilt_sat
         if thr_sat:
             self.vertical_demand = 1.0 if u == self.u_max else -1.0
-        elif gz != g - vz:
+        elif g - vz < self.gz_min:
             self.vertical_demand = -1.0  # the vertical margin: the most downward it may ask
         else:
             self.vertical_demand = -vz / self._vz_limit

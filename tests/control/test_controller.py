@@ -142,6 +142,10 @@ def test_the_vertical_demand_is_the_share_of_the_vertical_limit_asked():
     assert demand(weak, -1.8) == 1.0  # 0.2 m low on a thrust-to-weight of 1.2: the thrust at its maximum
     margin = dataclasses.replace(cfg, position_z=dataclasses.replace(cfg.position_z, accel_limit=12.0))
     assert demand(margin, -40.0) == -1.0  # down at 12 m/s²: g − v_z held at the 2 m/s² margin
+    stage = ThrustAttitudeController(cfg, 0.01).position  # a step on non-finite numbers: no demand at all
+    stage.update((0.0, 0.0, math.nan), (0.0, 0.0, 0.0), 0.0, 0.0, (0.0, 0.0, -2.0), (0.0, 0.0, 0.0),
+                 (0.0, 0.0, 0.0), 0.0, 0.01, False)
+    assert not math.isfinite(stage.vertical_demand)
 
 
 def test_integrator_and_learning_freeze_while_landed():
