@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 
 from mavlink_bridge.mavlink.client import VehicleLink
+from mavlink_bridge.mavlink.modes import CopterMode
 from mavlink_bridge.mavlink.wire import free_port
 from mavlink_bridge.mavlink.wire import mavlink as M
 from tests.flying import Flight, Relay, flight_overlay
@@ -362,10 +363,16 @@ def test_tlog_is_readable_and_holds_setpoints_and_telemetry(disturbed_flights, t
     assert commands == {M.MAV_CMD_DO_SET_MODE: 1, M.MAV_CMD_COMPONENT_ARM_DISARM: 1, M.MAV_CMD_NAV_LAND: 1}, commands
 
 
-def test_vehicle_forced_out_of_offboard_companion_stops_and_exits_3(flight):
-    f = flight()
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_vehicle_forced_out_of_offboard_companion_stops_and_exits_3(flight, personality):
+    """A "pilot" on the SITL's second port switches the vehicle to its hold mode mid-mission (PX4's HOLD,
+    ArduCopter's ALT_HOLD): the companion stops commanding, exit 3, and never takes the hold's own setpoints,
+    echoed before the HEARTBEAT says the mode changed, for another source's (no LAND into the pilot's mode)."""
+    ardupilot = personality == "ardupilot"
+    f = flight(*(("--personality", "ardupilot", "--imu-warmup", "0") if ardupilot else ()))
     proc = subprocess.Popen(f.companion_args("--controller", "ladrc"), cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
+    hold = CopterMode.ALT_HOLD if ardupilot else (4 << 16 | 3 << 24)
     try:
         assert proc.stdout is not None
         for line in proc.stdout:  # wait until it flies the mission
@@ -373,14 +380,17 @@ def test_vehicle_forced_out_of_offboard_companion_stops_and_exits_3(flight):
                 break
         other = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
         assert other.connect(10) is not None
-        other.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3)  # a "pilot" switches to HOLD
+        if ardupilot:  # a "pilot" switches to ALT_HOLD
+            other.command(M.MAV_CMD_DO_SET_MODE, 1, CopterMode.ALT_HOLD)
+        else:  # to HOLD
+            other.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3)
         out, _ = proc.communicate(timeout=60)
         assert proc.returncode == 3, out
-        assert "left OFFBOARD" in out
+        assert "left OFFBOARD" in out and "another source" not in out, out
         # the vehicle holds on its own; nobody is streaming setpoints any more
         other.drain()
         hb = other.wait(lambda m: m.get_type() == "HEARTBEAT", 5)
-        assert hb.custom_mode == (4 << 16 | 3 << 24) and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.custom_mode == hold and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
         other.close()
     finally:
         if proc.poll() is None:
