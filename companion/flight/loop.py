@@ -52,6 +52,7 @@ from companion.flight.offboard import (
     EXIT_LINK_LOST,
     EXIT_MISSION_FAILED,
     EXIT_OK,
+    FLOWN,
     Decision,
     OffboardMachine,
     Phase,
@@ -510,7 +511,7 @@ class FlightLoop:
         tel, echo = self.telemetry, self.echo
         echo.thrust_only = not self.profile.echoes_attitude_setpoint
         t_s, heartbeats = tel.clock_s, tel.counters.heartbeats  # the vehicle's time: the same every lockstep run
-        flying = self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
+        flying = self.machine.phase in FLOWN
         if not (tel.armed and tel.offboard):
             echo.watch(t_s, False)  # at once: a HEARTBEAT of another mode ends the watch before its echoes count
         for q, thrust in tel.attitude_targets:
@@ -542,7 +543,7 @@ class FlightLoop:
         or less from run to run."""
         if self.profile.echoes_setpoint_thrust:
             tel = self.telemetry
-            flying = self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
+            flying = self.machine.phase in FLOWN
             self.echo.watch(tel.clock_s, flying and self._streaming and tel.armed and tel.offboard)
 
     def _heartbeat(self) -> None:
@@ -559,7 +560,7 @@ class FlightLoop:
     def _watch_envelope(self, now: float) -> None:
         """The in-flight envelope, on every accepted position: the geofence's radius and ceiling, its speed
         limit ×1.5, and the tilt limit +25°. Outside it the vehicle's own LAND takes over (exit 7)."""
-        if self.mission is None or self.machine.phase not in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING):
+        if self.mission is None or self.machine.phase not in FLOWN:
             return
         p, fence = self.telemetry.position, self.config.geofence
         start = self.mission.start
@@ -735,7 +736,7 @@ class FlightLoop:
             self.recorder.reference(pos_ms, ref)
             sp = self.controller.update(t_flight, state, ref, dt)
             roll_now_rad, pitch_now_rad, _ = euler_from_quat(state.q_nb)  # measured, Z-Y-X
-            if (self.machine.phase in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING)
+            if (self.machine.phase in FLOWN
                     and self.limit_cycle.update(t_flight, sp.roll_rad, sp.pitch_rad, roll_now_rad, pitch_now_rad,
                                                 self.controller.position.vertical_demand)):
                 self._on_limit_cycle(now, t_flight)

@@ -54,7 +54,7 @@ from mavlink_bridge.common.schema import param
 __all__ = ["Phase", "OffboardConfig", "VehicleView", "Decision", "OffboardMachine", "EXIT_OK", "EXIT_CONFIG",
            "EXIT_LEFT_OFFBOARD", "EXIT_LINK_LOST", "EXIT_COMMAND_FAILED", "EXIT_MISSION_FAILED",
            "EXIT_ENVELOPE", "EXIT_INTERRUPTED", "LAND_DESCENT_FLOOR_M_S", "NEAR_GROUND_M",
-           "DISARM_CONFIRM_S", "MODE_CONFIRM_S"]
+           "DISARM_CONFIRM_S", "MODE_CONFIRM_S", "FLOWN"]
 
 EXIT_OK = 0
 EXIT_CONFIG = 2
@@ -110,6 +110,10 @@ class Phase(Enum):
     LANDING = "landing"
     LAND_CONFIRM = "land-confirm"
     DONE = "done"
+
+
+FLOWN = frozenset({Phase.TAKEOFF, Phase.MISSION, Phase.LANDING})
+"""The phases in which the companion flies the vehicle (its own setpoints, from the take-off to its landing)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,7 +223,7 @@ class OffboardMachine:
         the vehicle's HEARTBEATs say it has left OFFBOARD and :data:`MODE_CONFIRM_S` is not over: a LAND
         commanded into a pilot's or a failsafe's mode fights it; confirmed, the flight ends exit 3, and back
         in OFFBOARD (one HEARTBEAT that lied) the watch that asked asks again. True when taken."""
-        if self.phase not in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) or self._left_since is not None:
+        if self.phase not in FLOWN or self._left_since is not None:
             return False
         if self._failure is None:
             self._failure, self._failure_code = reason, code
@@ -280,7 +284,7 @@ class OffboardMachine:
         if self._refusal is not None and ph in (Phase.CONNECTING, Phase.PREFLIGHT, Phase.STREAMING, Phase.OFFBOARD,
                                                 Phase.ARMING):
             return self._end(now, EXIT_CONFIG, self._refusal)
-        flying = ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING, Phase.LAND_CONFIRM)
+        flying = ph in FLOWN or ph is Phase.LAND_CONFIRM
         # -- link ----------------------------------------------------------------------------------
         if ph is not Phase.CONNECTING and v.heartbeat_age_s > c.heartbeat_timeout_s:
             if self._link_lost_since is None:
@@ -300,7 +304,7 @@ class OffboardMachine:
         # -- the vehicle left offboard on its own ---------------------------------------------------
         if ph in (Phase.ARMING, Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and v.offboard:
             self._offboard_seen = True
-        if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and self._offboard_seen and not v.offboard:
+        if ph in FLOWN and self._offboard_seen and not v.offboard:
             if self._left_since is None:
                 self._left_since = now
             if now - self._left_since >= MODE_CONFIRM_S:
@@ -314,7 +318,7 @@ class OffboardMachine:
                 self._disarmed_since = now
         else:
             self._disarmed_since = None
-        if ph in (Phase.TAKEOFF, Phase.MISSION, Phase.LANDING) and self._disarmed_since is not None:
+        if ph in FLOWN and self._disarmed_since is not None:
             if ph is Phase.LANDING and v.altitude_m < NEAR_GROUND_M:
                 ph = Phase.LAND_CONFIRM  # down, and disarmed by its land detector before its landed state came
                 self._go(now, ph)
