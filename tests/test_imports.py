@@ -7,6 +7,7 @@ Each layer is a package (or module) prefix; a first-party import is allowed only
 from __future__ import annotations
 
 import ast
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -55,9 +56,16 @@ def _files():
         yield from sorted((REPO / pkg).rglob("*.py"))
 
 
-def _imports(path: Path) -> list[str]:
-    tree = ast.parse(path.read_text(), str(path))
-    out = []
+@functools.cache
+def _tree(path: Path) -> ast.Module:
+    """The parse of ``path``, once per session (six tests walk every file)."""
+    return ast.parse(path.read_text(), str(path))
+
+
+@functools.cache
+def _imports(path: Path) -> tuple[str, ...]:
+    tree = _tree(path)
+    out: list[str] = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             out += [a.name for a in node.names]
@@ -66,7 +74,7 @@ def _imports(path: Path) -> list[str]:
             base = node.module or ""
             subs = [f"{base}.{a.name}" for a in node.names if _is_module(f"{base}.{a.name}")]
             out += subs or [base]  # `from pkg import module` imports the module, not the package
-    return out
+    return tuple(out)
 
 
 def _is_module(name: str) -> bool:
@@ -164,7 +172,7 @@ def test_the_flight_path_does_not_load_the_vehicle_truth():
 def _file_io(path: Path) -> list[str]:
     """Calls that open or read files: builtin open(), <path>.open(), read_text/read_bytes, tomllib."""
     found = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in ast.walk(_tree(path)):
         if isinstance(node, ast.Call):
             f = node.func
             if isinstance(f, ast.Name) and f.id == "open":
