@@ -224,6 +224,17 @@ AT_LIMIT_FRACTION = 0.95
 reference model (``attitude_reference_rad_s``) shapes the position loop's clipped command, so the setpoint
 approaches the limit without reaching it to the bit."""
 
+SWING_SHARE = 1.0
+"""How far (a share of the limit) the vertical demand must leave a limit before it counts as reaching it again: a
+visit to the upward limit counts again only after the demand has come down to −0.05 or below (the other side
+of hover), not for ripple near the limit, nor a loop that holds it while climbing."""
+
+ONE_SIDED_VISITS = 3
+"""Visits to one vertical limit in one window, each after a swing of :data:`SWING_SHARE`, that count as a swing
+at one limit: heavy_550 carrying its payload on a vertical loop too fast for its thrust (offline, ``ladrc``)
+swings its demand between +1 and −0.45 at 0.9 Hz, 3 visits in every 3 s window, and never reaches −1: the
+payload's weight, held in ξ̂, moves the swing's middle up. One step of the payload or the climb is one visit."""
+
 
 @dataclass(frozen=True, slots=True)
 class LimitCycleConfig:
@@ -251,8 +262,10 @@ class LimitCycleDetector:
     :data:`AT_LIMIT_FRACTION` of ±1: a vertical loop too fast for the vehicle's thrust response swings between
     its acceleration limits with the attitude level (heavy_550 tuned on a thrust lag read 0.6 of the truth,
     offline in calm air: the thrust between 0.39 and 1.61 of the weight, the z channel's ``±accel_limit``,
-    the tilt never near its limit). :meth:`reset` starts a new window (after a change of bandwidths). Pure:
-    samples in, a verdict out."""
+    the tilt never near its limit). A swing around a steady load reaches one limit only: the vertical axis
+    also swings when its demand visits one limit :data:`ONE_SIDED_VISITS` times in the window, leaving it
+    by :data:`SWING_SHARE` between visits. :meth:`reset` starts a new window (after a change of
+    bandwidths). Pure: samples in, a verdict out."""
 
     def __init__(self, config: LimitCycleConfig, tilt_max_rad: float) -> None:
         self.config = config
@@ -263,6 +276,8 @@ class LimitCycleDetector:
         self._counts = [0] * 6  # samples in the window at the limit: roll +, -, pitch +, -, vertical +, -
         self._at_limit = [0, 0]  # samples in the window with roll or pitch at the limit, with the vertical
         self._since_s: float | None = None  # the first sample since the last reset
+        self._visits: deque[tuple[float, int]] = deque()  # (t s, 0 up / 1 down): the vertical demand reached a limit
+        self._left = [True, True]  # the demand has left the upward, the downward limit by SWING_SHARE since its visit
         self.axis = ""  # what the last verdict found swinging: "tilt", "vertical" or "tilt and vertical"
 
     def _sign(self, asked_rad: float, measured_rad: float) -> int:
@@ -294,6 +309,19 @@ class LimitCycleDetector:
         self._counts = [0] * 6
         self._at_limit = [0, 0]
         self._since_s = None
+        self._visits.clear()
+        self._left = [True, True]
+
+    def _visit(self, t_s: float, demand: float) -> None:
+        """Count a visit of the vertical demand to a limit it has left by :data:`SWING_SHARE` since the last."""
+        if not math.isfinite(demand):
+            return
+        for side, d in ((0, demand), (1, -demand)):  # d: the demand towards that side's limit
+            if d >= AT_LIMIT_FRACTION and self._left[side]:
+                self._visits.append((t_s, side))
+                self._left[side] = False
+            elif d <= AT_LIMIT_FRACTION - SWING_SHARE:
+                self._left[side] = True
 
     def update(self, t_s: float, roll_ref_rad: float, pitch_ref_rad: float,
                roll_rad: float = math.nan, pitch_rad: float = math.nan, vertical_demand: float = 0.0) -> bool:
@@ -309,17 +337,23 @@ class LimitCycleDetector:
         signs = (self._sign(roll_ref_rad, roll_rad), self._sign(pitch_ref_rad, pitch_rad), vertical)
         samples.append((t_s, *signs))
         self._count(signs, 1)
+        self._visit(t_s, vertical_demand)
         if self._since_s is None:
             self._since_s = t_s
         window = self.config.window_s
         while samples[0][0] < t_s - window:
             _, r, p, v = samples.popleft()
             self._count((r, p, v), -1)
+        visits = self._visits
+        while visits and visits[0][0] < t_s - window:
+            visits.popleft()
         if t_s - self._since_s < window:  # not a full window yet
             return False
         c, share = self._counts, self.config.at_limit_fraction * len(samples)
         tilt = ((c[0] > 0 and c[1] > 0) or (c[2] > 0 and c[3] > 0)) and self._at_limit[0] >= share
-        vertical = c[4] > 0 and c[5] > 0 and self._at_limit[1] >= share  # the tilt's share apart: its own
+        up = sum(1 for _, side in visits if side == 0)
+        swung = (c[4] > 0 and c[5] > 0) or up >= ONE_SIDED_VISITS or len(visits) - up >= ONE_SIDED_VISITS
+        vertical = swung and self._at_limit[1] >= share  # the tilt's share apart: its own
         if not (tilt or vertical):
             return False
         self.axis = "tilt and vertical" if tilt and vertical else ("tilt" if tilt else "vertical")

@@ -125,6 +125,27 @@ def test_a_vertical_loop_swinging_between_its_thrust_limits_trips_with_the_attit
     assert both and both[0][1] == "tilt and vertical"
 
 
+def test_a_vertical_swing_around_a_steady_load_reaches_one_limit_and_trips():
+    """heavy_550 carrying its payload on the vertical loop tuned on a thrust lag read short, offline (``ladrc``):
+    the payload's weight in ξ̂ moves the swing's middle up, and the demand swings between +1 and −0.45 at 0.9
+    Hz, never at −1. Three visits to the upward limit in a window, each after the demand came down past −0.05,
+    trip on the vertical (the first full window, the third visit in it). Ripple at the limit (+1 to +0.2),
+    one step held at the limit, two visits in a window, and the same swing mirrored below the hover do what
+    they should: the mirror trips, the others do not."""
+    def swing(low: float, period_s: float) -> list[float]:
+        mid, half = (1.3 + low) / 2.0, (1.3 - low) / 2.0  # from low to 1.3, clipped: at +1 a while each cycle
+        return [min(1.0, mid + half * math.sin(2 * math.pi * k * DT_S / period_s)) for k in range(1000)]
+
+    trips = _vertical_trips(swing(-0.45, 1.1))
+    assert trips and trips[0][1] == "vertical" and trips[0][0] == pytest.approx(3.0, abs=1.5 * DT_S), trips[:1]
+    mirrored = _vertical_trips([-d for d in swing(-0.45, 1.1)])
+    assert mirrored and mirrored[0][1] == "vertical"
+    assert not _vertical_trips(swing(0.2, 1.1))  # never left the limit by a whole share: ripple, not a swing
+    assert not _vertical_trips(swing(-0.45, 1.6))  # two visits in each 3 s window
+    step = [0.0] * 500 + [1.0] * 80 + [-0.4] * 60 + [0.0] * 360  # a payload picked up: one visit, one overshoot
+    assert not _vertical_trips(step)
+
+
 def test_the_vertical_fallback_is_the_cautious_vertical_loop_and_there_is_none_below_it():
     """A vertical limit cycle falls back when the cautious vertical loop is slower than the one flown, whatever
     the horizontal one: heavy_550 identified flies the cautious horizontal bandwidths already (nothing slower

@@ -242,6 +242,31 @@ def test_a_vertical_loop_too_fast_for_the_thrust_falls_back_on_its_vertical_limi
     assert np.std(np.asarray(off.log["thrust_cmd_n"])[last]) > 0.1 * weight_n
 
 
+def test_a_vertical_swing_at_one_thrust_limit_with_a_payload_falls_back_too():
+    """The same heavy_550 under `ladrc` picking up a quarter of its mass at 3 s: ξ̂ holds the payload's weight
+    and the thrust swings between 0.68 and 1.61 of the (unladen) weight, at the upward limit and never the
+    downward one (guarded only on both limits, it never tripped, the thrust's std over the last 5 s 0.35 of the
+    weight). The guard trips on the vertical within a window of the pick-up, and the cautious vertical loop
+    holds the laden hover's thrust within 2 % of the weight over the last 5 s; unguarded the swing goes on."""
+    from sitl.physics.disturbance import PayloadConfig
+
+    zoo, _, flown = _heavy_550_on_a_thrust_lag_read_short(0.6)
+    flown = dataclasses.replace(flown, controller=flown.controller.with_kind("ladrc"))
+    weight_n = zoo.vehicle.mass_kg * zoo.vehicle.gravity_m_s2
+    scenario = ScenarioConfig(duration_s=15.0, payload=PayloadConfig(0.25 * zoo.vehicle.mass_kg, 3.0))
+    res = simulate_split(zoo, flown, scenario, HOVER)
+    m = res.metrics
+    assert m["limit_cycles"] == 1 and m["limit_cycle_axis"] == "vertical" and m["limit_cycle_fallback"], m
+    tripped_s = m["limit_cycle_s"]
+    assert tripped_s is not None and 3.0 < tripped_s < 6.0, tripped_s
+    last = np.asarray(res.log["t_s"]) > 10.0
+    assert np.std(np.asarray(res.log["thrust_cmd_n"])[last]) < 0.02 * weight_n
+    off = simulate_split(zoo, _unguarded(flown), scenario, HOVER)
+    thrust_off = np.asarray(off.log["thrust_cmd_n"])[np.asarray(off.log["t_s"]) > 5.0]
+    assert thrust_off.min() > 0.6 * weight_n  # the swing's bottom is far above the downward limit (0.39)
+    assert np.std(thrust_off[-500:]) > 0.1 * weight_n
+
+
 @pytest.mark.parametrize("name", ["heavy_550", "racer_250"])
 def test_the_cautious_config_an_unknown_vehicle_takes_off_on_flies_the_slowest_and_a_stiff_one(name):
     """What `fly --identify` takes off and identifies on before it knows the vehicle: the defaults tuned for the
