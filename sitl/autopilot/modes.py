@@ -8,7 +8,9 @@ Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wir
 - OFFBOARD is granted only while setpoints arrive faster than ``offboard_min_rate_hz`` (2 Hz): the
   newest younger than ``1/min_rate`` s (PX4's check; MAVSDK asks ≈5 ms after its first setpoint) and
   the last gap no longer than that;
-- in OFFBOARD, a setpoint older than ``offboard_loss_timeout_s`` (1 s) fails safe to LAND (or HOLD);
+- in OFFBOARD, a setpoint older than ``offboard_loss_timeout_s`` (1 s) fails safe to LAND (or HOLD); the
+  ArduCopter personality has no such failsafe in GUIDED_NOGPS: a setpoint older than GUID_TIMEOUT
+  (``guided_timeout_s``, 3 s) levels the vehicle and holds its altitude, and it stays in the mode;
 - LAND descends at ``land_speed_m_s``, detects touchdown, and disarms ``disarm_after_land_s`` later;
 - arming is refused with a reason: not on the ground, not level, in failsafe, OFFBOARD with no
   setpoint stream, or (ArduCopter personality) during the IMU warm-up after boot.
@@ -81,6 +83,9 @@ class AutopilotConfig:
     spool_time_s: float = param(0.5, unit="s", min=0.0, max=2.0,
                                 doc="ArduCopter: ramp from idle to the thrust demanded (MOT_SPOOL_TIME default)")
     climb_rate_max_m_s: float = param(2.5, unit="m/s", gt=0.0, doc="ArduCopter GUIDED_NOGPS thrust 1.0")
+    guided_timeout_s: float = param(3.0, unit="s", min=0.1, max=5.0,
+                                    doc="ArduCopter GUID_TIMEOUT: no setpoint for this long in GUIDED_NOGPS levels "
+                                        "the vehicle and holds its altitude (Parameters.cpp: default 3, range 0.1-5)")
     attitude_p: tuple[float, float, float] = param((6.5, 6.5, 2.8), unit="1/s", gt=0.0, doc="MC_*_P")
     rate_p: tuple[float, float, float] = param((25.0, 25.0, 10.0), unit="1/s", gt=0.0)
     rate_i: tuple[float, float, float] = param((15.0, 15.0, 5.0), unit="1/s^2", min=0.0)
@@ -109,10 +114,11 @@ PARAMETERS: dict[str, dict[str, tuple[float, float, bool]]] = {
     "px4": {"COM_OF_LOSS_T": (0.0, 60.0, False), "MPC_LAND_SPEED": (0.1, 5.0, False),
             "MIS_TAKEOFF_ALT": (0.5, 100.0, False), "MPC_THR_HOVER": (0.1, 0.9, False)},
     "ardupilot": {"GUID_OPTIONS": (0.0, 65535.0, True), "MOT_THST_HOVER": (0.125, 0.6875, False),
-                  "WPNAV_SPEED_UP": (10.0, 1000.0, False), "LAND_SPEED": (30.0, 200.0, False)},
+                  "WPNAV_SPEED_UP": (10.0, 1000.0, False), "LAND_SPEED": (30.0, 200.0, False),
+                  "GUID_TIMEOUT": (0.1, 5.0, False)},
 }
 """The SITL's parameters with their ranges; the autopilot flies with their values (land speed, the
-offboard-loss timeout, the takeoff altitude, GUID_OPTIONS)."""
+offboard-loss timeout or GUID_TIMEOUT, the takeoff altitude, GUID_OPTIONS)."""
 ARDUCOPTER_LAND_DETECTOR_S = 1.0
 """ArduCopter's LAND_DETECTOR_TRIGGER_SEC (ArduCopter/config.h)."""
 FEEDFORWARD_STALE_S = 0.1
@@ -165,7 +171,9 @@ class Autopilot:
                                           "MPC_THR_HOVER": self.hover_thrust} if self.px4 else
                                          {"GUID_OPTIONS": 0.0, "MOT_THST_HOVER": self.hover_thrust,
                                           "WPNAV_SPEED_UP": config.climb_rate_max_m_s * 100.0,
-                                          "LAND_SPEED": config.land_speed_m_s * 100.0})
+                                          "LAND_SPEED": config.land_speed_m_s * 100.0,
+                                          "GUID_TIMEOUT": config.guided_timeout_s})
+        self._guided_timed_out = False  # ArduCopter: GUID_TIMEOUT passed since the last setpoint (level, hold altitude)
         self._hold = (0.0, 0.0, 0.0)
         self._hold_yaw = 0.0
         self._takeoff_alt = config.takeoff_altitude_m
@@ -467,7 +475,10 @@ class Autopilot:
             self._say(6, f"Disarmed: no takeoff within {preflight:.0f} s of arming")
 
     def _failsafes(self, now: float) -> None:
-        if self.mode is Mode.OFFBOARD and self.setpoint_age(now) > self.offboard_loss_timeout_s:
+        # PX4 only: ArduCopter's GUIDED_NOGPS has no setpoint-loss failsafe (its GUID_TIMEOUT, in
+        # _attitude_thrust_setpoint, levels the vehicle in the mode), and its GCS failsafe (FS_GCS_ENABLE) is off
+        # by default and watches the ground station's HEARTBEAT, not the setpoints
+        if self.px4 and self.mode is Mode.OFFBOARD and self.setpoint_age(now) > self.offboard_loss_timeout_s:
             self.failsafe = True
             action = Mode.LAND if self.config.offboard_loss_action == "land" and not self.landed else Mode.HOLD
             self._say(4, f"Failsafe: offboard setpoints lost, switching to {action.value}")
@@ -490,6 +501,9 @@ class Autopilot:
                     # which its attitude controller takes as a feed-forward (input_quaternion): all three kept.
                     rates = (0.0, 0.0, rates[2])
             thrust = sp.thrust
+            if not self.px4 and self.setpoint_age(now) > self.params.get("GUID_TIMEOUT", self.config.guided_timeout_s):
+                return self._guided_timeout(sp, est, dt)
+            self._guided_timed_out = False
             if not self.px4 and not int(self.params.get("GUID_OPTIONS", 0)) & 8:
                 # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude
                 climb = (thrust - 0.5) * 2.0 * self.config.climb_rate_max_m_s
@@ -515,3 +529,24 @@ class Autopilot:
             return quat_from_euler(0.0, 0.0, self._hold_yaw), 0.0, (0.0, 0.0, 0.0)
         q, thr = self.loops.velocity(self.loops.position(self._hold, est), est, dt, yaw=self._hold_yaw)
         return q, thr, (0.0, 0.0, 0.0)
+
+    def _guided_timeout(self, sp: _Setpoint, est: Estimate, dt: float):
+        """ArduCopter's GUIDED_NOGPS with no setpoint for GUID_TIMEOUT: level, zero rates, climb rate 0, in the
+        mode. ModeGuided::angle_control_run (ArduCopter/mode_guided.cpp): past ``get_timeout_ms()``
+        (``MAX(GUID_TIMEOUT, 0.1) * 1000``) the attitude target is ``from_euler(0, 0, the target's yaw)``, the
+        body rates zero and the climb rate 0, and a thrust setpoint (GUID_OPTIONS bit 3) gives way to the
+        vertical velocity controller, initialised from where it is (``D_init_controller``) — no mode change,
+        no failsafe: the vehicle hovers level, its horizontal drift unchecked (GUIDED_NOGPS holds no position),
+        until a setpoint comes again or another mode is asked. On the ground (``land_complete``, climb 0 is not
+        positive) the motors stay at idle."""
+        _, _, yaw = euler_from_quat(sp.q_nb)
+        level = quat_from_euler(0.0, 0.0, yaw)
+        if self.landed:
+            return level, 0.0, (0.0, 0.0, 0.0)
+        if not self._guided_timed_out and int(self.params.get("GUID_OPTIONS", 0)) & 8:
+            q_last, thrust_last = self.attitude_target  # from raw thrust to the climb-rate loop, bumpless
+            roll, pitch, _ = euler_from_quat(q_last)
+            self.loops.reset_velocity(thrust_last * self.vehicle.max_thrust_n, math.cos(roll) * math.cos(pitch))
+        self._guided_timed_out = True
+        _, thrust = self.loops.velocity((0.0, 0.0, 0.0), est, dt, vertical_only=True, q_sp=level)
+        return level, thrust, (0.0, 0.0, 0.0)

@@ -59,6 +59,51 @@ def test_arducopter_holds_its_motors_for_the_arming_delay_then_flies():
     assert -s.position_ned_m[2] > 0.05
 
 
+@pytest.mark.parametrize("guid_options", [8, 0])
+def test_arducopter_levels_and_holds_its_altitude_in_guided_nogps_after_guid_timeout(guid_options):
+    """ArduCopter's GUIDED_NOGPS has no setpoint-loss failsafe (ModeGuided::angle_control_run): past GUID_TIMEOUT
+    (3 s) without a SET_ATTITUDE_TARGET it levels, keeps the heading and holds its altitude, and stays in the
+    mode, where PX4 leaves OFFBOARD for LAND after COM_OF_LOSS_T. Before the timeout the last setpoint (a 10°
+    roll) is flown; after it the vehicle is level and within 0.3 m of its altitude for 8 s, no failsafe, no
+    LAND, whether the setpoints were raw thrust (GUID_OPTIONS bit 3) or climb rates; a new setpoint is flown
+    again; a shorter GUID_TIMEOUT set over PARAM_SET is the one flown."""
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality="ardupilot", imu_warmup_s=0.0,
+                                                            arming_delay_s=0.0, spool_time_s=0.0),
+                           ScenarioConfig(), position_ned_m=(0.0, 0.0, -20.0))
+    ap = sim.autopilot
+    tilted = (math.cos(math.radians(5.0)), math.sin(math.radians(5.0)), 0.0, 0.0)  # 10° of roll
+
+    def stream(q, thrust, seconds):
+        for _ in range(int(round(seconds / 0.01))):
+            ap.on_setpoint(sim.t, q, thrust, (0.0, 0.0, 0.0), 7)
+            sim.advance(0.01)
+
+    stream((1.0, 0.0, 0.0, 0.0), 0.5, 0.2)
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.GUIDED_NOGPS)).result == MavResult.ACCEPTED
+    ap.armed = True  # already flying (started in the air)
+    stream((1.0, 0.0, 0.0, 0.0), 0.5, 3.0)  # a climb rate of 0: the fall from the start stopped
+    assert abs(sim.plant.state().velocity_ned_m_s[2]) < 0.1
+    assert ap.set_param("GUID_OPTIONS", guid_options) is None
+    hold = ap.hover_thrust if guid_options else 0.5  # raw throttle at hover, or a climb rate of 0
+    stream(tilted, hold, 0.5)
+    sim.advance(2.8)  # the stream stopped: inside GUID_TIMEOUT the last setpoint is held
+    assert math.degrees(sim.plant.state().euler_rad[0]) == pytest.approx(10.0, abs=1.5)
+    sim.advance(1.2)
+    alt = -sim.plant.state().position_ned_m[2]
+    for _ in range(80):
+        sim.advance(0.1)
+        s = sim.plant.state()
+        assert ap.mode is Mode.OFFBOARD and ap.custom_mode() == CopterMode.GUIDED_NOGPS and not ap.failsafe
+        assert abs(math.degrees(s.euler_rad[0])) < 1.0 and abs(math.degrees(s.euler_rad[1])) < 1.0
+        assert -s.position_ned_m[2] == pytest.approx(alt, abs=0.3)
+    assert ap.armed and not ap.landed
+    stream(tilted, hold, 0.5)  # setpoints again: flown again
+    assert math.degrees(sim.plant.state().euler_rad[0]) > 5.0
+    assert ap.set_param("GUID_TIMEOUT", 0.5) is None
+    sim.advance(1.5)
+    assert abs(math.degrees(sim.plant.state().euler_rad[0])) < 1.0 and ap.mode is Mode.OFFBOARD
+
+
 def test_px4_offboard_loss_hold_action():
     sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(offboard_loss_action="hold"), ScenarioConfig(),
                            position_ned_m=(0.0, 0.0, -3.0))
