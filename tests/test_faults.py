@@ -183,17 +183,37 @@ def test_one_heartbeat_forged_with_another_mode_in_the_hover_changes_nothing(fli
     _assert_safe_end(truth, r)
 
 
-def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_lands_itself(flight):
-    """From 3 s into the hover every HEARTBEAT of the vehicle's says disarmed. The companion streamed on to a
-    vehicle it was told could not fly, and ended a success (exit 0). Now, the HEARTBEATs saying so for 1.5 s,
-    a disarm in the air: exit 6 then. The vehicle, armed all along, loses its setpoints and its own
-    offboard-loss failsafe lands and disarms it (the SITL's real HEARTBEATs, watched on a second port)."""
+PERSONALITY_ARGS = {"px4": (), "ardupilot": ("--personality", "ardupilot", "--imu-warmup", "0")}
+
+
+def _wait_disarmed(f) -> Any:
+    """The vehicle's own HEARTBEAT saying disarmed, on the SITL's second port (30 s at most), or None."""
     from mavlink_bridge.mavlink.client import VehicleLink
+    from mavlink_bridge.mavlink.wire import mavlink as M
+
+    watch = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
+    try:
+        watch.send(watch.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4))
+        return watch.wait(lambda msg: msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1
+                          and not msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 30.0)
+    finally:
+        watch.close()
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_is_landed(flight, personality):
+    """From 3 s into the hover every HEARTBEAT of the vehicle's says disarmed. The companion streamed on to a
+    vehicle it was told could not fly, and ended a success (exit 0). Then, the HEARTBEATs saying so for 1.5 s, a
+    disarm in the air, exit 6, and the vehicle, armed all along, was left to lose its setpoints: PX4's
+    offboard-loss failsafe landed it 1 s later, but ArduCopter in GUIDED_NOGPS only levels and holds its
+    altitude after GUID_TIMEOUT, and stays there. Now the companion asks its LAND on the way out: on both the
+    vehicle leaves its offboard mode at once, lands and disarms (the SITL's real HEARTBEATs, watched on a second
+    port)."""
     from mavlink_bridge.mavlink.wire import mavlink as M
 
     fault = AfterTakeoff(lambda m: edited(m, base_mode=m.base_mode & ~M.MAV_MODE_FLAG_SAFETY_ARMED)
                          if m.get_type() == "HEARTBEAT" else m)
-    f = flight(scenario=None)
+    f = flight(*PERSONALITY_ARGS[personality], scenario=None)
     companion_port = free_udp_port()
     relay = Relay(f.port, companion_port)
     relay.to_companion = fault.telemetry
@@ -204,17 +224,36 @@ def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_lands_i
         relay.close()
     assert fault.applied >= 2
     assert r.returncode == 6 and "disarmed in flight, 1.5 m up" in r.stdout, r.stdout + r.stderr
-    watch = VehicleLink(f"udpout:127.0.0.1:{f.observer_port}")
-    try:
-        watch.send(watch.mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4))
-        down = watch.wait(lambda msg: msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1
-                          and not msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 30.0)
-    finally:
-        watch.close()
-    assert down is not None, "the vehicle was left armed"
+    assert "the vehicle was asked to LAND" in r.stdout, r.stdout
+    assert _wait_disarmed(f) is not None, "the vehicle was left armed"
     truth = f.truth()
-    # it flew on in OFFBOARD (in real time) for the loss failsafe's 1 s, then its LAND took it down
-    assert 0.7 < truth["realtime_fallback_offboard_s"] < 1.5 and truth["mode"] == "LAND", truth
+    # the companion's LAND, not a failsafe's a second later, took it out of the offboard mode
+    assert truth["realtime_fallback_offboard_s"] < 0.3 and truth["mode"] == "LAND", truth
+    assert truth["max_distance_m"] < 0.5 and truth["max_altitude_m"] < 1.8, truth
+    _assert_safe_end(truth, r)
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_heartbeats_lost_in_the_hover_end_exit_4_and_the_vehicle_is_landed(flight, personality):
+    """From 3 s into the hover no HEARTBEAT of the vehicle's reaches the companion (its positions do): link
+    lost, a level hold, exit 4 after ``link_lost_exit_s``. It stopped streaming and nothing more: PX4 landed on
+    its offboard-loss failsafe, ArduCopter hovered on, level, in GUIDED_NOGPS. Now the LAND goes out with the
+    end, blind (the uplink may still carry it): on both the vehicle lands and disarms."""
+    fault = AfterTakeoff(lambda m: None if m.get_type() == "HEARTBEAT" else m)
+    f = flight(*PERSONALITY_ARGS[personality], scenario=None)
+    companion_port = free_udp_port()
+    relay = Relay(f.port, companion_port)
+    relay.to_companion = fault.telemetry
+    f.port = companion_port
+    try:
+        r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover")
+    finally:
+        relay.close()
+    assert r.returncode == 4 and "link lost: no HEARTBEAT" in r.stdout, r.stdout + r.stderr
+    assert "the vehicle was asked to LAND" in r.stdout and m["link_losses"] == 1, r.stdout
+    assert _wait_disarmed(f) is not None, "the vehicle was left armed"
+    truth = f.truth()
+    assert truth["realtime_fallback_offboard_s"] < 0.5 and truth["mode"] == "LAND", truth
     assert truth["max_distance_m"] < 0.5 and truth["max_altitude_m"] < 1.8, truth
     _assert_safe_end(truth, r)
 

@@ -953,7 +953,13 @@ class FlightLoop:
         a vehicle's land detector can miss one: a landing that swings): no exit leaves an armed vehicle
         sitting on the ground."""
         if self._ending is None:
-            self._ending = (d.exit_code if d.exit_code is not None else EXIT_COMMAND_FAILED, d.message or "", now)
+            message = d.message or ""
+            if d.command == "land":  # the machine's end in flight with nothing heard back: asked once, blind, twice
+                frames, _ = self.profile.command("land", self.link.mav, self.link.target, self.rate_hz)
+                for frame in frames * 2:  # a lost datagram must not leave it flying
+                    self._send(frame)
+                message += "; the vehicle was asked to LAND"
+            self._ending = (d.exit_code if d.exit_code is not None else EXIT_COMMAND_FAILED, message, now)
         code, message, since = self._ending
         tel = self.telemetry
         low = self.config.touchdown.touchdown_altitude_m

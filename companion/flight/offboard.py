@@ -9,7 +9,11 @@
   ends with :data:`EXIT_LEFT_OFFBOARD`; one HEARTBEAT that says so, corrupted or forged, ends nothing.
 - No autopilot HEARTBEAT within ``connect_timeout_s``: :data:`EXIT_LINK_LOST` (an unreachable vehicle).
 - HEARTBEAT older than ``heartbeat_timeout_s`` = link lost: reported; after ``link_lost_exit_s`` more
-  it ends with :data:`EXIT_LINK_LOST`.
+  it ends with :data:`EXIT_LINK_LOST`, in flight with a LAND asked blind on the way out (the uplink may still
+  carry it). The same LAND goes out after a disarm reported in flight. Neither may be left to the vehicle:
+  PX4 leaves OFFBOARD for its LAND once the setpoints stop (COM_OF_LOSS_T), but ArduCopter in GUIDED_NOGPS
+  only levels and holds its altitude after GUID_TIMEOUT, in the mode, for as long as the battery lasts
+  (ModeGuided::angle_control_run; :mod:`sitl.autopilot.modes`).
 - Telemetry (the position or the attitude) older than ``stale_telemetry_s`` in flight: hold level at the
   hover thrust estimate for at most ``stale_hold_s``, then ask the vehicle to LAND. Every such hold (a
   lost link, stale or implausible telemetry, a LAND not yet taken) is at no thrust where the last altitude
@@ -271,10 +275,12 @@ class OffboardMachine:
             if not accepted:
                 self._next_try = now + 1.0
 
-    def _end(self, now: float, code: int, message: str) -> Decision:
+    def _end(self, now: float, code: int, message: str, land: bool = False) -> Decision:
+        """The end; ``land``: with the LAND asked on the way out (:data:`Decision.command`), for a vehicle that may
+        still fly in the companion's mode and whose autopilot need not land it (module docstring)."""
         self.exit_code = code
         self._go(now, Phase.DONE)
-        return Decision(False, "idle", exit_code=code, message=message)
+        return Decision(False, "idle", command="land" if land else None, exit_code=code, message=message)
 
     def update(self, now: float, v: VehicleView) -> Decision:
         """One tick at ``now`` (the shell's monotonic clock, s)."""
@@ -291,7 +297,7 @@ class OffboardMachine:
                 self._link_lost_since = now
                 self.counters.link_losses += 1
             if now - self._link_lost_since > c.link_lost_exit_s:
-                return self._end(now, 4, f"link lost: no HEARTBEAT for {v.heartbeat_age_s:.1f} s")
+                return self._end(now, 4, f"link lost: no HEARTBEAT for {v.heartbeat_age_s:.1f} s", land=flying)
             return Decision(flying, self._hold(v) if flying else "idle", message="link lost: waiting")
         self._link_lost_since = None
         # -- interrupt -----------------------------------------------------------------------------
@@ -324,7 +330,7 @@ class OffboardMachine:
                 self._go(now, ph)
             elif now - self._disarmed_since >= DISARM_CONFIRM_S:
                 self._failure = self._failure or f"the vehicle disarmed in flight, {v.altitude_m:.1f} m up"
-                return self._end(now, EXIT_MISSION_FAILED, self._failure)
+                return self._end(now, EXIT_MISSION_FAILED, self._failure, land=True)  # its HEARTBEAT may lie
         # -- a failed position sensor (or a link that lies): no hold on it ---------------------------
         if flying and ph is not Phase.LAND_CONFIRM and v.implausible_run >= c.sensor_failure_run:
             if not self.abort(now, f"position telemetry implausible ({v.implausible_run} in a row: a failed sensor "

@@ -113,6 +113,12 @@ def test_link_lost_in_flight_holds_level_then_ends_with_exit_4():
     d = drv.until(lost, Phase.DONE)
     assert d.exit_code == EXIT_LINK_LOST and drv.t - t0 == pytest.approx(CFG.link_lost_exit_s, abs=0.02)
     assert drv.m.counters.link_losses == 1
+    # in flight the LAND goes out with the end, blind: ArduCopter would hover on in GUIDED_NOGPS, level
+    assert d.command == "land"
+    drv = Driver(OffboardMachine(CFG))  # before the flight, on the ground: nothing to land
+    drv.until(view(), Phase.STREAMING)
+    d = drv.until(VehicleView(CFG.heartbeat_timeout_s + 0.1, 0.01, False, False, True, 0.0, "idle"), Phase.DONE)
+    assert d.exit_code == EXIT_LINK_LOST and d.command is None
     # on the ground after a touchdown in the mission, the LAND asked: no hover thrust to lift it off again
     drv = Driver(OffboardMachine(CFG), refuse={"land"})
     fly_to_takeoff(drv)
@@ -199,6 +205,7 @@ def test_a_disarm_while_the_vehicle_is_flown_ends_the_flight_as_failed_but_in_it
         d = drv.until(disarmed, Phase.DONE)
         assert drv.t - t0 == pytest.approx(DISARM_CONFIRM_S, abs=0.025)  # 10 ms steps
         assert d.exit_code == EXIT_MISSION_FAILED and f"disarmed in flight, {altitude_m:.1f} m up" in (d.message or "")
+        assert d.command == "land"  # a HEARTBEAT that lies about the disarm must not leave it flying
 
 
 def test_a_disarm_reported_metres_up_after_the_hand_over_is_one_in_the_air():
