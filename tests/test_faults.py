@@ -7,6 +7,7 @@ speed, armed at the end) and that the companion did not call it a success.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from typing import Any
@@ -14,7 +15,7 @@ from typing import Any
 import pytest
 
 from tests.flying import Relay, edited
-from tests.sitl.conftest import free_udp_port
+from tests.sitl.conftest import REPO, free_udp_port
 
 pytestmark = pytest.mark.slow  # flights of the companion against the SITL, each a subprocess pair
 
@@ -231,6 +232,36 @@ def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_is_land
     assert truth["realtime_fallback_offboard_s"] < 0.3 and truth["mode"] == "LAND", truth
     assert truth["max_distance_m"] < 0.5 and truth["max_altitude_m"] < 1.8, truth
     _assert_safe_end(truth, r)
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_a_companion_that_fails_in_flight_asks_the_land_before_the_exception_leaves_it(flight, personality):
+    """The flight run in this process (:func:`companion.flight.shell.fly`, the SITL in lockstep), its progress
+    callback raising once the mission is flown: the exception leaves :func:`fly`, as any bug's would, but
+    the vehicle's LAND has gone out first. Before, the stream just stopped: PX4 landed on its offboard-loss
+    failsafe, ArduCopter hovered on in GUIDED_NOGPS, armed."""
+    from companion.config import load_companion, load_mission
+    from companion.flight.shell import fly
+
+    f = flight(*PERSONALITY_ARGS[personality], scenario=None)
+    cfg = load_companion(None)
+    cfg = dataclasses.replace(cfg, link=dataclasses.replace(cfg.link, lockstep=True))
+    statuses: list[str] = []
+
+    def progress(message: str) -> None:
+        statuses.append(message)
+        if message.startswith("mission"):
+            raise RuntimeError("a callback that fails in flight")
+
+    with pytest.raises(RuntimeError, match="fails in flight"):
+        fly(cfg, load_mission(REPO / "configs" / "missions" / "hover.toml"),
+            connection=f"udpin:127.0.0.1:{f.port}", progress=progress, wall_timeout_s=120.0)
+    assert statuses and statuses[-1].startswith("mission")
+    assert _wait_disarmed(f) is not None, "the vehicle was left armed"
+    truth = f.truth()
+    assert truth["mode"] == "LAND" and truth["realtime_fallback_offboard_s"] < 0.5, truth
+    assert truth["max_distance_m"] < 0.5 and truth["max_altitude_m"] < 1.8, truth
+    assert truth["on_ground"] and not truth["armed"] and truth["max_touchdown_speed_m_s"] <= LAND_SPEED_M_S + 0.3
 
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])

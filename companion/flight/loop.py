@@ -954,10 +954,8 @@ class FlightLoop:
         sitting on the ground."""
         if self._ending is None:
             message = d.message or ""
-            if d.command == "land":  # the machine's end in flight with nothing heard back: asked once, blind, twice
-                frames, _ = self.profile.command("land", self.link.mav, self.link.target, self.rate_hz)
-                for frame in frames * 2:  # a lost datagram must not leave it flying
-                    self._send(frame)
+            if d.command == "land":  # the machine's end in flight with nothing heard back
+                self._land_blind()
                 message += "; the vehicle was asked to LAND"
             self._ending = (d.exit_code if d.exit_code is not None else EXIT_COMMAND_FAILED, message, now)
         code, message, since = self._ending
@@ -983,6 +981,25 @@ class FlightLoop:
                     self.progress("the vehicle stays armed on the ground after a confirmed touchdown: forcing the "
                                   "disarm")
         return None
+
+    def _land_blind(self) -> None:
+        """The vehicle's LAND, untracked, twice (a lost datagram must not leave it flying)."""
+        frames, _ = self.profile.command("land", self.link.mav, self.link.target, self.rate_hz)
+        for frame in frames * 2:
+            self._send(frame)
+
+    def land_on_failure(self) -> bool:
+        """The shell's last act when the loop itself failed (an exception, its own or a callback's) while it
+        flew the vehicle (take-off, mission, its own landing): ask the vehicle's LAND, blind, and say so; True
+        when asked. The companion's stream stops with it, and ArduCopter in GUIDED_NOGPS would hover on (module
+        :mod:`companion.flight.offboard`)."""
+        if self.machine.phase not in FLOWN or self._ending is not None:
+            return False
+        try:
+            self._land_blind()
+        except OSError:  # the link itself failed: nothing more to do
+            return False
+        return True
 
     def _settled_on_ground(self) -> bool:
         """A confirmed touchdown, from the telemetry itself: at the start's height (within the touchdown

@@ -5,10 +5,13 @@ the Zenoh publisher, picks the clock (:class:`~companion.flight.loop.LockstepClo
 SITL, :class:`~companion.flight.loop.WallClock` otherwise), and runs the loop: wait on the socket for
 at most :meth:`~companion.flight.loop.FlightLoop.wait_s`, hand what arrived to
 :meth:`~companion.flight.loop.FlightLoop.tick`, until the loop returns its result. Everything with a
-clock, a socket or a thread is here; the loop itself is tested on its own (``tests/flight/``).
+clock, a socket or a thread is here; the loop itself is tested on its own (``tests/flight/``). An exception out
+of the loop while it flies the vehicle (a bug, a callback's, a second Ctrl-C) asks the vehicle's LAND, blind,
+before it propagates (:meth:`~companion.flight.loop.FlightLoop.land_on_failure`).
 """
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,6 +29,7 @@ from mavlink_bridge.telemetry.publisher import TelemetryPublisher
 __all__ = ["fly", "FlightResult", "FlightError", "LinkError"]
 
 RECONNECT_PERIOD_S = 0.2
+log = logging.getLogger(__name__)
 
 
 class LinkError(RuntimeError):
@@ -86,6 +90,10 @@ def fly(config: CompanionConfig, mission_config: MissionConfig, *, connection: s
             result = loop.tick(msgs)
             if result is not None:
                 return result
+    except BaseException:  # a bug, a callback's exception, a second Ctrl-C: the vehicle must not fly on unflown
+        if loop.land_on_failure():
+            log.error("the companion failed in flight: the vehicle was asked to LAND")
+        raise
     finally:
         recorder.close()
         link.close()
