@@ -201,6 +201,33 @@ def _wait_disarmed(f) -> Any:
         watch.close()
 
 
+def _hover_through(flight, personality: str, fault: AfterTakeoff):
+    """A hover under `ladrc` through a relay whose frames to the companion pass ``fault``: the flight, the
+    companion's result and metrics."""
+    f = flight(*PERSONALITY_ARGS[personality], scenario=None)
+    companion_port = free_udp_port()
+    relay = Relay(f.port, companion_port)
+    relay.to_companion = fault.telemetry
+    f.port = companion_port
+    try:
+        r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover")
+    finally:
+        relay.close()
+    return f, r, m
+
+
+def _assert_landed_at_once(f, offboard_s: float) -> None:
+    """The vehicle disarmed (its own HEARTBEAT says so), in LAND, out of its offboard mode within
+    ``offboard_s`` of the companion's last setpoint (the companion's LAND, not a failsafe's), near where it
+    hovered, on the ground, softly."""
+    assert _wait_disarmed(f) is not None, "the vehicle was left armed"
+    truth = f.truth()
+    assert truth["realtime_fallback_offboard_s"] < offboard_s and truth["mode"] == "LAND", truth
+    assert truth["max_distance_m"] < 0.5 and truth["max_altitude_m"] < 1.8, truth
+    assert truth["on_ground"] and not truth["armed"], truth
+    assert truth["max_touchdown_speed_m_s"] <= LAND_SPEED_M_S + 0.3, truth
+
+
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_is_landed(flight, personality):
     """From 3 s into the hover every HEARTBEAT of the vehicle's says disarmed. The companion streamed on to a
@@ -214,24 +241,11 @@ def test_a_disarm_forged_in_the_hover_is_a_failed_flight_and_the_vehicle_is_land
 
     fault = AfterTakeoff(lambda m: edited(m, base_mode=m.base_mode & ~M.MAV_MODE_FLAG_SAFETY_ARMED)
                          if m.get_type() == "HEARTBEAT" else m)
-    f = flight(*PERSONALITY_ARGS[personality], scenario=None)
-    companion_port = free_udp_port()
-    relay = Relay(f.port, companion_port)
-    relay.to_companion = fault.telemetry
-    f.port = companion_port
-    try:
-        r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover")
-    finally:
-        relay.close()
+    f, r, _ = _hover_through(flight, personality, fault)
     assert fault.applied >= 2
     assert r.returncode == 6 and "disarmed in flight, 1.5 m up" in r.stdout, r.stdout + r.stderr
     assert "the vehicle was asked to LAND" in r.stdout, r.stdout
-    assert _wait_disarmed(f) is not None, "the vehicle was left armed"
-    truth = f.truth()
-    # the companion's LAND, not a failsafe's a second later, took it out of the offboard mode
-    assert truth["realtime_fallback_offboard_s"] < 0.3 and truth["mode"] == "LAND", truth
-    assert truth["max_distance_m"] < 0.5 and truth["max_altitude_m"] < 1.8, truth
-    _assert_safe_end(truth, r)
+    _assert_landed_at_once(f, 0.3)  # PX4's failsafe would have come 1 s after the last setpoint
 
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
@@ -257,11 +271,7 @@ def test_a_companion_that_fails_in_flight_asks_the_land_before_the_exception_lea
         fly(cfg, load_mission(REPO / "configs" / "missions" / "hover.toml"),
             connection=f"udpin:127.0.0.1:{f.port}", progress=progress, wall_timeout_s=120.0)
     assert statuses and statuses[-1].startswith("mission")
-    assert _wait_disarmed(f) is not None, "the vehicle was left armed"
-    truth = f.truth()
-    assert truth["mode"] == "LAND" and truth["realtime_fallback_offboard_s"] < 0.5, truth
-    assert truth["max_distance_m"] < 0.5 and truth["max_altitude_m"] < 1.8, truth
-    assert truth["on_ground"] and not truth["armed"] and truth["max_touchdown_speed_m_s"] <= LAND_SPEED_M_S + 0.3
+    _assert_landed_at_once(f, 0.5)
 
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
@@ -271,22 +281,10 @@ def test_heartbeats_lost_in_the_hover_end_exit_4_and_the_vehicle_is_landed(fligh
     its offboard-loss failsafe, ArduCopter hovered on, level, in GUIDED_NOGPS. Now the LAND goes out with the
     end, blind (the uplink may still carry it): on both the vehicle lands and disarms."""
     fault = AfterTakeoff(lambda m: None if m.get_type() == "HEARTBEAT" else m)
-    f = flight(*PERSONALITY_ARGS[personality], scenario=None)
-    companion_port = free_udp_port()
-    relay = Relay(f.port, companion_port)
-    relay.to_companion = fault.telemetry
-    f.port = companion_port
-    try:
-        r, m = f.fly("--controller", "ladrc", "--quiet", mission="hover")
-    finally:
-        relay.close()
+    f, r, m = _hover_through(flight, personality, fault)
     assert r.returncode == 4 and "link lost: no HEARTBEAT" in r.stdout, r.stdout + r.stderr
     assert "the vehicle was asked to LAND" in r.stdout and m["link_losses"] == 1, r.stdout
-    assert _wait_disarmed(f) is not None, "the vehicle was left armed"
-    truth = f.truth()
-    assert truth["realtime_fallback_offboard_s"] < 0.5 and truth["mode"] == "LAND", truth
-    assert truth["max_distance_m"] < 0.5 and truth["max_altitude_m"] < 1.8, truth
-    _assert_safe_end(truth, r)
+    _assert_landed_at_once(f, 0.5)
 
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
