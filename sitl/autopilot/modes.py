@@ -366,6 +366,8 @@ class Autopilot:
             q_sp, thrust_norm = self.attitude_target
             roll, pitch, _ = euler_from_quat(q_sp)
             self.loops.reset_velocity(thrust_norm * self.vehicle.max_thrust_n, math.cos(roll) * math.cos(pitch))
+        if mode is Mode.OFFBOARD:
+            self._guided_timed_out = False  # ArduCopter's angle_control_start: a fresh start of the angle control
         self.mode = mode
         self._say(6, f"Mode {mode.value}")
 
