@@ -180,6 +180,7 @@ def cmd_run(args) -> int:
         if truth_path is not None:
             write_json_atomic(truth_path, {**sim.truth_summary(), "realtime_fallbacks": shell.stats.realtime_fallbacks,
                                            "realtime_fallback_offboard_s": shell.stats.realtime_fallback_offboard_s,
+                                           "realtime_fallback_s": shell.stats.realtime_fallback_s,
                                            "lockstep_repeats": shell.stats.lockstep_repeats},
                               indent=1)
         if truth_log is not None:

@@ -113,6 +113,7 @@ class ShellStats:
     lockstep_repeats: int = 0  # lockstep: setpoints that repeated the one that made the last step (not stepped)
     realtime_fallbacks: int = 0  # lockstep: times the setpoints stopped for the fallback, armed in OFFBOARD ...
     realtime_fallback_offboard_s: float = 0.0  # ... and the simulated time it flew so in real time (s)
+    realtime_fallback_s: float = 0.0  # lockstep: simulated time run in real time between steps, any mode (s)
     by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -181,6 +182,7 @@ class MavlinkShell:
         self._wall0 = time.monotonic()
         self._sim0 = 0.0
         self._last_step_wall = -math.inf  # lockstep: when a setpoint last stepped the vehicle (wall clock)
+        self._fallback_pending_s = 0.0  # lockstep: real-time run since the last step (s), counted if one follows
         self._fell_back = False  # lockstep: in a real-time fallback since the last step
         self._stats_period = stats_period_s
         self._stats_next = time.monotonic() + stats_period_s
@@ -370,6 +372,8 @@ class MavlinkShell:
                     return
                 self._last_step_wall = time.monotonic()
                 self._stepped_on_ms = msg.time_boot_ms
+                self.stats.realtime_fallback_s += self._fallback_pending_s  # the flight went on after it
+                self._fallback_pending_s = 0.0
                 self.sim.advance(self.lockstep_period_s)
                 self.stats.lockstep_steps += 1
                 self._after_advance()
@@ -608,6 +612,8 @@ class MavlinkShell:
         if target > self.sim.t:
             t_before = self.sim.t
             self.sim.advance(target - self.sim.t)
+            if self.lockstep:  # counted once a step follows it (not the run-out after the client's last)
+                self._fallback_pending_s += self.sim.t - t_before
             if falling_back:
                 self.stats.realtime_fallbacks += not self._fell_back
                 self.stats.realtime_fallback_offboard_s += self.sim.t - t_before

@@ -537,6 +537,8 @@ def test_a_blackout_longer_than_the_stale_hold_hands_over_to_land_and_the_lockst
     # ... and the vehicle flew the hold in real time, in OFFBOARD: stale_telemetry_s + stale_hold_s, less the
     # SITL's 0.2 s before it runs on, and the LAND command's round trip
     assert truth["realtime_fallbacks"] >= 1 and 1.8 < truth["realtime_fallback_offboard_s"] < 3.0, truth
+    # the total (any mode) holds that and its LAND's first instants, and not the run-out after the last step
+    assert truth["realtime_fallback_offboard_s"] <= truth["realtime_fallback_s"] < 4.0, truth
     assert truth["max_altitude_m"] < 1.5 + 0.3, truth  # held level at the hover thrust: no climb away
     assert truth["on_ground"] and not truth["armed"] and truth["max_touchdown_speed_m_s"] < 1.0, truth
 

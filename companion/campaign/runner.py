@@ -107,10 +107,13 @@ def _judge(run: Run, metrics: dict[str, Any]) -> tuple[str, str | None]:
 
 
 TRUTH_METRICS = ("max_distance_m", "max_altitude_m", "max_tilt_deg", "touchdown_count", "max_touchdown_speed_m_s",
-                 "armed", "mode", "on_ground", "realtime_fallback_offboard_s", "rotor_saturation_fraction")
+                 "armed", "mode", "on_ground", "realtime_fallback_offboard_s", "realtime_fallback_s",
+                 "rotor_saturation_fraction")
 """What a MAVLink run's row keeps of the SITL's ground truth (``sitl run --truth-summary``), as ``truth_*``
 (``realtime_fallback_offboard_s``: the time the vehicle flew armed in OFFBOARD with no setpoints driving the
-lockstep; a flight with any is not the deterministic one its key names; ``rotor_saturation_fraction``: the
+lockstep; ``realtime_fallback_s``: the simulated time run in real time between two setpoints' steps, in any
+mode, the preflight and the landing too; a flight with any is not the deterministic one its key names;
+``rotor_saturation_fraction``: the
 share of its autopilot periods flown armed and off the ground with a rotor clipped, which the companion's own
 metric of that name cannot see over MAVLink and leaves empty)."""
 TRUTH_IMPACT_SPEED_M_S = 1.2  # without a companion table: its default [touchdown] impact_speed_m_s

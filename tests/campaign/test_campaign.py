@@ -170,6 +170,7 @@ def test_mavlink_runs_fly_land_and_disarm_in_one_campaign(tmp_path):
         # step's time_boot_ms is what the telemetry said (float32 on the wire), and the two RMSEs agree
         assert r["metric.telemetry_error_rms_m"] < 1e-5
         assert r["metric.truth_realtime_fallback_offboard_s"] == 0.0  # every step driven by a setpoint: lockstep held
+        assert r["metric.truth_realtime_fallback_s"] == 0.0  # ... in every mode, the run-out after the last not counted
         assert r["metric.truth_rotor_saturation_fraction"] < 0.01  # the SITL's mixer, the 1 % (0.2 % here)
         assert r["metric.rotor_saturation_fraction"] is None  # which the companion cannot see over MAVLink
         assert r["metric.truth_rmse_position_m"] == pytest.approx(r["metric.rmse_position_m"], abs=1e-5)
