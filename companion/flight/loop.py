@@ -60,7 +60,7 @@ from companion.flight.offboard import (
 from companion.flight.profiles import TYPE_MASK_IGNORE_RATES, Profile, Px4Profile
 from companion.flight.recorder import FlightRecorder
 from companion.flight.safety import LimitCycleDetector, TouchdownMonitor
-from companion.flight.view import AUTOPILOT_COMPONENT, VehicleTelemetry
+from companion.flight.view import AUTOPILOT_COMPONENT, MAX_CLOCK_STEP_MS, VehicleTelemetry
 from companion.guidance.mission import Mission, MissionConfig
 from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler, tilt_rad
 from mavlink_bridge.common.records import FlightLog
@@ -386,15 +386,35 @@ class FlightLoop:
         self._compensate_link()
         self._imu(now)
         self._watch_setpoints(now)
-        outcome = self.commands.check(now, answers_for(msgs, (tel.system_id or 0, AUTOPILOT_COMPONENT),
-                                                       (self.config.link.system_id, self.config.link.component_id)))
+        answers = answers_for(msgs, (tel.system_id or 0, AUTOPILOT_COMPONENT),
+                              (self.config.link.system_id, self.config.link.component_id))
+        answered = self._answered_at(now, msgs, answers, clock_before)
+        outcome = self.commands.check(answered, answers)
         if outcome is not None:
-            machine.on_result(now, outcome.name, outcome.accepted)
+            machine.on_result(answered, outcome.name, outcome.accepted)
         if not self._due(now, new_position or vehicle_time_moved):
             return None
         result = self._control(now, machine.update(now, self._view(now)))
         self._watch_from_here()
         return result
+
+    def _answered_at(self, now: float, msgs: list[Any], answers: list[Any], clock_before_ms: int | None) -> float:
+        """When the vehicle answered: in lockstep its time at its last time-stamped frame before the first answer
+        of this batch (an ACK carries no time of its own), else ``now``. The batch's newest instant is the host's
+        doing: an ACK read together with the next step's telemetry was an ACK one step later, and a refused
+        ARM retried a period after it (ArduCopter's IMU warm-up: twelve retries) moved the arming, and the
+        flight, by a step or more between two runs of one seed."""
+        if not isinstance(self.clock, LockstepClock) or clock_before_ms is None or not answers:
+            return now
+        first, t_ms = answers[0], clock_before_ms
+        for m in msgs:
+            if m is first:
+                return min(now, t_ms / 1000.0)
+            if m.get_srcSystem() == first.get_srcSystem() and m.get_srcComponent() == first.get_srcComponent():
+                stamp = getattr(m, "time_boot_ms", None)  # as the telemetry's clock moves (view.py)
+                if isinstance(stamp, int) and stamp > t_ms:
+                    t_ms = min(stamp, t_ms + MAX_CLOCK_STEP_MS)
+        return now
 
     def _timesync(self, now: float) -> None:
         """A TIMESYNC every ``TIMESYNC_PERIOD_S`` of the loop's clock (the vehicle's, in lockstep) once locked on."""

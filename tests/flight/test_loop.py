@@ -184,6 +184,37 @@ def test_arming_refused_retries_at_its_period_then_ends_with_exit_5(config):
     assert ap.setpoints(), "the setpoint stream ran while the commands were refused"
 
 
+def test_in_lockstep_a_refused_arm_is_retried_a_period_after_the_vehicle_answered_on_its_clock(config):
+    """ArduCopter refuses to arm through its IMU warm-up, and the companion retries every second. In lockstep
+    the ACK (which carries no time) was read together with the next instant's telemetry and taken at that
+    instant: each retry came a step late, 1.01 s after the last, and whether a tick read the ACK alone or with
+    the next instant was the host's scheduling, so two runs of one seed armed up to 80 ms apart and flew
+    different flights. Now the answer is taken at the vehicle's time before it: retries exactly 1 s apart on the
+    vehicle's clock, and the instant the loop would answer at is the one before the batch's newer frames."""
+    cfg = dataclasses.replace(config, link=dataclasses.replace(config.link, lockstep=True))
+    wall = ManualClock()
+    loop, link, ap = make_loop(cfg, LockstepClock(wall.wall))
+    ap.results[MavCmd.COMPONENT_ARM_DISARM] = MavResult.FAILED
+    arm_ms: list[int] = []
+    for _ in range(600):  # 6 s of the vehicle's time, one instant a tick
+        wall.t += 0.01
+        before = len(ap.commands(MavCmd.COMPONENT_ARM_DISARM))
+        ap.step(10)
+        if len(ap.commands(MavCmd.COMPONENT_ARM_DISARM)) > before:
+            arm_ms.append(ap.t_ms - 10)  # received at the instant before this step's
+        if loop.tick(link.poll(0.0)) is not None:
+            break
+    gaps = [b - a for a, b in zip(arm_ms, arm_ms[1:], strict=False)]
+    assert len(gaps) >= 2 and all(g == round(1000 * cfg.offboard.arm_retry_period_s) for g in gaps), arm_ms
+    # the instant an answer is taken at: the vehicle's newest time-stamped frame before it in the batch
+    mav = ap.mav
+    ack = mav.command_ack_encode(MavCmd.COMPONENT_ARM_DISARM, MavResult.FAILED)
+    later = mav.local_position_ned_encode(5010, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    frames = [m for f in (ack, later) for m in ap.codec.decode(ap.codec.encode(f))]
+    assert loop._answered_at(5.01, frames, frames[:1], 5000) == pytest.approx(5.000)
+    assert loop._answered_at(5.01, frames[::-1], frames[:1], 5000) == pytest.approx(5.010)
+
+
 def test_offboard_lost_in_flight_stops_commanding_and_exits_3(config):
     """One HEARTBEAT of another mode (forged, or corrupted past its CRC) ends nothing: it ended the flight
     (exit 3) and the stream, and the vehicle, still in OFFBOARD, fell to its offboard-loss failsafe. The mode
