@@ -305,8 +305,7 @@ def test_a_second_client_streaming_setpoints_on_another_port_is_seen_and_the_veh
     from mavlink_bridge.mavlink.wire import mavlink as M
 
     ardupilot = personality == "ardupilot"
-    f = flight("--speed", "1", *(("--personality", "ardupilot", "--imu-warmup", "0") if ardupilot else ()),
-               scenario=None)
+    f = flight("--speed", "1", *PERSONALITY_ARGS[personality], scenario=None)
     stop = threading.Event()
     sent: list[float] = []  # wall time of each setpoint the intruder sent
     roll_15 = [math.cos(math.radians(7.5)), math.sin(math.radians(7.5)), 0.0, 0.0]

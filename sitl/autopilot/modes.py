@@ -398,6 +398,16 @@ class Autopilot:
         return self.params.get("COM_OF_LOSS_T", self.config.offboard_loss_timeout_s)
 
     @property
+    def guided_timeout_s(self) -> float:
+        """ArduCopter's GUID_TIMEOUT, s (:meth:`_guided_timeout`)."""
+        return self.params.get("GUID_TIMEOUT", self.config.guided_timeout_s)
+
+    @property
+    def thrust_is_throttle(self) -> bool:
+        """ArduCopter's GUID_OPTIONS bit 3: a setpoint's thrust is raw throttle, not a climb-rate demand."""
+        return bool(int(self.params.get("GUID_OPTIONS", 0)) & 8)
+
+    @property
     def takeoff_altitude_m(self) -> float:
         return self.params.get("MIS_TAKEOFF_ALT", self.config.takeoff_altitude_m)
 
@@ -503,10 +513,10 @@ class Autopilot:
                     # which its attitude controller takes as a feed-forward (input_quaternion): all three kept.
                     rates = (0.0, 0.0, rates[2])
             thrust = sp.thrust
-            if not self.px4 and self.setpoint_age(now) > self.params.get("GUID_TIMEOUT", self.config.guided_timeout_s):
+            if not self.px4 and self.setpoint_age(now) > self.guided_timeout_s:
                 return self._guided_timeout(sp, est, dt)
             self._guided_timed_out = False
-            if not self.px4 and not int(self.params.get("GUID_OPTIONS", 0)) & 8:
+            if not self.px4 and not self.thrust_is_throttle:
                 # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude
                 climb = (thrust - 0.5) * 2.0 * self.config.climb_rate_max_m_s
                 _, thrust = self.loops.velocity((0.0, 0.0, -climb), est, dt, vertical_only=True, q_sp=sp.q_nb)
@@ -545,7 +555,7 @@ class Autopilot:
         level = quat_from_euler(0.0, 0.0, yaw)
         if self.landed:
             return level, 0.0, (0.0, 0.0, 0.0)
-        if not self._guided_timed_out and int(self.params.get("GUID_OPTIONS", 0)) & 8:
+        if not self._guided_timed_out and self.thrust_is_throttle:
             q_last, thrust_last = self.attitude_target  # from raw thrust to the climb-rate loop, bumpless
             roll, pitch, _ = euler_from_quat(q_last)
             self.loops.reset_velocity(thrust_last * self.vehicle.max_thrust_n, math.cos(roll) * math.cos(pitch))
