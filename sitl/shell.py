@@ -2,9 +2,10 @@
 
 Speaks like a PX4 autopilot (component 1) to any number of UDP endpoints at once (the PX4 personality
 answers one partner on each, :meth:`MavlinkShell._lock_partner`); every COMMAND_LONG
-and COMMAND_INT gets a COMMAND_ACK with an honest result; SET_ATTITUDE_TARGET is buffered in every
-mode; telemetry rates follow SET_MESSAGE_INTERVAL. Malformed frames, bad CRCs, unknown ids, frames for
-another system and non-finite setpoints are counted and dropped (:class:`ShellStats`).
+and COMMAND_INT gets a COMMAND_ACK with an honest result; SET_ATTITUDE_TARGET goes to the autopilot in every
+mode (PX4 buffers it, ArduCopter drops it outside GUIDED_NOGPS); telemetry rates follow SET_MESSAGE_INTERVAL.
+Malformed frames, bad CRCs, unknown ids, frames for another system and non-finite setpoints are counted and
+dropped (:class:`ShellStats`).
 
 Pacing (``speed``): ``1.0`` real time, ``N`` N× real time, or ``lockstep``: simulated time advances one
 ``lockstep_period_s`` per received setpoint (deterministic, as fast as the client answers) and falls

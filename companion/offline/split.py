@@ -90,7 +90,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     m_nom, g = ctl_cfg.model.mass_kg, ctl_cfg.model.gravity_m_s2
     hover = companion.thrust_map.normalise(m_nom * g, m_nom, g)
     level = quat_from_euler(0.0, 0.0, ref0.yaw_rad)
-    for k in range(3):  # a setpoint stream, then arm and take the offboard mode
+    for k in range(3):  # a setpoint stream (PX4 grants OFFBOARD with one; ArduCopter drops it, outside GUIDED_NOGPS)
         ap.on_setpoint(-0.02 + 0.01 * k, level, hover, (0.0, 0.0, 0.0), 7)
     ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_ARM))
     if ap.px4:

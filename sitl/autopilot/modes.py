@@ -4,7 +4,8 @@ sockets, no clocks).
 
 Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wire.md):
 
-- setpoints (SET_ATTITUDE_TARGET) are accepted and buffered in every mode;
+- setpoints (SET_ATTITUDE_TARGET) are accepted and buffered in every mode (the ArduCopter personality
+  drops them outside GUIDED_NOGPS, and GUIDED_NOGPS starts level at a climb rate of 0: below);
 - OFFBOARD is granted only while setpoints arrive faster than ``offboard_min_rate_hz`` (2 Hz): the
   newest younger than ``1/min_rate`` s (PX4's check; MAVSDK asks ≈5 ms after its first setpoint) and
   the last gap no longer than that;
@@ -25,7 +26,14 @@ after arming (ArduCopter's ARMING_DELAY_SEC, 2 s, ``ArduCopter/config.h``; ``ap.
 ``motors.cpp``), then ramps to the demanded thrust over ``spool_time_s`` (MOT_SPOOL_TIME, 0.5 s by default).
 Otherwise it changes the wire only: mode numbers, the
 PARAM set (GUID_OPTIONS), GUIDED_NOGPS where the setpoint's thrust is a climb-rate demand (0.5 = hold)
-unless GUID_OPTIONS bit 3 makes it raw throttle, and a pre-arm IMU warm-up.
+unless GUID_OPTIONS bit 3 makes it raw throttle, and a pre-arm IMU warm-up. Its GUIDED_NOGPS is ArduCopter's
+(ArduCopter/mode_guided_nogps.cpp, mode_guided.cpp, GCS_MAVLink_Copter.cpp), not PX4's OFFBOARD: entered
+with no setpoint stream (``ModeGuidedNoGPS::init`` only calls ``angle_control_start`` and returns true) and
+armed in it without one (``ModeGuided::allows_arming`` lets a ground station arm); a SET_ATTITUDE_TARGET in any
+other mode is dropped (``handle_message_set_attitude_target`` returns unless
+``copter.flightmode->in_guided_mode()``), so nothing streamed before the mode change is flown; on entry the
+targets start level at the attitude target's heading, body rates 0, climb rate 0, and GUID_TIMEOUT's clock
+from the entry (``angle_control_start``), until the first setpoint.
 """
 from __future__ import annotations
 
@@ -142,6 +150,7 @@ class _Setpoint:
     rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
     type_mask: int = 7
     times: list[float] = field(default_factory=list)  # arrival times (s) of the last few
+    climb_hold: bool = False  # ArduCopter: GUIDED_NOGPS's entry targets (climb rate 0) until the first setpoint
 
 
 class Autopilot:
@@ -173,7 +182,10 @@ class Autopilot:
                                           "WPNAV_SPEED_UP": config.climb_rate_max_m_s * 100.0,
                                           "LAND_SPEED": config.land_speed_m_s * 100.0,
                                           "GUID_TIMEOUT": config.guided_timeout_s})
-        self._guided_timed_out = False  # ArduCopter: GUID_TIMEOUT passed since the last setpoint (level, hold altitude)
+        # ArduCopter's guided_angle_state.use_thrust: the last setpoint's thrust is throttle (GUID_OPTIONS bit 3 when
+        # it arrived); cleared by GUID_TIMEOUT, kept over a mode change (a static of ArduCopter/mode_guided.cpp)
+        self._guided_use_thrust = False
+        self.setpoints_dropped = 0  # ArduCopter: SET_ATTITUDE_TARGETs that came outside GUIDED_NOGPS
         self._hold = (0.0, 0.0, 0.0)
         self._hold_yaw = 0.0
         self._takeoff_alt = config.takeoff_altitude_m
@@ -233,15 +245,24 @@ class Autopilot:
 
     def on_setpoint(self, now: float, q_nb: tuple[float, float, float, float], thrust: float,
                     rates: tuple[float, float, float], type_mask: int) -> bool:
-        """Buffer a SET_ATTITUDE_TARGET (any mode). Returns False when it was refused (non-finite, or a
-        quaternion whose norm is off 1 by more than ``UNIT_QUATERNION_TOLERANCE``); a thrust outside [0, 1]
-        is clamped."""
+        """Buffer a SET_ATTITUDE_TARGET (PX4: any mode; ArduCopter: GUIDED_NOGPS only, dropped and counted in
+        :attr:`setpoints_dropped` in any other, as its ``handle_message_set_attitude_target`` returns unless the
+        mode is a guided one). Returns False when it was refused (non-finite, or a quaternion whose norm is off 1
+        by more than ``UNIT_QUATERNION_TOLERANCE``); a thrust outside [0, 1] is clamped."""
         if not all(math.isfinite(x) for x in (*q_nb, thrust, *rates)):
             return False
         if not is_unit_quaternion(q_nb):  # not an attitude: refused, never normalised
             return False
+        if not self.px4:
+            # ArduCopter's GUIDED would take it too (into its angle control); the SITL has no such GUIDED (the
+            # mode number maps to its position hold) and drops it there as well: no client streams attitudes there
+            if self.mode is not Mode.OFFBOARD:
+                self.setpoints_dropped += 1
+                return True
+            self._guided_use_thrust = self.thrust_is_throttle  # set_angle(..., use_thrust)
         q = quat_normalize(q_nb)
         sp = self.setpoint
+        sp.climb_hold = False
         sp.q_nb, sp.thrust, sp.rates, sp.type_mask = q, min(max(thrust, 0.0), 1.0), rates, type_mask
         sp.times.append(now)
         if len(sp.times) > 8:
@@ -301,7 +322,7 @@ class Autopilot:
             mode = copter.get(main)
         if mode is None:
             return CommandResult(MavResult.UNSUPPORTED, f"mode {main}/{p[2]} not supported")
-        if mode is Mode.OFFBOARD and not self.offboard_stream_ok(now):
+        if mode is Mode.OFFBOARD and self.px4 and not self.offboard_stream_ok(now):
             return CommandResult(MavResult.TEMPORARILY_REJECTED,
                                  "Switching to Offboard rejected: no setpoint stream")
         if mode is Mode.LAND and not self.armed:
@@ -343,7 +364,7 @@ class Autopilot:
             roll, pitch, _ = euler_from_quat(est.q_nb)
             if max(abs(roll), abs(pitch)) > math.radians(c.arm_tilt_max_deg):
                 return "vehicle not level"
-        if self.mode is Mode.OFFBOARD and not self.offboard_stream_ok(now):
+        if self.px4 and self.mode is Mode.OFFBOARD and not self.offboard_stream_ok(now):
             return "no offboard setpoint stream"
         return None
 
@@ -366,10 +387,22 @@ class Autopilot:
             q_sp, thrust_norm = self.attitude_target
             roll, pitch, _ = euler_from_quat(q_sp)
             self.loops.reset_velocity(thrust_norm * self.vehicle.max_thrust_n, math.cos(roll) * math.cos(pitch))
-        if mode is Mode.OFFBOARD:
-            self._guided_timed_out = False  # ArduCopter's angle_control_start: a fresh start of the angle control
+        if mode is Mode.OFFBOARD and not self.px4:
+            self._angle_control_start(now)
         self.mode = mode
         self._say(6, f"Mode {mode.value}")
+
+    def _angle_control_start(self, now: float) -> None:
+        """ArduCopter's ``ModeGuided::angle_control_start`` (ArduCopter/mode_guided.cpp), all that
+        ``ModeGuidedNoGPS::init`` does: the attitude target level at the attitude controller's heading (the
+        vehicle's own while disarmed, where ArduCopter relaxes its targets to the attitude), body rates zero, the
+        climb rate 0 and ``update_time_ms`` now (GUID_TIMEOUT counts from the entry). ``use_thrust`` is not reset:
+        a vehicle that flew raw thrust before keeps its last thrust, level, until a setpoint comes."""
+        q_ref = self.attitude_target[0] if self.armed or self._last_estimate is None else self._last_estimate.q_nb
+        old = self.setpoint
+        self.setpoint = _Setpoint(q_nb=quat_from_euler(0.0, 0.0, euler_from_quat(q_ref)[2]), thrust=old.thrust,
+                                  rates=(0.0, 0.0, 0.0), type_mask=7, times=[now],
+                                  climb_hold=not self._guided_use_thrust)
 
     def _set_hold(self, est: Estimate) -> None:
         self._hold = est.position_ned_m
@@ -515,10 +548,11 @@ class Autopilot:
             thrust = sp.thrust
             if not self.px4 and self.setpoint_age(now) > self.guided_timeout_s:
                 return self._guided_timeout(sp, est, dt)
-            self._guided_timed_out = False
-            if not self.px4 and not self.thrust_is_throttle:
-                # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude
-                climb = (thrust - 0.5) * 2.0 * self.config.climb_rate_max_m_s
+            if not self.px4 and not self._guided_use_thrust:
+                # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude (0 from the entry)
+                if sp.climb_hold and self.landed:  # land_complete and no positive climb: the motors at idle
+                    return sp.q_nb, 0.0, (0.0, 0.0, 0.0)
+                climb = 0.0 if sp.climb_hold else (thrust - 0.5) * 2.0 * self.config.climb_rate_max_m_s
                 _, thrust = self.loops.velocity((0.0, 0.0, -climb), est, dt, vertical_only=True, q_sp=sp.q_nb)
             return sp.q_nb, thrust, rates
         if mode is Mode.TAKEOFF:
@@ -553,12 +587,13 @@ class Autopilot:
         positive) the motors stay at idle."""
         _, _, yaw = euler_from_quat(sp.q_nb)
         level = quat_from_euler(0.0, 0.0, yaw)
+        if self._guided_use_thrust:  # use_thrust = false: from raw thrust to the climb-rate loop, bumpless
+            self._guided_use_thrust = False
+            if not self.landed:
+                q_last, thrust_last = self.attitude_target
+                roll, pitch, _ = euler_from_quat(q_last)
+                self.loops.reset_velocity(thrust_last * self.vehicle.max_thrust_n, math.cos(roll) * math.cos(pitch))
         if self.landed:
             return level, 0.0, (0.0, 0.0, 0.0)
-        if not self._guided_timed_out and self.thrust_is_throttle:
-            q_last, thrust_last = self.attitude_target  # from raw thrust to the climb-rate loop, bumpless
-            roll, pitch, _ = euler_from_quat(q_last)
-            self.loops.reset_velocity(thrust_last * self.vehicle.max_thrust_n, math.cos(roll) * math.cos(pitch))
-        self._guided_timed_out = True
         _, thrust = self.loops.velocity((0.0, 0.0, 0.0), est, dt, vertical_only=True, q_sp=level)
         return level, thrust, (0.0, 0.0, 0.0)

@@ -104,6 +104,40 @@ def test_arducopter_levels_and_holds_its_altitude_in_guided_nogps_after_guid_tim
     assert abs(math.degrees(sim.plant.state().euler_rad[0])) < 1.0 and ap.mode is Mode.OFFBOARD
 
 
+def test_arducopter_flies_nothing_streamed_before_guided_nogps_and_enters_it_level_at_a_climb_rate_of_0():
+    """ArduCopter drops a SET_ATTITUDE_TARGET outside its guided modes (GCS_MAVLINK_Copter::
+    handle_message_set_attitude_target), and GUIDED_NOGPS starts level at the attitude target's heading with a
+    climb rate of 0 and GUID_TIMEOUT counted from the entry (ModeGuided::angle_control_start), until the first
+    setpoint. So a 20° roll at 0.6 of the hover throttle streamed in ALT_HOLD is not flown there, nor after the
+    change to GUIDED_NOGPS: 2.5 s in it (inside GUID_TIMEOUT) the vehicle is level within 1° and within 0.3 m of
+    its altitude; the next setpoint is flown. (The SITL buffered it and rolled the vehicle 7° in 0.1 s.)"""
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality="ardupilot", imu_warmup_s=0.0,
+                                                            arming_delay_s=0.0, spool_time_s=0.0),
+                           ScenarioConfig(), position_ned_m=(0.0, 0.0, -20.0))
+    ap = sim.autopilot
+    assert ap.set_param("GUID_OPTIONS", 8) is None  # raw throttle, as the companion sets it
+    ap.armed = True  # already flying (started in the air)
+    sim.advance(0.01)
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.ALT_HOLD)).result == MavResult.ACCEPTED
+    sim.advance(3.0)
+    rolled = (math.cos(math.radians(10.0)), math.sin(math.radians(10.0)), 0.0, 0.0)  # 20° of roll
+    for _ in range(100):
+        assert ap.on_setpoint(sim.t, rolled, 0.6 * ap.hover_thrust, (0.0, 0.0, 0.0), 7)  # well formed: not refused
+        sim.advance(0.01)
+    assert ap.setpoints_dropped == 100 and abs(math.degrees(sim.plant.state().euler_rad[0])) < 1.0
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.GUIDED_NOGPS)).result == MavResult.ACCEPTED
+    alt = -sim.plant.state().position_ned_m[2]
+    for _ in range(25):
+        sim.advance(0.1)
+        s = sim.plant.state()
+        assert abs(math.degrees(s.euler_rad[0])) < 1.0 and abs(math.degrees(s.euler_rad[1])) < 1.0
+        assert -s.position_ned_m[2] == pytest.approx(alt, abs=0.3) and ap.mode is Mode.OFFBOARD
+    for _ in range(50):
+        ap.on_setpoint(sim.t, rolled, ap.hover_thrust, (0.0, 0.0, 0.0), 7)
+        sim.advance(0.01)
+    assert math.degrees(sim.plant.state().euler_rad[0]) > 10.0 and ap.setpoints_dropped == 100
+
+
 def test_px4_offboard_loss_hold_action():
     sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(offboard_loss_action="hold"), ScenarioConfig(),
                            position_ned_m=(0.0, 0.0, -3.0))

@@ -89,10 +89,12 @@ def test_heartbeat_and_modes_ardupilot(sitl_factory):
     link.command(M.MAV_CMD_DO_SET_MODE, 1, CopterMode.ALT_HOLD)
     hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == CopterMode.ALT_HOLD, 3)
     assert hb is not None
-    # GUIDED_NOGPS needs a setpoint stream, like OFFBOARD
-    with pytest.raises(CommandError) as exc:
-        link.command(M.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED_NOGPS)
-    assert exc.value.result == M.MAV_RESULT_TEMPORARILY_REJECTED
+    # unlike PX4's OFFBOARD, GUIDED_NOGPS needs no setpoint stream, to be entered or armed in
+    # (ArduCopter's ModeGuidedNoGPS::init, ModeGuided::allows_arming)
+    assert link.command(M.MAV_CMD_DO_SET_MODE, 1, CopterMode.GUIDED_NOGPS).result == M.MAV_RESULT_ACCEPTED
+    hb = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == CopterMode.GUIDED_NOGPS, 3)
+    assert hb is not None
+    assert link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
 
 
 def test_arming_refused_with_a_reason(sitl_factory):
