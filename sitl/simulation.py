@@ -22,7 +22,7 @@ import numpy as np
 from mavlink_bridge.common.frames import Quaternion, Vector3, quat_conjugate, quat_rotate, tilt_rad
 from mavlink_bridge.common.schema import param
 from sitl.autopilot.control import Estimate
-from sitl.autopilot.modes import Autopilot, AutopilotConfig
+from sitl.autopilot.modes import Autopilot, AutopilotConfig, setpoint_is_well_formed
 from sitl.physics.airframe import VehicleConfig
 from sitl.physics.disturbance import Disturbances, SensorNoise
 from sitl.physics.mixer import Mixer, MixerOutput
@@ -242,11 +242,12 @@ class SimulatedVehicle:
     def submit_setpoint(self, now: float, q_nb: Quaternion, thrust: float, rates_frd_rad_s: Vector3,
                         type_mask: int) -> bool:
         """A SET_ATTITUDE_TARGET arriving from the link at ``now``; the autopilot sees it
-        ``setpoint_delay_s`` later. False when it was refused (non-finite, zero quaternion)."""
+        ``setpoint_delay_s`` later. False when it was refused as malformed
+        (:func:`~sitl.autopilot.modes.setpoint_is_well_formed`)."""
         delay = self.transport.setpoint_delay_s
         if delay <= 0.0:
             return self.autopilot.on_setpoint(now, q_nb, thrust, rates_frd_rad_s, type_mask)
-        if not all(math.isfinite(v) for v in (*q_nb, thrust, *rates_frd_rad_s)) or not any(q_nb):
+        if not setpoint_is_well_formed(q_nb, thrust, rates_frd_rad_s, type_mask):
             return False
         self._setpoints.append((now + delay, q_nb, thrust, rates_frd_rad_s, type_mask))
         return True

@@ -161,10 +161,12 @@ class InnerLoops:
         thrust_n = math.sqrt(fx * fx + fy * fy + fz * fz)
         return quat_from_euler(roll, pitch, yaw), min(max(thrust_n / veh.max_thrust_n, 0.0), 1.0)
 
-    def attitude(self, est: Estimate, q_sp: Quaternion, rates_ff: Vector3, dt: float, landed: bool) -> Vector3:
-        """Attitude-error quaternion → rate setpoint → rate PI → torques (N·m)."""
+    def attitude(self, est: Estimate, q_sp: Quaternion | None, rates_ff: Vector3, dt: float,
+                 landed: bool) -> Vector3:
+        """Attitude-error quaternion → rate setpoint → rate PI → torques (N·m). ``q_sp`` None: a rates-only
+        setpoint, ``rates_ff`` (FRD, rad/s) is the rate setpoint itself (within ``rate_max_rad_s``)."""
         c, veh = self.config, self.vehicle
-        qe = quat_multiply(quat_conjugate(est.q_nb), q_sp)  # rotation from the body to the setpoint
+        qe = (1.0, 0.0, 0.0, 0.0) if q_sp is None else quat_multiply(quat_conjugate(est.q_nb), q_sp)  # body → setpoint
         sgn = 1.0 if qe[0] >= 0.0 else -1.0
         torques = []
         for i in range(3):

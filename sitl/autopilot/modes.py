@@ -5,7 +5,10 @@ sockets, no clocks).
 Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wire.md):
 
 - setpoints (SET_ATTITUDE_TARGET) are accepted and buffered in every mode (the ArduCopter personality
-  drops them outside GUIDED_NOGPS, and GUIDED_NOGPS starts level at a climb rate of 0: below);
+  drops them outside GUIDED_NOGPS, and GUIDED_NOGPS starts level at a climb rate of 0: below), and their
+  type_mask read as each autopilot reads it (:meth:`Autopilot.on_setpoint`): an attitude with a yaw-rate
+  feed-forward (PX4) or all three rates (ArduCopter), or with bit 7 the body rates alone (MAVSDK's
+  ``set_attitude_rate``);
 - OFFBOARD is granted only while setpoints arrive faster than ``offboard_min_rate_hz`` (2 Hz): the
   newest younger than ``1/min_rate`` s (PX4's check; MAVSDK asks ≈5 ms after its first setpoint) and
   the last gap no longer than that;
@@ -151,6 +154,24 @@ class _Setpoint:
     type_mask: int = 7
     times: list[float] = field(default_factory=list)  # arrival times (s) of the last few
     climb_hold: bool = False  # ArduCopter: GUIDED_NOGPS's entry targets (climb rate 0) until the first setpoint
+    rates_only: bool = False  # type_mask bit 7: the body rates are the setpoint, the attitude is ignored
+
+
+TYPE_MASK_ROLL_PITCH_RATE_IGNORE = 0b011
+TYPE_MASK_RATES_IGNORE = 0b111
+TYPE_MASK_THROTTLE_IGNORE = 1 << 6
+TYPE_MASK_ATTITUDE_IGNORE = 1 << 7
+
+
+def setpoint_is_well_formed(q_nb: tuple[float, float, float, float], thrust: float,
+                            rates: tuple[float, float, float], type_mask: int) -> bool:
+    """Whether a SET_ATTITUDE_TARGET can be flown at all: its thrust and body rates finite and, unless
+    type_mask bit 7 ignores the attitude (a rates-only setpoint: MAVSDK's ``set_attitude_rate`` sends
+    ``q = 0``), a finite quaternion of unit norm within ``UNIT_QUATERNION_TOLERANCE`` (refused, never
+    normalised). Either personality's type_mask rules come after it (:meth:`Autopilot.on_setpoint`)."""
+    if not all(math.isfinite(x) for x in (thrust, *rates)):
+        return False
+    return bool(type_mask & TYPE_MASK_ATTITUDE_IGNORE) or is_unit_quaternion(q_nb)
 
 
 class Autopilot:
@@ -245,25 +266,45 @@ class Autopilot:
 
     def on_setpoint(self, now: float, q_nb: tuple[float, float, float, float], thrust: float,
                     rates: tuple[float, float, float], type_mask: int) -> bool:
-        """Buffer a SET_ATTITUDE_TARGET (PX4: any mode; ArduCopter: GUIDED_NOGPS only, dropped and counted in
-        :attr:`setpoints_dropped` in any other, as its ``handle_message_set_attitude_target`` returns unless the
-        mode is a guided one). Returns False when it was refused (non-finite, or a quaternion whose norm is off 1
-        by more than ``UNIT_QUATERNION_TOLERANCE``); a thrust outside [0, 1] is clamped."""
-        if not all(math.isfinite(x) for x in (*q_nb, thrust, *rates)):
+        """Take a SET_ATTITUDE_TARGET as the personality's autopilot reads it. Returns False when it was refused
+        as malformed (:func:`setpoint_is_well_formed`); a well-formed one that the autopilot does not fly is
+        dropped and counted in :attr:`setpoints_dropped` (True). A thrust outside [0, 1] is clamped.
+
+        PX4 (``MavlinkReceiver::handle_message_set_attitude_target``, src/modules/mavlink/mavlink_receiver.cpp):
+        buffered in any mode. The attitude unless bit 7 ignores it (its yaw rate a feed-forward), else the body
+        rates if roll's and pitch's are given (bits 0 and 1 clear; an ignored yaw rate, NaN there, is flown as
+        0), else nothing: neither an ``offboard_control_mode`` nor a setpoint is published, so it does not keep
+        the offboard stream alive (dropped). With bit 6 (THROTTLE_IGNORE) ``fill_thrust`` is skipped and the
+        setpoint's thrust stays 0.
+
+        ArduCopter (``GCS_MAVLINK_Copter::handle_message_set_attitude_target``, ArduCopter/GCS_MAVLink_Copter.cpp):
+        only in a guided mode (GUIDED_NOGPS here: its GUIDED would take it too, into its angle control; the SITL
+        has no such GUIDED, the mode number maps to its position hold, and drops it there as well). Dropped, the
+        vehicle flying on what it had and GUID_TIMEOUT still counting, when the throttle is ignored, or the
+        body rates are given for some axes and ignored for others ("ill-defined": ``mode_guided.init(true)``,
+        which GUIDED_NOGPS's ``run``, calling ``angle_control_run`` alone, never reads); with bit 7 the three
+        body rates are the setpoint (``attitude_quat.zero()``: ``input_rate_bf_roll_pitch_yaw``)."""
+        if not setpoint_is_well_formed(q_nb, thrust, rates, type_mask):
             return False
-        if not is_unit_quaternion(q_nb):  # not an attitude: refused, never normalised
-            return False
-        if not self.px4:
-            # ArduCopter's GUIDED would take it too (into its angle control); the SITL has no such GUIDED (the
-            # mode number maps to its position hold) and drops it there as well: no client streams attitudes there
-            if self.mode is not Mode.OFFBOARD:
+        rates_only = bool(type_mask & TYPE_MASK_ATTITUDE_IGNORE)
+        rates_given = type_mask & TYPE_MASK_RATES_IGNORE
+        if self.px4:
+            if rates_only and type_mask & TYPE_MASK_ROLL_PITCH_RATE_IGNORE:
+                self.setpoints_dropped += 1  # neither branch of the handler: nothing published
+                return True
+            if type_mask & TYPE_MASK_THROTTLE_IGNORE:
+                thrust = 0.0
+        else:
+            if (self.mode is not Mode.OFFBOARD or type_mask & TYPE_MASK_THROTTLE_IGNORE
+                    or rates_given not in (0, TYPE_MASK_RATES_IGNORE) or (rates_only and rates_given)):
                 self.setpoints_dropped += 1
                 return True
             self._guided_use_thrust = self.thrust_is_throttle  # set_angle(..., use_thrust)
-        q = quat_normalize(q_nb)
         sp = self.setpoint
-        sp.climb_hold = False
-        sp.q_nb, sp.thrust, sp.rates, sp.type_mask = q, min(max(thrust, 0.0), 1.0), rates, type_mask
+        sp.climb_hold, sp.rates_only = False, rates_only
+        if not rates_only:
+            sp.q_nb = quat_normalize(q_nb)
+        sp.thrust, sp.rates, sp.type_mask = min(max(thrust, 0.0), 1.0), rates, type_mask
         sp.times.append(now)
         if len(sp.times) > 8:
             del sp.times[0]
@@ -456,16 +497,19 @@ class Autopilot:
             return 0.0, (0.0, 0.0, 0.0)
         q_sp, thrust_norm, rates_ff = self._attitude_thrust_setpoint(now, dt, est)
         self.throttle_in = thrust_norm
+        # a rates-only setpoint has no attitude: the target is where the rates have turned the vehicle (ArduCopter
+        # integrates its attitude target by them; PX4 publishes no attitude setpoint at all)
+        q_target = est.q_nb if q_sp is None else q_sp
         if not self.px4:  # ArduCopter's arming delay, then the spool-up ramp
             since = now - self._armed_at - self.config.arming_delay_s
             if since < 0.0:
-                self.attitude_target, self.throttle_in = (q_sp, 0.0), 0.0
+                self.attitude_target, self.throttle_in = (q_target, 0.0), 0.0
                 return 0.0, (0.0, 0.0, 0.0)  # armed: the mixer keeps the rotors at idle
             spool = self.config.spool_time_s
             if since < spool:
                 thrust_norm *= since / spool
                 self.throttle_in = 0.0
-        self.attitude_target = (q_sp, thrust_norm)
+        self.attitude_target = (q_target, thrust_norm)
         return thrust_norm * self.vehicle.max_thrust_n, self.loops.attitude(est, q_sp, rates_ff, dt, self.landed)
 
     def _update_landed(self, now: float, est: Estimate) -> None:
@@ -533,8 +577,10 @@ class Autopilot:
         mode = self.mode
         if mode is Mode.OFFBOARD:
             sp = self.setpoint
-            if self.setpoint_age(now) > FEEDFORWARD_STALE_S:  # the stream stopped: hold the attitude, no rates
-                rates: tuple[float, ...] = (0.0, 0.0, 0.0)
+            if sp.rates_only:  # held as the rate controller holds its last setpoint, until a failsafe or timeout
+                rates: tuple[float, ...] = tuple(0.0 if sp.type_mask & (1 << i) else sp.rates[i] for i in range(3))
+            elif self.setpoint_age(now) > FEEDFORWARD_STALE_S:  # the stream stopped: hold the attitude, no rates
+                rates = (0.0, 0.0, 0.0)
             else:
                 rates = tuple(0.0 if sp.type_mask & (1 << i) else sp.rates[i] for i in range(3))
                 if self.px4:
@@ -547,14 +593,16 @@ class Autopilot:
                     rates = (0.0, 0.0, rates[2])
             thrust = sp.thrust
             if not self.px4 and self.setpoint_age(now) > self.guided_timeout_s:
-                return self._guided_timeout(sp, est, dt)
+                return self._guided_timeout(est, dt)
+            q_sp = None if sp.rates_only else sp.q_nb
             if not self.px4 and not self._guided_use_thrust:
                 # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude (0 from the entry)
                 if sp.climb_hold and self.landed:  # land_complete and no positive climb: the motors at idle
                     return sp.q_nb, 0.0, (0.0, 0.0, 0.0)
                 climb = 0.0 if sp.climb_hold else (thrust - 0.5) * 2.0 * self.config.climb_rate_max_m_s
-                _, thrust = self.loops.velocity((0.0, 0.0, -climb), est, dt, vertical_only=True, q_sp=sp.q_nb)
-            return sp.q_nb, thrust, rates
+                _, thrust = self.loops.velocity((0.0, 0.0, -climb), est, dt, vertical_only=True,
+                                                q_sp=est.q_nb if q_sp is None else q_sp)
+            return q_sp, thrust, rates
         if mode is Mode.TAKEOFF:
             alt = -est.position_ned_m[2]
             target = (self._hold[0], self._hold[1], -self._takeoff_alt)
@@ -576,7 +624,7 @@ class Autopilot:
         q, thr = self.loops.velocity(self.loops.position(self._hold, est), est, dt, yaw=self._hold_yaw)
         return q, thr, (0.0, 0.0, 0.0)
 
-    def _guided_timeout(self, sp: _Setpoint, est: Estimate, dt: float):
+    def _guided_timeout(self, est: Estimate, dt: float):
         """ArduCopter's GUIDED_NOGPS with no setpoint for GUID_TIMEOUT: level, zero rates, climb rate 0, in the
         mode. ModeGuided::angle_control_run (ArduCopter/mode_guided.cpp): past ``get_timeout_ms()``
         (``MAX(GUID_TIMEOUT, 0.1) * 1000``) the attitude target is ``from_euler(0, 0, the target's yaw)``, the
@@ -585,8 +633,9 @@ class Autopilot:
         no failsafe: the vehicle hovers level, its horizontal drift unchecked (GUIDED_NOGPS holds no position),
         until a setpoint comes again or another mode is asked. On the ground (``land_complete``, climb 0 is not
         positive) the motors stay at idle."""
-        _, _, yaw = euler_from_quat(sp.q_nb)
+        _, _, yaw = euler_from_quat(self.attitude_target[0])
         level = quat_from_euler(0.0, 0.0, yaw)
+        self.setpoint.rates_only = False  # the timeout's level attitude replaces a rates-only setpoint
         if self._guided_use_thrust:  # use_thrust = false: from raw thrust to the climb-rate loop, bumpless
             self._guided_use_thrust = False
             if not self.landed:

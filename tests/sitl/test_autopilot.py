@@ -226,6 +226,75 @@ def test_a_stale_setpoints_rate_feed_forward_is_dropped_at_once():
     assert abs(s.euler_rad[2]) < 0.1 and abs(s.angular_velocity_frd_rad_s[2]) < 0.2, s.euler_rad
 
 
+ZERO_Q = (0.0, 0.0, 0.0, 0.0)  # what MAVSDK's set_attitude_rate sends beside type_mask bit 7
+
+
+def _rates(sim, rates, thrust, seconds, type_mask=128, q=ZERO_Q):
+    for _ in range(int(round(seconds / 0.01))):
+        assert sim.autopilot.on_setpoint(sim.t, q, thrust, rates, type_mask)
+        sim.advance(0.01)
+    return sim.plant.state()
+
+
+def test_px4_flies_a_rates_only_setpoint_and_ignores_its_quaternion():
+    """type_mask bit 7 (MAVSDK's set_attitude_rate: q = 0): PX4 publishes the body rates as its rate setpoint
+    (mavlink_receiver.cpp, the handler's second branch) and it keeps OFFBOARD's stream alive. 0.5 rad/s of yaw
+    for 1 s turns the vehicle 0.5 rad (within 0.1), level; 0.4 rad/s of roll for 0.5 s rolls it by 0.2 rad
+    (within 0.05); no ATTITUDE_TARGET echo is made of it. (The SITL refused the zero quaternion: no stream,
+    the failsafe's LAND 1 s later.)"""
+    sim = _px4_offboard_in_the_air(altitude_m=20.0)  # it falls from the start until armed: room to fall
+    ap = sim.autopilot
+    s = _rates(sim, (0.0, 0.0, 0.5), ap.hover_thrust, 1.0)
+    assert s.euler_rad[2] == pytest.approx(0.5, abs=0.1)
+    assert abs(s.euler_rad[0]) < 0.02 and abs(s.euler_rad[1]) < 0.02
+    s = _rates(sim, (0.4, 0.0, 0.0), ap.hover_thrust, 0.5)
+    assert s.euler_rad[0] == pytest.approx(0.2, abs=0.05)
+    _rates(sim, (0.0, 0.0, 0.0), ap.hover_thrust, 1.5)  # 1.5 s more: longer than COM_OF_LOSS_T, a live stream
+    assert ap.mode is Mode.OFFBOARD and not ap.failsafe and ap.setpoints_dropped == 0
+
+
+def test_px4_drops_a_setpoint_that_ignores_the_attitude_and_the_roll_rate_and_zeroes_an_ignored_thrust():
+    """Bit 7 with roll's or pitch's rate ignored falls through both of PX4's branches: nothing is published, no
+    stream is kept alive, so the offboard-loss failsafe lands the vehicle 1 s later. THROTTLE_IGNORE (bit 6)
+    beside an attitude leaves the published thrust at 0 (fill_thrust skipped)."""
+    sim = _px4_offboard_in_the_air(altitude_m=10.0)
+    ap = sim.autopilot
+    _rates(sim, (0.0, 0.0, 0.5), ap.hover_thrust, 1.5, type_mask=128 | 0b001)
+    assert ap.setpoints_dropped == 150 and ap.mode is Mode.LAND and ap.failsafe
+    sim = _px4_offboard_in_the_air(altitude_m=10.0)
+    ap = sim.autopilot
+    _rates(sim, (0.0, 0.0, 0.0), ap.hover_thrust, 0.3, type_mask=7 | 64, q=(1.0, 0.0, 0.0, 0.0))
+    assert ap.attitude_target[1] == 0.0 and sim.plant.state().velocity_ned_m_s[2] > 1.0  # falling
+    assert ap.mode is Mode.OFFBOARD and ap.setpoints_dropped == 0
+
+
+def test_arducopter_flies_rates_only_and_drops_ill_defined_setpoints():
+    """ArduCopter takes bit 7 as the three body rates (attitude_quat zero: input_rate_bf_roll_pitch_yaw) and
+    drops, leaving the vehicle on what it had and GUID_TIMEOUT counting, a setpoint whose throttle is ignored
+    or whose body rates are given for some axes only (GCS_MAVLink_Copter.cpp: ``mode_guided.init(true)``)."""
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality="ardupilot", imu_warmup_s=0.0,
+                                                            arming_delay_s=0.0, spool_time_s=0.0),
+                           ScenarioConfig(), position_ned_m=(0.0, 0.0, -20.0))
+    ap = sim.autopilot
+    assert ap.set_param("GUID_OPTIONS", 8) is None
+    ap.armed = True
+    sim.advance(0.01)
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.GUIDED_NOGPS)).result == MavResult.ACCEPTED
+    s = _rates(sim, (0.0, 0.0, 0.5), ap.hover_thrust, 1.0)
+    assert s.euler_rad[2] == pytest.approx(0.5, abs=0.1) and ap.setpoints_dropped == 0
+    level = (1.0, 0.0, 0.0, 0.0)
+    rolled = (math.cos(math.radians(10.0)), math.sin(math.radians(10.0)), 0.0, 0.0)  # 20° of roll
+    _rates(sim, (0.0, 0.0, 0.0), ap.hover_thrust, 1.0, type_mask=7, q=level)
+    yaw = sim.plant.state().euler_rad[2]
+    s = _rates(sim, (0.0, 0.0, 0.0), ap.hover_thrust, 0.5, type_mask=0b100, q=rolled)  # yaw's rate alone ignored
+    assert abs(math.degrees(s.euler_rad[0])) < 1.0 and ap.setpoints_dropped == 50
+    s = _rates(sim, (0.0, 0.0, 0.0), 0.0, 0.5, type_mask=7 | 64, q=rolled)  # the throttle ignored
+    assert abs(math.degrees(s.euler_rad[0])) < 1.0 and ap.setpoints_dropped == 100
+    assert abs(s.velocity_ned_m_s[2]) < 0.5 and s.euler_rad[2] == pytest.approx(yaw, abs=0.02)  # 0 thrust: 4.9 m/s
+    sim.advance(2.2)  # 3.2 s since the last setpoint flown: GUID_TIMEOUT, level at the heading it had
+    assert ap.mode is Mode.OFFBOARD and abs(sim.plant.state().euler_rad[2] - yaw) < 0.02
+
+
 def test_land_descends_at_its_speed_with_a_payload_and_a_vertical_wind():
     from sitl.physics.disturbance import DisturbanceConfig, PayloadConfig
 

@@ -166,6 +166,27 @@ def test_thrust_above_hover_climbs_and_attitude_step_is_tracked(sitl_factory):
     assert euler_from_quat(tuple(t.q))[0] == pytest.approx(0.2, abs=1e-6)
 
 
+def test_px4_flies_a_rates_only_setpoint_and_echoes_no_attitude_for_it(sitl_factory):
+    """A rates-only SET_ATTITUDE_TARGET (type_mask bit 7, q = 0, as MAVSDK's set_attitude_rate sends it) is
+    PX4's rate setpoint: no vehicle_attitude_setpoint is published, so no ATTITUDE_TARGET comes of it; the
+    vehicle turns at the rate (0.5 rad/s of yaw for 0.6 s: 0.22–0.32 rad, behind the rate loop's lag) and stays in
+    OFFBOARD. The next attitude setpoint is echoed again."""
+    s = sitl_factory("--speed", LOCKSTEP)
+    link = s.link()
+    drv = _take_off_in_offboard(link, Lockstep(link))
+    drv.step(12, thrust=HOVER)
+    a = drv.last["ATTITUDE_QUATERNION"]
+    yaw0 = euler_from_quat((a.q1, a.q2, a.q3, a.q4))[2]
+    drv.last.pop("ATTITUDE_TARGET", None)
+    drv.step(60, q=(0.0, 0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.5), type_mask=128, thrust=HOVER)
+    assert "ATTITUDE_TARGET" not in drv.last
+    a = drv.last["ATTITUDE_QUATERNION"]
+    assert 0.22 < euler_from_quat((a.q1, a.q2, a.q3, a.q4))[2] - yaw0 < 0.32
+    assert drv.last["HEARTBEAT"].custom_mode == OFFBOARD
+    drv.step(12, thrust=HOVER)
+    assert drv.last["ATTITUDE_TARGET"].thrust == pytest.approx(HOVER, abs=1e-6)
+
+
 def test_px4_echoes_the_setpoint_it_flies_and_nothing_without_a_new_one(sitl_factory):
     """In OFFBOARD the PX4 personality's ATTITUDE_TARGET is the last SET_ATTITUDE_TARGET received, from whichever
     client, to float32 (PX4: mavlink_receiver.cpp publishes it unchanged, streams/ATTITUDE_TARGET.hpp sends it

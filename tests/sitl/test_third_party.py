@@ -21,7 +21,8 @@ class Events:
 
     def __init__(self, telemetry) -> None:
         self.cond = threading.Condition()
-        for name in ("flight_mode", "armed", "position_velocity_ned", "landed_state", "health", "in_air"):
+        for name in ("flight_mode", "armed", "position_velocity_ned", "landed_state", "health", "in_air",
+                     "attitude_euler"):
             getattr(telemetry, f"subscribe_{name}")(self._notify)
 
     def _notify(self, _data, _user_data=None) -> None:
@@ -72,10 +73,10 @@ def sitl_sending_to():
         p.wait(10)
 
 
-def test_mavsdk_connects_arms_flies_offboard_attitude_and_lands(sitl_sending_to):
+def test_mavsdk_connects_arms_flies_offboard_attitude_and_rates_and_lands(sitl_sending_to):
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins.action import Action
-    from mavsdk.plugins.offboard import Attitude, Offboard
+    from mavsdk.plugins.offboard import Attitude, AttitudeRate, Offboard
     from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
     port = free_udp_port()
@@ -99,6 +100,13 @@ def test_mavsdk_connects_arms_flies_offboard_attitude_and_lands(sitl_sending_to)
         climbed = _until(lambda: tel.position_velocity_ned().position.down_m < -1.5, 6)
         assert climbed, tel.position_velocity_ned()
         assert tel.in_air()
+        # set_attitude_rate: SET_ATTITUDE_TARGET with the attitude ignored (type_mask bit 7) and q = 0, PX4's rate
+        # setpoint; 30°/s of yaw turns the vehicle, still in OFFBOARD (the SITL refused the zero quaternion: LAND)
+        yaw0 = tel.attitude_euler().yaw_deg
+        off.set_attitude_rate(AttitudeRate(0.0, 0.0, 30.0, 0.33))
+        turned = _until(lambda: abs((tel.attitude_euler().yaw_deg - yaw0 + 180.0) % 360.0 - 180.0) > 45.0, 6)
+        assert turned and tel.flight_mode() == FlightMode.OFFBOARD, (tel.attitude_euler(), tel.flight_mode())
+        off.set_attitude(Attitude(0.0, 0.0, tel.attitude_euler().yaw_deg, 0.32))
         off.stop()  # → HOLD
         assert _until(lambda: tel.flight_mode() == FlightMode.HOLD, 4)
         act.land()
