@@ -93,7 +93,10 @@ class AutopilotConfig:
                                   doc="ArduCopter: motors held at idle after arming (ARMING_DELAY_SEC in config.h)")
     spool_time_s: float = param(0.5, unit="s", min=0.0, max=2.0,
                                 doc="ArduCopter: ramp from idle to the thrust demanded (MOT_SPOOL_TIME default)")
-    climb_rate_max_m_s: float = param(2.5, unit="m/s", gt=0.0, doc="ArduCopter GUIDED_NOGPS thrust 1.0")
+    climb_rate_max_m_s: float = param(2.5, unit="m/s", gt=0.0, max=10.0,
+                                      doc="ArduCopter GUIDED_NOGPS thrust 1.0: WPNAV_SPEED_UP (AC_WPNav.h, 250 cm/s)")
+    descent_rate_max_m_s: float = param(1.5, unit="m/s", gt=0.0, max=5.0,
+                                        doc="ArduCopter GUIDED_NOGPS thrust 0.0: WPNAV_SPEED_DN (AC_WPNav.h, 150 cm/s)")
     guided_timeout_s: float = param(3.0, unit="s", min=0.1, max=5.0,
                                     doc="ArduCopter GUID_TIMEOUT: no setpoint for this long in GUIDED_NOGPS levels "
                                         "the vehicle and holds its altitude (Parameters.cpp: default 3, range 0.1-5)")
@@ -125,7 +128,8 @@ PARAMETERS: dict[str, dict[str, tuple[float, float, bool]]] = {
     "px4": {"COM_OF_LOSS_T": (0.0, 60.0, False), "MPC_LAND_SPEED": (0.1, 5.0, False),
             "MIS_TAKEOFF_ALT": (0.5, 100.0, False), "MPC_THR_HOVER": (0.1, 0.9, False)},
     "ardupilot": {"GUID_OPTIONS": (0.0, 65535.0, True), "MOT_THST_HOVER": (0.125, 0.6875, False),
-                  "WPNAV_SPEED_UP": (10.0, 1000.0, False), "LAND_SPEED": (30.0, 200.0, False),
+                  "WPNAV_SPEED_UP": (10.0, 1000.0, False), "WPNAV_SPEED_DN": (10.0, 500.0, False),
+                  "LAND_SPEED": (30.0, 200.0, False),
                   "GUID_TIMEOUT": (0.1, 5.0, False)},
 }
 """The SITL's parameters with their ranges; the autopilot flies with their values (land speed, the
@@ -201,6 +205,7 @@ class Autopilot:
                                           "MPC_THR_HOVER": self.hover_thrust} if self.px4 else
                                          {"GUID_OPTIONS": 0.0, "MOT_THST_HOVER": self.hover_thrust,
                                           "WPNAV_SPEED_UP": config.climb_rate_max_m_s * 100.0,
+                                          "WPNAV_SPEED_DN": config.descent_rate_max_m_s * 100.0,
                                           "LAND_SPEED": config.land_speed_m_s * 100.0,
                                           "GUID_TIMEOUT": config.guided_timeout_s})
         # ArduCopter's guided_angle_state.use_thrust: the last setpoint's thrust is throttle (GUID_OPTIONS bit 3 when
@@ -471,6 +476,14 @@ class Autopilot:
     def offboard_loss_timeout_s(self) -> float:
         return self.params.get("COM_OF_LOSS_T", self.config.offboard_loss_timeout_s)
 
+    def _climb_rate_demand(self, thrust: float) -> float:
+        """ArduCopter's climb rate for a GUIDED_NOGPS thrust in [0, 1] without GUID_OPTIONS bit 3, m/s up
+        (GCS_MAVLINK_Copter::handle_message_set_attitude_target): 0 at 0.5; above it up to WPNAV_SPEED_UP at 1,
+        below it down to WPNAV_SPEED_DN at 0 (both cm/s, as PARAM_SET stores them)."""
+        if thrust >= 0.5:
+            return (thrust - 0.5) * 2.0 * self.params["WPNAV_SPEED_UP"] / 100.0
+        return (thrust - 0.5) * 2.0 * self.params["WPNAV_SPEED_DN"] / 100.0
+
     @property
     def guided_timeout_s(self) -> float:
         """ArduCopter's GUID_TIMEOUT, s (:meth:`_guided_timeout`)."""
@@ -599,7 +612,7 @@ class Autopilot:
                 # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude (0 from the entry)
                 if sp.climb_hold and self.landed:  # land_complete and no positive climb: the motors at idle
                     return sp.q_nb, 0.0, (0.0, 0.0, 0.0)
-                climb = 0.0 if sp.climb_hold else (thrust - 0.5) * 2.0 * self.config.climb_rate_max_m_s
+                climb = 0.0 if sp.climb_hold else self._climb_rate_demand(thrust)
                 _, thrust = self.loops.velocity((0.0, 0.0, -climb), est, dt, vertical_only=True,
                                                 q_sp=est.q_nb if q_sp is None else q_sp)
             return q_sp, thrust, rates

@@ -40,6 +40,11 @@ def test_guided_nogps_thrust_is_a_climb_rate_demand():
     alt = -s.position_ned_m[2]
     s = _fly(sim, 0.5, 2.0)  # 0.5 = hold altitude
     assert abs(s.velocity_ned_m_s[2]) < 0.1 and -s.position_ned_m[2] == pytest.approx(alt, abs=0.6)
+    s = _fly(sim, 0.2, 2.0)  # below 0.5 the scale is WPNAV_SPEED_DN's: (0.5 − 0.2)·2·1.5 m/s = 0.9 m/s down
+    assert s.velocity_ned_m_s[2] == pytest.approx(0.9, abs=0.1)
+    assert sim.autopilot.set_param("WPNAV_SPEED_UP", 100.0) is None  # cm/s: flown once stored
+    s = _fly(sim, 0.8, 3.0)
+    assert -s.velocity_ned_m_s[2] == pytest.approx(0.6, abs=0.1)
 
 
 def test_guid_options_bit_3_makes_it_raw_throttle():
