@@ -183,7 +183,7 @@ def _grid_search(screen: Callable[[np.ndarray], np.ndarray], exact: Callable[[fl
     and one τ (:func:`_shifted_grid`, :func:`_lag_columns`; the residuals by :func:`_sse_grid`). That is about
     30 times faster than a least-squares solve per point: the scan took 0.7 s of one control step of
     ``fly --identify`` on this project's VM, while the vehicle flew on its last setpoint (PX4 leaves offboard
-    when setpoints come at less than 2 Hz: docs.px4.io, "Offboard Mode"). ``exact(delay_s,
+    when no setpoint has come for COM_OF_LOSS_T, 1 s by default: offboardCheck.cpp). ``exact(delay_s,
     tau)`` is the scan's own residual of one point; only the points the screen finds within ``SCREEN_RTOL``
     of its least (``scale``: the residual that counts as zero) are scanned with it, so that the batch's
     rounding, far below that, never changes what is chosen (tested against the plain scan)."""

@@ -9,9 +9,8 @@ Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wir
   type_mask read as each autopilot reads it (:meth:`Autopilot.on_setpoint`): an attitude with a yaw-rate
   feed-forward (PX4) or all three rates (ArduCopter), or with bit 7 the body rates alone (MAVSDK's
   ``set_attitude_rate``);
-- OFFBOARD is granted only while setpoints arrive faster than ``offboard_min_rate_hz`` (2 Hz): the
-  newest younger than ``1/min_rate`` s (PX4's check; MAVSDK asks ≈5 ms after its first setpoint) and
-  the last gap no longer than that;
+- OFFBOARD is granted (and armed in) only while the offboard signal is alive: the newest setpoint
+  younger than COM_OF_LOSS_T (PX4's offboardCheck.cpp; MAVSDK asks ≈5 ms after its first setpoint);
 - in OFFBOARD, a setpoint older than ``offboard_loss_timeout_s`` (1 s) fails safe to LAND (or HOLD); the
   ArduCopter personality has no such failsafe in GUIDED_NOGPS: a setpoint older than GUID_TIMEOUT
   (``guided_timeout_s``, 3 s) levels the vehicle and holds its altitude, and it stays in the mode;
@@ -79,7 +78,6 @@ class AutopilotConfig:
     personality: str = param("px4", choices=("px4", "ardupilot"))
     offboard_loss_timeout_s: float = param(1.0, unit="s", gt=0.0, max=60.0, doc="COM_OF_LOSS_T")
     offboard_loss_action: str = param("land", choices=("land", "hold"), doc="COM_OBL_RC_ACT")
-    offboard_min_rate_hz: float = param(2.0, unit="Hz", gt=0.0, max=100.0)
     land_speed_m_s: float = param(0.7, unit="m/s", gt=0.0, max=5.0, doc="MPC_LAND_SPEED")
     takeoff_speed_m_s: float = param(1.0, unit="m/s", gt=0.0, max=5.0, doc="MPC_TKO_SPEED")
     takeoff_altitude_m: float = param(2.5, unit="m", gt=0.0, max=100.0, doc="MIS_TAKEOFF_ALT")
@@ -255,13 +253,12 @@ class Autopilot:
         self.events.append((severity, text))
 
     def offboard_stream_ok(self, now: float) -> bool:
-        """Setpoints arriving faster than the minimum rate: the newest is younger than one period
-        ``1/offboard_min_rate_hz`` (PX4's check) and, where there are two, so was the last gap."""
-        window = 1.0 / self.config.offboard_min_rate_hz
-        times = self.setpoint.times
-        if not times or now - times[-1] > window:
-            return False
-        return len(times) < 2 or times[-1] - times[-2] <= window
+        """PX4's offboard signal: alive while the newest setpoint is younger than COM_OF_LOSS_T
+        (``OffboardChecks::checkAndReport``, src/modules/commander/HealthAndArmingChecks/checks/offboardCheck.cpp:
+        ``data_is_recent = now < offboard_control_mode.timestamp + COM_OF_LOSS_T``; each SET_ATTITUDE_TARGET that
+        is flown publishes an offboard_control_mode). OFFBOARD and arming in it need it, and the failsafe comes
+        when it lapses; the docs' "faster than 2 Hz" is a rule of thumb against the 1 s default, not a check."""
+        return self.setpoint_age(now) < self.offboard_loss_timeout_s
 
     def setpoint_age(self, now: float) -> float:
         times = self.setpoint.times

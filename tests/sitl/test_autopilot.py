@@ -143,6 +143,24 @@ def test_arducopter_flies_nothing_streamed_before_guided_nogps_and_enters_it_lev
     assert math.degrees(sim.plant.state().euler_rad[0]) > 10.0 and ap.setpoints_dropped == 100
 
 
+@pytest.mark.parametrize("age_s, loss_timeout_s, granted", [(0.6, None, True), (1.05, None, False),
+                                                              (0.6, 0.3, False), (0.25, 0.3, True)])
+def test_px4_grants_offboard_while_the_newest_setpoint_is_younger_than_com_of_loss_t(age_s, loss_timeout_s,
+                                                                                    granted):
+    """PX4's offboard signal is alive while the newest setpoint is younger than COM_OF_LOSS_T (offboardCheck.cpp,
+    ``data_is_recent``): setpoints at 1.5 Hz, the last 0.6 s old, are a stream (the SITL asked for 2 Hz and
+    refused them); 1.05 s old, or 0.6 s with COM_OF_LOSS_T set to 0.3 s, are not."""
+    ap = Autopilot(VehicleConfig(), AutopilotConfig())
+    if loss_timeout_s is not None:
+        assert ap.set_param("COM_OF_LOSS_T", loss_timeout_s) is None
+    for t in (0.0, 0.67, 1.33):
+        assert ap.on_setpoint(t, (1.0, 0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0), 7)
+    result = ap.command(1.33 + age_s, MavCmd.DO_SET_MODE, (1, 6, 0)).result
+    assert (result == MavResult.ACCEPTED) is granted and (ap.mode is Mode.OFFBOARD) is granted
+    if not granted:
+        assert result == MavResult.TEMPORARILY_REJECTED
+
+
 def test_px4_offboard_loss_hold_action():
     sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(offboard_loss_action="hold"), ScenarioConfig(),
                            position_ned_m=(0.0, 0.0, -3.0))
