@@ -256,10 +256,10 @@ class MavlinkShell:
                 # PX4 streams ATTITUDE_TARGET on an update of vehicle_attitude_setpoint (streams/
                 # ATTITUDE_TARGET.hpp), which in OFFBOARD only a SET_ATTITUDE_TARGET received publishes
                 # (mavlink_receiver.cpp): without a new setpoint, none (a stale one would read as another's)
-                times = ap.setpoint.times
-                if not times or times[-1] == self._echoed_setpoint_t or ap.setpoint.rates_only:
+                published = ap.published_at
+                if published is None or published == self._echoed_setpoint_t or ap.setpoint.rates_only:
                     return None  # a rates-only setpoint publishes a vehicle_rates_setpoint, no attitude setpoint
-                self._echoed_setpoint_t = times[-1]
+                self._echoed_setpoint_t = published
             q_sp, thrust = ap.attitude_target
             if not ap.px4:  # ArduCopter's thrust field is get_throttle_in() (GCS_MAVLINK_Copter::send_attitude_target)
                 thrust = ap.throttle_in

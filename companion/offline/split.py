@@ -39,6 +39,7 @@ from companion.offline.sim import SimResult
 from mavlink_bridge.common.frames import euler_from_quat, quat_from_euler
 from mavlink_bridge.common.records import FlightLog
 from mavlink_bridge.mavlink.modes import CopterMode, MavCmd, Px4Main
+from sitl.autopilot.modes import Autopilot
 from sitl.scenario import ScenarioConfig
 from sitl.simulation import SimulatedVehicle
 from sitl.zoo import ZooVehicle, load_zoo
@@ -47,6 +48,24 @@ from sitl.zoo import ZooVehicle, load_zoo
 __all__ = ["simulate_split", "companion_for", "identify_vehicle", "tuned", "load_zoo"]
 
 FORCE_ARM = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: arm in the air (the run starts airborne)
+
+
+def _offboard_in_the_air(ap: Autopilot, q_nb: tuple[float, float, float, float], hover: float) -> None:
+    """Arm and take the offboard mode in the air, as if the vehicle's own loop had held it there: its last
+    attitude setpoint ``q_nb`` at the hover thrust ``hover`` (normalised), which PX4 flies in OFFBOARD until a
+    setpoint comes and ArduCopter's GUIDED_NOGPS takes its heading from, after a setpoint stream (PX4's
+    offboard signal). Raises RuntimeError when the autopilot did not take it."""
+    for k in range(3):
+        ap.on_setpoint(-0.02 + 0.01 * k, q_nb, hover, (0.0, 0.0, 0.0), 7)
+    ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_ARM))
+    ap.attitude_target = (q_nb, hover)
+    if ap.px4:
+        ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(Px4Main.OFFBOARD)))
+    else:
+        ap.set_param("GUID_OPTIONS", 8.0)
+        ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(CopterMode.GUIDED_NOGPS)))
+    if not ap.armed or ap.mode.value != "OFFBOARD":
+        raise RuntimeError(f"the simulated autopilot did not take offboard control ({ap.mode.value})")
 
 
 def companion_for(zoo: ZooVehicle, base: CompanionConfig) -> CompanionConfig:
@@ -89,17 +108,7 @@ def simulate_split(zoo: ZooVehicle, companion: CompanionConfig, scenario: Scenar
     ctl_cfg = companion.controller
     m_nom, g = ctl_cfg.model.mass_kg, ctl_cfg.model.gravity_m_s2
     hover = companion.thrust_map.normalise(m_nom * g, m_nom, g)
-    level = quat_from_euler(0.0, 0.0, ref0.yaw_rad)
-    for k in range(3):  # a setpoint stream (PX4 grants OFFBOARD with one; ArduCopter drops it, outside GUIDED_NOGPS)
-        ap.on_setpoint(-0.02 + 0.01 * k, level, hover, (0.0, 0.0, 0.0), 7)
-    ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_ARM))
-    if ap.px4:
-        ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(Px4Main.OFFBOARD)))
-    else:
-        ap.set_param("GUID_OPTIONS", 8.0)
-        ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(CopterMode.GUIDED_NOGPS)))
-    if not ap.armed or ap.mode.value != "OFFBOARD":
-        raise RuntimeError(f"the simulated autopilot did not take offboard control ({ap.mode.value})")
+    _offboard_in_the_air(ap, quat_from_euler(0.0, 0.0, ref0.yaw_rad), hover)
     ctl_cfg = dataclasses.replace(ctl_cfg, response=ctl_cfg.response.with_measured_link(zoo.transport.round_trip_s))
     ctl = ThrustAttitudeController(ctl_cfg, dt)
     fold_lead = ctl_cfg.response.rate_fold_lead_s
@@ -206,10 +215,7 @@ def identify_vehicle(zoo: ZooVehicle, companion: CompanionConfig, excitation: Ex
     ap = sim.autopilot
     m_nom, g = companion.controller.model.mass_kg, companion.controller.model.gravity_m_s2
     hover = companion.thrust_map.normalise(m_nom * g, m_nom, g)
-    for k in range(3):
-        ap.on_setpoint(-0.02 + 0.01 * k, (1.0, 0.0, 0.0, 0.0), hover, (0.0, 0.0, 0.0), 7)
-    ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0, FORCE_ARM))
-    ap.command(0.0, MavCmd.DO_SET_MODE, (1.0, float(Px4Main.OFFBOARD)))
+    _offboard_in_the_air(ap, (1.0, 0.0, 0.0, 0.0), hover)
 
     def send(q_nb: tuple[float, float, float, float], thrust_normalized: float) -> None:
         sim.submit_setpoint(sim.t, q_nb, thrust_normalized, (0.0, 0.0, 0.0), 7)

@@ -4,7 +4,8 @@ sockets, no clocks).
 
 Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wire.md):
 
-- setpoints (SET_ATTITUDE_TARGET) are accepted and buffered in every mode (the ArduCopter personality
+- setpoints (SET_ATTITUDE_TARGET) are accepted in every mode, as the offboard signal, and flown only in
+  OFFBOARD: OFFBOARD starts on the last attitude setpoint of the mode before (the ArduCopter personality
   drops them outside GUIDED_NOGPS, and GUIDED_NOGPS starts level at a climb rate of 0: below), and their
   type_mask read as each autopilot reads it (:meth:`Autopilot.on_setpoint`): an attitude with a yaw-rate
   feed-forward (PX4) or all three rates (ArduCopter), or with bit 7 the body rates alone (MAVSDK's
@@ -209,7 +210,8 @@ class Autopilot:
         # ArduCopter's guided_angle_state.use_thrust: the last setpoint's thrust is throttle (GUID_OPTIONS bit 3 when
         # it arrived); cleared by GUID_TIMEOUT, kept over a mode change (a static of ArduCopter/mode_guided.cpp)
         self._guided_use_thrust = False
-        self.setpoints_dropped = 0  # ArduCopter: SET_ATTITUDE_TARGETs that came outside GUIDED_NOGPS
+        self.setpoints_dropped = 0  # well-formed SET_ATTITUDE_TARGETs that the autopilot does not fly
+        self.published_at: float | None = None  # arrival time of the last setpoint flown (PX4's ATTITUDE_TARGET)
         self._hold = (0.0, 0.0, 0.0)
         self._hold_yaw = 0.0
         self._takeoff_alt = config.takeoff_altitude_m
@@ -271,9 +273,13 @@ class Autopilot:
         """Take a SET_ATTITUDE_TARGET as the personality's autopilot reads it. Returns False when it was refused
         as malformed (:func:`setpoint_is_well_formed`); a well-formed one that the autopilot does not fly is
         dropped and counted in :attr:`setpoints_dropped` (True). A thrust outside [0, 1] is clamped.
+        :attr:`published_at` is the arrival time of the last one flown.
 
         PX4 (``MavlinkReceiver::handle_message_set_attitude_target``, src/modules/mavlink/mavlink_receiver.cpp):
-        buffered in any mode. The attitude unless bit 7 ignores it (its yaw rate a feed-forward), else the body
+        in any mode it keeps the offboard signal alive (an ``offboard_control_mode`` is published), but the
+        setpoint itself is published "only once in OFFBOARD": one received before is not flown, and OFFBOARD
+        starts on the attitude setpoint the previous mode's controller published last, until the next one. The
+        attitude unless bit 7 ignores it (its yaw rate a feed-forward), else the body
         rates if roll's and pitch's are given (bits 0 and 1 clear; an ignored yaw rate, NaN there, is flown as
         0), else nothing: neither an ``offboard_control_mode`` nor a setpoint is published, so it does not keep
         the offboard stream alive (dropped). With bit 6 (THROTTLE_IGNORE) ``fill_thrust`` is skipped and the
@@ -290,9 +296,13 @@ class Autopilot:
             return False
         rates_only = bool(type_mask & TYPE_MASK_ATTITUDE_IGNORE)
         rates_given = type_mask & TYPE_MASK_RATES_IGNORE
+        sp = self.setpoint
         if self.px4:
             if rates_only and type_mask & TYPE_MASK_ROLL_PITCH_RATE_IGNORE:
                 self.setpoints_dropped += 1  # neither branch of the handler: nothing published
+                return True
+            if self.mode is not Mode.OFFBOARD:  # offboard_control_mode published: the signal alone
+                self._stamp(now)
                 return True
             if type_mask & TYPE_MASK_THROTTLE_IGNORE:
                 thrust = 0.0
@@ -302,15 +312,19 @@ class Autopilot:
                 self.setpoints_dropped += 1
                 return True
             self._guided_use_thrust = self.thrust_is_throttle  # set_angle(..., use_thrust)
-        sp = self.setpoint
         sp.climb_hold, sp.rates_only = False, rates_only
         if not rates_only:
             sp.q_nb = quat_normalize(q_nb)
         sp.thrust, sp.rates, sp.type_mask = min(max(thrust, 0.0), 1.0), rates, type_mask
-        sp.times.append(now)
-        if len(sp.times) > 8:
-            del sp.times[0]
+        self._stamp(now)
+        self.published_at = now
         return True
+
+    def _stamp(self, now: float) -> None:
+        times = self.setpoint.times
+        times.append(now)
+        if len(times) > 8:
+            del times[0]
 
     def command(self, now: float, command: int, params: tuple[float, ...]) -> CommandResult:
         """Handle a COMMAND_LONG/COMMAND_INT of the flight (the shell answers the message requests)."""
@@ -432,6 +446,11 @@ class Autopilot:
             self.loops.reset_velocity(thrust_norm * self.vehicle.max_thrust_n, math.cos(roll) * math.cos(pitch))
         if mode is Mode.OFFBOARD and not self.px4:
             self._angle_control_start(now)
+        elif mode is Mode.OFFBOARD:  # PX4: the last attitude setpoint published (by HOLD's loop), until a new one
+            sp = self.setpoint
+            sp.q_nb, sp.thrust = self.attitude_target
+            sp.rates, sp.type_mask, sp.rates_only = (0.0, 0.0, 0.0), TYPE_MASK_RATES_IGNORE, False
+            self.published_at = None
         self.mode = mode
         self._say(6, f"Mode {mode.value}")
 

@@ -161,6 +161,34 @@ def test_px4_grants_offboard_while_the_newest_setpoint_is_younger_than_com_of_lo
         assert result == MavResult.TEMPORARILY_REJECTED
 
 
+def test_px4_flies_no_setpoint_received_before_offboard_and_enters_it_on_holds_last_attitude_setpoint():
+    """PX4 publishes a SET_ATTITUDE_TARGET's attitude setpoint "only once in OFFBOARD" (mavlink_receiver.cpp);
+    before, it only keeps the offboard signal alive. So a 20° roll streamed in HOLD is not flown after the
+    switch: until the next setpoint the vehicle flies the attitude setpoint HOLD's loop published last (level,
+    within 2° over 0.3 s), and nothing is echoed; the next setpoint is flown. (The SITL flew the one buffered
+    in HOLD: 18° of roll in 0.3 s.)"""
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), ScenarioConfig(), position_ned_m=(0.0, 0.0, -20.0))
+    ap = sim.autopilot
+    ap.armed = True
+    sim.advance(0.01)
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, 4, 3)).result == MavResult.ACCEPTED  # AUTO.LOITER: HOLD
+    sim.advance(3.0)
+    rolled = (math.cos(math.radians(10.0)), math.sin(math.radians(10.0)), 0.0, 0.0)
+    for _ in range(100):
+        assert ap.on_setpoint(sim.t, rolled, ap.hover_thrust / math.cos(math.radians(20.0)), (0.0, 0.0, 0.0), 7)
+        sim.advance(0.01)
+    assert ap.mode is Mode.HOLD and abs(math.degrees(sim.plant.state().euler_rad[0])) < 1.0
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, 6, 0)).result == MavResult.ACCEPTED  # the signal is alive
+    assert ap.published_at is None
+    for _ in range(30):
+        sim.advance(0.01)
+        assert abs(math.degrees(sim.plant.state().euler_rad[0])) < 2.0 and ap.mode is Mode.OFFBOARD
+    for _ in range(50):
+        ap.on_setpoint(sim.t, rolled, ap.hover_thrust / math.cos(math.radians(20.0)), (0.0, 0.0, 0.0), 7)
+        sim.advance(0.01)
+    assert math.degrees(sim.plant.state().euler_rad[0]) > 15.0 and ap.published_at is not None
+
+
 def test_px4_offboard_loss_hold_action():
     sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(offboard_loss_action="hold"), ScenarioConfig(),
                            position_ned_m=(0.0, 0.0, -3.0))
