@@ -291,7 +291,8 @@ class Autopilot:
         vehicle flying on what it had and GUID_TIMEOUT still counting, when the throttle is ignored, or the
         body rates are given for some axes and ignored for others ("ill-defined": ``mode_guided.init(true)``,
         which GUIDED_NOGPS's ``run``, calling ``angle_control_run`` alone, never reads); with bit 7 the three
-        body rates are the setpoint (``attitude_quat.zero()``: ``input_rate_bf_roll_pitch_yaw``)."""
+        body rates are the setpoint (``attitude_quat.zero()``: ``input_rate_bf_roll_pitch_yaw``), zero where all
+        three are ignored."""
         if not setpoint_is_well_formed(q_nb, thrust, rates, type_mask):
             return False
         rates_only = bool(type_mask & TYPE_MASK_ATTITUDE_IGNORE)
@@ -308,7 +309,7 @@ class Autopilot:
                 thrust = 0.0
         else:
             if (self.mode is not Mode.OFFBOARD or type_mask & TYPE_MASK_THROTTLE_IGNORE
-                    or rates_given not in (0, TYPE_MASK_RATES_IGNORE) or (rates_only and rates_given)):
+                    or rates_given not in (0, TYPE_MASK_RATES_IGNORE)):
                 self.setpoints_dropped += 1
                 return True
             self._guided_use_thrust = self.thrust_is_throttle  # set_angle(..., use_thrust)

@@ -333,6 +333,8 @@ def test_arducopter_flies_rates_only_and_drops_ill_defined_setpoints():
     assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.GUIDED_NOGPS)).result == MavResult.ACCEPTED
     s = _rates(sim, (0.0, 0.0, 0.5), ap.hover_thrust, 1.0)
     assert s.euler_rad[2] == pytest.approx(0.5, abs=0.1) and ap.setpoints_dropped == 0
+    s = _rates(sim, (9.0, 9.0, 9.0), ap.hover_thrust, 0.3, type_mask=128 | 7)  # all three ignored: rates of 0
+    assert abs(s.angular_velocity_frd_rad_s[2]) < 0.05 and ap.setpoints_dropped == 0
     level = (1.0, 0.0, 0.0, 0.0)
     rolled = (math.cos(math.radians(10.0)), math.sin(math.radians(10.0)), 0.0, 0.0)  # 20° of roll
     _rates(sim, (0.0, 0.0, 0.0), ap.hover_thrust, 1.0, type_mask=7, q=level)
