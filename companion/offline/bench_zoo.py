@@ -27,6 +27,8 @@ import numpy as np
 
 from companion.campaign.stats import median_ci, paired_ratio_ci
 from companion.config import CompanionConfig, load_companion
+from companion.control.channel import AdaptivePidChannel
+from companion.control.config import ChannelConfig
 from companion.control.identify import IdentificationError
 from companion.guidance.trajectory import TrajectoryConfig
 from companion.offline.split import companion_for, identify_vehicle, simulate_split, tuned
@@ -34,7 +36,7 @@ from sitl.physics.disturbance import DisturbanceConfig, MotorFaultConfig, Payloa
 from sitl.scenario import ScenarioConfig
 from sitl.zoo import load_zoo, zoo_names
 
-__all__ = ["run_zoo_bench", "zoo_scenario", "ZOO_SCENARIOS"]
+__all__ = ["run_zoo_bench", "zoo_scenario", "ZOO_SCENARIOS", "noise_cost", "noise_cost_linear"]
 
 G = 9.81
 CIRCLE = TrajectoryConfig(kind="circle", radius_m=1.0, period_s=6.0, ramp_s=2.0, altitude_m=2.0)
@@ -72,6 +74,75 @@ def zoo_scenario(name: str, mass_kg: float, seed: int) -> tuple[ScenarioConfig, 
     if name == "mass_error":  # the companion believes 20 % less mass than the vehicle has
         return ScenarioConfig(name=name, duration_s=20.0, seed=seed, sensor_noise=NOISE), CIRCLE, 0.8
     raise ValueError(name)
+
+
+def noise_cost(channel: ChannelConfig, velocity_noise_m_s: float, position_noise_m: float, *,
+               observer_output: str = "velocity", compensate: bool = True, seconds: float = 200.0,
+               dt_s: float = 0.01, seeds: int = 3) -> float:
+    """Position RMS (m) of one horizontal channel holding 0 on an ideal double integrator (``ẍ = v``: no
+    attitude loop, no lag, no disturbance) whose position and velocity are measured with white noise, on the
+    product's own channel law (:class:`~companion.control.channel.AdaptivePidChannel`, ``channel``'s gains and
+    observer); ``compensate`` False is ``pid``. Mean over ``seeds`` noise draws, the first tenth left out.
+
+    Why the observer costs calm air: fed the measured velocity ``v + n``, the LESO explains the noise's change
+    as a disturbance, ``ξ̂ ≈ ṅ`` across its band, whatever ω_o; cancelling it, ``ẍ = u₀ − ṅ``, makes the
+    *measured* velocity behave and the true one absorb the noise. With ``u₀ = −k_d(ẋ + n) − k_p x − k_i∫x``
+    the noise reaches the position as ``X/N = −s(s + k_d)/P(s)``, ``P(s) = s³ + k_d s² + k_p s + k_i``,
+    where pid's is ``−k_d s/P(s)``: the factor ``(s + k_d)/k_d`` is the calm-air price of cancelling ξ̂ over
+    the loop's band. An observer fed the position alone (``observer_output = "position"``) does not see
+    ``n`` but reads the position noise through its own gains instead."""
+    obs = compensate
+    out = []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        ch = AdaptivePidChannel(channel, None, use_observer=obs, compensate=obs, feedback_observer=False,
+                                extension=1, dt=dt_s, observer_output=observer_output)
+        ch.reset(0.0, 0.0)
+        x = v = 0.0
+        n = int(round(seconds / dt_s))
+        sq = 0.0
+        for k in range(n):
+            u = ch.update(x + position_noise_m * rng.standard_normal(), v + velocity_noise_m_s * rng.standard_normal(),
+                          0.0, 0.0, 0.0, dt_s, True)
+            x, v = x + v * dt_s + 0.5 * u * dt_s * dt_s, v + u * dt_s
+            if k >= n // 10:
+                sq += x * x
+        out.append(math.sqrt(sq / (n - n // 10)))
+    return float(np.mean(out))
+
+
+def noise_cost_linear(channel: ChannelConfig) -> float:
+    """The continuous-time prediction of ``noise_cost(ladrc) / noise_cost(pid)`` under white velocity noise
+    alone, an ideal observer: ``sqrt(∫|s(s + k_d)/P|² dω / ∫|k_d s/P|² dω)`` along ``s = jω`` (see
+    :func:`noise_cost`). It depends on the pole placement's shape (ζ, the pole ratio), not on ω_c."""
+    kp, kd, ki = channel.gains
+    w = np.linspace(1e-4, 1000.0, 400_001) * channel.omega_c_rad_s
+    s = 1j * w
+    p = s ** 3 + kd * s ** 2 + kp * s + ki
+    return float(np.sqrt(np.trapezoid(np.abs(s * (s + kd) / p) ** 2, w) / np.trapezoid(np.abs(kd * s / p) ** 2, w)))
+
+
+def _noise_cost_lines(cells: dict[str, ChannelConfig]) -> list[str]:
+    """The calm-air table: pid, ladrc and ladrc on a position-fed observer under velocity noise alone and under
+    the zoo's noise (:data:`NOISE`), for each channel of ``cells`` (:func:`noise_cost`)."""
+    lines = ["", "## Why calm air costs the observer: white velocity noise (an ideal double integrator)", "",
+             "One horizontal channel holding 0 on `ẍ = v` (no attitude loop, no lag, no disturbance), the product's "
+             "channel law (companion.offline.bench_zoo.noise_cost), 200 s at 100 Hz, mean of 3 noise draws. Fed the "
+             "measured velocity, the observer reads the noise's change as a disturbance at any ω_o, and cancelling "
+             "it leaves the noise to the true velocity: `X/N = −s(s + k_d)/P(s)` against pid's `−k_d s/P(s)`.", "",
+             "| channel | noise | pid [mm] | ladrc ÷ pid (linear prediction) | ladrc, position-fed observer ÷ pid |",
+             "|---|---|---|---|---|"]
+    for name, ch in cells.items():
+        for label, sv, sp in (("velocity 0.01 m/s alone", NOISE.velocity_m_s, 0.0),
+                              (f"the zoo's ({1e3 * NOISE.position_m:.0f} mm, {NOISE.velocity_m_s} m/s)",
+                               NOISE.velocity_m_s, NOISE.position_m)):
+            pid = noise_cost(ch, sv, sp, compensate=False)
+            lad = noise_cost(ch, sv, sp)
+            pos = noise_cost(ch, sv, sp, observer_output="position")
+            pred = f" ({noise_cost_linear(ch):.2f})" if sp == 0.0 else ""
+            lines.append(f"| {name} (ω_c {ch.omega_c_rad_s:.2f}, ω_o {ch.omega_o_rad_s:.1f}) | {label} | "
+                         f"{1e3 * pid:.3f} | {lad / pid:.2f}{pred} | {pos / pid:.2f} |")
+    return lines
 
 
 def _one(args: tuple[str, str, str, int, CompanionConfig]) -> dict[str, Any]:
@@ -180,6 +251,10 @@ def run_zoo_bench(out_dir: str | Path, seeds: int = 5, workers: int = 2,
               "", "✗: a ratio above its target (≤ 0.5 × pid disturbed, ≤ 1.05 × pid calm). †: the weak motor, a "
               "fault of the vehicle's attitude loop that the observer leaves out of ξ̂ by design; beside the targets "
               "(module docstring)."]
+    noise_cells = {"default.toml": base.controller.position_xy}
+    if "os4" in configs:
+        noise_cells["os4 identified"] = configs["os4"].controller.position_xy
+    lines += _noise_cost_lines(noise_cells)
     text = "\n".join(lines) + "\n"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
