@@ -262,9 +262,12 @@ class MavlinkShell:
                     return None  # a rates-only setpoint publishes a vehicle_rates_setpoint, no attitude setpoint
                 self._echoed_setpoint_t = published
             q_sp, thrust = ap.attitude_target
-            if not ap.px4:  # ArduCopter's thrust field is get_throttle_in() (GCS_MAVLINK_Copter::send_attitude_target)
-                thrust = ap.throttle_in
-            return mav.attitude_target_encode(tb, 7, list(q_sp), 0.0, 0.0, 0.0, thrust)
+            if ap.px4:  # its body rates: the latest vehicle_rates_setpoint, the rate loop's (ATTITUDE_TARGET.hpp)
+                rates = ap.loops.rate_setpoint_frd_rad_s
+            else:  # get_throttle_in() and get_attitude_target_ang_vel() (GCS_MAVLINK_Copter::send_attitude_target)
+                thrust, rates = ap.throttle_in, ap.target_rates_frd_rad_s
+            # type_mask 0 from both ("ignore nothing": ArduCopter; a zeroed message: PX4)
+            return mav.attitude_target_encode(tb, 0, list(q_sp), rates[0], rates[1], rates[2], thrust)
         if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
             return mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500,
                                              [4050] * 4 + [65535] * 6, -1, -1, -1, 90)

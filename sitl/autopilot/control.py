@@ -97,6 +97,7 @@ class InnerLoops:
         self._vel_int = [0.0, 0.0, 0.0]
         self._rate_int = [0.0, 0.0, 0.0]
         self._rate_int_bound = rate_integral_bounds(vehicle, config)
+        self.rate_setpoint_frd_rad_s: Vector3 = (0.0, 0.0, 0.0)  # the rate loop's last setpoint, FRD, rad/s
 
     def reset(self) -> None:
         """Zero the integrators (at arming)."""
@@ -169,14 +170,17 @@ class InnerLoops:
         qe = (1.0, 0.0, 0.0, 0.0) if q_sp is None else quat_multiply(quat_conjugate(est.q_nb), q_sp)  # body → setpoint
         sgn = 1.0 if qe[0] >= 0.0 else -1.0
         torques = []
+        rate_sps = []
         for i in range(3):
             rate_sp = 2.0 * sgn * qe[i + 1] * c.attitude_p[i] + rates_ff[i]
             lim = c.rate_max_rad_s[i]
             rate_sp = min(max(rate_sp, -lim), lim)
+            rate_sps.append(rate_sp)
             err = rate_sp - est.rates_frd_rad_s[i]
             if not landed:  # no integration on the ground
                 b = self._rate_int_bound[i]
                 self._rate_int[i] = min(max(self._rate_int[i] + err * dt, -b), b)
             acc = c.rate_p[i] * err + c.rate_i[i] * self._rate_int[i]
             torques.append(veh.inertia_kg_m2[i] * acc)
+        self.rate_setpoint_frd_rad_s = (rate_sps[0], rate_sps[1], rate_sps[2])
         return torques[0], torques[1], torques[2]

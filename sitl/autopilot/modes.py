@@ -222,6 +222,9 @@ class Autopilot:
         self._last_estimate: Estimate | None = None
         self._ground_since: float | None = -math.inf  # on the ground since boot
         self.attitude_target: tuple[tuple[float, float, float, float], float] = ((1.0, 0.0, 0.0, 0.0), 0.0)
+        # the attitude target's angular velocity, FRD rad/s: ArduCopter's get_attitude_target_ang_vel() (the
+        # setpoint's rates, its feed-forward or in rate mode its command; 0 held level), for ATTITUDE_TARGET
+        self.target_rates_frd_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
         # what ArduCopter's ATTITUDE_TARGET reports as its thrust, AC_AttitudeControl::get_throttle_in(): in
         # GUIDED_NOGPS with GUID_OPTIONS bit 3 the thrust received (ModeGuided::angle_control_run,
         # set_throttle_out(thrust_norm, ...) stores it before the angle boost), 0 while the mode zeroes the
@@ -540,6 +543,7 @@ class Autopilot:
                 thrust_norm *= since / spool
                 self.throttle_in = 0.0
         self.attitude_target = (q_target, thrust_norm)
+        self.target_rates_frd_rad_s = (rates_ff[0], rates_ff[1], rates_ff[2])
         return thrust_norm * self.vehicle.max_thrust_n, self.loops.attitude(est, q_sp, rates_ff, dt, self.landed)
 
     def _update_landed(self, now: float, est: Estimate) -> None:

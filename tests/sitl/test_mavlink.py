@@ -187,6 +187,27 @@ def test_px4_flies_a_rates_only_setpoint_and_echoes_no_attitude_for_it(sitl_fact
     assert drv.last["ATTITUDE_TARGET"].thrust == pytest.approx(HOVER, abs=1e-6)
 
 
+def test_px4s_attitude_target_carries_the_rate_loops_setpoint_and_ignores_nothing(sitl_factory):
+    """PX4's ATTITUDE_TARGET (streams/ATTITUDE_TARGET.hpp) fills its body rates from the latest
+    vehicle_rates_setpoint, what the attitude loop asks of the rate loop, and its type_mask is 0: just after a
+    step to 0.2 rad of roll the roll rate asked is large and positive (P 6.5 /s on the error: up to 2.6 rad/s,
+    within rate_max 3.8), and it has decayed once the vehicle is there. (The SITL sent type_mask 7 and zeros.)"""
+    s = sitl_factory("--speed", LOCKSTEP)
+    link = s.link()
+    drv = _take_off_in_offboard(link, Lockstep(link))
+    drv.step(12, thrust=HOVER)
+    q = quat_from_euler(0.2, 0.0, 0.0)
+    drv.last.pop("ATTITUDE_TARGET", None)
+    first = None
+    for _ in range(12):
+        drv.step(q=q, thrust=HOVER / math.cos(0.2))
+        first = first or drv.last.get("ATTITUDE_TARGET")
+    assert first is not None and first.type_mask == 0
+    assert 1.0 < first.body_roll_rate < 3.8 and abs(first.body_pitch_rate) < 0.3, first
+    drv.step(100, q=q, thrust=HOVER / math.cos(0.2))
+    assert abs(drv.last["ATTITUDE_TARGET"].body_roll_rate) < 0.1
+
+
 def test_px4_echoes_the_setpoint_it_flies_and_nothing_without_a_new_one(sitl_factory):
     """In OFFBOARD the PX4 personality's ATTITUDE_TARGET is the last SET_ATTITUDE_TARGET received, from whichever
     client, to float32 (PX4: mavlink_receiver.cpp publishes it unchanged, streams/ATTITUDE_TARGET.hpp sends it
@@ -229,7 +250,7 @@ def test_arducopter_echoes_the_thrust_it_flies_once_spooled_and_only_when_asked(
     """The ArduPilot personality's ATTITUDE_TARGET, as ArduCopter's (GCS_MAVLINK_Copter::send_attitude_target):
     nothing until asked for; asked at 10 Hz, its thrust is get_throttle_in(), 0 while GUIDED_NOGPS zeroes the
     throttle itself (the 2 s arming delay and the 0.5 s spool-up), then the thrust received, to float32 (GUID_OPTIONS
-    bit 3: thrust is throttle), a second client's as that client's."""
+    bit 3: thrust is throttle), a second client's as that client's; its body rates the setpoint's."""
     s = sitl_factory("--personality", "ardupilot", "--imu-warmup", "0", "--speed", LOCKSTEP)
     link = s.link()
     drv = Lockstep(link)
@@ -247,6 +268,11 @@ def test_arducopter_echoes_the_thrust_it_flies_once_spooled_and_only_when_asked(
     drv.step(60, thrust=0.4321)  # the spool-up over, 0.5 s flown
     (sent,) = struct.unpack("<f", struct.pack("<f", 0.4321))
     assert thrusts[-3:] == [sent] * 3, thrusts[-8:]
+    # its body rates are get_attitude_target_ang_vel(): the setpoint's rates, fed forward; type_mask 0
+    drv.step(12, thrust=0.4321, rates=(0.0, 0.0, 0.3), type_mask=0)
+    t = drv.last["ATTITUDE_TARGET"]
+    (yaw_rate,) = struct.unpack("<f", struct.pack("<f", 0.3))
+    assert t.type_mask == 0 and t.body_yaw_rate == yaw_rate and t.body_roll_rate == 0.0, t
     other = VehicleLink(f"udpout:127.0.0.1:{s.port}", system=246)
     try:
         other.send(other.mav.set_attitude_target_encode(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.6))
