@@ -291,7 +291,7 @@ def test_px4_flies_a_rates_only_setpoint_and_ignores_its_quaternion():
     """type_mask bit 7 (MAVSDK's set_attitude_rate: q = 0): PX4 publishes the body rates as its rate setpoint
     (mavlink_receiver.cpp, the handler's second branch) and it keeps OFFBOARD's stream alive. 0.5 rad/s of yaw
     for 1 s turns the vehicle 0.5 rad (within 0.1), level; 0.4 rad/s of roll for 0.5 s rolls it by 0.2 rad
-    (within 0.05); no ATTITUDE_TARGET echo is made of it. (The SITL refused the zero quaternion: no stream,
+    (within 0.05); the echo it does not make is tested over MAVLink. (The SITL refused the zero quaternion: no stream,
     the failsafe's LAND 1 s later.)"""
     sim = _px4_offboard_in_the_air(altitude_m=20.0)  # it falls from the start until armed: room to fall
     ap = sim.autopilot
