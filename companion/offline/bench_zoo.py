@@ -91,11 +91,10 @@ def noise_cost(channel: ChannelConfig, velocity_noise_m_s: float, position_noise
     where pid's is ``−k_d s/P(s)``: the factor ``(s + k_d)/k_d`` is the calm-air price of cancelling ξ̂ over
     the loop's band. An observer fed the position alone (``observer_output = "position"``) does not see
     ``n`` but reads the position noise through its own gains instead."""
-    obs = compensate
     out = []
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
-        ch = AdaptivePidChannel(channel, None, use_observer=obs, compensate=obs, feedback_observer=False,
+        ch = AdaptivePidChannel(channel, None, use_observer=compensate, compensate=compensate, feedback_observer=False,
                                 extension=1, dt=dt_s, observer_output=observer_output)
         ch.reset(0.0, 0.0)
         x = v = 0.0

@@ -153,8 +153,7 @@ class CommandResult:
 class _Setpoint:
     q_nb: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     thrust: float = 0.0
-    rates: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    type_mask: int = 7
+    rates_frd_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the body rates, 0 where type_mask ignores them
     times: list[float] = field(default_factory=list)  # arrival times (s) of the last few
     climb_hold: bool = False  # ArduCopter: GUIDED_NOGPS's entry targets (climb rate 0) until the first setpoint
     rates_only: bool = False  # type_mask bit 7: the body rates are the setpoint, the attitude is ignored
@@ -319,7 +318,9 @@ class Autopilot:
         sp.climb_hold, sp.rates_only = False, rates_only
         if not rates_only:
             sp.q_nb = quat_normalize(q_nb)
-        sp.thrust, sp.rates, sp.type_mask = min(max(thrust, 0.0), 1.0), rates, type_mask
+        sp.thrust = min(max(thrust, 0.0), 1.0)
+        sp.rates_frd_rad_s = (0.0 if rates_given & 1 else rates[0], 0.0 if rates_given & 2 else rates[1],
+                              0.0 if rates_given & 4 else rates[2])
         self._stamp(now)
         self.published_at = now
         return True
@@ -453,7 +454,7 @@ class Autopilot:
         elif mode is Mode.OFFBOARD:  # PX4: the last attitude setpoint published (by HOLD's loop), until a new one
             sp = self.setpoint
             sp.q_nb, sp.thrust = self.attitude_target
-            sp.rates, sp.type_mask, sp.rates_only = (0.0, 0.0, 0.0), TYPE_MASK_RATES_IGNORE, False
+            sp.rates_frd_rad_s, sp.rates_only = (0.0, 0.0, 0.0), False
             self.published_at = None
         self.mode = mode
         self._say(6, f"Mode {mode.value}")
@@ -467,7 +468,7 @@ class Autopilot:
         q_ref = self.attitude_target[0] if self.armed or self._last_estimate is None else self._last_estimate.q_nb
         old = self.setpoint
         self.setpoint = _Setpoint(q_nb=quat_from_euler(0.0, 0.0, euler_from_quat(q_ref)[2]), thrust=old.thrust,
-                                  rates=(0.0, 0.0, 0.0), type_mask=7, times=[now],
+                                  times=[now],
                                   climb_hold=not self._guided_use_thrust)
 
     def _set_hold(self, est: Estimate) -> None:
@@ -496,7 +497,7 @@ class Autopilot:
     def offboard_loss_timeout_s(self) -> float:
         return self.params.get("COM_OF_LOSS_T", self.config.offboard_loss_timeout_s)
 
-    def _climb_rate_demand(self, thrust: float) -> float:
+    def _climb_rate_demand_m_s(self, thrust: float) -> float:
         """ArduCopter's climb rate for a GUIDED_NOGPS thrust in [0, 1] without GUID_OPTIONS bit 3, m/s up
         (GCS_MAVLINK_Copter::handle_message_set_attitude_target): 0 at 0.5; above it up to WPNAV_SPEED_UP at 1,
         below it down to WPNAV_SPEED_DN at 0 (both cm/s, as PARAM_SET stores them)."""
@@ -611,13 +612,12 @@ class Autopilot:
         mode = self.mode
         if mode is Mode.OFFBOARD:
             sp = self.setpoint
-            if sp.rates_only:  # held as the rate controller holds its last setpoint, until a failsafe or timeout
-                rates: tuple[float, ...] = tuple(0.0 if sp.type_mask & (1 << i) else sp.rates[i] for i in range(3))
-            elif self.setpoint_age(now) > FEEDFORWARD_STALE_S:  # the stream stopped: hold the attitude, no rates
-                rates = (0.0, 0.0, 0.0)
-            else:
-                rates = tuple(0.0 if sp.type_mask & (1 << i) else sp.rates[i] for i in range(3))
-                if self.px4:
+            # a rates-only setpoint is held as the rate controller holds its last one, until a failsafe or timeout
+            rates = sp.rates_frd_rad_s
+            if not sp.rates_only:
+                if self.setpoint_age(now) > FEEDFORWARD_STALE_S:  # the stream stopped: hold the attitude, no rates
+                    rates = (0.0, 0.0, 0.0)
+                elif self.px4:
                     # PX4 (src/modules/mavlink/mavlink_receiver.cpp, handle_message_set_attitude_target): with the
                     # attitude not ignored it publishes a vehicle_attitude_setpoint of q_d and thrust and, of the
                     # rates, only body_yaw_rate, as yaw_sp_move_rate (the yaw feed-forward); roll and pitch rates
@@ -633,7 +633,7 @@ class Autopilot:
                 # ArduCopter GUIDED_NOGPS: thrust is a climb-rate demand, 0.5 = hold altitude (0 from the entry)
                 if sp.climb_hold and self.landed:  # land_complete and no positive climb: the motors at idle
                     return sp.q_nb, 0.0, (0.0, 0.0, 0.0)
-                climb = 0.0 if sp.climb_hold else self._climb_rate_demand(thrust)
+                climb = 0.0 if sp.climb_hold else self._climb_rate_demand_m_s(thrust)
                 _, thrust = self.loops.velocity((0.0, 0.0, -climb), est, dt, vertical_only=True,
                                                 q_sp=est.q_nb if q_sp is None else q_sp)
             return q_sp, thrust, rates
