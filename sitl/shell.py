@@ -247,6 +247,8 @@ class MavlinkShell:
                                             0.0, 0.0, 0.0, self._time_usec())
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             present, enabled, health = sensor_bits(ap.prearm_failure(sim.t) is None or ap.armed)
+            if not ap.px4:  # ArduPilot: the geofence healthy unless breached, fence or none (GCS_Common.cpp,
+                health |= M.MAV_SYS_STATUS_GEOFENCE  # update_sensor_status_flags: !fence->sys_status_failed())
             drops = min(self.frames_dropped() + self.stats.foreign_target + self.stats.bad_setpoints
                         + self.stats.untrusted, 65535)
             return mav.sys_status_encode(present, enabled, health, 500, 16200, -1, 90, 0, drops, 0, 0, 0, 0)
@@ -611,7 +613,7 @@ class MavlinkShell:
                 return
             target = self._sim0 + (now - self._wall0)  # they stopped: real time from the anchor
             ap = self.sim.autopilot
-            falling_back = ap.armed and ap.mode is Mode.OFFBOARD  # flown by a client no longer driving it
+            falling_back = ap.armed and ap.flies_setpoints  # flown by a client no longer driving it
         else:
             target = self._sim0 + (now - self._wall0) * float(self.speed)
         if target > self.sim.t:

@@ -6,7 +6,7 @@ Behaviour follows PX4 as a standard client (MAVSDK) expects it (px4-offboard-wir
 
 - setpoints (SET_ATTITUDE_TARGET) are accepted in every mode, as the offboard signal, and flown only in
   OFFBOARD: OFFBOARD starts on the last attitude setpoint of the mode before (the ArduCopter personality
-  drops them outside GUIDED_NOGPS, and GUIDED_NOGPS starts level at a climb rate of 0: below), and their
+  drops them outside its guided modes, and GUIDED_NOGPS starts level at a climb rate of 0: below), and their
   type_mask read as each autopilot reads it (:meth:`Autopilot.on_setpoint`): an attitude with a yaw-rate
   feed-forward (PX4) or all three rates (ArduCopter), or with bit 7 the body rates alone (MAVSDK's
   ``set_attitude_rate``);
@@ -32,11 +32,15 @@ PARAM set (GUID_OPTIONS), GUIDED_NOGPS where the setpoint's thrust is a climb-ra
 unless GUID_OPTIONS bit 3 makes it raw throttle, and a pre-arm IMU warm-up. Its GUIDED_NOGPS is ArduCopter's
 (ArduCopter/mode_guided_nogps.cpp, mode_guided.cpp, GCS_MAVLink_Copter.cpp), not PX4's OFFBOARD: entered
 with no setpoint stream (``ModeGuidedNoGPS::init`` only calls ``angle_control_start`` and returns true) and
-armed in it without one (``ModeGuided::allows_arming`` lets a ground station arm); a SET_ATTITUDE_TARGET in any
-other mode is dropped (``handle_message_set_attitude_target`` returns unless
+armed in it without one (``ModeGuided::allows_arming`` lets a ground station arm); a SET_ATTITUDE_TARGET outside
+the guided modes (GUIDED_NOGPS, GUIDED) is dropped (``handle_message_set_attitude_target`` returns unless
 ``copter.flightmode->in_guided_mode()``), so nothing streamed before the mode change is flown; on entry the
 targets start level at the attitude target's heading, body rates 0, climb rate 0, and GUID_TIMEOUT's clock
-from the entry (``angle_control_start``), until the first setpoint.
+from the entry (``angle_control_start``), until the first setpoint. Its GUIDED (4) is a mode of its own
+(``Mode.GUIDED``): a position hold (``ModeGuided::init`` stops and holds), a NAV_TAKEOFF there climbs and holds
+at the altitude in GUIDED, and a SET_ATTITUDE_TARGET puts it in the angle submode, flown as GUIDED_NOGPS flies
+it (``ModeGuided::set_angle``); a NAV_TAKEOFF is taken only where ArduCopter takes it, and runs inside the mode
+asked in (:meth:`Autopilot._copter_takeoff`).
 """
 from __future__ import annotations
 
@@ -70,6 +74,7 @@ class Mode(Enum):
     TAKEOFF = "TAKEOFF"
     STABILIZE = "STABILIZE"
     ALT_HOLD = "ALT_HOLD"
+    GUIDED = "GUIDED"  # ArduCopter only: its GUIDED (4), a position hold until a SET_ATTITUDE_TARGET (Autopilot)
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,6 +215,12 @@ class Autopilot:
         # it arrived); cleared by GUID_TIMEOUT, kept over a mode change (a static of ArduCopter/mode_guided.cpp)
         self._guided_use_thrust = False
         self.setpoints_dropped = 0  # well-formed SET_ATTITUDE_TARGETs that the autopilot does not fly
+        # ArduCopter's GUIDED in its angle submode (``guided_mode == SubMode::Angle``): a SET_ATTITUDE_TARGET
+        # there starts it (``ModeGuided::set_angle``), and the mode then flies setpoints as GUIDED_NOGPS does
+        self._guided_angle = False
+        # the mode a takeoff reports and holds in once at its altitude: PX4's AUTO.TAKEOFF hands over to
+        # AUTO.LOITER; ArduCopter's takeoff runs inside the mode it was asked in (GUIDED, LOITER, ALT_HOLD)
+        self._takeoff_in = Mode.HOLD
         self.published_at: float | None = None  # arrival time of the last setpoint flown (PX4's ATTITUDE_TARGET)
         self._hold = (0.0, 0.0, 0.0)
         self._hold_yaw = 0.0
@@ -249,9 +260,16 @@ class Autopilot:
                     Mode.TAKEOFF: px4_custom_mode(Px4Main.AUTO, Px4AutoSub.TAKEOFF),
                     Mode.STABILIZE: px4_custom_mode(Px4Main.STABILIZED),
                     Mode.ALT_HOLD: px4_custom_mode(Px4Main.ALTCTL)}[self.mode]
+        mode = self._takeoff_in if self.mode is Mode.TAKEOFF else self.mode
         return {Mode.HOLD: CopterMode.LOITER, Mode.POSCTL: CopterMode.LOITER, Mode.OFFBOARD: CopterMode.GUIDED_NOGPS,
-                Mode.LAND: CopterMode.LAND, Mode.TAKEOFF: CopterMode.GUIDED, Mode.STABILIZE: CopterMode.STABILIZE,
-                Mode.ALT_HOLD: CopterMode.ALT_HOLD}[self.mode].value
+                Mode.LAND: CopterMode.LAND, Mode.GUIDED: CopterMode.GUIDED, Mode.STABILIZE: CopterMode.STABILIZE,
+                Mode.ALT_HOLD: CopterMode.ALT_HOLD}[mode].value
+
+    @property
+    def flies_setpoints(self) -> bool:
+        """Whether SET_ATTITUDE_TARGET is what the vehicle flies now: PX4's OFFBOARD; ArduCopter's GUIDED_NOGPS
+        (``Mode.OFFBOARD``), or its GUIDED once a setpoint has put it in the angle submode."""
+        return self.mode is Mode.OFFBOARD or (self.mode is Mode.GUIDED and self._guided_angle)
 
     def _say(self, severity: int, text: str) -> None:
         self.events.append((severity, text))
@@ -288,8 +306,9 @@ class Autopilot:
         setpoint's thrust stays 0.
 
         ArduCopter (``GCS_MAVLINK_Copter::handle_message_set_attitude_target``, ArduCopter/GCS_MAVLink_Copter.cpp):
-        only in a guided mode (GUIDED_NOGPS here: its GUIDED would take it too, into its angle control; the SITL
-        has no such GUIDED, the mode number maps to its position hold, and drops it there as well). Dropped, the
+        only in a guided mode (``in_guided_mode()``: GUIDED_NOGPS, and GUIDED, its takeoff included, which the
+        first one puts in the angle submode: ``ModeGuided::set_angle`` calls ``angle_control_start`` unless
+        ``guided_mode == SubMode::Angle``, and GUIDED then flies as GUIDED_NOGPS does). Dropped, the
         vehicle flying on what it had and GUID_TIMEOUT still counting, when the throttle is ignored, or the
         body rates are given for some axes and ignored for others ("ill-defined": ``mode_guided.init(true)``,
         which GUIDED_NOGPS's ``run``, calling ``angle_control_run`` alone, never reads); with bit 7 the three
@@ -310,10 +329,18 @@ class Autopilot:
             if type_mask & TYPE_MASK_THROTTLE_IGNORE:
                 thrust = 0.0
         else:
-            if (self.mode is not Mode.OFFBOARD or type_mask & TYPE_MASK_THROTTLE_IGNORE
+            in_guided = self.mode in (Mode.OFFBOARD, Mode.GUIDED) or (
+                self.mode is Mode.TAKEOFF and self._takeoff_in is Mode.GUIDED)
+            if (not in_guided or type_mask & TYPE_MASK_THROTTLE_IGNORE
                     or rates_given not in (0, TYPE_MASK_RATES_IGNORE)):
                 self.setpoints_dropped += 1
                 return True
+            if self.mode is not Mode.OFFBOARD and not self._guided_angle:
+                # GUIDED: set_angle starts the angle submode (angle_control_start), its position hold or its
+                # takeoff given up, in the same mode (no mode change is reported)
+                self.mode, self._guided_angle = Mode.GUIDED, True
+                self._angle_control_start(now)
+                sp = self.setpoint
             self._guided_use_thrust = self.thrust_is_throttle  # set_angle(..., use_thrust)
         sp.climb_hold, sp.rates_only = False, rates_only
         if not rates_only:
@@ -348,18 +375,44 @@ class Autopilot:
             self._enter(Mode.LAND, now)
             return CommandResult(MavResult.ACCEPTED)
         if command == MavCmd.NAV_TAKEOFF:
-            if not self.armed:
-                return CommandResult(MavResult.DENIED, "Takeoff denied: disarmed")
-            if math.isfinite(p[6]) and p[6] > MAX_TAKEOFF_ALTITUDE_M:
+            if math.isfinite(p[6]) and p[6] > MAX_TAKEOFF_ALTITUDE_M:  # the SITL's own bound, both personalities
                 return CommandResult(MavResult.DENIED,
                                      f"Takeoff denied: {p[6]:.3g} m is beyond {MAX_TAKEOFF_ALTITUDE_M:.0f} m")
-            alt = p[6] if math.isfinite(p[6]) and p[6] > 0 else self.takeoff_altitude_m
-            est = self._last_estimate
-            ground = -est.position_ned_m[2] if est else 0.0
-            self._takeoff_alt = ground + alt if not self.px4 else alt
+            if not self.px4:
+                return self._copter_takeoff(p)
+            if not self.armed:
+                return CommandResult(MavResult.DENIED, "Takeoff denied: disarmed")
+            self._takeoff_alt = p[6] if math.isfinite(p[6]) and p[6] > 0 else self.takeoff_altitude_m
             self._enter(Mode.TAKEOFF, now)
             return CommandResult(MavResult.ACCEPTED)
         return CommandResult(MavResult.UNSUPPORTED)
+
+    def _copter_takeoff(self, p: list[float]) -> CommandResult:
+        """ArduCopter's MAV_CMD_NAV_TAKEOFF (``GCS_MAVLINK_Copter::handle_MAV_CMD_NAV_TAKEOFF``, then
+        ``Mode::do_user_takeoff``, ArduCopter/takeoff.cpp): MAV_RESULT_FAILED unless armed, landed
+        (``land_complete``: "can't takeoff again"), in a mode with a user takeoff (``has_user_takeoff``,
+        ArduCopter/mode.h: GUIDED's and LOITER's true, ALT_HOLD's only when param3, "horizontal navigation by pilot
+        acceptable", is not zero, the base Mode's (STABILIZE, LAND) false) and with param7, metres above home, above
+        the vehicle ("can't takeoff downwards"). The takeoff runs inside the mode asked in (GUIDED's TakeOff
+        submode, LOITER's and ALT_HOLD's ``takeoff``): the HEARTBEAT keeps the mode, and the vehicle holds at the
+        altitude in it. GUIDED_NOGPS inherits GUIDED's takeoff, but its ``run`` calls ``angle_control_run``
+        alone: accepted, and nothing climbs."""
+        if not self.armed:
+            return CommandResult(MavResult.FAILED, "Takeoff denied: disarmed")
+        if not self.landed:
+            return CommandResult(MavResult.FAILED, "Takeoff denied: already flying")
+        must_navigate = p[2] == 0.0  # is_zero(param3)
+        if not (self.mode in (Mode.GUIDED, Mode.HOLD, Mode.OFFBOARD)
+                or (self.mode is Mode.ALT_HOLD and not must_navigate)):
+            return CommandResult(MavResult.FAILED, f"Takeoff denied: no takeoff in {self.mode.value}")
+        est = self._last_estimate
+        altitude_m = -est.position_ned_m[2] if est else 0.0
+        if not (math.isfinite(p[6]) and p[6] > altitude_m):
+            return CommandResult(MavResult.FAILED, f"Takeoff denied: {p[6]!r} m is not above the vehicle")
+        if self.mode is not Mode.OFFBOARD:
+            self._takeoff_alt, self._takeoff_in, self._guided_angle = p[6], self.mode, False
+            self.mode = Mode.TAKEOFF  # no mode change is reported: the takeoff is the mode's own
+        return CommandResult(MavResult.ACCEPTED)
 
     def _set_mode_cmd(self, now: float, p: list[float]) -> CommandResult:
         if not (math.isfinite(p[0]) and int(p[0]) & 1):
@@ -379,7 +432,7 @@ class Autopilot:
             mode = table.get((main, None)) or table.get((main, sub))
         else:
             copter: dict[int, Mode] = {CopterMode.STABILIZE: Mode.STABILIZE, CopterMode.ALT_HOLD: Mode.ALT_HOLD,
-                    CopterMode.GUIDED: Mode.HOLD, CopterMode.LOITER: Mode.HOLD, CopterMode.LAND: Mode.LAND,
+                    CopterMode.GUIDED: Mode.GUIDED, CopterMode.LOITER: Mode.HOLD, CopterMode.LAND: Mode.LAND,
                     CopterMode.GUIDED_NOGPS: Mode.OFFBOARD}
             mode = copter.get(main)
         if mode is None:
@@ -391,6 +444,8 @@ class Autopilot:
             return CommandResult(MavResult.DENIED, "Land denied: disarmed")
         if mode is Mode.TAKEOFF and not self.armed:
             return CommandResult(MavResult.DENIED, "Takeoff denied: disarmed")
+        if self.mode is Mode.TAKEOFF and mode is self._takeoff_in and not self.px4:
+            return CommandResult(MavResult.ACCEPTED)  # the mode it is in (set_mode to the same mode does nothing)
         self._enter(mode, now)
         if mode is Mode.OFFBOARD:
             self.failsafe = False
@@ -443,9 +498,10 @@ class Autopilot:
     def _enter(self, mode: Mode, now: float) -> None:
         if mode is self.mode:
             return
-        if self._last_estimate is not None and mode in (Mode.HOLD, Mode.POSCTL, Mode.LAND, Mode.ALT_HOLD):
-            self._set_hold(self._last_estimate)
-        if self.mode is Mode.OFFBOARD:
+        if self._last_estimate is not None and mode in (Mode.HOLD, Mode.POSCTL, Mode.LAND, Mode.ALT_HOLD,
+                                                        Mode.GUIDED):
+            self._set_hold(self._last_estimate)  # ArduCopter's GUIDED: velaccel_control_start, stop and hold
+        if self.flies_setpoints:
             q_sp, thrust_norm = self.attitude_target
             roll, pitch, _ = euler_from_quat(q_sp)
             self.loops.reset_velocity(thrust_norm * self.vehicle.max_thrust_n, math.cos(roll) * math.cos(pitch))
@@ -456,7 +512,7 @@ class Autopilot:
             sp.q_nb, sp.thrust = self.attitude_target
             sp.rates_frd_rad_s, sp.rates_only = (0.0, 0.0, 0.0), False
             self.published_at = None
-        self.mode = mode
+        self.mode, self._guided_angle = mode, False
         self._say(6, f"Mode {mode.value}")
 
     def _angle_control_start(self, now: float) -> None:
@@ -584,7 +640,7 @@ class Autopilot:
         else:
             self.landed_state = LandedState.IN_AIR
         if (self.armed and self.landed and self._touchdown_since is not None
-                and self.mode in (Mode.LAND, Mode.HOLD, Mode.TAKEOFF)
+                and self.mode in (Mode.LAND, Mode.HOLD, Mode.TAKEOFF, Mode.GUIDED)
                 and now - self._touchdown_since >= self.config.disarm_after_land_s):
             self.armed = False
             self.failsafe = False
@@ -610,7 +666,7 @@ class Autopilot:
 
     def _attitude_thrust_setpoint(self, now: float, dt: float, est: Estimate):
         mode = self.mode
-        if mode is Mode.OFFBOARD:
+        if self.flies_setpoints:
             sp = self.setpoint
             # a rates-only setpoint is held as the rate controller holds its last one, until a failsafe or timeout
             rates = sp.rates_frd_rad_s
@@ -641,7 +697,10 @@ class Autopilot:
             alt = -est.position_ned_m[2]
             target = (self._hold[0], self._hold[1], -self._takeoff_alt)
             if alt >= self._takeoff_alt - 0.1:
-                self._enter(Mode.HOLD, now)
+                if self.px4:
+                    self._enter(Mode.HOLD, now)  # AUTO.TAKEOFF, then AUTO.LOITER
+                else:
+                    self.mode = self._takeoff_in  # ArduCopter: its mode holds there (GUIDED's takeoff_run)
                 self._hold = target
             vz = -min(self.config.takeoff_speed_m_s, max(0.2, 1.5 * (self._takeoff_alt - alt)))
             vel = self.loops.position(target, est)

@@ -143,6 +143,80 @@ def test_arducopter_flies_nothing_streamed_before_guided_nogps_and_enters_it_lev
     assert math.degrees(sim.plant.state().euler_rad[0]) > 10.0 and ap.setpoints_dropped == 100
 
 
+def _arducopter_on_the_ground() -> SimulatedVehicle:
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality="ardupilot", imu_warmup_s=0.0,
+                                                            arming_delay_s=0.0, spool_time_s=0.0),
+                           ScenarioConfig(), position_ned_m=(0.0, 0.0, 0.0))
+    sim.advance(0.5)
+    return sim
+
+
+def test_arducopter_guided_is_guided_takes_off_in_it_and_flies_attitude_setpoints_in_its_angle_submode():
+    """ArduCopter's GUIDED (4) is its own mode, not LOITER: entered, it reports 4; a NAV_TAKEOFF there climbs in
+    GUIDED's TakeOff submode and holds at the altitude in GUIDED (ModeGuided::takeoff_run); a SET_ATTITUDE_TARGET
+    puts it in the angle submode (ModeGuided::set_angle, angle_control_start) and is flown as GUIDED_NOGPS flies
+    it, GUID_TIMEOUT included, the HEARTBEAT still GUIDED. The SITL mapped GUIDED to its position hold: the
+    HEARTBEAT said LOITER, and the attitude setpoints were dropped."""
+    sim = _arducopter_on_the_ground()
+    ap = sim.autopilot
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.GUIDED)).result == MavResult.ACCEPTED
+    assert ap.custom_mode() == CopterMode.GUIDED
+    assert ap.command(sim.t, MavCmd.COMPONENT_ARM_DISARM, (1,)).result == MavResult.ACCEPTED
+    assert ap.command(sim.t, MavCmd.NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 2.0)).result == MavResult.ACCEPTED
+    for _ in range(80):
+        sim.advance(0.1)
+        assert ap.custom_mode() == CopterMode.GUIDED
+    s = sim.plant.state()
+    assert -s.position_ned_m[2] == pytest.approx(2.0, abs=0.15) and abs(s.velocity_ned_m_s[2]) < 0.1
+    assert ap.command(sim.t, MavCmd.NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 4.0)).result == MavResult.FAILED  # flying
+    rolled = (math.cos(math.radians(5.0)), math.sin(math.radians(5.0)), 0.0, 0.0)  # 10° of roll
+    for _ in range(50):
+        assert ap.on_setpoint(sim.t, rolled, 0.5, (0.0, 0.0, 0.0), 7)  # thrust 0.5: a climb rate of 0
+        sim.advance(0.01)
+    s = sim.plant.state()
+    assert math.degrees(s.euler_rad[0]) == pytest.approx(10.0, abs=1.5) and ap.setpoints_dropped == 0
+    assert ap.flies_setpoints and ap.custom_mode() == CopterMode.GUIDED
+    sim.advance(3.5)  # past GUID_TIMEOUT: level, in GUIDED
+    s = sim.plant.state()
+    assert abs(math.degrees(s.euler_rad[0])) < 1.0 and ap.custom_mode() == CopterMode.GUIDED
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.LOITER)).result == MavResult.ACCEPTED
+    assert ap.custom_mode() == CopterMode.LOITER and not ap.flies_setpoints
+    ap.on_setpoint(sim.t, rolled, 0.5, (0.0, 0.0, 0.0), 7)
+    assert ap.setpoints_dropped == 1  # LOITER is no guided mode
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.GUIDED)).result == MavResult.ACCEPTED
+    assert not ap.flies_setpoints  # back in GUIDED: its position hold until the next setpoint
+
+
+@pytest.mark.parametrize("mode, param3, altitude_m, result, climbs", [
+    (CopterMode.LOITER, 0.0, 2.0, MavResult.ACCEPTED, True),
+    (CopterMode.ALT_HOLD, 1.0, 2.0, MavResult.ACCEPTED, True),
+    (CopterMode.ALT_HOLD, 0.0, 2.0, MavResult.FAILED, False),  # must navigate: ALT_HOLD cannot
+    (CopterMode.STABILIZE, 0.0, 2.0, MavResult.FAILED, False),
+    (CopterMode.GUIDED, 0.0, 0.0, MavResult.FAILED, False),  # not above the vehicle
+    (CopterMode.GUIDED, 0.0, float("nan"), MavResult.FAILED, False),
+    (CopterMode.GUIDED_NOGPS, 0.0, 2.0, MavResult.ACCEPTED, False),  # GUIDED's takeoff, never run
+], ids=["loiter", "alt_hold_pilot_may_navigate", "alt_hold_must_navigate", "stabilize", "not_above", "nan_altitude",
+        "guided_nogps"])
+def test_arducopter_takes_off_only_where_its_modes_have_a_user_takeoff_and_stays_in_the_mode(
+        mode, param3, altitude_m, result, climbs):
+    """Mode::do_user_takeoff (ArduCopter/takeoff.cpp) and each mode's has_user_takeoff (mode.h): LOITER and
+    GUIDED take off, ALT_HOLD only when param3 says the pilot may navigate, STABILIZE never; the altitude must be
+    above the vehicle; GUIDED_NOGPS accepts it and flies on its attitude targets. A takeoff accepted climbs to
+    within 0.15 m of the altitude in 8 s with the HEARTBEAT in the mode asked in, throughout; the SITL took off
+    from any mode, reported GUIDED for it and LOITER once up."""
+    sim = _arducopter_on_the_ground()
+    ap = sim.autopilot
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, mode)).result == MavResult.ACCEPTED
+    assert ap.command(sim.t, MavCmd.NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 2.0)).result == MavResult.FAILED  # disarmed
+    assert ap.command(sim.t, MavCmd.COMPONENT_ARM_DISARM, (1,)).result == MavResult.ACCEPTED
+    assert ap.command(sim.t, MavCmd.NAV_TAKEOFF, (0, 0, param3, 0, 0, 0, altitude_m)).result == result
+    for _ in range(80):
+        sim.advance(0.1)
+        assert ap.custom_mode() == mode
+    altitude = -sim.plant.state().position_ned_m[2]
+    assert altitude == (pytest.approx(2.0, abs=0.15) if climbs else pytest.approx(0.0, abs=0.01))
+
+
 @pytest.mark.parametrize("age_s, loss_timeout_s, granted", [(0.6, None, True), (1.05, None, False),
                                                               (0.6, 0.3, False), (0.25, 0.3, True)])
 def test_px4_grants_offboard_while_the_newest_setpoint_is_younger_than_com_of_loss_t(age_s, loss_timeout_s,

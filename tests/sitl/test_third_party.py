@@ -56,9 +56,10 @@ def _read_until(proc, buffer: list[str], predicate, timeout_s: float) -> bool:
 def sitl_sending_to():
     procs = []
 
-    def start(*links):
+    def start(*links, args: tuple[str, ...] = ()):
         p = subprocess.Popen(
-            [sys.executable, "-m", "sitl.cli", "run", *sum((["--mavlink", x] for x in links), []), "--duration", "120"],
+            [sys.executable, "-m", "sitl.cli", "run", *sum((["--mavlink", x] for x in links), []), "--duration", "120",
+             *args],
             cwd=REPO,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -119,14 +120,26 @@ def test_mavsdk_connects_arms_flies_offboard_attitude_and_rates_and_lands(sitl_s
         m.destroy()
 
 
+def _mavproxy(port: int, tmp_path: Path) -> subprocess.Popen:
+    exe = Path(sys.executable).with_name("mavproxy.py")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, str(exe), f"--master=udpin:127.0.0.1:{port}", "--daemon",
+                             "--non-interactive", f"--state-basedir={tmp_path}"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.terminate()
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
 def test_mavproxy_sees_the_vehicle_its_mode_and_arming(sitl_sending_to, tmp_path):
     mp_port, our_port = free_udp_port(), free_udp_port()
     sitl_sending_to(f"udpout:127.0.0.1:{mp_port}", f"udpin:127.0.0.1:{our_port}")
-    exe = Path(sys.executable).with_name("mavproxy.py")
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    mp = subprocess.Popen([sys.executable, str(exe), f"--master=udpin:127.0.0.1:{mp_port}", "--daemon",
-                           "--non-interactive", f"--state-basedir={tmp_path}"], cwd=tmp_path,
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+    mp = _mavproxy(mp_port, tmp_path)
     out: list[str] = []
     try:
         assert _read_until(mp, out, lambda t: "online system 1" in t and "LOITER" in t, 20), "".join(out)
@@ -138,8 +151,37 @@ def test_mavproxy_sees_the_vehicle_its_mode_and_arming(sitl_sending_to, tmp_path
         assert _read_until(mp, out, lambda t: "TAKEOFF" in t, 10), "".join(out)
         link.close()
     finally:
-        mp.terminate()
-        try:
-            mp.wait(10)
-        except subprocess.TimeoutExpired:
-            mp.kill()
+        _stop(mp)
+
+
+def test_mavproxy_sees_arducopters_guided_kept_through_a_takeoff_and_no_fence_breach(sitl_sending_to, tmp_path):
+    """MAVProxy names an ArduCopter's modes from the HEARTBEAT (pymavlink's mode mapping): GUIDED asked is GUIDED
+    seen, and a NAV_TAKEOFF in GUIDED climbs in it and holds there, GUIDED throughout (ModeGuided::takeoff_run), up
+    to the LAND asked next; the SITL mapped GUIDED to its position hold, whose HEARTBEAT said LOITER. ArduPilot's
+    SYS_STATUS keeps the geofence's health bit with no fence (update_sensor_status_flags); without it MAVProxy
+    announced a "fence breach"."""
+    mp_port, our_port = free_udp_port(), free_udp_port()
+    sitl_sending_to(f"udpout:127.0.0.1:{mp_port}", f"udpin:127.0.0.1:{our_port}",
+                    args=("--personality", "ardupilot", "--imu-warmup", "0"))
+    mp = _mavproxy(mp_port, tmp_path)
+    out: list[str] = []
+    try:
+        assert _read_until(mp, out, lambda t: "online system 1" in t and "STABILIZE" in t, 20), "".join(out)
+        link = VehicleLink(f"udpout:127.0.0.1:{our_port}")
+        assert link.connect(10) is not None
+        assert link.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4).accepted
+        assert _read_until(mp, out, lambda t: "Mode GUIDED" in t, 10), "".join(out)
+        assert link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).accepted
+        assert _read_until(mp, out, lambda t: "ARMED" in t, 10), "".join(out)
+        assert link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0).accepted
+        assert link.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50_000).accepted
+        up = link.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z < -1.85 and abs(m.vz) < 0.1, 20)
+        assert up is not None
+        assert link.command(M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0).accepted
+        assert _read_until(mp, out, lambda t: "Mode LAND" in t, 10), "".join(out)
+        text = "".join(out)
+        between = text[text.index("Mode GUIDED"):text.index("Mode LAND")]
+        assert "LOITER" not in between and "fence breach" not in text, text
+        link.close()
+    finally:
+        _stop(mp)
