@@ -658,6 +658,8 @@ def test_a_signed_flight_and_an_unsigned_companion_refused(flight, tmp_path):
     r, _ = g.fly("--controller", "pid", "--quiet", mission="hover", report="unsigned", timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "signs its MAVLink frames" in r.stdout + r.stderr and "--signing-key-file" in r.stdout + r.stderr
+    # said at its first command unanswered (SET_MESSAGE_INTERVAL), not after OFFBOARD's last try (40 s on)
+    assert "its SET_MESSAGE_INTERVAL went unanswered" in r.stdout + r.stderr, r.stdout + r.stderr
 
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])

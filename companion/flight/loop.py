@@ -57,7 +57,7 @@ from companion.flight.offboard import (
     OffboardMachine,
     Phase,
 )
-from companion.flight.profiles import TYPE_MASK_IGNORE_RATES, Profile, Px4Profile
+from companion.flight.profiles import COMMAND_MESSAGES, TYPE_MASK_IGNORE_RATES, Profile, Px4Profile
 from companion.flight.recorder import FlightRecorder
 from companion.flight.safety import LimitCycleDetector, TouchdownMonitor
 from companion.flight.view import AUTOPILOT_COMPONENT, MAX_CLOCK_STEP_MS, VehicleTelemetry
@@ -391,6 +391,10 @@ class FlightLoop:
         answered = self._answered_at(now, msgs, answers, clock_before)
         outcome = self.commands.check(answered, answers)
         if outcome is not None:
+            if outcome.reply is None and self._unsigned_to_a_signing_vehicle():
+                # it drops every unsigned frame: say so now, not after every command has run out of tries
+                what = COMMAND_MESSAGES.get(outcome.name, outcome.name)
+                machine.refuse(f"its {what} went unanswered ({outcome.tries} tries)")
             machine.on_result(answered, outcome.name, outcome.accepted)
         if not self._due(now, new_position or vehicle_time_moved):
             return None
@@ -1032,10 +1036,16 @@ class FlightLoop:
         level = tilt_rad((a.q1, a.q2, a.q3, a.q4)) < math.radians(15.0)
         return mission.start[2] - p.z < self.config.touchdown.touchdown_altitude_m and abs(p.vz) < 0.2 and level
 
+    def _unsigned_to_a_signing_vehicle(self) -> bool:
+        """The vehicle's frames came in signed while the companion signs nothing (no key): it drops ours. (Another
+        system's signed frames, a ground station's that ArduPilot routes, say nothing of the vehicle.)"""
+        codec = getattr(self.link, "codec", None)
+        return (codec is not None and not codec.signing and self.telemetry.system_id is not None
+                and self.telemetry.system_id in codec.signed_systems)
+
     def _result(self, code: int, message: str) -> FlightResult:
         self._restore_params()
-        codec = getattr(self.link, "codec", None)
-        if code != EXIT_OK and codec is not None and not codec.signing and codec.signed_seen:
+        if code != EXIT_OK and self._unsigned_to_a_signing_vehicle():
             # a vehicle that signs its frames drops ours, unsigned: the commands went unanswered
             message = ("the vehicle signs its MAVLink frames (MAVLink 2 signing) and ignores unsigned ones: fly "
                        f"with --signing-key-file PATH ([link] signing_key_file); {message}")

@@ -22,10 +22,14 @@ from mavlink_bridge.mavlink.modes import CopterMode, MavAutopilot, MavCmd, Px4Ma
 from mavlink_bridge.mavlink.wire import mavlink as M
 
 __all__ = ["Profile", "Px4Profile", "ArduCopterProfile", "PROFILES", "AUTOPILOT_PROFILES", "profile_for",
-           "TYPE_MASK_IGNORE_RATES"]
+           "TYPE_MASK_IGNORE_RATES", "COMMAND_MESSAGES"]
 
 TYPE_MASK_IGNORE_RATES = 0b111
 """SET_ATTITUDE_TARGET type_mask bits 0–2: ignore the body-rate feed-forward (level and idle setpoints)."""
+COMMAND_MESSAGES = {"intervals": "SET_MESSAGE_INTERVAL", "offboard": "DO_SET_MODE (the offboard mode)",
+                    "arm": "COMPONENT_ARM_DISARM (arm)", "disarm": "COMPONENT_ARM_DISARM (disarm)",
+                    "disarm_force": "COMPONENT_ARM_DISARM (forced disarm)", "land": "NAV_LAND", "params": "PARAM_SET"}
+"""What each command of :meth:`Profile.command` sends, by its name (for the messages that name it)."""
 FORCE_DISARM = 21196.0
 """MAV_CMD_COMPONENT_ARM_DISARM param2: disarm whatever the vehicle's own checks say (PX4 and ArduPilot)."""
 GUID_OPTIONS_THRUST_IS_THROTTLE = 8

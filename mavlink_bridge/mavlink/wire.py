@@ -74,6 +74,7 @@ class Codec:
         if signing is not None:
             signing.attach(self.mav)
         self.signed_seen = 0  # signed frames received (a vehicle that signs, when we have no key)
+        self.signed_systems: set[int] = set()  # the systems they came from (at most 256 ids)
 
     def encode(self, msg) -> bytes:
         """Pack a pymavlink message object with our identity (and signature)."""
@@ -111,6 +112,7 @@ class Codec:
             if not self.signing and len(m.get_msgbuf()) > 13 and m.get_msgbuf()[0] == 0xFD and \
                     m.get_msgbuf()[2] & 0x01:
                 self.signed_seen += 1
+                self.signed_systems.add(m.get_srcSystem())
             out.append(m)
         if not stream and mav.buf_len() > 0:  # a truncated frame left over in a datagram
             st.malformed += 1

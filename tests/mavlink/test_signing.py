@@ -82,6 +82,7 @@ def test_unsigned_and_wrongly_signed_frames_are_dropped_and_counted():
     plain = Codec(3, 1)
     assert len(_received(plain, _frame(Codec(1, 1, signing=Signing(KEY))))) == 1
     assert plain.signed_seen == 1  # a vehicle that signs, heard without a key
+    assert plain.signed_systems == {1}, plain.signed_systems  # and which system signs
 
 
 def test_key_files(tmp_path):
