@@ -21,9 +21,10 @@ demo: $(STAMP)
 test: lint
 	$(BIN)/python -m pytest
 
-# the unit tier: no flights, no processes (under 30 s)
+# the unit tier: no flights, no processes (under 30 s), on two workers (pytest-xdist); `make test` runs
+# everything in one process, in order: the flights' real-time checks share the machine with nothing else
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow" -q
+	$(BIN)/python -m pytest -m "not slow" -q -n 2
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
