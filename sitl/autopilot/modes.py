@@ -84,7 +84,10 @@ class AutopilotConfig:
     personality: str = param("px4", choices=("px4", "ardupilot"))
     offboard_loss_timeout_s: float = param(1.0, unit="s", gt=0.0, max=60.0, doc="COM_OF_LOSS_T")
     offboard_loss_action: str = param("land", choices=("land", "hold"), doc="COM_OBL_RC_ACT")
-    land_speed_m_s: float = param(0.7, unit="m/s", gt=0.0, max=5.0, doc="MPC_LAND_SPEED")
+    land_speed_m_s: float | None = param(
+        None, unit="m/s", gt=0.0, max=5.0,
+        doc="LAND's descent speed (MPC_LAND_SPEED, LAND_SPEED); unset: the personality's (LAND_SPEED_M_S: PX4's 0.7 "
+            "m/s, ArduCopter's 50 cm/s)")
     takeoff_speed_m_s: float = param(1.0, unit="m/s", gt=0.0, max=5.0, doc="MPC_TKO_SPEED")
     takeoff_altitude_m: float = param(2.5, unit="m", gt=0.0, max=100.0, doc="MIS_TAKEOFF_ALT")
     disarm_after_land_s: float = param(2.0, unit="s", min=0.0, max=60.0, doc="COM_DISARM_LAND")
@@ -138,6 +141,10 @@ PARAMETERS: dict[str, dict[str, tuple[float, float, bool]]] = {
 }
 """The SITL's parameters with their ranges; the autopilot flies with their values (land speed, the
 offboard-loss timeout or GUID_TIMEOUT, the takeoff altitude, GUID_OPTIONS)."""
+LAND_SPEED_M_S = {"px4": 0.7, "ardupilot": 0.5}
+"""Each personality's LAND descent speed, m/s, when :attr:`AutopilotConfig.land_speed_m_s` leaves it unset: PX4's
+MPC_LAND_SPEED (0.7, mc_pos_control_params.c), ArduCopter's LAND_SPEED (50 cm/s, LAND_SPEED in ArduCopter/config.h;
+below LAND_ALT_LOW, 10 m, where the SITL's vehicles land)."""
 ARDUCOPTER_LAND_DETECTOR_S = 1.0
 """ArduCopter's LAND_DETECTOR_TRIGGER_SEC (ArduCopter/config.h)."""
 FEEDFORWARD_STALE_S = 0.1
@@ -202,14 +209,15 @@ class Autopilot:
         self.landed_state = LandedState.ON_GROUND
         self.setpoint = _Setpoint()
         self.events: list[tuple[int, str]] = []  # (MAV_SEVERITY, text) to be sent as STATUSTEXT
+        land_speed = config.land_speed_m_s or LAND_SPEED_M_S[config.personality]
         self.params: dict[str, float] = ({"COM_OF_LOSS_T": config.offboard_loss_timeout_s,
-                                          "MPC_LAND_SPEED": config.land_speed_m_s,
+                                          "MPC_LAND_SPEED": land_speed,
                                           "MIS_TAKEOFF_ALT": config.takeoff_altitude_m,
                                           "MPC_THR_HOVER": self.hover_thrust} if self.px4 else
                                          {"GUID_OPTIONS": 0.0, "MOT_THST_HOVER": self.hover_thrust,
                                           "WPNAV_SPEED_UP": config.climb_rate_max_m_s * 100.0,
                                           "WPNAV_SPEED_DN": config.descent_rate_max_m_s * 100.0,
-                                          "LAND_SPEED": config.land_speed_m_s * 100.0,
+                                          "LAND_SPEED": land_speed * 100.0,
                                           "GUID_TIMEOUT": config.guided_timeout_s})
         # ArduCopter's guided_angle_state.use_thrust: the last setpoint's thrust is throttle (GUID_OPTIONS bit 3 when
         # it arrived); cleared by GUID_TIMEOUT, kept over a mode change (a static of ArduCopter/mode_guided.cpp)

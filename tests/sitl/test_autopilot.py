@@ -442,6 +442,27 @@ def test_land_descends_at_its_speed_with_a_payload_and_a_vertical_wind():
     assert max(speeds) <= land + 0.3, (max(speeds), land)  # 23 % heavier than expected, pushed down by 1/8 g
 
 
+@pytest.mark.parametrize("personality, configured, expected_m_s", [("px4", None, 0.7), ("ardupilot", None, 0.5),
+                                                                     ("ardupilot", 0.9, 0.9)])
+def test_land_descends_at_each_autopilots_default_speed_unless_configured(personality, configured, expected_m_s):
+    """LAND's descent, 5 m up: PX4's MPC_LAND_SPEED 0.7 m/s, ArduCopter's LAND_SPEED 50 cm/s (config.h) by default,
+    the autopilot TOML's ``land_speed_m_s`` when given; the parameter reads the same (m/s, cm/s). The
+    ArduPilot personality descended at PX4's 0.7 m/s."""
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(personality=personality, imu_warmup_s=0.0,
+                                                            land_speed_m_s=configured),
+                           ScenarioConfig(), position_ned_m=(0.0, 0.0, -5.0))
+    ap = sim.autopilot
+    ap.armed = True  # already flying (started in the air)
+    sim.advance(0.01)
+    mode = (1, 4, 6) if personality == "px4" else (1, CopterMode.LAND)  # AUTO.LAND, LAND
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, mode).result == MavResult.ACCEPTED and ap.mode is Mode.LAND
+    sim.advance(3.0)  # settled on its descent, still 1 m up or more
+    assert -sim.plant.state().position_ned_m[2] > 1.0
+    assert sim.plant.state().velocity_ned_m_s[2] == pytest.approx(expected_m_s, abs=0.05)
+    stored = ap.params["MPC_LAND_SPEED"] if personality == "px4" else ap.params["LAND_SPEED"] / 100.0
+    assert stored == pytest.approx(expected_m_s)
+
+
 def test_arducopters_land_detector_needs_low_throttle_for_a_second():
     sim = _guided_nogps(8)
     ap = sim.autopilot
