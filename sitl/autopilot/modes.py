@@ -383,17 +383,44 @@ class Autopilot:
             self._enter(Mode.LAND, now)
             return CommandResult(MavResult.ACCEPTED)
         if command == MavCmd.NAV_TAKEOFF:
-            if math.isfinite(p[6]) and p[6] > MAX_TAKEOFF_ALTITUDE_M:  # the SITL's own bound, both personalities
-                return CommandResult(MavResult.DENIED,
-                                     f"Takeoff denied: {p[6]:.3g} m is beyond {MAX_TAKEOFF_ALTITUDE_M:.0f} m")
-            if not self.px4:
-                return self._copter_takeoff(p)
-            if not self.armed:
-                return CommandResult(MavResult.DENIED, "Takeoff denied: disarmed")
-            self._takeoff_alt = p[6] if math.isfinite(p[6]) and p[6] > 0 else self.takeoff_altitude_m
-            self._enter(Mode.TAKEOFF, now)
-            return CommandResult(MavResult.ACCEPTED)
+            return self._px4_takeoff(now, p) if self.px4 else self._copter_takeoff(p)
         return CommandResult(MavResult.UNSUPPORTED)
+
+    @staticmethod
+    def _beyond_the_takeoff_bound(altitude_m: float) -> CommandResult | None:
+        """The SITL's own bound on a takeoff's altitude above home (neither autopilot has one): DENIED beyond it."""
+        if altitude_m <= MAX_TAKEOFF_ALTITUDE_M:
+            return None
+        return CommandResult(MavResult.DENIED,
+                             f"Takeoff denied: {altitude_m:.3g} m above home is beyond {MAX_TAKEOFF_ALTITUDE_M:.0f} m")
+
+    def _altitude_m(self) -> float:
+        """The vehicle's altitude above home (the NED origin), m; 0 before the first estimate."""
+        est = self._last_estimate
+        return -est.position_ned_m[2] if est else 0.0
+
+    def _px4_takeoff(self, now: float, p: list[float]) -> CommandResult:
+        """PX4's MAV_CMD_NAV_TAKEOFF. Commander only changes the mode (``_user_mode_intention.change(
+        NAVIGATION_STATE_AUTO_TAKEOFF)``, src/modules/commander/Commander.cpp): ACCEPTED disarmed too, and arming in
+        AUTO.TAKEOFF then takes off (PX4's own ``commander takeoff`` sends NAV_TAKEOFF, then the arming). Navigator
+        (``Takeoff::set_takeoff_position``, src/modules/navigator/takeoff.cpp) climbs to param7, an altitude AMSL,
+        but to MIS_TAKEOFF_ALT above the vehicle at least: "Using minimum takeoff altitude", critical when param7
+        asked lower (by more than 0.1 m), info when it asked none (NaN). QGroundControl's takeoff
+        (``PX4FirmwarePlugin::guidedModeTakeoff``) sends param7 AMSL and arms once it is accepted: the SITL read
+        param7 as metres above home ("beyond 100 m") and refused a disarmed takeoff."""
+        minimum_m = self._altitude_m() + self.takeoff_altitude_m
+        asked_m = p[6] - self.config.home_alt_m if math.isfinite(p[6]) else -math.inf
+        target_m = max(asked_m, minimum_m)
+        denied = self._beyond_the_takeoff_bound(target_m)
+        if denied is not None:
+            return denied
+        if not math.isfinite(asked_m):
+            self._say(6, f"Using minimum takeoff altitude: {self.takeoff_altitude_m:.2f} m")
+        elif asked_m < minimum_m - 0.1:
+            self._say(2, f"Using minimum takeoff altitude: {self.takeoff_altitude_m:.2f} m")
+        self._takeoff_alt = target_m
+        self._enter(Mode.TAKEOFF, now)
+        return CommandResult(MavResult.ACCEPTED)
 
     def _copter_takeoff(self, p: list[float]) -> CommandResult:
         """ArduCopter's MAV_CMD_NAV_TAKEOFF (``GCS_MAVLINK_Copter::handle_MAV_CMD_NAV_TAKEOFF``, then
@@ -413,10 +440,11 @@ class Autopilot:
         if not (self.mode in (Mode.GUIDED, Mode.HOLD, Mode.OFFBOARD)
                 or (self.mode is Mode.ALT_HOLD and not must_navigate)):
             return CommandResult(MavResult.FAILED, f"Takeoff denied: no takeoff in {self.mode.value}")
-        est = self._last_estimate
-        altitude_m = -est.position_ned_m[2] if est else 0.0
-        if not (math.isfinite(p[6]) and p[6] > altitude_m):
+        if not (math.isfinite(p[6]) and p[6] > self._altitude_m()):
             return CommandResult(MavResult.FAILED, f"Takeoff denied: {p[6]!r} m is not above the vehicle")
+        denied = self._beyond_the_takeoff_bound(p[6])
+        if denied is not None:
+            return denied
         if self.mode is not Mode.OFFBOARD:
             self._takeoff_alt, self._takeoff_in, self._guided_angle = p[6], self.mode, False
             self.mode = Mode.TAKEOFF  # no mode change is reported: the takeoff is the mode's own
@@ -450,8 +478,8 @@ class Autopilot:
                                  "Switching to Offboard rejected: no setpoint stream")
         if mode is Mode.LAND and not self.armed:
             return CommandResult(MavResult.DENIED, "Land denied: disarmed")
-        if mode is Mode.TAKEOFF and not self.armed:
-            return CommandResult(MavResult.DENIED, "Takeoff denied: disarmed")
+        if mode is Mode.TAKEOFF and self.mode is not Mode.TAKEOFF:  # PX4's AUTO.TAKEOFF asked as a mode:
+            return self._px4_takeoff(now, [math.nan] * 7)  # NAV_TAKEOFF's with no altitude (takeoff.cpp)
         if self.mode is Mode.TAKEOFF and mode is self._takeoff_in and not self.px4:
             return CommandResult(MavResult.ACCEPTED)  # the mode it is in (set_mode to the same mode does nothing)
         self._enter(mode, now)

@@ -288,6 +288,34 @@ def test_an_absurd_quaternion_is_refused_not_normalised():
     assert ap.on_setpoint(0.0, (1.0, 0.005, 0.0, 0.0), 0.5, (0.0, 0.0, 0.0), 7)  # float noise: fine
 
 
+HOME_ALT_M = AutopilotConfig().home_alt_m
+
+
+@pytest.mark.parametrize("param7, altitude_m, said", [
+    (float("nan"), 2.5, (6, "Using minimum takeoff altitude: 2.50 m")),  # MAVSDK's: MIS_TAKEOFF_ALT
+    (HOME_ALT_M + 5.0, 5.0, None),  # QGC's: an altitude AMSL
+    (HOME_ALT_M + 1.0, 2.5, (2, "Using minimum takeoff altitude: 2.50 m")),  # raised, and said so
+    (1.5, 2.5, (2, "Using minimum takeoff altitude: 2.50 m")),  # 1.5 m AMSL: far below home
+], ids=["nan", "amsl_5_m_up", "amsl_1_m_up", "amsl_1.5_m"])
+def test_px4_takes_off_disarmed_then_armed_to_param7_amsl_and_mis_takeoff_alt_up_at_least(param7, altitude_m, said):
+    """PX4's NAV_TAKEOFF changes the mode alone (Commander.cpp: ACCEPTED disarmed; the arming then takes off, as
+    PX4's ``commander takeoff`` does) and climbs to param7, AMSL, raised to MIS_TAKEOFF_ALT (2.5 m) above the
+    vehicle with a "Using minimum takeoff altitude" (Navigator's takeoff.cpp). The SITL DENIED it disarmed and read
+    param7 as metres above home: QGC's takeoff, 490 m AMSL, was "beyond 100 m"."""
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), ScenarioConfig(), position_ned_m=(0.0, 0.0, 0.0))
+    ap = sim.autopilot
+    sim.advance(0.5)
+    assert ap.command(sim.t, MavCmd.NAV_TAKEOFF, (0, 0, 0, 0, math.nan, math.nan, param7)).result \
+        == MavResult.ACCEPTED
+    assert ap.mode is Mode.TAKEOFF and not ap.armed
+    assert (said in ap.events) if said else not any("minimum takeoff" in text for _, text in ap.events)
+    sim.advance(1.0)  # disarmed in AUTO.TAKEOFF: nothing flies
+    assert sim.plant.state().position_ned_m[2] == pytest.approx(0.0, abs=1e-6)
+    assert ap.command(sim.t, MavCmd.COMPONENT_ARM_DISARM, (1,)).result == MavResult.ACCEPTED
+    sim.advance(altitude_m / ap.config.takeoff_speed_m_s + 4.0)
+    assert -sim.plant.state().position_ned_m[2] == pytest.approx(altitude_m, abs=0.15) and ap.mode is Mode.HOLD
+
+
 def test_a_takeoff_altitude_beyond_the_maximum_is_denied_with_the_reason():
     ap = _px4()
     ap.command(0.0, MavCmd.COMPONENT_ARM_DISARM, (1.0,))

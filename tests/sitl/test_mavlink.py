@@ -477,7 +477,7 @@ def test_fuzz_flood_keeps_the_vehicle_hovering(sitl_factory):
     s = sitl_factory("--speed", "1", "--start-ned", "0,0,0")
     link = s.link()
     link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.5)
+    link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, math.nan, math.nan, math.nan)  # to MIS_TAKEOFF_ALT, 2.5 m
     hold = link.wait(lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == HOLD
                      and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 10)
     assert hold is not None
@@ -507,7 +507,7 @@ def test_fuzz_flood_keeps_the_vehicle_hovering(sitl_factory):
     assert st.errors_comm >= 0.5 * sent  # most of the garbage is accounted for (some mutations stay valid)
     link.drain()
     lpn = link.wait("LOCAL_POSITION_NED", 2)
-    assert lpn.z == pytest.approx(-1.5, abs=0.15)  # still hovering where it was
+    assert lpn.z == pytest.approx(-2.5, abs=0.15)  # still hovering where it was
     hb = link.wait("HEARTBEAT", 2)
     assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == HOLD
 
