@@ -1,4 +1,6 @@
 """Unmodified third-party clients drive the SITL: MAVSDK 4.x (its native core) and MAVProxy."""
+import contextlib
+import math
 import os
 import select
 import subprocess
@@ -136,22 +138,34 @@ def _stop(proc: subprocess.Popen) -> None:
         proc.kill()
 
 
-def test_mavproxy_sees_the_vehicle_its_mode_and_arming(sitl_sending_to, tmp_path):
+@contextlib.contextmanager
+def _mavproxy_watching(sitl_sending_to, tmp_path: Path, first_mode: str, args: tuple[str, ...] = ()):
+    """A SITL sending to MAVProxy and to a link of ours; yields ``(mavproxy, its output so far, our link)`` once
+    MAVProxy has the vehicle online in ``first_mode``."""
     mp_port, our_port = free_udp_port(), free_udp_port()
-    sitl_sending_to(f"udpout:127.0.0.1:{mp_port}", f"udpin:127.0.0.1:{our_port}")
+    sitl_sending_to(f"udpout:127.0.0.1:{mp_port}", f"udpin:127.0.0.1:{our_port}", args=args)
     mp = _mavproxy(mp_port, tmp_path)
     out: list[str] = []
     try:
-        assert _read_until(mp, out, lambda t: "online system 1" in t and "LOITER" in t, 20), "".join(out)
+        assert _read_until(mp, out, lambda t: "online system 1" in t and first_mode in t, 20), "".join(out)
         link = VehicleLink(f"udpout:127.0.0.1:{our_port}")
         assert link.connect(10) is not None
-        link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        assert _read_until(mp, out, lambda t: "ARMED" in t, 10), "".join(out)
-        link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0)
-        assert _read_until(mp, out, lambda t: "TAKEOFF" in t, 10), "".join(out)
+        yield mp, out, link
         link.close()
     finally:
         _stop(mp)
+
+
+def test_mavproxy_sees_the_vehicle_its_mode_a_takeoff_asked_disarmed_and_the_arming(sitl_sending_to, tmp_path):
+    """PX4's order as QGroundControl sends it: NAV_TAKEOFF disarmed (AUTO.TAKEOFF, and Navigator's "Using minimum
+    takeoff altitude" for param7 NaN), then the arming; MAVProxy sees each."""
+    with _mavproxy_watching(sitl_sending_to, tmp_path, "LOITER") as (mp, out, link):
+        nan = math.nan
+        assert link.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, nan, nan, nan).accepted
+        assert _read_until(mp, out, lambda t: "TAKEOFF" in t and "Using minimum takeoff altitude" in t, 10), \
+            "".join(out)
+        assert link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).accepted
+        assert _read_until(mp, out, lambda t: "ARMED" in t, 10), "".join(out)
 
 
 def test_mavproxy_sees_arducopters_guided_kept_through_a_takeoff_and_no_fence_breach(sitl_sending_to, tmp_path):
@@ -160,15 +174,8 @@ def test_mavproxy_sees_arducopters_guided_kept_through_a_takeoff_and_no_fence_br
     to the LAND asked next; the SITL mapped GUIDED to its position hold, whose HEARTBEAT said LOITER. ArduPilot's
     SYS_STATUS keeps the geofence's health bit with no fence (update_sensor_status_flags); without it MAVProxy
     announced a "fence breach"."""
-    mp_port, our_port = free_udp_port(), free_udp_port()
-    sitl_sending_to(f"udpout:127.0.0.1:{mp_port}", f"udpin:127.0.0.1:{our_port}",
-                    args=("--personality", "ardupilot", "--imu-warmup", "0"))
-    mp = _mavproxy(mp_port, tmp_path)
-    out: list[str] = []
-    try:
-        assert _read_until(mp, out, lambda t: "online system 1" in t and "STABILIZE" in t, 20), "".join(out)
-        link = VehicleLink(f"udpout:127.0.0.1:{our_port}")
-        assert link.connect(10) is not None
+    with _mavproxy_watching(sitl_sending_to, tmp_path, "STABILIZE",
+                            ("--personality", "ardupilot", "--imu-warmup", "0")) as (mp, out, link):
         assert link.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4).accepted
         assert _read_until(mp, out, lambda t: "Mode GUIDED" in t, 10), "".join(out)
         assert link.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).accepted
@@ -182,6 +189,3 @@ def test_mavproxy_sees_arducopters_guided_kept_through_a_takeoff_and_no_fence_br
         text = "".join(out)
         between = text[text.index("Mode GUIDED"):text.index("Mode LAND")]
         assert "LOITER" not in between and "fence breach" not in text, text
-        link.close()
-    finally:
-        _stop(mp)
