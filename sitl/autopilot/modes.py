@@ -377,8 +377,8 @@ class Autopilot:
             return CommandResult(MavResult.DENIED, "arm: param1 must be 0 or 1")
         if command == MavCmd.DO_SET_MODE:
             return self._set_mode_cmd(now, p)
-        if command == MavCmd.NAV_LAND:
-            if not self.armed:  # landed and armed is fine: LAND then disarms after touchdown (PX4)
+        if command == MavCmd.NAV_LAND:  # ArduCopter's: set_mode(LAND), disarmed too (as in _set_mode_cmd)
+            if not self.armed and self.px4:  # landed and armed is fine: LAND then disarms after touchdown (PX4)
                 return CommandResult(MavResult.DENIED, "Land denied: disarmed")
             self._enter(Mode.LAND, now)
             return CommandResult(MavResult.ACCEPTED)
@@ -476,7 +476,9 @@ class Autopilot:
         if mode is Mode.OFFBOARD and self.px4 and not self.offboard_stream_ok(now):
             return CommandResult(MavResult.TEMPORARILY_REJECTED,
                                  "Switching to Offboard rejected: no setpoint stream")
-        if mode is Mode.LAND and not self.armed:
+        if mode is Mode.LAND and not self.armed and self.px4:
+            # ArduCopter enters any mode disarmed (Copter::set_mode: "allow switching to any mode if disarmed. We
+            # rely on the arming check to perform"), and then refuses to arm in LAND (_arm)
             return CommandResult(MavResult.DENIED, "Land denied: disarmed")
         if mode is Mode.TAKEOFF and self.mode is not Mode.TAKEOFF:  # PX4's AUTO.TAKEOFF asked as a mode:
             return self._px4_takeoff(now, [math.nan] * 7)  # NAV_TAKEOFF's with no altitude (takeoff.cpp)
@@ -490,6 +492,10 @@ class Autopilot:
     def _arm(self, now: float, force: bool) -> CommandResult:
         if self.armed:
             return CommandResult(MavResult.ACCEPTED)
+        if not (self.px4 or force) and self.mode is Mode.LAND:
+            # AP_Arming_Copter::arm_checks: "%s mode not armable" unless flightmode->allows_arming (ModeLand's
+            # false): a vehicle a LAND put down stays in it, and is not armed until another mode is asked
+            return CommandResult(MavResult.FAILED, "Arm: LAND mode not armable")
         reason = None if force else self.prearm_failure(now)
         if reason is not None:
             prefix = "Arming denied: " if self.px4 else "PreArm: "

@@ -187,6 +187,21 @@ def test_arducopter_guided_is_guided_takes_off_in_it_and_flies_attitude_setpoint
     assert not ap.flies_setpoints  # back in GUIDED: its position hold until the next setpoint
 
 
+def test_arducopter_does_not_arm_in_land():
+    """ArduCopter enters any mode disarmed (Copter::set_mode), LAND too, and AP_Arming_Copter::arm_checks then
+    refuses a mode that does not allow arming (ModeLand::allows_arming is false): "Arm: LAND mode not armable",
+    MAV_RESULT_FAILED; armed once another mode is asked. The SITL DENIED LAND disarmed and armed in it."""
+    sim = _arducopter_on_the_ground()
+    ap = sim.autopilot
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.LAND)).result == MavResult.ACCEPTED
+    assert ap.mode is Mode.LAND and ap.custom_mode() == CopterMode.LAND
+    assert ap.command(sim.t, MavCmd.NAV_LAND, ()).result == MavResult.ACCEPTED  # set_mode(LAND): where it is
+    res = ap.command(sim.t, MavCmd.COMPONENT_ARM_DISARM, (1,))
+    assert res.result == MavResult.FAILED and res.text == "Arm: LAND mode not armable" and not ap.armed
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, CopterMode.LOITER)).result == MavResult.ACCEPTED
+    assert ap.command(sim.t, MavCmd.COMPONENT_ARM_DISARM, (1,)).result == MavResult.ACCEPTED and ap.armed
+
+
 @pytest.mark.parametrize("mode, param3, altitude_m, result, climbs", [
     (CopterMode.LOITER, 0.0, 2.0, MavResult.ACCEPTED, True),
     (CopterMode.ALT_HOLD, 1.0, 2.0, MavResult.ACCEPTED, True),
