@@ -437,16 +437,16 @@ class Autopilot:
         if not self.landed:
             return CommandResult(MavResult.FAILED, "Takeoff denied: already flying")
         must_navigate = p[2] == 0.0  # is_zero(param3)
-        if not (self.mode in (Mode.GUIDED, Mode.HOLD, Mode.OFFBOARD)
-                or (self.mode is Mode.ALT_HOLD and not must_navigate)):
-            return CommandResult(MavResult.FAILED, f"Takeoff denied: no takeoff in {self.mode.value}")
+        mode = self._takeoff_in if self.mode is Mode.TAKEOFF else self.mode  # a takeoff not off the ground yet
+        if not (mode in (Mode.GUIDED, Mode.HOLD, Mode.OFFBOARD) or (mode is Mode.ALT_HOLD and not must_navigate)):
+            return CommandResult(MavResult.FAILED, f"Takeoff denied: no takeoff in {mode.value}")
         if not (math.isfinite(p[6]) and p[6] > self._altitude_m()):
             return CommandResult(MavResult.FAILED, f"Takeoff denied: {p[6]!r} m is not above the vehicle")
         denied = self._beyond_the_takeoff_bound(p[6])
         if denied is not None:
             return denied
-        if self.mode is not Mode.OFFBOARD:
-            self._takeoff_alt, self._takeoff_in, self._guided_angle = p[6], self.mode, False
+        if mode is not Mode.OFFBOARD:
+            self._takeoff_alt, self._takeoff_in, self._guided_angle = p[6], mode, False
             self.mode = Mode.TAKEOFF  # no mode change is reported: the takeoff is the mode's own
         return CommandResult(MavResult.ACCEPTED)
 
