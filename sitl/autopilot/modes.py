@@ -377,9 +377,9 @@ class Autopilot:
             return CommandResult(MavResult.DENIED, "arm: param1 must be 0 or 1")
         if command == MavCmd.DO_SET_MODE:
             return self._set_mode_cmd(now, p)
-        if command == MavCmd.NAV_LAND:  # ArduCopter's: set_mode(LAND), disarmed too (as in _set_mode_cmd)
-            if not self.armed and self.px4:  # landed and armed is fine: LAND then disarms after touchdown (PX4)
-                return CommandResult(MavResult.DENIED, "Land denied: disarmed")
+        if command == MavCmd.NAV_LAND:  # a mode change, disarmed too (as in _set_mode_cmd)
+            if self.px4:  # Commander.cpp, on the mode intention taken
+                self._say(6, "Landing at current position")
             self._enter(Mode.LAND, now)
             return CommandResult(MavResult.ACCEPTED)
         if command == MavCmd.NAV_TAKEOFF:
@@ -476,10 +476,11 @@ class Autopilot:
         if mode is Mode.OFFBOARD and self.px4 and not self.offboard_stream_ok(now):
             return CommandResult(MavResult.TEMPORARILY_REJECTED,
                                  "Switching to Offboard rejected: no setpoint stream")
-        if mode is Mode.LAND and not self.armed and self.px4:
-            # ArduCopter enters any mode disarmed (Copter::set_mode: "allow switching to any mode if disarmed. We
-            # rely on the arming check to perform"), and then refuses to arm in LAND (_arm)
-            return CommandResult(MavResult.DENIED, "Land denied: disarmed")
+        # LAND disarmed is a mode like any: ArduCopter enters any mode disarmed (Copter::set_mode: "allow switching
+        # to any mode if disarmed. We rely on the arming check to perform"), as PX4 does (UserModeIntention::change:
+        # "Always allow mode change while disarmed"), and both then refuse to arm in it (_arm, prearm_failure).
+        # PX4's OFFBOARD, which that rule lets in disarmed too, is still refused above without a stream: what
+        # PX4's failsafe state machine then shows disarmed, with no offboard signal, is not modelled
         if mode is Mode.TAKEOFF and self.mode is not Mode.TAKEOFF:  # PX4's AUTO.TAKEOFF asked as a mode:
             return self._px4_takeoff(now, [math.nan] * 7)  # NAV_TAKEOFF's with no altitude (takeoff.cpp)
         if self.mode is Mode.TAKEOFF and mode is self._takeoff_in and not self.px4:
@@ -499,7 +500,8 @@ class Autopilot:
         reason = None if force else self.prearm_failure(now)
         if reason is not None:
             prefix = "Arming denied: " if self.px4 else "PreArm: "
-            result = MavResult.DENIED if self.px4 else MavResult.FAILED
+            # PX4's Commander answers a refused arming (arming_res == TRANSITION_DENIED) TEMPORARILY_REJECTED
+            result = MavResult.TEMPORARILY_REJECTED if self.px4 else MavResult.FAILED
             return CommandResult(result, prefix + reason)
         self.armed = True
         self._armed_at, self._flown_since_arm = now, False
@@ -525,13 +527,16 @@ class Autopilot:
                 return "vehicle not level"
         if self.px4 and self.mode is Mode.OFFBOARD and not self.offboard_stream_ok(now):
             return "no offboard setpoint stream"
+        if self.px4 and self.mode is Mode.LAND:  # mode_req_prevent_arming (ModeUtil/mode_requirements.cpp)
+            return "Mode not suitable for arming"  # ModeChecks::checkArmingRequirement (modeCheck.cpp)
         return None
 
     def _disarm(self, force: bool) -> CommandResult:
         if not self.armed:
             return CommandResult(MavResult.ACCEPTED)
-        if not self.landed and not force:
-            return CommandResult(MavResult.DENIED, "Disarming denied: not landed")
+        if not self.landed and not force:  # PX4: TEMPORARILY_REJECTED, as a refused arming (Commander.cpp)
+            result = MavResult.TEMPORARILY_REJECTED if self.px4 else MavResult.DENIED
+            return CommandResult(result, "Disarming denied: not landed")
         self.armed = False
         self.failsafe = False
         self._say(6, "Disarmed")

@@ -187,6 +187,26 @@ def test_arducopter_guided_is_guided_takes_off_in_it_and_flies_attitude_setpoint
     assert not ap.flies_setpoints  # back in GUIDED: its position hold until the next setpoint
 
 
+def test_px4_enters_land_disarmed_refuses_to_arm_in_it_and_answers_a_refused_arming_temporarily_rejected():
+    """PX4 changes mode disarmed (UserModeIntention::change: "Always allow mode change while disarmed"), AUTO.LAND
+    too, by DO_SET_MODE or NAV_LAND ("Landing at current position"); AUTO.LAND prevents arming
+    (mode_req_prevent_arming: "Mode not suitable for arming", also in SYS_STATUS's pre-arm bit), and Commander
+    answers a refused arming TEMPORARILY_REJECTED. The SITL DENIED LAND disarmed and a refused arming."""
+    sim = SimulatedVehicle(VehicleConfig(), AutopilotConfig(), ScenarioConfig(), position_ned_m=(0.0, 0.0, 0.0))
+    ap = sim.autopilot
+    sim.advance(0.5)
+    assert ap.command(sim.t, MavCmd.NAV_LAND, ()).result == MavResult.ACCEPTED and ap.mode is Mode.LAND
+    assert (6, "Landing at current position") in ap.events
+    assert ap.prearm_failure(sim.t) == "Mode not suitable for arming"
+    res = ap.command(sim.t, MavCmd.COMPONENT_ARM_DISARM, (1,))
+    assert res.result == MavResult.TEMPORARILY_REJECTED and "Mode not suitable for arming" in res.text
+    assert not ap.armed
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, 4, 3)).result == MavResult.ACCEPTED  # AUTO.LOITER
+    assert ap.prearm_failure(sim.t) is None
+    assert ap.command(sim.t, MavCmd.DO_SET_MODE, (1, 4, 6)).result == MavResult.ACCEPTED  # AUTO.LAND, by mode
+    assert ap.mode is Mode.LAND and not ap.armed
+
+
 def test_arducopter_does_not_arm_in_land():
     """ArduCopter enters any mode disarmed (Copter::set_mode), LAND too, and AP_Arming_Copter::arm_checks then
     refuses a mode that does not allow arming (ModeLand::allows_arming is false): "Arm: LAND mode not armable",

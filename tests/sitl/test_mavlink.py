@@ -109,7 +109,7 @@ def test_arming_refused_with_a_reason(sitl_factory):
     link2 = s2.link()
     with pytest.raises(CommandError) as exc:
         link2.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    assert exc.value.result == M.MAV_RESULT_DENIED and "not landed" in exc.value.text
+    assert exc.value.result == M.MAV_RESULT_TEMPORARILY_REJECTED and "not landed" in exc.value.text  # Commander
 
 
 def test_offboard_refused_without_a_stream_and_granted_with_one(sitl_factory):
