@@ -4,7 +4,8 @@ Speaks like a PX4 autopilot (component 1) to any number of UDP endpoints at once
 answers one partner on each, :meth:`MavlinkShell._lock_partner`); every COMMAND_LONG
 and COMMAND_INT gets a COMMAND_ACK with an honest result; SET_ATTITUDE_TARGET goes to the autopilot in every
 mode (PX4 takes it as its offboard signal in any mode and flies it in OFFBOARD, ArduCopter drops it outside
-GUIDED_NOGPS: :meth:`sitl.autopilot.modes.Autopilot.on_setpoint`); telemetry rates follow SET_MESSAGE_INTERVAL.
+its guided modes, GUIDED_NOGPS and GUIDED: :meth:`sitl.autopilot.modes.Autopilot.on_setpoint`); telemetry rates
+follow SET_MESSAGE_INTERVAL.
 Malformed frames, bad CRCs, unknown ids, frames for another system and non-finite setpoints are counted and
 dropped (:class:`ShellStats`).
 

@@ -232,7 +232,7 @@ class Autopilot:
         self.published_at: float | None = None  # arrival time of the last setpoint flown (PX4's ATTITUDE_TARGET)
         self._hold = (0.0, 0.0, 0.0)
         self._hold_yaw = 0.0
-        self._takeoff_alt = config.takeoff_altitude_m
+        self._takeoff_altitude_m = config.takeoff_altitude_m
         self.loops = InnerLoops(vehicle, config)
         self._touchdown_since: float | None = None
         self._armed_at = -math.inf
@@ -268,10 +268,14 @@ class Autopilot:
                     Mode.TAKEOFF: px4_custom_mode(Px4Main.AUTO, Px4AutoSub.TAKEOFF),
                     Mode.STABILIZE: px4_custom_mode(Px4Main.STABILIZED),
                     Mode.ALT_HOLD: px4_custom_mode(Px4Main.ALTCTL)}[self.mode]
-        mode = self._takeoff_in if self.mode is Mode.TAKEOFF else self.mode
         return {Mode.HOLD: CopterMode.LOITER, Mode.POSCTL: CopterMode.LOITER, Mode.OFFBOARD: CopterMode.GUIDED_NOGPS,
                 Mode.LAND: CopterMode.LAND, Mode.GUIDED: CopterMode.GUIDED, Mode.STABILIZE: CopterMode.STABILIZE,
-                Mode.ALT_HOLD: CopterMode.ALT_HOLD}[mode].value
+                Mode.ALT_HOLD: CopterMode.ALT_HOLD}[self._copter_mode].value
+
+    @property
+    def _copter_mode(self) -> Mode:
+        """The ArduCopter personality's mode as its HEARTBEAT names it: a takeoff's is the mode it runs in."""
+        return self._takeoff_in if self.mode is Mode.TAKEOFF else self.mode
 
     @property
     def flies_setpoints(self) -> bool:
@@ -337,9 +341,7 @@ class Autopilot:
             if type_mask & TYPE_MASK_THROTTLE_IGNORE:
                 thrust = 0.0
         else:
-            in_guided = self.mode in (Mode.OFFBOARD, Mode.GUIDED) or (
-                self.mode is Mode.TAKEOFF and self._takeoff_in is Mode.GUIDED)
-            if (not in_guided or type_mask & TYPE_MASK_THROTTLE_IGNORE
+            if (self._copter_mode not in (Mode.OFFBOARD, Mode.GUIDED) or type_mask & TYPE_MASK_THROTTLE_IGNORE
                     or rates_given not in (0, TYPE_MASK_RATES_IGNORE)):
                 self.setpoints_dropped += 1
                 return True
@@ -418,7 +420,7 @@ class Autopilot:
             self._say(6, f"Using minimum takeoff altitude: {self.takeoff_altitude_m:.2f} m")
         elif asked_m < minimum_m - 0.1:
             self._say(2, f"Using minimum takeoff altitude: {self.takeoff_altitude_m:.2f} m")
-        self._takeoff_alt = target_m
+        self._takeoff_altitude_m = target_m
         self._enter(Mode.TAKEOFF, now)
         return CommandResult(MavResult.ACCEPTED)
 
@@ -437,7 +439,7 @@ class Autopilot:
         if not self.landed:
             return CommandResult(MavResult.FAILED, "Takeoff denied: already flying")
         must_navigate = p[2] == 0.0  # is_zero(param3)
-        mode = self._takeoff_in if self.mode is Mode.TAKEOFF else self.mode  # a takeoff not off the ground yet
+        mode = self._copter_mode  # a takeoff not off the ground yet: its mode's
         if not (mode in (Mode.GUIDED, Mode.HOLD, Mode.OFFBOARD) or (mode is Mode.ALT_HOLD and not must_navigate)):
             return CommandResult(MavResult.FAILED, f"Takeoff denied: no takeoff in {mode.value}")
         if not (math.isfinite(p[6]) and p[6] > self._altitude_m()):
@@ -446,7 +448,7 @@ class Autopilot:
         if denied is not None:
             return denied
         if mode is not Mode.OFFBOARD:
-            self._takeoff_alt, self._takeoff_in, self._guided_angle = p[6], mode, False
+            self._takeoff_altitude_m, self._takeoff_in, self._guided_angle = p[6], mode, False
             self.mode = Mode.TAKEOFF  # no mode change is reported: the takeoff is the mode's own
         return CommandResult(MavResult.ACCEPTED)
 
@@ -483,7 +485,7 @@ class Autopilot:
         # PX4's failsafe state machine then shows disarmed, with no offboard signal, is not modelled
         if mode is Mode.TAKEOFF and self.mode is not Mode.TAKEOFF:  # PX4's AUTO.TAKEOFF asked as a mode:
             return self._px4_takeoff(now, [math.nan] * 7)  # NAV_TAKEOFF's with no altitude (takeoff.cpp)
-        if self.mode is Mode.TAKEOFF and mode is self._takeoff_in and not self.px4:
+        if not self.px4 and mode is self._copter_mode:
             return CommandResult(MavResult.ACCEPTED)  # the mode it is in (set_mode to the same mode does nothing)
         self._enter(mode, now)
         if mode is Mode.OFFBOARD:
@@ -742,14 +744,14 @@ class Autopilot:
             return q_sp, thrust, rates
         if mode is Mode.TAKEOFF:
             alt = -est.position_ned_m[2]
-            target = (self._hold[0], self._hold[1], -self._takeoff_alt)
-            if alt >= self._takeoff_alt - 0.1:
+            target = (self._hold[0], self._hold[1], -self._takeoff_altitude_m)
+            if alt >= self._takeoff_altitude_m - 0.1:
                 if self.px4:
                     self._enter(Mode.HOLD, now)  # AUTO.TAKEOFF, then AUTO.LOITER
                 else:
                     self.mode = self._takeoff_in  # ArduCopter: its mode holds there (GUIDED's takeoff_run)
                 self._hold = target
-            vz = -min(self.config.takeoff_speed_m_s, max(0.2, 1.5 * (self._takeoff_alt - alt)))
+            vz = -min(self.config.takeoff_speed_m_s, max(0.2, 1.5 * (self._takeoff_altitude_m - alt)))
             vel = self.loops.position(target, est)
             q, thr = self.loops.velocity((vel[0], vel[1], vz), est, dt, yaw=self._hold_yaw)
             return q, thr, (0.0, 0.0, 0.0)
